@@ -1,0 +1,30 @@
+# cotrans: `make demo` runs the main job, `make test` the whole suite; each installs first.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-stamp
+OUT ?= out
+
+.PHONY: install test demo bench clean
+
+install: $(STAMP)
+
+# Re-run pip only when the project's metadata changed; the editable install tracks the sources.
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+test: install
+	$(BIN)/python -m pytest -q
+
+# Until the emulator lands, the main job is the paper's DC-motor reproduction (figures + table).
+demo: install
+	$(BIN)/cotrans paper dc-motor --out $(OUT)/dc-motor --json $(OUT)/dc-motor/metrics.json
+
+bench: install
+	$(BIN)/python benchmarks/controller_step.py --json $(OUT)/bench/controller_step.json
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis *.egg-info

@@ -1,0 +1,416 @@
+"""Controller configuration: typed dataclasses loaded from TOML.
+
+A *profile* is a TOML file whose tables mirror the dataclasses below (``[level1]``, ``[safety]`` …).
+The default profile, ``controller/profiles/paper.toml``, is the parameter set of the paper's §8.2.
+Load a profile with :func:`load_config`; override any field by its dotted name, e.g.
+``load_config(overrides={"level1.max_dev_deg": [2, 2, 2]})`` or, from the CLI,
+``--set level1.max_dev_deg=[2,2,2]``. Unknown fields, wrong types and out-of-range values are
+refused with a :class:`~controller.errors.ConfigError` that names the field.
+
+Units: SI and radians inside the controller; angles at this surface are in degrees and the field
+names say so (``_deg``, ``_deg_s``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from controller.errors import ConfigError
+
+PROFILES_DIR: Path = Path(__file__).resolve().parent / "profiles"
+PAPER_PROFILE: Path = PROFILES_DIR / "paper.toml"
+AXES: tuple[str, ...] = ("roll", "pitch", "yaw")
+
+
+@dataclass(frozen=True)
+class ToolConfig:
+    """Where the tool frame is: right_hand → sensor → tool."""
+
+    sensor_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Sensor frame origin in the right_hand frame (m)."""
+    sensor_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Sensor frame orientation in the right_hand frame, roll-pitch-yaw (deg)."""
+    tool_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Tool frame origin in the sensor frame (m); the pose is controlled and the wrench expressed here."""
+    tool_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Tool frame orientation in the sensor frame, roll-pitch-yaw (deg)."""
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """Level 0, above the paper's level 1: one-side SMC keeping every joint off its limits."""
+
+    enabled: bool = True
+    """Include the joint-limit guard level."""
+    margin_deg: float = 5.0
+    """Keep-out margin inside each URDF joint limit (deg)."""
+    k: float = 0.1
+    """Approaching parameter K of φ = σ + K·σ̇ (s)."""
+    w: float = 1.0
+    """Switching-gain weight."""
+    u_plus: float = 0.2
+    """Switching gain u⁺; the guard's joint acceleration when active is w·u⁺/K (rad/s²)."""
+    predictive: bool = True
+    """Predictive activation (see controller.levels.OneSideLevel): a joint about to cross its margin
+    within one tick is held on it."""
+
+    def validate(self) -> None:
+        _positive("margin_deg", self.margin_deg)
+        _positive("k", self.k)
+        _positive("w", self.w)
+        _positive("u_plus", self.u_plus)
+
+
+@dataclass(frozen=True)
+class Level1Config:
+    """Level 1: orientation bounds (25)–(27) through the one-side SMC (30)."""
+
+    axes: tuple[str, ...] = ("roll", "pitch")
+    """Constrained orientation angles, any subset of roll, pitch, yaw."""
+    ref_deg: tuple[float, float, float] = (180.0, 0.0, 0.0)
+    """Reference roll, pitch, yaw α_ref, β_ref, γ_ref (deg); entries of unconstrained axes are unused."""
+    max_dev_deg: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Allowed absolute deviation α_max, β_max, γ_max (deg)."""
+    k: tuple[float, float, float] = (0.05, 0.05, 0.05)
+    """Approaching parameters K₁ per axis (s)."""
+    w: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Initial switching-gain weights W₁ per axis."""
+    mu: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """ASG adaptation speed μ₁ per axis (1/s); 0 keeps W₁ fixed (the paper's choice)."""
+    w_floor: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    """Positive lower bound of the adapted W₁."""
+    u_plus: float = 0.005
+    """Switching gain u₁⁺ (rad/s² · s = rad/s, the units of K·σ̈)."""
+    asg_window: int = 1
+    """Relaxed commutation: ticks allowed to cross the boundary before W grows (§3.7); 1 = eq. (21)."""
+    predictive: bool = True
+    """Predictive activation (not in the paper, see controller.levels.OneSideLevel): rows that the
+    lower levels would push across the boundary within one tick are taken by level 1 first."""
+
+    def validate(self) -> None:
+        if not self.axes:
+            return
+        for a in self.axes:
+            if a not in AXES:
+                raise ConfigError("axes", f"unknown axis {a!r}; use any of {list(AXES)}")
+        if len(set(self.axes)) != len(self.axes):
+            raise ConfigError("axes", f"repeated axis in {list(self.axes)}")
+        for i, dev in enumerate(self.max_dev_deg):
+            _positive(f"max_dev_deg[{i}]", dev)
+        for i, v in enumerate(self.k):
+            _positive(f"k[{i}]", v)
+        for i, v in enumerate(self.w):
+            _positive(f"w[{i}]", v)
+        for i, v in enumerate(self.mu):
+            _non_negative(f"mu[{i}]", v)
+        for i, v in enumerate(self.w_floor):
+            _positive(f"w_floor[{i}]", v)
+        _positive("u_plus", self.u_plus)
+        _at_least_one("asg_window", self.asg_window)
+
+
+@dataclass(frozen=True)
+class Level2Config:
+    """Level 2: force guidance (33) and yaw-torque guidance (35) through the one-side SMC (38)."""
+
+    f_l0_n: float = 2.0
+    """Threshold F_l,0 of the linear force magnitude (N)."""
+    f_gamma0_nm: float = 0.2
+    """Threshold F_γ,0 of the torque about the tool z axis (N·m)."""
+    guide_yaw: bool = True
+    """Include the yaw-torque constraint (35); only possible when level 1 does not constrain yaw."""
+    k: tuple[float, float] = (0.05, 0.05)
+    """Approaching parameters K₂ for (force, torque) (s)."""
+    w: tuple[float, float] = (5.0, 4.0)
+    """Initial weights W̄₂ = W₂/K_s for (force, torque); the stiffness is folded in, eq. (40)."""
+    mu: tuple[float, float] = (0.04, 0.02)
+    """ASG adaptation speed μ₂ for (force, torque) (1/s)."""
+    w_floor: tuple[float, float] = (0.5, 0.4)
+    """Positive lower bound of the adapted W̄₂."""
+    u_plus: float = 0.05
+    """Switching gain u₂⁺."""
+    asg_window: int = 1
+    """Relaxed commutation window (ticks), see level 1."""
+
+    def validate(self) -> None:
+        _positive("f_l0_n", self.f_l0_n)
+        _positive("f_gamma0_nm", self.f_gamma0_nm)
+        for i, v in enumerate(self.k):
+            _positive(f"k[{i}]", v)
+        for i, v in enumerate(self.w):
+            _positive(f"w[{i}]", v)
+        for i, v in enumerate(self.mu):
+            _non_negative(f"mu[{i}]", v)
+        for i, v in enumerate(self.w_floor):
+            _positive(f"w_floor[{i}]", v)
+        _positive("u_plus", self.u_plus)
+        _at_least_one("asg_window", self.asg_window)
+
+
+@dataclass(frozen=True)
+class Level3Config:
+    """Level 3: tool speed reduction (42), J·q̈ = −K₃ᵥ·ṗ − sign(ṗ)·u₃⁺."""
+
+    k_v: float = 5.0
+    """Velocity gain K₃,ᵥ (1/s)."""
+    u_plus: float = 1.0
+    """Switching gain u₃⁺ of the conventional SMC term (m/s², rad/s²)."""
+
+    def validate(self) -> None:
+        _positive("k_v", self.k_v)
+        _non_negative("u_plus", self.u_plus)
+
+
+@dataclass(frozen=True)
+class Level4Config:
+    """Level 4: home posture (43), q̈ = −K₄ᵥ·q̇ + K₄ₚ·(q₀ − q)."""
+
+    k_v: float = 3.0
+    """Velocity gain K₄,ᵥ (1/s)."""
+    k_p: float = 1.0
+    """Position gain K₄,ₚ (1/s²); the paper's pseudo-code line 16 misprints it as K₄,ᵥ."""
+    q0_deg: tuple[float, ...] = (0.17, -67.15, -0.12, 124.73, 0.12, 32.32, 190.22)
+    """Home configuration q₀ (deg), right_j0 … right_j6."""
+
+    def validate(self) -> None:
+        _non_negative("k_v", self.k_v)
+        _non_negative("k_p", self.k_p)
+        if len(self.q0_deg) != 7:
+            raise ConfigError("q0_deg", f"needs 7 joint angles, got {len(self.q0_deg)}")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """The safety layer, always on and outside the paper."""
+
+    speed_ratio: float = 0.5
+    """Fraction of the URDF joint velocity and acceleration limits the command may use, in (0, 1]."""
+    tool_speed_max_mps: float = 0.25
+    """Cap on the tool's linear speed (m/s); 0.25 is ISO 10218-1's hand-guiding limit."""
+    force_limit_n: float = 40.0
+    """Protective stop when the linear force magnitude exceeds this (N)."""
+    joint_state_timeout_s: float = 0.1
+    """Protective stop when the joint states are older than this (s)."""
+    wrench_timeout_s: float = 0.1
+    """Protective stop when the wrench is older than this (s)."""
+
+    def validate(self) -> None:
+        if not 0.0 < self.speed_ratio <= 1.0:
+            raise ConfigError("speed_ratio", f"must be in (0, 1], got {self.speed_ratio}")
+        _positive("tool_speed_max_mps", self.tool_speed_max_mps)
+        _positive("force_limit_n", self.force_limit_n)
+        _positive("joint_state_timeout_s", self.joint_state_timeout_s)
+        _positive("wrench_timeout_s", self.wrench_timeout_s)
+
+
+@dataclass(frozen=True)
+class PrepositionConfig:
+    """The smooth move into the allowed region before the SMC engages (§3.4, §8.2 vii)."""
+
+    enabled: bool = True
+    """Pre-position when a tick finds the tool outside the level-1 bounds; if false, refuse to engage."""
+    gain: float = 1.5
+    """Proportional gain on the orientation error (1/s)."""
+    max_rate_deg_s: float = 20.0
+    """Cap on each RPY rate during the move (deg/s)."""
+    max_accel_deg_s2: float = 40.0
+    """Cap on the change of each RPY rate (deg/s²): gives the move its smooth start and end."""
+    position_gain: float = 2.0
+    """Gain holding the tool position where the move started (1/s)."""
+    done_fraction: float = 0.5
+    """Engage once every constrained error is below this fraction of its bound, and slow."""
+    timeout_s: float = 30.0
+    """Protective stop when the move has not finished within this time (s)."""
+
+    def validate(self) -> None:
+        _positive("gain", self.gain)
+        _positive("max_rate_deg_s", self.max_rate_deg_s)
+        _positive("max_accel_deg_s2", self.max_accel_deg_s2)
+        _non_negative("position_gain", self.position_gain)
+        if not 0.0 < self.done_fraction < 1.0:
+            raise ConfigError("done_fraction", f"must be in (0, 1), got {self.done_fraction}")
+        _positive("timeout_s", self.timeout_s)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything the controller core needs; the paper's §8.2 values are the defaults."""
+
+    ts_s: float = 0.02
+    """Control period Tₛ (s)."""
+    rank_tolerance: float = 1e-3
+    """Truncation of the priority solver, relative to each level's ‖A‖_F; same for inverse and projector."""
+    wrench_filter_hz: float = 0.0
+    """Cut-off of a first-order low-pass on the wrench before Ḟ is taken (Hz); 0 = use it as received
+    (the Net F/T already filters, 73 Hz in the paper)."""
+    tool: ToolConfig = field(default_factory=ToolConfig)
+    guard: GuardConfig = field(default_factory=GuardConfig)
+    level1: Level1Config = field(default_factory=Level1Config)
+    level2: Level2Config = field(default_factory=Level2Config)
+    level3: Level3Config = field(default_factory=Level3Config)
+    level4: Level4Config = field(default_factory=Level4Config)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    preposition: PrepositionConfig = field(default_factory=PrepositionConfig)
+
+    def validate(self) -> None:
+        _positive("ts_s", self.ts_s)
+        if not 0.0 < self.rank_tolerance < 1.0:
+            raise ConfigError("rank_tolerance", f"must be in (0, 1), got {self.rank_tolerance}")
+        _non_negative("wrench_filter_hz", self.wrench_filter_hz)
+        for name in ("guard", "level1", "level2", "level3", "level4", "safety", "preposition"):
+            section = getattr(self, name)
+            try:
+                section.validate()
+            except ConfigError as exc:
+                raise ConfigError(f"{name}.{exc.field}", exc.problem) from None
+        if "yaw" in self.level1.axes and self.level2.guide_yaw:
+            raise ConfigError(
+                "level2.guide_yaw",
+                "level1.axes constrains yaw, so the operator cannot also guide it; set guide_yaw = false",
+            )
+
+
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ConfigError(name, f"must be a positive finite number, got {value}")
+
+
+def _non_negative(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ConfigError(name, f"must be a finite number ≥ 0, got {value}")
+
+
+def _at_least_one(name: str, value: int) -> None:
+    if value < 1:
+        raise ConfigError(name, f"must be ≥ 1, got {value}")
+
+
+# --- loading -------------------------------------------------------------------------------------
+
+
+def _coerce(value: Any, tp: Any, path: str) -> Any:
+    """Check ``value`` from TOML against the annotation ``tp`` and convert it (lists to tuples)."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            raise ConfigError(path, f"must be a table, got {type(value).__name__}")
+        return _build(tp, value, path + ".")
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(path, f"must be an array, got {type(value).__name__} {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            item_types = [args[0]] * len(value)
+        else:
+            if len(value) != len(args):
+                raise ConfigError(path, f"must have {len(args)} entries, got {len(value)}")
+            item_types = list(args)
+        return tuple(_coerce(v, t, f"{path}[{i}]") for i, (v, t) in enumerate(zip(value, item_types)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(path, f"must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(path, f"must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(path, f"must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(path, f"must be a string, got {value!r}")
+        return value
+    raise ConfigError(path, f"unsupported field type {tp!r}")  # a programming error in this module
+
+
+def _build(cls: type, table: Mapping[str, Any], prefix: str = "") -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in table:
+        if key not in names:
+            raise ConfigError(prefix + key, f"unknown field; {cls.__name__} has {sorted(names)}")
+    kwargs = {k: _coerce(v, hints[k], prefix + k) for k, v in table.items()}
+    return cls(**kwargs)
+
+
+def _as_table(obj: Any) -> dict[str, Any]:
+    return {
+        f.name: _as_table(getattr(obj, f.name)) if dataclasses.is_dataclass(getattr(obj, f.name)) else getattr(obj, f.name)
+        for f in dataclasses.fields(obj)
+    }
+
+
+def _set_dotted(table: dict[str, Any], dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    node = table
+    for part in parts[:-1]:
+        child = node.get(part)
+        if not isinstance(child, dict):
+            raise ConfigError(dotted, f"no section {part!r} to override")
+        node = child
+    if parts[-1] not in node:
+        raise ConfigError(dotted, "unknown field; check the spelling against the profile")
+    node[parts[-1]] = value
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse ``name=value`` with a TOML value (``level1.u_plus=0.01``, ``level1.axes=["roll"]``)."""
+    if "=" not in text:
+        raise ConfigError(text, "an override is written name=value")
+    name, raw = text.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare word, e.g. an unquoted string
+    return name.strip(), value
+
+
+def load_config(
+    path: Path | str | None = None, overrides: Mapping[str, Any] | None = None
+) -> ControllerConfig:
+    """Load a profile (default: the paper's §8.2 set), apply dotted-name overrides and validate.
+
+    Raises:
+        ConfigError: naming the first field that is unknown, mistyped or out of range.
+    """
+    table = _as_table(ControllerConfig())
+    if path is not None:
+        p = Path(path)
+        try:
+            loaded = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError("profile", f"file not found: {p}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("profile", f"{p} is not valid TOML: {exc}") from None
+        _merge(table, loaded, "")
+    for dotted, value in (overrides or {}).items():
+        _set_dotted(table, dotted, value)
+    config = _build(ControllerConfig, table)
+    config.validate()
+    return config
+
+
+def _merge(base: dict[str, Any], new: Mapping[str, Any], prefix: str) -> None:
+    for key, value in new.items():
+        if key not in base:
+            raise ConfigError(prefix + key, "unknown field; check the spelling against the paper profile")
+        if isinstance(base[key], dict):
+            if not isinstance(value, Mapping):
+                raise ConfigError(prefix + key, f"must be a table, got {value!r}")
+            _merge(base[key], value, prefix + key + ".")
+        else:
+            base[key] = value
+
+
+def default_config() -> ControllerConfig:
+    """The paper profile."""
+    return load_config(PAPER_PROFILE)
+

@@ -1,0 +1,350 @@
+"""The controller core: one tick of the paper's algorithm (§7) plus the safety layer.
+
+Each tick (paper pseudo-code, lines 1–26):
+
+1. check the inputs (finite, fresh, |F| under the limit) — else a latched protective stop;
+2. kinematics p = l(q), J, J_n; ṗ = J·q̇; Ḟ by backward difference of the (optionally filtered) wrench;
+3. *pre-positioning* while the tool is outside the level-1 bounds (§3.4), then *engaged*:
+   build the levels guard → 1 → 2 → 3 → 4 (each adapting its weights W with the ASG), solve the
+   priority stack, q̇_c ← q̇_c,prev + Tₛ·q̈_c (the previous *command*, not the measured velocity);
+4. pass the command through the safety layer and remember what was sent.
+
+The core is pure: no clocks are read except for measuring its own compute time, and all time
+arrives as arguments (monotonic ns).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from controller.config import AXES, ControllerConfig, default_config
+from controller.errors import InputError
+from controller.levels import (
+    HomePostureLevel,
+    JointLimitConstraint,
+    Level,
+    LinearForceThreshold,
+    OneSideLevel,
+    OrientationBounds,
+    SpeedReductionLevel,
+    TickContext,
+    YawTorqueThreshold,
+)
+from controller.preposition import Prepositioner
+from controller.priority import PrioritySolution, PrioritySolver
+from controller.robot_model import Offset, SawyerModel
+from controller.safety import SafetyLayer, StopReason
+from controller.smc import AdaptiveSwitchingGain
+
+
+MAX_PREDICTIVE_PASSES = 2
+"""Re-solves allowed per tick for predictive activation (each adds rows; two cover the cases seen)."""
+
+
+class Phase(str, Enum):
+    """What the controller is doing."""
+
+    PREPOSITIONING = "prepositioning"
+    ENGAGED = "engaged"
+    STOPPED = "stopped"
+
+
+@dataclass
+class TickInputs:
+    """Inputs of one tick.
+
+    Attributes:
+        q: measured joint positions (rad), right_j0 … right_j6.
+        dq: measured joint velocities (rad/s).
+        wrench: operator wrench on the tool, tool frame, bias removed [Fx Fy Fz Tx Ty Tz] (N, N·m).
+        now_ns: monotonic time of this tick (ns).
+        joint_stamp_ns: monotonic arrival time of the joint states used (ns).
+        wrench_stamp_ns: monotonic arrival time of the wrench used (ns).
+    """
+
+    q: np.ndarray
+    dq: np.ndarray
+    wrench: np.ndarray
+    now_ns: int
+    joint_stamp_ns: int
+    wrench_stamp_ns: int
+
+
+@dataclass
+class TickStatus:
+    """What a tick did, for ``…/controller/status`` and for tests.
+
+    Arrays are per constraint in the order of the level's ``names``; accelerations in rad/s².
+    """
+
+    phase: Phase
+    phi: dict[str, np.ndarray]
+    sigma: dict[str, np.ndarray]
+    active: list[str]
+    weights: dict[str, np.ndarray]
+    chattering_bound: dict[str, np.ndarray]
+    qdd_levels: dict[str, np.ndarray]
+    qdd: np.ndarray
+    rpy: np.ndarray
+    tool_speed_mps: float
+    stop: StopReason | None
+    compute_us: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready view (lists and floats)."""
+
+        def arr(d: dict[str, np.ndarray]) -> dict[str, list[float]]:
+            return {k: [float(x) for x in v] for k, v in d.items()}
+
+        return {
+            "phase": self.phase.value,
+            "phi": arr(self.phi),
+            "sigma": arr(self.sigma),
+            "active": list(self.active),
+            "W": arr(self.weights),
+            "chattering_bound": arr(self.chattering_bound),
+            "qdd_levels": arr(self.qdd_levels),
+            "qdd": [float(x) for x in self.qdd],
+            "rpy_deg": [math.degrees(float(x)) for x in self.rpy],
+            "tool_speed_mps": self.tool_speed_mps,
+            "stop": None if self.stop is None else {"code": self.stop.code, "detail": self.stop.detail},
+            "compute_us": self.compute_us,
+        }
+
+
+def _deg(values: tuple[float, ...]) -> np.ndarray:
+    return np.radians(np.asarray(values, dtype=float))
+
+
+def build_model(config: ControllerConfig) -> SawyerModel:
+    """The Sawyer model with the configured sensor and tool offsets."""
+    t = config.tool
+    return SawyerModel(
+        sensor_offset=Offset(t.sensor_xyz_m, tuple(_deg(t.sensor_rpy_deg))),
+        tool_offset=Offset(t.tool_xyz_m, tuple(_deg(t.tool_rpy_deg))),
+    )
+
+
+def build_levels(config: ControllerConfig, model: SawyerModel) -> list[Level]:
+    """The priority stack from the configuration: guard, 1, 2, 3, 4 (highest first)."""
+    ts = config.ts_s
+    levels: list[Level] = []
+    g = config.guard
+    if g.enabled:
+        n2 = 2 * model.nq
+        levels.append(
+            OneSideLevel(
+                "guard",
+                [JointLimitConstraint(model.lower, model.upper, math.radians(g.margin_deg))],
+                np.full(n2, g.k),
+                AdaptiveSwitchingGain(np.full(n2, g.w), 0.0, np.full(n2, g.w), ts),
+                g.u_plus,
+                predictive=g.predictive,
+            )
+        )
+    l1 = config.level1
+    if l1.axes:
+        idx = tuple(AXES.index(a) for a in l1.axes)
+        sel = list(idx)
+        levels.append(
+            OneSideLevel(
+                "level1",
+                [OrientationBounds(idx, _deg(l1.ref_deg), _deg(l1.max_dev_deg))],
+                np.asarray(l1.k)[sel],
+                AdaptiveSwitchingGain(
+                    np.asarray(l1.w)[sel], np.asarray(l1.mu)[sel], np.asarray(l1.w_floor)[sel], ts, l1.asg_window
+                ),
+                l1.u_plus,
+                predictive=l1.predictive,
+            )
+        )
+    l2 = config.level2
+    constraints: list = [LinearForceThreshold(l2.f_l0_n)]
+    rows = [0]
+    if l2.guide_yaw:
+        constraints.append(YawTorqueThreshold(l2.f_gamma0_nm))
+        rows.append(1)
+    levels.append(
+        OneSideLevel(
+            "level2",
+            constraints,
+            np.asarray(l2.k)[rows],
+            AdaptiveSwitchingGain(
+                np.asarray(l2.w)[rows], np.asarray(l2.mu)[rows], np.asarray(l2.w_floor)[rows], ts, l2.asg_window
+            ),
+            l2.u_plus,
+        )
+    )
+    levels.append(SpeedReductionLevel(config.level3.k_v, config.level3.u_plus))
+    levels.append(HomePostureLevel(_deg(config.level4.q0_deg), config.level4.k_v, config.level4.k_p))
+    return levels
+
+
+class CooperativeController:
+    """The four-level adaptive one-side SMC with pre-positioning and the safety layer.
+
+    Args:
+        config: the controller configuration (default: the paper profile).
+        model: a kinematic model; built from ``config.tool`` when omitted.
+    """
+
+    def __init__(self, config: ControllerConfig | None = None, model: SawyerModel | None = None) -> None:
+        self.config = config if config is not None else default_config()
+        self.config.validate()
+        self.model = model if model is not None else build_model(self.config)
+        self.ts = self.config.ts_s
+        self.n = self.model.nq
+        self.solver = PrioritySolver(self.n, self.config.rank_tolerance)
+        self.levels = build_levels(self.config, self.model)
+        self.one_side = [lv for lv in self.levels if isinstance(lv, OneSideLevel)]
+        self.predictive_levels = [lv for lv in self.one_side if lv.predictive]
+        self._level_index = {id(lv): i for i, lv in enumerate(self.levels)}
+        m = self.model
+        self.safety = SafetyLayer(self.config.safety, m.velocity_limit, m.acceleration_limit, m.lower, m.upper, self.ts)
+        l1 = self.config.level1
+        self.prepositioner = Prepositioner(
+            self.config.preposition,
+            tuple(AXES.index(a) for a in l1.axes),
+            _deg(l1.ref_deg),
+            _deg(l1.max_dev_deg),
+            _deg(self.config.level4.q0_deg),
+            self.solver,
+            self.ts,
+        )
+        fc = self.config.wrench_filter_hz
+        self._filter_alpha = 1.0 if fc == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * self.ts)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all history: zero command, no wrench history, ASG gains back to their initial values."""
+        self.dq_cmd = np.zeros(self.n)
+        self.wrench_prev: np.ndarray | None = None
+        self.phase: Phase | None = None
+        for level in self.levels:
+            level.reset()
+        self.safety.reset()
+        self.tick_count = 0
+
+    def tick(self, inputs: TickInputs) -> tuple[np.ndarray, TickStatus]:
+        """Run one control period and return (q̇_c to send in rad/s, status)."""
+        t0 = time.perf_counter_ns()
+        q, dq, wrench = inputs.q, inputs.dq, inputs.wrench
+        if q.shape != (self.n,) or dq.shape != (self.n,) or wrench.shape != (6,):
+            raise InputError(
+                f"tick needs q and dq of shape ({self.n},) and a wrench of shape (6,), "
+                f"got {q.shape}, {dq.shape}, {wrench.shape}"
+            )
+        self.tick_count += 1
+        safety = self.safety
+        safety.check_inputs(
+            q, dq, wrench,
+            (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9,
+            (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9,
+        )
+        qdd = np.zeros(self.n)
+        qdd_levels: dict[str, np.ndarray] = {}
+        if safety.stopped:
+            # Do not touch the kinematics with possibly non-finite inputs; ramp the last command to zero.
+            kin = self.model.kinematics(np.where(np.isfinite(q), q, 0.0))
+            out = safety.stop_step(self.dq_cmd)
+            self.phase = Phase.STOPPED
+        else:
+            kin = self.model.kinematics(q)
+            wrench_f = self._filter_wrench(wrench)
+            rate = np.zeros(6) if self.wrench_prev is None else (wrench_f - self.wrench_prev) / self.ts
+            self.wrench_prev = wrench_f
+            if self.phase is None:
+                self.phase = self._initial_phase(kin.rpy)
+                if self.phase is Phase.PREPOSITIONING:
+                    self.prepositioner.begin(kin)
+            if self.phase is Phase.PREPOSITIONING:
+                wish = self.prepositioner.step(kin)
+                out = safety.filter(self.dq_cmd, [(wish - self.dq_cmd) / self.ts], q, kin.J[:3])
+                if self.prepositioner.done(kin.rpy):
+                    self.phase = Phase.ENGAGED
+                elif self.prepositioner.timed_out:
+                    safety.trigger(
+                        "preposition_timeout",
+                        f"the tool did not reach the level-1 bounds within {self.config.preposition.timeout_s:.0f} s",
+                    )
+            else:
+                ctx = TickContext(
+                    kin=kin, dq=dq, wrench=wrench_f, wrench_rate=rate, p_dot=kin.J @ dq,
+                    dq_cmd_prev=self.dq_cmd, ts=self.ts,
+                )
+                solution, out = self._solve_and_limit(ctx)
+                qdd = solution.qdd
+                qdd_levels = {lv.name: c for lv, c in zip(self.levels, solution.contributions)}
+            if safety.stopped:
+                self.phase = Phase.STOPPED
+        self.dq_cmd = out
+        tool_v = kin.J[:3] @ out
+        status = TickStatus(
+            phase=self.phase,
+            phi={lv.name: lv.phi for lv in self.one_side},
+            sigma={lv.name: lv.sigma for lv in self.one_side},
+            active=[f"{lv.name}.{n}" for lv in self.one_side for n in lv.active_names],
+            weights={lv.name: lv.gains.gain for lv in self.one_side},
+            chattering_bound={lv.name: lv.chattering_bound(self.ts) for lv in self.one_side},
+            qdd_levels=qdd_levels,
+            qdd=qdd,
+            rpy=kin.rpy,
+            tool_speed_mps=math.sqrt(float(tool_v @ tool_v)),
+            stop=safety.stop_reason,
+            compute_us=(time.perf_counter_ns() - t0) * 1e-3,
+        )
+        return out, status
+
+    def _solve_and_limit(self, ctx: TickContext) -> tuple[PrioritySolution, np.ndarray]:
+        """Solve the stack and pass it through the safety layer; while a predictive level finds that the
+        *limited* command would push a constraint out within the tick, add its rows and do it again
+        (at most ``MAX_PREDICTIVE_PASSES`` times). The check runs on the limited command because the
+        limits scale lower levels, which can change what reaches a higher level's constraint."""
+        rows = [level.rows(ctx) for level in self.levels]
+        prev, kin = self.dq_cmd, ctx.kin
+        for attempt in range(MAX_PREDICTIVE_PASSES + 1):
+            solution = self.solver.solve(rows)
+            out = self.safety.filter(prev, solution.contributions, kin.q, kin.J[:3])
+            if attempt == MAX_PREDICTIVE_PASSES or self.safety.stopped:
+                break
+            qdd_sent = (out - prev) / self.ts
+            added = False
+            for level in self.predictive_levels:
+                extra = level.predicted_rows(ctx, qdd_sent)
+                if extra is not None:
+                    j = self._level_index[id(level)]
+                    A, b = rows[j]
+                    rows[j] = (np.vstack((A, extra[0])), np.concatenate((b, extra[1])))
+                    added = True
+            if not added:
+                break
+        return solution, out
+
+    def _initial_phase(self, rpy: np.ndarray) -> Phase:
+        if not self.prepositioner.needed(rpy):
+            return Phase.ENGAGED
+        if not self.config.preposition.enabled:
+            self.safety.trigger(
+                "outside_allowed_region",
+                "the tool starts outside the level-1 bounds and pre-positioning is disabled; enable it or move the robot",
+            )
+            return Phase.STOPPED
+        return Phase.PREPOSITIONING
+
+    def _filter_wrench(self, wrench: np.ndarray) -> np.ndarray:
+        if self.wrench_prev is None or self._filter_alpha == 1.0:
+            return wrench.astype(float, copy=True)
+        return self.wrench_prev + self._filter_alpha * (wrench - self.wrench_prev)
+
+    def reset_stop(self) -> None:
+        """Clear a latched protective stop; the next tick re-decides between pre-positioning and engaging."""
+        self.safety.reset()
+        self.phase = None
+        self.wrench_prev = None

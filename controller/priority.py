@@ -1,0 +1,126 @@
+"""Task-priority redundancy resolution, eqs. (6)–(7) of the paper.
+
+For levels i = 1…M with equalities Aᵢ·q̈ = bᵢ (highest priority first):
+
+    q̈ᵢ = q̈ᵢ₋₁ + (Aᵢ·Nᵢ₋₁)⁺ (bᵢ − Aᵢ·q̈ᵢ₋₁),    Nᵢ = Nᵢ₋₁ − Vᵣ·Vᵣᵀ,    q̈₀ = 0, N₀ = I,
+
+where Vᵣ spans the row space of Bᵢ = Aᵢ·Nᵢ₋₁ restricted to the singular values that survive the
+truncation. The pseudoinverse and the projector come from the *same* factorisation and the *same*
+truncation, so a direction is either fully given to a level or fully left to the next ones.
+(Truncating the inverse but not the projector, as with NumPy's default ``rcond`` in the projector,
+inverts round-off in rank-deficient levels: the projector ends up wrong by about 1e-2.)
+
+Truncation: a singular value s of Bᵢ is kept when s > tol·‖Aᵢ‖_F. The reference is the norm of the
+*unprojected* level, so a level whose rows all lie in the span of higher levels (Bᵢ ≈ 0 up to
+round-off) gets rank 0 instead of an inverted round-off.
+
+Factorisation: Bᵢ has few rows (≤ 7), so the singular values and left vectors come from the
+symmetric eigenproblem of Bᵢ·Bᵢᵀ (cheaper than an SVD for these sizes), and a one-row level is
+solved in closed form. A level whose matrix is the identity (the home-posture level) needs no
+factorisation at all: (I·N)⁺ = N for an orthogonal projector N.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+IDENTITY = None
+"""Pass as a level's matrix to mean Aᵢ = I (n×n) without building it."""
+
+
+@dataclass
+class PrioritySolution:
+    """Result of one solve.
+
+    Attributes:
+        qdd: the joint acceleration after all levels, shape (n,).
+        contributions: per level, the increment (Aᵢ·Nᵢ₋₁)⁺(bᵢ − Aᵢ·q̈ᵢ₋₁), shape (n,) each.
+        ranks: per level, the number of directions it was given.
+        null_space: the final projector N_M, shape (n, n).
+    """
+
+    qdd: np.ndarray
+    contributions: list[np.ndarray] = field(default_factory=list)
+    ranks: list[int] = field(default_factory=list)
+    null_space: np.ndarray | None = None
+
+
+def truncated_pinv_and_rowspace(
+    B: np.ndarray, threshold: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pseudoinverse of B and the orthonormal basis Vᵣ of its retained row space.
+
+    Singular values s ≤ ``threshold`` are treated as zero in both results.
+
+    Returns:
+        (B⁺ of shape (n, m), Vᵣ of shape (n, r)).
+    """
+    m, n = B.shape
+    if m == 1:
+        row = B[0]
+        s2 = float(row @ row)
+        if s2 <= threshold * threshold:
+            return np.zeros((n, 1)), np.zeros((n, 0))
+        s = s2**0.5
+        return (row / s2).reshape(n, 1), (row / s).reshape(n, 1)
+    lam, U = np.linalg.eigh(B @ B.T)
+    keep = lam > threshold * threshold
+    if not keep.any():
+        return np.zeros((n, m)), np.zeros((n, 0))
+    Ur = U[:, keep]
+    s = np.sqrt(lam[keep])
+    Vr = (B.T @ Ur) / s
+    return (Vr / s) @ Ur.T, Vr
+
+
+class PrioritySolver:
+    """Strict-priority solver for a stack of acceleration equalities.
+
+    Args:
+        n: number of joints.
+        tolerance: relative truncation tolerance (see module docstring); must be in (0, 1).
+    """
+
+    def __init__(self, n: int, tolerance: float) -> None:
+        if not 0.0 < tolerance < 1.0:
+            raise ValueError(f"truncation tolerance must be in (0, 1), got {tolerance}")
+        self.n = n
+        self.tolerance = tolerance
+        self._eye = np.eye(n)
+
+    def solve(self, levels: Sequence[tuple[np.ndarray | None, np.ndarray]]) -> PrioritySolution:
+        """Solve the stack.
+
+        Args:
+            levels: (Aᵢ, bᵢ) from highest to lowest priority. Aᵢ has shape (mᵢ, n) and holds only the
+                active rows (mᵢ may be 0: the level then uses no degree of freedom); ``IDENTITY`` means
+                Aᵢ = I. bᵢ has shape (mᵢ,).
+        """
+        n = self.n
+        qdd = np.zeros(n)
+        N = self._eye
+        contributions: list[np.ndarray] = []
+        ranks: list[int] = []
+        for A, b in levels:
+            if A is IDENTITY:
+                delta = N @ (b - qdd)
+                rank = int(round(float(np.trace(N))))
+                N = N - N
+            elif A.shape[0] == 0:
+                delta = np.zeros(n)
+                rank = 0
+            else:
+                B = A @ N
+                threshold = self.tolerance * float(np.sqrt(np.einsum("ij,ij->", A, A)))
+                Bp, Vr = truncated_pinv_and_rowspace(B, threshold)
+                delta = Bp @ (b - A @ qdd)
+                rank = Vr.shape[1]
+                if rank:
+                    N = N - Vr @ Vr.T
+            qdd = qdd + delta
+            contributions.append(delta)
+            ranks.append(rank)
+        return PrioritySolution(qdd=qdd, contributions=contributions, ranks=ranks, null_space=N)

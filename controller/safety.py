@@ -1,0 +1,179 @@
+"""The safety layer: always on, outside the paper's control law.
+
+Every command leaving the controller passes :meth:`SafetyLayer.filter`. The command is
+q̇_c = q̇_prev + Tₛ·Σᵢ Δq̈ᵢ, the sum of the priority levels' contributions, and the layer guarantees:
+
+1. finite values (a non-finite contribution triggers a protective stop);
+2. joint acceleration ≤ limit × speed ratio with respect to the previous command;
+3. joint velocity ≤ URDF limit × speed ratio, and braking room before each joint's position limit;
+4. tool linear speed ≤ the cap (default 0.25 m/s).
+
+It does so *without breaking the priorities*: the contributions are admitted highest level first,
+each scaled by the largest factor s ∈ [0, 1] that keeps the sum inside all limits (a box in q̈ for
+1–3, a ball in tool velocity for 4, both convex). A lower level's contribution lies in the null space
+of the higher ones, so scaling it never disturbs them; clipping joints one by one would, and would
+let the orientation drift whenever the force level saturates an acceleration limit.
+
+A protective stop is raised by :meth:`SafetyLayer.check_inputs` on non-finite or stale inputs and on
+|F| above the limit, or by the caller (:meth:`trigger`). It is latched with its reason until
+:meth:`reset`; while stopped the command decelerates to zero along its current direction, every
+joint within its acceleration limit, all joints reaching zero together.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.config import SafetyConfig
+
+
+@dataclass(frozen=True)
+class StopReason:
+    """Why a protective stop happened: a short code for programs and a sentence for people."""
+
+    code: str
+    detail: str
+
+    def __str__(self) -> str:
+        return f"{self.code}: {self.detail}"
+
+
+class SafetyLayer:
+    """Clamps and protective stops for the joint velocity command.
+
+    Args:
+        config: limits and timeouts.
+        velocity_limit: URDF joint velocity limits (rad/s), shape (n,).
+        acceleration_limit: joint acceleration limits (rad/s²), shape (n,).
+        lower, upper: joint position limits (rad), shape (n,).
+        ts: control period (s).
+    """
+
+    def __init__(
+        self,
+        config: SafetyConfig,
+        velocity_limit: np.ndarray,
+        acceleration_limit: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        ts: float,
+    ) -> None:
+        self.config = config
+        self.v_max = np.asarray(velocity_limit, dtype=float) * config.speed_ratio
+        self.a_max = np.asarray(acceleration_limit, dtype=float) * config.speed_ratio
+        self.lower = np.asarray(lower, dtype=float)
+        self.upper = np.asarray(upper, dtype=float)
+        self.ts = ts
+        self.dv_max = self.a_max * ts
+        self.stop_reason: StopReason | None = None
+        self.stop_count = 0
+
+    @property
+    def stopped(self) -> bool:
+        return self.stop_reason is not None
+
+    def trigger(self, code: str, detail: str) -> None:
+        """Latch a protective stop (the first reason is kept until :meth:`reset`)."""
+        if self.stop_reason is None:
+            self.stop_reason = StopReason(code, detail)
+            self.stop_count += 1
+
+    def reset(self) -> None:
+        """Clear a latched stop; the caller decides when it is safe (e.g. an operator's reset)."""
+        self.stop_reason = None
+
+    def check_inputs(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        wrench: np.ndarray,
+        joint_age_s: float,
+        wrench_age_s: float,
+    ) -> None:
+        """Trigger a stop if the inputs are unusable: non-finite, stale, or a force over the limit."""
+        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
+            self.trigger("non_finite_joint_state", "joint positions or velocities contain NaN or inf")
+        elif not np.isfinite(wrench).all():
+            self.trigger("non_finite_wrench", "the wrench contains NaN or inf")
+        elif not joint_age_s <= self.config.joint_state_timeout_s:
+            self.trigger(
+                "stale_joint_state",
+                f"joint states are {joint_age_s * 1e3:.0f} ms old (limit {self.config.joint_state_timeout_s * 1e3:.0f} ms)",
+            )
+        elif not wrench_age_s <= self.config.wrench_timeout_s:
+            self.trigger(
+                "stale_wrench",
+                f"the wrench is {wrench_age_s * 1e3:.0f} ms old (limit {self.config.wrench_timeout_s * 1e3:.0f} ms)",
+            )
+        else:
+            f = math.sqrt(float(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2))
+            if f > self.config.force_limit_n:
+                self.trigger("force_limit", f"|F| = {f:.1f} N exceeds {self.config.force_limit_n:.1f} N")
+
+    def filter(
+        self, dq_prev: np.ndarray, contributions: list[np.ndarray], q: np.ndarray, J_lin: np.ndarray
+    ) -> np.ndarray:
+        """Return the command to send (rad/s).
+
+        Args:
+            dq_prev: the command sent last tick (rad/s).
+            contributions: joint accelerations (rad/s²) in priority order, highest first; their sum
+                is what the controller wants. Ignored while stopped.
+            q: measured joint positions (rad), for the braking room before the position limits.
+            J_lin: the tool's linear Jacobian (3, n) at q.
+        """
+        if self.stop_reason is None and not all(np.isfinite(c).all() for c in contributions):
+            self.trigger("non_finite_command", "the control law produced NaN or inf; check the inputs and gains")
+        if self.stop_reason is not None:
+            return self.stop_step(dq_prev)
+        ts = self.ts
+        # Velocity bound per joint: the limit, tightened by the room needed to brake before q_min/q_max.
+        v_up = np.minimum(self.v_max, np.sqrt(2.0 * self.a_max * np.maximum(self.upper - q, 0.0)))
+        v_down = np.minimum(self.v_max, np.sqrt(2.0 * self.a_max * np.maximum(q - self.lower, 0.0)))
+        a = self.a_max
+        lo = np.maximum(-a, np.minimum((-v_down - dq_prev) / ts, a))
+        hi = np.minimum(a, np.maximum((v_up - dq_prev) / ts, -a))
+        qdd = np.clip(np.zeros_like(dq_prev), lo, hi)
+        cap = self.config.tool_speed_max_mps
+        v_prev = J_lin @ (dq_prev + ts * qdd)
+        if float(v_prev @ v_prev) > cap * cap:
+            # J changed under an already capped command: decelerate toward it, as far as the box allows.
+            speed = math.sqrt(float(v_prev @ v_prev))
+            goal = (dq_prev + ts * qdd) * (cap / speed)
+            qdd = np.clip((goal - dq_prev) / ts, lo, hi)
+            return dq_prev + ts * qdd
+        for delta in contributions:
+            s = min(self._box_scale(qdd, delta, lo, hi), self._ball_scale(J_lin @ (dq_prev + ts * qdd), ts * (J_lin @ delta), cap))
+            if s > 0.0:
+                qdd = qdd + s * delta
+        return dq_prev + ts * qdd
+
+    def stop_step(self, dq_prev: np.ndarray) -> np.ndarray:
+        """One tick of a protective stop: toward zero along the current direction, within the limits."""
+        mag = np.abs(dq_prev)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios = np.where(mag > 0.0, self.dv_max / mag, np.inf)
+        s = min(1.0, float(np.min(ratios)))
+        return dq_prev * (1.0 - s)
+
+    @staticmethod
+    def _box_scale(x: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+        """Largest s in [0, 1] with lo ≤ x + s·d ≤ hi, for x already inside."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(d > 0.0, (hi - x) / d, np.where(d < 0.0, (lo - x) / d, np.inf))
+        return max(0.0, min(1.0, float(np.min(room))))
+
+    @staticmethod
+    def _ball_scale(a: np.ndarray, d: np.ndarray, cap: float) -> float:
+        """Largest s in [0, 1] with |a + s·d| ≤ cap, for |a| ≤ cap."""
+        dd = float(d @ d)
+        if dd == 0.0:
+            return 1.0
+        ad, aa = float(a @ d), float(a @ a)
+        if aa + 2.0 * ad + dd <= cap * cap:
+            return 1.0
+        disc = ad * ad - dd * (aa - cap * cap)
+        return max(0.0, min(1.0, (-ad + math.sqrt(max(disc, 0.0))) / dd))

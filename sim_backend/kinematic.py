@@ -1,0 +1,147 @@
+"""A kinematic closed loop without physics: integrated joints and a virtual operator.
+
+The plant follows the joint velocity command through a first-order lag (the robot's own velocity
+loop, about 30 Hz on Sawyer per the paper's §8.2) and integrates the joint positions at 1 kHz. The
+operator holds the tool's handle through a spring: F = K_s·(p_hand − p_tool) and
+T_z = K_θ·(γ_hand − γ_tool), expressed in the tool frame, i.e. the wrench the operator applies to the
+tool. This is enough to close the controller's loop in tests without PyBullet.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller.robot_model import SawyerModel
+
+
+@dataclass
+class KinematicPlant:
+    """Joint velocity tracking with a first-order lag and exact integration of positions.
+
+    Attributes:
+        q: joint positions (rad).
+        dq: joint velocities (rad/s).
+        bandwidth_hz: velocity-loop bandwidth; ``math.inf`` tracks the command exactly.
+        substep_s: integration step (s).
+    """
+
+    q: np.ndarray
+    dq: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    bandwidth_hz: float = 30.0
+    substep_s: float = 1e-3
+
+    def step(self, dq_cmd: np.ndarray, duration_s: float) -> None:
+        """Hold ``dq_cmd`` for ``duration_s`` seconds."""
+        steps = max(1, int(round(duration_s / self.substep_s)))
+        h = duration_s / steps
+        a = 1.0 if math.isinf(self.bandwidth_hz) else 1.0 - math.exp(-2.0 * math.pi * self.bandwidth_hz * h)
+        for _ in range(steps):
+            self.dq = self.dq + a * (dq_cmd - self.dq)
+            self.q = self.q + h * self.dq
+
+
+@dataclass
+class SpringOperator:
+    """A hand joined to the tool by a linear and a torsional spring (no damping in the hand).
+
+    Attributes:
+        stiffness_n_m: K_s of the linear spring (N/m).
+        stiffness_nm_rad: K_θ of the torsional spring about the tool z axis (N·m/rad).
+        hand: hand position in the base frame (m); ``None`` when released.
+        hand_rotation: hand orientation in the base frame; the torsional spring acts on the rotation
+            between it and the tool about the tool z axis.
+    """
+
+    stiffness_n_m: float = 300.0
+    stiffness_nm_rad: float = 5.0
+    hand: np.ndarray | None = None
+    hand_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def grasp(self, tool_position: np.ndarray, tool_rotation: np.ndarray) -> None:
+        """Take the handle where the tool is: both springs start relaxed."""
+        self.hand = tool_position.copy()
+        self.hand_rotation = tool_rotation.copy()
+
+    def twist(self, angle_rad: float) -> None:
+        """Turn the hand about its own z axis (the tool z axis at grasp) by ``angle_rad``."""
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+        self.hand_rotation = self.hand_rotation @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    def release(self) -> None:
+        self.hand = None
+
+    def wrench(self, tool_position: np.ndarray, tool_rotation: np.ndarray) -> np.ndarray:
+        """[Fx Fy Fz Tx Ty Tz] on the tool in the tool frame (N, N·m); only T_z of the torques."""
+        if self.hand is None:
+            return np.zeros(6)
+        f_base = self.stiffness_n_m * (self.hand - tool_position)
+        out = np.zeros(6)
+        out[:3] = tool_rotation.T @ f_base
+        rel = tool_rotation.T @ self.hand_rotation
+        out[5] = self.stiffness_nm_rad * math.atan2(rel[1, 0], rel[0, 0])
+        return out
+
+
+def run_push_release(
+    controller,
+    q0: np.ndarray,
+    push_direction_tool: np.ndarray,
+    hand_speed_mps: float = 0.1,
+    push_s: float = 3.0,
+    after_s: float = 3.0,
+    bandwidth_hz: float = 30.0,
+    operator: SpringOperator | None = None,
+) -> dict[str, np.ndarray]:
+    """Close the loop: the hand moves along a tool-frame direction (fixed at grasp), then lets go.
+
+    Args:
+        controller: a :class:`controller.core.CooperativeController`.
+        q0: start configuration (rad).
+        push_direction_tool: direction of the hand's motion in the tool frame at grasp (unit vector).
+        hand_speed_mps: hand speed during the push (m/s).
+        push_s: push duration (s); the hand then releases the handle.
+        after_s: time simulated after the release (s).
+        bandwidth_hz: the plant's velocity-loop bandwidth.
+        operator: the spring operator (default stiffness when omitted).
+
+    Returns:
+        Time series per tick: ``t`` (s), ``position`` (m), ``rpy`` (rad), ``tool_speed`` (m/s),
+        ``force`` (tool-frame wrench), ``dq_cmd`` (rad/s), ``phase`` (str), ``grasped`` (bool).
+    """
+    model: SawyerModel = controller.model
+    ts = controller.ts
+    plant = KinematicPlant(q=np.array(q0, dtype=float), bandwidth_hz=bandwidth_hz)
+    op = operator if operator is not None else SpringOperator()
+    p, R = model.tool_pose(plant.q)
+    op.grasp(p, R)
+    direction_base = R @ (np.asarray(push_direction_tool, dtype=float) / np.linalg.norm(push_direction_tool))
+    start = op.hand.copy()
+    log: dict[str, list] = {k: [] for k in ("t", "position", "rpy", "tool_speed", "force", "dq_cmd", "phase", "grasped")}
+    n_ticks = int(round((push_s + after_s) / ts))
+    now_ns = 0
+    for k in range(n_ticks):
+        t = k * ts
+        if t < push_s:
+            op.hand = start + direction_base * hand_speed_mps * t
+        elif op.hand is not None:
+            op.release()
+        kin = model.kinematics(plant.q)
+        wrench = op.wrench(kin.position, kin.rotation)
+        from controller.core import TickInputs  # local import keeps this module free of a core cycle
+
+        dq_cmd, status = controller.tick(TickInputs(plant.q.copy(), plant.dq.copy(), wrench, now_ns, now_ns, now_ns))
+        plant.step(dq_cmd, ts)
+        now_ns += int(ts * 1e9)
+        v = kin.J[:3] @ plant.dq
+        log["t"].append(t)
+        log["position"].append(kin.position)
+        log["rpy"].append(kin.rpy)
+        log["tool_speed"].append(math.sqrt(float(v @ v)))
+        log["force"].append(wrench)
+        log["dq_cmd"].append(dq_cmd)
+        log["phase"].append(status.phase.value)
+        log["grasped"].append(op.hand is not None)
+    return {k: np.array(v) for k, v in log.items()}
