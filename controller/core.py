@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
@@ -29,21 +29,20 @@ from controller.levels import (
     HomePostureLevel,
     JointLimitConstraint,
     Level,
-    LinearForceThreshold,
     OneSideLevel,
     OrientationBounds,
     SpeedReductionLevel,
     TickContext,
-    YawTorqueThreshold,
+    WrenchThresholds,
 )
 from controller.preposition import Prepositioner
 from controller.priority import PrioritySolution, PrioritySolver
 from controller.robot_model import Offset, SawyerModel
 from controller.safety import SafetyLayer, StopReason
-from controller.smc import AdaptiveSwitchingGain
+from controller.smc import AdaptiveSwitchingGain, chattering_bound
 
 
-MAX_PREDICTIVE_PASSES = 2
+MAX_PREDICTIVE_PASSES = 1
 """Re-solves allowed per tick for predictive activation (each adds rows; two cover the cases seen)."""
 
 
@@ -76,41 +75,77 @@ class TickInputs:
     wrench_stamp_ns: int
 
 
+class LevelSnapshot(NamedTuple):
+    """The state of one one-side level after a tick (arrays per constraint, in ``names`` order)."""
+
+    name: str
+    names: tuple[str, ...]
+    phi: np.ndarray
+    sigma: np.ndarray
+    active: np.ndarray
+    predicted: np.ndarray
+    weights: np.ndarray
+    u_plus: float
+
+
 @dataclass
 class TickStatus:
     """What a tick did, for ``…/controller/status`` and for tests.
 
-    Arrays are per constraint in the order of the level's ``names``; accelerations in rad/s².
+    Attributes:
+        phase: what the controller did this tick.
+        levels: one snapshot per one-side level (guard, level1, level2), highest first.
+        qdd_levels: per level, its contribution to q̈_c (rad/s²), before the safety limits.
+        qdd: the solver's q̈_c (rad/s²), before the safety limits.
+        rpy: tool roll, pitch, yaw (rad).
+        tool_speed_mps: linear tool speed of the command sent (m/s).
+        stop: the latched protective stop, if any.
+        compute_us: the tick's own compute time (µs).
+        ts: control period (s), for the chattering bound.
     """
 
     phase: Phase
-    phi: dict[str, np.ndarray]
-    sigma: dict[str, np.ndarray]
-    active: list[str]
-    weights: dict[str, np.ndarray]
-    chattering_bound: dict[str, np.ndarray]
+    levels: tuple[LevelSnapshot, ...]
     qdd_levels: dict[str, np.ndarray]
     qdd: np.ndarray
     rpy: np.ndarray
     tool_speed_mps: float
     stop: StopReason | None
     compute_us: float
-    extra: dict[str, Any] = field(default_factory=dict)
+    ts: float
+
+    def level(self, name: str) -> LevelSnapshot:
+        for snap in self.levels:
+            if snap.name == name:
+                return snap
+        raise KeyError(f"no one-side level {name!r}; have {[s.name for s in self.levels]}")
+
+    @property
+    def active(self) -> list[str]:
+        """Constraints in force this tick, as ``level.constraint`` (predicted rows included)."""
+        return [
+            f"{s.name}.{n}" for s in self.levels for n, a, p in zip(s.names, s.active, s.predicted) if a or p
+        ]
+
+    def chattering_bound(self) -> dict[str, np.ndarray]:
+        """Eq. (20), Tₛ·u⁺·diag(W), per level and constraint (units of φ)."""
+        return {s.name: chattering_bound(self.ts, s.u_plus, s.weights) for s in self.levels}
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready view (lists and floats)."""
 
-        def arr(d: dict[str, np.ndarray]) -> dict[str, list[float]]:
-            return {k: [float(x) for x in v] for k, v in d.items()}
+        def per_constraint(values: Callable[[LevelSnapshot], np.ndarray]) -> dict[str, dict[str, float]]:
+            return {s.name: {n: float(v) for n, v in zip(s.names, values(s))} for s in self.levels}
 
+        bounds = self.chattering_bound()
         return {
             "phase": self.phase.value,
-            "phi": arr(self.phi),
-            "sigma": arr(self.sigma),
-            "active": list(self.active),
-            "W": arr(self.weights),
-            "chattering_bound": arr(self.chattering_bound),
-            "qdd_levels": arr(self.qdd_levels),
+            "phi": per_constraint(lambda s: s.phi),
+            "sigma": per_constraint(lambda s: s.sigma),
+            "active": self.active,
+            "W": per_constraint(lambda s: s.weights),
+            "chattering_bound": per_constraint(lambda s: bounds[s.name]),
+            "qdd_levels": {k: [float(x) for x in v] for k, v in self.qdd_levels.items()},
             "qdd": [float(x) for x in self.qdd],
             "rpy_deg": [math.degrees(float(x)) for x in self.rpy],
             "tool_speed_mps": self.tool_speed_mps,
@@ -166,15 +201,11 @@ def build_levels(config: ControllerConfig, model: SawyerModel) -> list[Level]:
             )
         )
     l2 = config.level2
-    constraints: list = [LinearForceThreshold(l2.f_l0_n)]
-    rows = [0]
-    if l2.guide_yaw:
-        constraints.append(YawTorqueThreshold(l2.f_gamma0_nm))
-        rows.append(1)
+    rows = [0, 1] if l2.guide_yaw else [0]
     levels.append(
         OneSideLevel(
             "level2",
-            constraints,
+            [WrenchThresholds(l2.f_l0_n, l2.f_gamma0_nm, l2.guide_yaw)],
             np.asarray(l2.k)[rows],
             AdaptiveSwitchingGain(
                 np.asarray(l2.w)[rows], np.asarray(l2.mu)[rows], np.asarray(l2.w_floor)[rows], ts, l2.asg_window
@@ -288,17 +319,17 @@ class CooperativeController:
         tool_v = kin.J[:3] @ out
         status = TickStatus(
             phase=self.phase,
-            phi={lv.name: lv.phi for lv in self.one_side},
-            sigma={lv.name: lv.sigma for lv in self.one_side},
-            active=[f"{lv.name}.{n}" for lv in self.one_side for n in lv.active_names],
-            weights={lv.name: lv.gains.gain for lv in self.one_side},
-            chattering_bound={lv.name: lv.chattering_bound(self.ts) for lv in self.one_side},
+            levels=tuple(
+                LevelSnapshot(lv.name, lv.names, lv.phi, lv.sigma, lv.active, lv.predicted, lv.gains.gain, lv.u_plus)
+                for lv in self.one_side
+            ),
             qdd_levels=qdd_levels,
             qdd=qdd,
             rpy=kin.rpy,
             tool_speed_mps=math.sqrt(float(tool_v @ tool_v)),
             stop=safety.stop_reason,
             compute_us=(time.perf_counter_ns() - t0) * 1e-3,
+            ts=self.ts,
         )
         return out, status
 
@@ -311,7 +342,7 @@ class CooperativeController:
         prev, kin = self.dq_cmd, ctx.kin
         for attempt in range(MAX_PREDICTIVE_PASSES + 1):
             solution = self.solver.solve(rows)
-            out = self.safety.filter(prev, solution.contributions, kin.q, kin.J[:3])
+            out = self.safety.filter(prev, solution.contributions, kin.q, kin.J[:3], solution.qdd)
             if attempt == MAX_PREDICTIVE_PASSES or self.safety.stopped:
                 break
             qdd_sent = (out - prev) / self.ts

@@ -21,7 +21,7 @@ import numpy as np
 from controller.orientation import wrap_angle
 from controller.priority import IDENTITY
 from controller.robot_model import KinematicState
-from controller.smc import AdaptiveSwitchingGain, chattering_bound
+from controller.smc import AdaptiveSwitchingGain
 
 
 @dataclass
@@ -67,76 +67,78 @@ class JointLimitConstraint(Constraint):
         self.lower = lower + margin
         eye = np.eye(n)
         self.gradient = np.vstack((eye, -eye))
+        self._offset = np.concatenate((-self.upper, self.lower))
 
     def evaluate(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        q = ctx.kin.q
-        sigma = np.concatenate((q - self.upper, self.lower - q))
-        sigma_dot = np.concatenate((ctx.dq, -ctx.dq))
-        return sigma, sigma_dot, self.gradient
+        G = self.gradient
+        return G @ ctx.kin.q + self._offset, G @ ctx.dq, G
 
 
 class OrientationBounds(Constraint):
-    """|wrap(θ − θ_ref)| − θ_max ≤ 0 for a subset of roll, pitch, yaw: eqs. (25)–(27), rows of (29).
+    """|wrap(θ − θ_ref)| − θ_max ≤ 0 for a subset of roll, pitch, yaw: eqs. (25)–(27), G = H₁·J (29).
 
     The angle error is wrapped to (−π, π], so a reference of 180° works across the ±180° seam.
+    (The paper prints H₁ with five columns; it has six, one per coordinate of p.)
     """
 
     def __init__(self, axes: tuple[int, ...], ref: np.ndarray, max_dev: np.ndarray) -> None:
         self.axes = axes
         self.names = tuple(("roll", "pitch", "yaw")[a] for a in axes)
-        self.ref = np.asarray(ref, dtype=float)[list(axes)]
-        self.max_dev = np.asarray(max_dev, dtype=float)[list(axes)]
-        self._rows = [3 + a for a in axes]
+        self.ref = [float(x) for x in np.asarray(ref, dtype=float)[list(axes)]]
+        self.max_dev = [float(x) for x in np.asarray(max_dev, dtype=float)[list(axes)]]
+        self._H = np.zeros((len(axes), 6))
+        self._cols = [3 + a for a in axes]
 
     def errors(self, rpy: np.ndarray) -> np.ndarray:
         """Wrapped errors θ − θ_ref of the constrained axes (rad)."""
-        return np.array([wrap_angle(rpy[a] - r) for a, r in zip(self.axes, self.ref)])
+        return np.array([wrap_angle(float(rpy[a]) - r) for a, r in zip(self.axes, self.ref)])
 
     def evaluate(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        e = self.errors(ctx.kin.rpy)
-        s = np.where(e >= 0.0, 1.0, -1.0)  # sign(); e = 0 is far inside the region, either sign works
-        G = s[:, None] * ctx.kin.J[self._rows]
-        return np.abs(e) - self.max_dev, s * ctx.p_dot[self._rows], G
+        rpy, p_dot, H = ctx.kin.rpy, ctx.p_dot, self._H
+        sigma, sigma_dot = [], []
+        for i, (col, ref, dev) in enumerate(zip(self._cols, self.ref, self.max_dev)):
+            e = wrap_angle(float(rpy[col - 3]) - ref)
+            s = 1.0 if e >= 0.0 else -1.0  # sign(); e = 0 is far inside the region, either sign works
+            H[i, col] = s
+            sigma.append(abs(e) - dev)
+            sigma_dot.append(s * float(p_dot[col]))
+        return np.array(sigma), np.array(sigma_dot), H @ ctx.kin.J
 
 
-class LinearForceThreshold(Constraint):
-    """‖F_lin‖ − F_l,0 ≤ 0, eq. (33).
+class WrenchThresholds(Constraint):
+    """Level 2's constraints: ‖F_lin‖ − F_l,0 ≤ 0 (33) and, optionally, |T_z| − F_γ,0 ≤ 0 (35).
 
-    With F = K_s·(p_hand − p_tool) in the tool frame, Ḟ = −K_s·J_n,lin·q̇ + (hand motion), so
-    ∂σ̇/∂q̇ = −K_s·F̄ᵀ·J_n,lin: the tool accelerates *along* the operator's push. K_s is folded into W̄₂.
+    G = −H₂·J_n with H₂ of eq. (39). The sign: with F = K_s·(p_hand − p_tool) in the tool frame,
+    Ḟ = −K_s·J_n·q̇ + (hand motion), so ∂σ̇/∂q̇ = −K_s·H₂·J_n, and the equality −K₂·H₂·J_n·q̈ = −W̄₂·u₂⁺
+    accelerates the tool *along* the operator's push. K_s is folded into W̄₂ (40). σ̇ comes from the
+    measured wrench rate (§5.2), not from G·q̇.
     """
 
-    names = ("force",)
-
-    def __init__(self, threshold: float) -> None:
-        self.threshold = threshold
+    def __init__(self, force_threshold: float, torque_threshold: float, guide_yaw: bool) -> None:
+        self.force_threshold = force_threshold
+        self.torque_threshold = torque_threshold
+        self.guide_yaw = guide_yaw
+        self.names = ("force", "torque") if guide_yaw else ("force",)
+        self._H = np.zeros((len(self.names), 6))
 
     def evaluate(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        f = ctx.wrench[:3]
-        mag = math.sqrt(float(f @ f))
+        fx, fy, fz, _, _, tz = ctx.wrench.tolist()
+        rx, ry, rz, _, _, rtz = ctx.wrench_rate.tolist()
+        mag = math.sqrt(fx * fx + fy * fy + fz * fz)
+        H = self._H
         if mag > 0.0:
-            unit = f / mag
-            rate = float(unit @ ctx.wrench_rate[:3])
+            ux, uy, uz = fx / mag, fy / mag, fz / mag
         else:
-            unit = np.zeros(3)
-            rate = 0.0
-        G = -(unit @ ctx.kin.Jn[:3])
-        return np.array([mag - self.threshold]), np.array([rate]), G.reshape(1, -1)
-
-
-class YawTorqueThreshold(Constraint):
-    """|T_z| − F_γ,0 ≤ 0, eq. (35), with the same sign derivation as the force threshold."""
-
-    names = ("torque",)
-
-    def __init__(self, threshold: float) -> None:
-        self.threshold = threshold
-
-    def evaluate(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        tz = float(ctx.wrench[5])
-        s = 1.0 if tz >= 0.0 else -1.0
-        G = -s * ctx.kin.Jn[5]
-        return np.array([abs(tz) - self.threshold]), np.array([s * float(ctx.wrench_rate[5])]), G.reshape(1, -1)
+            ux = uy = uz = 0.0
+        H[0, 0], H[0, 1], H[0, 2] = ux, uy, uz
+        sigma = [mag - self.force_threshold]
+        sigma_dot = [ux * rx + uy * ry + uz * rz]
+        if self.guide_yaw:
+            s = 1.0 if tz >= 0.0 else -1.0
+            H[1, 5] = s
+            sigma.append(abs(tz) - self.torque_threshold)
+            sigma_dot.append(s * rtz)
+        return np.array(sigma), np.array(sigma_dot), -(H @ ctx.kin.Jn)
 
 
 class Level(ABC):
@@ -196,6 +198,7 @@ class OneSideLevel(Level):
         self.gains = gains
         self.u_plus = u_plus
         self.predictive = predictive
+        self._horizon = np.zeros(len(self.names))  # Tₛ + K, set on the first tick (Tₛ comes with it)
         if self.k.shape != (len(self.names),) or gains.gain.shape != (len(self.names),):
             raise ValueError(f"level {name}: K and W need one entry per constraint {self.names}")
         self.reset()
@@ -207,8 +210,10 @@ class OneSideLevel(Level):
         self.phi = np.full(m, -1.0)
         self.active = np.zeros(m, dtype=bool)
         self.predicted = np.zeros(m, dtype=bool)
-        self._sigma_dot = np.zeros(m)
+        self._none = np.zeros(m, dtype=bool)
         self._G: np.ndarray | None = None
+        self._rate_prev = np.zeros(m)
+        self._drift = np.zeros(m)
 
     def rows(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray]:
         if len(self.constraints) == 1:
@@ -221,39 +226,31 @@ class OneSideLevel(Level):
         phi = sigma + self.k * sigma_dot
         w = self.gains.update(phi)
         active = phi >= 0.0  # pos(0) = 1
-        self.sigma, self.phi, self.active = sigma, phi, active
-        self._sigma_dot, self._G = sigma_dot, G
-        self.predicted = np.zeros(len(self.names), dtype=bool)
-        if not active.any():
+        self.sigma, self.phi, self.active, self._G = sigma, phi, active, G
+        if self.predictive:
+            self._horizon = ctx.ts + self.k
+            # φ̂ before this tick's acceleration: σ + (Tₛ + K)·G·q̇_c,prev (see predicted_rows).
+            self._rate_prev = G @ ctx.dq_cmd_prev
+            self._drift = sigma + self._horizon * self._rate_prev
+            self.predicted = self._none
+        if float(phi.max()) < 0.0:
             return G[:0], sigma[:0]
         return (self.k[active, None] * G[active]), -(w[active] * self.u_plus)
 
     def predicted_rows(self, ctx: TickContext, qdd: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """Rows to add after a solve gave ``qdd`` (see the class docstring), or None if none."""
+        """Rows to add after a solve and the limits gave ``qdd`` (see the class docstring), or None."""
         if not self.predictive or self._G is None:
             return None
-        free = ~(self.active | self.predicted)
-        if not free.any():
+        G, k, ts, horizon = self._G, self.k, ctx.ts, self._horizon
+        phi_next = self._drift + (ts * horizon) * (G @ qdd)
+        if float(phi_next.max()) <= 0.0:
             return None
-        G, k, ts = self._G, self.k, ctx.ts
-        horizon = ts + k
-        rate_prev = G @ ctx.dq_cmd_prev
-        phi_next = self.sigma + horizon * (rate_prev + ts * (G @ qdd))
-        new = free & (phi_next > 0.0)
+        new = (phi_next > 0.0) & ~self.active & ~self.predicted
         if not new.any():
             return None
-        self.predicted |= new
+        self.predicted = self.predicted | new
         target = np.minimum(-self.sigma[new] / horizon[new], self.gains.gain[new] * self.u_plus)
-        return k[new, None] * G[new], k[new] * (target - rate_prev[new]) / ts
-
-    @property
-    def active_names(self) -> list[str]:
-        return [n for n, a in zip(self.names, self.active) if a]
-
-    def chattering_bound(self, ts: float) -> np.ndarray:
-        """Eq. (20) with the current weights, per constraint (units of φ)."""
-        return chattering_bound(ts, self.u_plus, self.gains.gain)
-
+        return k[new, None] * G[new], k[new] * (target - self._rate_prev[new]) / ts
 
 class SpeedReductionLevel(Level):
     """Level 3, eq. (42): J·q̈ = −K₃ᵥ·ṗ − sign(ṗ)·u₃⁺, with ṗ = J·q̇ from the measured q̇."""

@@ -66,9 +66,14 @@ def truncated_pinv_and_rowspace(
             return np.zeros((n, 1)), np.zeros((n, 0))
         s = s2**0.5
         return (row / s2).reshape(n, 1), (row / s).reshape(n, 1)
-    lam, U = np.linalg.eigh(B @ B.T)
-    keep = lam > threshold * threshold
-    if not keep.any():
+    lam, U = np.linalg.eigh(B @ B.T)  # ascending eigenvalues
+    t2 = threshold * threshold
+    if lam[0] > t2:  # full row rank: the common case
+        s = np.sqrt(lam)
+        Vr = (B.T @ U) / s
+        return (Vr / s) @ U.T, Vr
+    keep = lam > t2
+    if not keep[-1]:
         return np.zeros((n, m)), np.zeros((n, 0))
     Ur = U[:, keep]
     s = np.sqrt(lam[keep])
@@ -107,14 +112,15 @@ class PrioritySolver:
         for A, b in levels:
             if A is IDENTITY:
                 delta = N @ (b - qdd)
-                rank = int(round(float(np.trace(N))))
-                N = N - N
+                rank = n - sum(ranks)
+                N = np.zeros((n, n))
             elif A.shape[0] == 0:
                 delta = np.zeros(n)
                 rank = 0
             else:
                 B = A @ N
-                threshold = self.tolerance * float(np.sqrt(np.einsum("ij,ij->", A, A)))
+                a = A.ravel()
+                threshold = self.tolerance * float(a @ a) ** 0.5
                 Bp, Vr = truncated_pinv_and_rowspace(B, threshold)
                 delta = Bp @ (b - A @ qdd)
                 rank = Vr.shape[1]

@@ -68,6 +68,7 @@ class SafetyLayer:
         self.upper = np.asarray(upper, dtype=float)
         self.ts = ts
         self.dv_max = self.a_max * ts
+        self._two_a = 2.0 * self.a_max
         self.stop_reason: StopReason | None = None
         self.stop_count = 0
 
@@ -94,6 +95,16 @@ class SafetyLayer:
         wrench_age_s: float,
     ) -> None:
         """Trigger a stop if the inputs are unusable: non-finite, stale, or a force over the limit."""
+        f2 = float(wrench[0] * wrench[0] + wrench[1] * wrench[1] + wrench[2] * wrench[2])
+        # Fast path: sums of squares are finite iff every element is (barring absurd magnitudes,
+        # which then fall through to the element-wise checks below).
+        if (
+            math.isfinite(float(q @ q) + float(dq @ dq) + float(wrench @ wrench))
+            and joint_age_s <= self.config.joint_state_timeout_s
+            and wrench_age_s <= self.config.wrench_timeout_s
+            and f2 <= self.config.force_limit_n * self.config.force_limit_n
+        ):
+            return
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             self.trigger("non_finite_joint_state", "joint positions or velocities contain NaN or inf")
         elif not np.isfinite(wrench).all():
@@ -108,13 +119,17 @@ class SafetyLayer:
                 "stale_wrench",
                 f"the wrench is {wrench_age_s * 1e3:.0f} ms old (limit {self.config.wrench_timeout_s * 1e3:.0f} ms)",
             )
-        else:
-            f = math.sqrt(float(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2))
-            if f > self.config.force_limit_n:
-                self.trigger("force_limit", f"|F| = {f:.1f} N exceeds {self.config.force_limit_n:.1f} N")
+        elif f2 > self.config.force_limit_n * self.config.force_limit_n:
+            f = math.sqrt(f2)
+            self.trigger("force_limit", f"|F| = {f:.1f} N exceeds {self.config.force_limit_n:.1f} N")
 
     def filter(
-        self, dq_prev: np.ndarray, contributions: list[np.ndarray], q: np.ndarray, J_lin: np.ndarray
+        self,
+        dq_prev: np.ndarray,
+        contributions: list[np.ndarray],
+        q: np.ndarray,
+        J_lin: np.ndarray,
+        total: np.ndarray | None = None,
     ) -> np.ndarray:
         """Return the command to send (rad/s).
 
@@ -124,32 +139,69 @@ class SafetyLayer:
                 is what the controller wants. Ignored while stopped.
             q: measured joint positions (rad), for the braking room before the position limits.
             J_lin: the tool's linear Jacobian (3, n) at q.
+            total: the sum of ``contributions`` if the caller has it already.
         """
-        if self.stop_reason is None and not all(np.isfinite(c).all() for c in contributions):
-            self.trigger("non_finite_command", "the control law produced NaN or inf; check the inputs and gains")
         if self.stop_reason is not None:
             return self.stop_step(dq_prev)
+        qdd = sum(contributions) if total is None else total
         ts = self.ts
-        # Velocity bound per joint: the limit, tightened by the room needed to brake before q_min/q_max.
-        v_up = np.minimum(self.v_max, np.sqrt(2.0 * self.a_max * np.maximum(self.upper - q, 0.0)))
-        v_down = np.minimum(self.v_max, np.sqrt(2.0 * self.a_max * np.maximum(q - self.lower, 0.0)))
+        if not math.isfinite(float(qdd @ qdd)):
+            self.trigger("non_finite_command", "the control law produced NaN or inf; check the inputs and gains")
+            return self.stop_step(dq_prev)
         a = self.a_max
+        # Velocity bound per joint: the limit, tightened by the room needed to brake before q_min/q_max.
+        v_up = np.minimum(self.v_max, np.sqrt(self._two_a * np.maximum(self.upper - q, 0.0)))
+        v_down = np.minimum(self.v_max, np.sqrt(self._two_a * np.maximum(q - self.lower, 0.0)))
         lo = np.maximum(-a, np.minimum((-v_down - dq_prev) / ts, a))
         hi = np.minimum(a, np.maximum((v_up - dq_prev) / ts, -a))
-        qdd = np.clip(np.zeros_like(dq_prev), lo, hi)
+        cap2 = self.config.tool_speed_max_mps ** 2
+        out = dq_prev + ts * qdd
+        v = J_lin @ out
+        if float(v @ v) <= cap2 and bool(np.all(qdd >= lo)) and bool(np.all(qdd <= hi)):
+            return out  # the common case: nothing to limit
+        return self._limited(dq_prev, contributions, lo, hi, J_lin)
+
+    def _limited(
+        self, dq_prev: np.ndarray, contributions: list[np.ndarray], lo: np.ndarray, hi: np.ndarray, J_lin: np.ndarray
+    ) -> np.ndarray:
+        """Admit the contributions highest first, each scaled to fit (see the module docstring).
+
+        Written over Python floats: with 7 joints and a few levels this beats numpy's per-call cost.
+        """
+        ts = self.ts
         cap = self.config.tool_speed_max_mps
-        v_prev = J_lin @ (dq_prev + ts * qdd)
-        if float(v_prev @ v_prev) > cap * cap:
+        lo_l, hi_l, prev = lo.tolist(), hi.tolist(), dq_prev.tolist()
+        rows = J_lin.tolist()
+        n = len(prev)
+        x = [min(max(0.0, lo_l[i]), hi_l[i]) for i in range(n)]
+
+        def tool_velocity(qdd: list[float]) -> list[float]:
+            return [sum(r[i] * (prev[i] + ts * qdd[i]) for i in range(n)) for r in rows]
+
+        v0 = tool_velocity(x)
+        speed2 = sum(c * c for c in v0)
+        if speed2 > cap * cap:
             # J changed under an already capped command: decelerate toward it, as far as the box allows.
-            speed = math.sqrt(float(v_prev @ v_prev))
-            goal = (dq_prev + ts * qdd) * (cap / speed)
-            qdd = np.clip((goal - dq_prev) / ts, lo, hi)
-            return dq_prev + ts * qdd
-        for delta in contributions:
-            s = min(self._box_scale(qdd, delta, lo, hi), self._ball_scale(J_lin @ (dq_prev + ts * qdd), ts * (J_lin @ delta), cap))
+            scale = cap / math.sqrt(speed2)
+            goal = [((prev[i] + ts * x[i]) * scale - prev[i]) / ts for i in range(n)]
+            return dq_prev + ts * np.clip(np.array(goal), lo, hi)
+        for delta_arr in contributions:
+            delta = delta_arr.tolist()
+            s = 1.0
+            for i in range(n):
+                d = delta[i]
+                if d > 0.0:
+                    s = min(s, (hi_l[i] - x[i]) / d)
+                elif d < 0.0:
+                    s = min(s, (lo_l[i] - x[i]) / d)
+            if s <= 0.0:
+                continue
+            a = tool_velocity(x)
+            dv = [ts * sum(r[i] * delta[i] for i in range(n)) for r in rows]
+            s = min(s, self._ball_scale(a, dv, cap))
             if s > 0.0:
-                qdd = qdd + s * delta
-        return dq_prev + ts * qdd
+                x = [x[i] + s * delta[i] for i in range(n)]
+        return dq_prev + ts * np.array(x)
 
     def stop_step(self, dq_prev: np.ndarray) -> np.ndarray:
         """One tick of a protective stop: toward zero along the current direction, within the limits."""
@@ -160,19 +212,13 @@ class SafetyLayer:
         return dq_prev * (1.0 - s)
 
     @staticmethod
-    def _box_scale(x: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-        """Largest s in [0, 1] with lo ≤ x + s·d ≤ hi, for x already inside."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(d > 0.0, (hi - x) / d, np.where(d < 0.0, (lo - x) / d, np.inf))
-        return max(0.0, min(1.0, float(np.min(room))))
-
-    @staticmethod
-    def _ball_scale(a: np.ndarray, d: np.ndarray, cap: float) -> float:
+    def _ball_scale(a: list[float], d: list[float], cap: float) -> float:
         """Largest s in [0, 1] with |a + s·d| ≤ cap, for |a| ≤ cap."""
-        dd = float(d @ d)
+        dd = sum(x * x for x in d)
         if dd == 0.0:
             return 1.0
-        ad, aa = float(a @ d), float(a @ a)
+        ad = sum(x * y for x, y in zip(a, d))
+        aa = sum(x * x for x in a)
         if aa + 2.0 * ad + dd <= cap * cap:
             return 1.0
         disc = ad * ad - dd * (aa - cap * cap)

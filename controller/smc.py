@@ -70,16 +70,24 @@ class AdaptiveSwitchingGain:
     def reset(self) -> None:
         """Back to the initial gains, with no history."""
         self.gain = np.maximum(self.initial, self.floor)
-        self.violated_run = np.zeros(self.initial.shape, dtype=int)
+        self.violated_run = [0] * self.initial.shape[0]
+        self._floor = self.floor.tolist()
+        self._step = (self.ts * self.mu).tolist()
 
     def update(self, phi: np.ndarray) -> np.ndarray:
         """Adapt with the constraint values of this tick and return the gains to use now."""
         if not self.adaptive:
             return self.gain
-        violated = phi >= 0.0
-        was = self.violated_run > 0
-        f = np.where(was & ~violated, -1.0, 0.0)
-        f = np.where(violated & (self.violated_run >= self.window), 1.0, f)
-        self.violated_run = np.where(violated, self.violated_run + 1, 0)
-        self.gain = np.maximum(self.floor, self.gain + self.ts * self.mu * f)
+        # A handful of constraints per level: plain Python is cheaper than numpy here.
+        gain, run = self.gain.tolist(), self.violated_run
+        for i, value in enumerate(phi.tolist()):
+            if value >= 0.0:
+                f = 1.0 if run[i] >= self.window else 0.0
+                run[i] += 1
+            else:
+                f = -1.0 if run[i] > 0 else 0.0
+                run[i] = 0
+            if f != 0.0:
+                gain[i] = max(self._floor[i], gain[i] + self._step[i] * f)
+        self.gain = np.array(gain)
         return self.gain
