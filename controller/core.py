@@ -42,7 +42,7 @@ from controller.safety import SafetyLayer, StopReason
 from controller.smc import AdaptiveSwitchingGain, chattering_bound
 
 
-MAX_PREDICTIVE_PASSES = 1
+MAX_PREDICTIVE_PASSES = 2
 """Re-solves allowed per tick for predictive activation (each adds rows; two cover the cases seen)."""
 
 

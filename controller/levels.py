@@ -171,6 +171,10 @@ class OneSideLevel(Level):
     r = min(−σ/(Tₛ + K), W·u⁺) is the fastest approach that keeps φ̂ ≤ 0 *and* that the SMC can hold
     once it slides. The stack is then solved again. Rows are taken only when the trajectory is about
     to leave the allowed region, in the one-side spirit; the others stay free for lower levels.
+    Likewise an active row whose σ̇ is above W·u⁺ (it arrived too fast, e.g. through the robot's
+    velocity lag) asks for the larger of the paper's correction and the one that brings σ̇ back to
+    W·u⁺ within the tick: b = min(−W·u⁺, K·(W·u⁺ − G·q̇_c,prev)/Tₛ). Below that rate it is the
+    paper's law unchanged.
 
     Args:
         name: level name for status reports.
@@ -235,7 +239,12 @@ class OneSideLevel(Level):
             self.predicted = self._none
         if float(phi.max()) < 0.0:
             return G[:0], sigma[:0]
-        return (self.k[active, None] * G[active]), -(w[active] * self.u_plus)
+        b = -(w[active] * self.u_plus)
+        if self.predictive:
+            # A row in force never lets σ̇ stay above what sliding can hold (W·u⁺), see the class doc.
+            k = self.k[active]
+            b = np.minimum(b, k * (w[active] * self.u_plus - self._rate_prev[active]) / ctx.ts)
+        return (self.k[active, None] * G[active]), b
 
     def predicted_rows(self, ctx: TickContext, qdd: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Rows to add after a solve and the limits gave ``qdd`` (see the class docstring), or None."""

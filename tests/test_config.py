@@ -1,0 +1,102 @@
+"""Controller profiles: the §8.2 defaults, field-by-field overrides, and refusals that name the field."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from controller.config import PAPER_PROFILE, PROFILES_DIR, ControllerConfig, load_config, parse_override
+from controller.errors import ConfigError
+
+
+def test_paper_profile_is_the_section_8_2_parameter_set() -> None:
+    c = load_config(PAPER_PROFILE)
+    assert c.ts_s == 0.02
+    assert c.level1.axes == ("roll", "pitch") and c.level1.ref_deg[:2] == (180.0, 0.0)
+    assert c.level1.max_dev_deg[:2] == (1.0, 1.0) and c.level1.k[0] == 0.05 and c.level1.u_plus == 0.005
+    assert c.level1.mu == (0.0, 0.0, 0.0) and c.level1.w == (1.0, 1.0, 1.0)
+    assert (c.level2.f_l0_n, c.level2.f_gamma0_nm, c.level2.u_plus) == (2.0, 0.2, 0.05)
+    assert c.level2.w == (5.0, 4.0) and c.level2.mu == (0.04, 0.02) and c.level2.k == (0.05, 0.05)
+    assert (c.level3.k_v, c.level3.u_plus) == (5.0, 1.0)
+    assert (c.level4.k_v, c.level4.k_p) == (3.0, 1.0)
+    assert c.level4.q0_deg == (0.17, -67.15, -0.12, 124.73, 0.12, 32.32, 190.22)
+    assert c.safety.tool_speed_max_mps == 0.25 and c.safety.force_limit_n == 40.0
+
+
+def test_paper_profile_file_and_dataclass_defaults_agree() -> None:
+    assert load_config(PAPER_PROFILE) == ControllerConfig()
+
+
+def test_every_field_is_documented_in_the_source() -> None:
+    import inspect
+
+    import controller.config as module
+
+    source = inspect.getsource(module)
+    for section in dataclasses.fields(ControllerConfig):
+        cls = section.type if isinstance(section.type, type) else getattr(module, str(section.type), None)
+        fields = dataclasses.fields(cls) if cls is not None and dataclasses.is_dataclass(cls) else [section]
+        for f in fields:
+            line = next(ln for ln in source.splitlines() if ln.strip().startswith(f"{f.name}:"))
+            after = source.split(line, 1)[1].lstrip()
+            assert after.startswith('"""'), f"{f.name} has no docstring"
+
+
+def test_override_changes_one_field_and_keeps_the_rest() -> None:
+    c = load_config(overrides={"level1.u_plus": 0.01, "level1.axes": ["roll"]})
+    assert c.level1.u_plus == 0.01 and c.level1.axes == ("roll",)
+    assert c.level1.k == ControllerConfig().level1.k and c.level2 == ControllerConfig().level2
+
+
+def test_profile_file_overrides_only_what_it_names() -> None:
+    c = load_config(PROFILES_DIR / "cell.toml")
+    assert c.level3.u_plus == 0.01
+    assert c.level1 == ControllerConfig().level1
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ({"level2.f_l0_n": -1.0}, "level2.f_l0_n"),
+        ({"level1.max_dev_deg": [1.0, 0.0, 1.0]}, "level1.max_dev_deg[1]"),
+        ({"level1.axes": ["roll", "tilt"]}, "level1.axes"),
+        ({"level1.k": [0.05, 0.05]}, "level1.k"),
+        ({"safety.speed_ratio": 1.5}, "safety.speed_ratio"),
+        ({"ts_s": 0.0}, "ts_s"),
+        ({"level1.asg_window": 0}, "level1.asg_window"),
+        ({"level4.q0_deg": [0.0] * 6}, "level4.q0_deg"),
+        ({"guard.enabled": "yes"}, "guard.enabled"),
+        ({"level2.w": [5.0, "four"]}, "level2.w[1]"),
+        ({"level1.axes": ["roll", "yaw"]}, "level2.guide_yaw"),
+        ({"level2.nonsense": 1}, "level2.nonsense"),
+    ],
+)
+def test_invalid_values_are_refused_naming_the_field(overrides: dict, field: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_config(overrides=overrides)
+    assert info.value.field == field
+    assert field in str(info.value)
+
+
+def test_unknown_table_in_a_file_is_refused(tmp_path) -> None:
+    p = tmp_path / "p.toml"
+    p.write_text("[level5]\nk = 1\n")
+    with pytest.raises(ConfigError, match="level5"):
+        load_config(p)
+
+
+def test_missing_and_malformed_files_are_refused(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("ts_s = = 1\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(bad)
+
+
+def test_cli_style_override_parses_toml_values() -> None:
+    assert parse_override("level1.axes=['roll','pitch','yaw']") == ("level1.axes", ["roll", "pitch", "yaw"])
+    assert parse_override("level1.u_plus=0.01") == ("level1.u_plus", 0.01)
+    with pytest.raises(ConfigError):
+        parse_override("level1.u_plus")

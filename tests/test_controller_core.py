@@ -1,0 +1,175 @@
+"""The controller core in closed loop (kinematic plant, spring operator) and its tick contract."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from controller.config import PROFILES_DIR, load_config
+from controller.core import CooperativeController, Phase, TickInputs
+from controller.errors import InputError
+from controller.reference import PseudoCodeController
+from controller.robot_model import NEUTRAL_POSE
+from sim_backend.kinematic import KinematicPlant, SpringOperator, run_push_release
+
+Q0 = np.array(NEUTRAL_POSE)
+
+
+def deviation_deg(log: dict, ref_deg: tuple[float, float]) -> tuple[float, float]:
+    rpy = np.degrees(log["rpy"])
+    roll = np.abs((rpy[:, 0] - ref_deg[0] + 180.0) % 360.0 - 180.0)
+    pitch = np.abs(rpy[:, 1] - ref_deg[1])
+    return float(roll.max()), float(pitch.max())
+
+
+@pytest.fixture(scope="module")
+def paper_push() -> tuple[CooperativeController, dict]:
+    ctl = CooperativeController()
+    return ctl, run_push_release(ctl, Q0, np.array([1.0, 0.0, 0.0]), push_s=3.0, after_s=3.0)
+
+
+def test_pushing_along_tool_x_moves_the_tool_along_tool_x(paper_push) -> None:
+    ctl, log = paper_push
+    x_tool = ctl.model.kinematics(Q0).rotation[:, 0]
+    grasped = log["grasped"]
+    moved = log["position"][grasped][-1] - log["position"][0]
+    along = float(moved @ x_tool)
+    assert along > 0.2  # the hand went 0.3 m; the tool follows with the force threshold's lag
+    assert np.linalg.norm(moved - along * x_tool) < 0.2 * along
+
+
+def test_roll_and_pitch_stay_within_bound_plus_chattering_band(paper_push) -> None:
+    ctl, log = paper_push
+    band = math.degrees(ctl.ts * ctl.config.level1.u_plus * max(ctl.config.level1.w))  # eq. (20)
+    roll, pitch = deviation_deg(log, (180.0, 0.0))
+    assert roll <= 1.0 + band and pitch <= 1.0 + band
+
+
+def test_tool_comes_to_rest_after_release_within_level3_chattering(paper_push) -> None:
+    ctl, log = paper_push
+    after = log["t"] >= 4.0  # 1 s after the release
+    pos = log["position"][after]
+    assert np.linalg.norm(pos - pos[0], axis=1).max() < 2e-3  # it stays put
+    # Speed is the sign(ṗ)·u₃⁺ chattering of (42), bounded by Tₛ·u₃⁺ per axis.
+    assert log["tool_speed"][after].max() <= ctl.ts * ctl.config.level3.u_plus * math.sqrt(3) + 1e-6
+
+
+def test_cell_profile_brings_the_tool_to_a_real_stop_after_release() -> None:
+    ctl = CooperativeController(load_config(PROFILES_DIR / "cell.toml"))
+    log = run_push_release(ctl, Q0, np.array([0.0, 1.0, 0.0]), push_s=2.0, after_s=3.0)
+    after = log["t"] >= 3.5
+    assert log["tool_speed"][after].max() < 1e-3
+    roll, pitch = deviation_deg(log, (180.0, 0.0))
+    assert roll <= 1.0 + 1e-3 and pitch <= 1.0 + 1e-3
+
+
+def test_without_predictive_activation_the_paper_gains_lose_the_bound_at_20_ms() -> None:
+    """Why predictive activation exists: the literal law lets lower levels kick σ̇ past what u₁⁺ holds."""
+    ctl = CooperativeController(load_config(overrides={"level1.predictive": False}))
+    log = run_push_release(ctl, Q0, np.array([1.0, 0.0, 0.0]), push_s=3.0, after_s=1.0)
+    assert max(deviation_deg(log, (180.0, 0.0))) > 1.5
+
+
+def test_commands_never_exceed_the_safety_limits_in_closed_loop(paper_push) -> None:
+    ctl, log = paper_push
+    cmd = log["dq_cmd"]
+    s = ctl.safety
+    assert np.isfinite(cmd).all()
+    assert (np.abs(cmd) <= s.v_max + 1e-12).all()
+    assert (np.abs(np.diff(cmd, axis=0)) <= s.dv_max + 1e-12).all()
+    assert log["tool_speed"].max() <= ctl.config.safety.tool_speed_max_mps + 0.02  # measured, 30 Hz lag
+
+
+def test_prepositioning_brings_experiment_2_into_its_bounds_then_engages() -> None:
+    cfg = load_config(
+        overrides={"level1.axes": ["roll", "pitch", "yaw"], "level1.ref_deg": [210.0, 0.0, 0.0], "level2.guide_yaw": False}
+    )
+    ctl = CooperativeController(cfg)
+    plant = KinematicPlant(q=Q0.copy())
+    phases, prev, cmds = [], np.zeros(7), []
+    for _ in range(int(20.0 / ctl.ts)):
+        dq, status = ctl.tick(TickInputs(plant.q.copy(), plant.dq.copy(), np.zeros(6), 0, 0, 0))
+        phases.append(status.phase)
+        cmds.append(dq)
+        plant.step(dq, ctl.ts)
+    assert phases[0] is Phase.PREPOSITIONING and phases[-1] is Phase.ENGAGED
+    assert Phase.STOPPED not in phases
+    rpy = np.degrees(status.rpy)
+    err = [(rpy[0] - 210.0 + 180.0) % 360.0 - 180.0, rpy[1], rpy[2]]
+    assert max(abs(e) for e in err) < 1.0
+    acc = np.abs(np.diff(np.array(cmds), axis=0)) / ctl.ts
+    assert (acc <= ctl.safety.a_max + 1e-9).all()
+
+
+def test_prepositioning_disabled_refuses_to_engage_outside_the_bounds() -> None:
+    cfg = load_config(overrides={"level1.ref_deg": [170.0, 0.0, 0.0], "preposition.enabled": False})
+    ctl = CooperativeController(cfg)
+    dq, status = ctl.tick(TickInputs(Q0, np.zeros(7), np.zeros(6), 0, 0, 0))
+    assert status.phase is Phase.STOPPED and status.stop.code == "outside_allowed_region"
+    assert not dq.any()
+
+
+def test_nan_wrench_stops_safely_and_says_why() -> None:
+    ctl = CooperativeController()
+    q, dq = Q0.copy(), np.zeros(7)
+    for _ in range(20):  # get moving
+        cmd, _ = ctl.tick(TickInputs(q, dq, np.array([6.0, 0, 0, 0, 0, 0]), 0, 0, 0))
+        dq = cmd
+    assert np.abs(dq).max() > 0.01
+    cmds = []
+    for _ in range(50):
+        cmd, status = ctl.tick(TickInputs(q, dq, np.array([np.nan, 0, 0, 0, 0, 0]), 0, 0, 0))
+        cmds.append(cmd)
+        dq = cmd
+    assert status.phase is Phase.STOPPED and status.stop.code == "non_finite_wrench"
+    assert np.isfinite(cmds).all() and not cmds[-1].any()
+
+
+def test_stale_joint_states_stop_the_robot() -> None:
+    ctl = CooperativeController()
+    _, status = ctl.tick(TickInputs(Q0, np.zeros(7), np.zeros(6), now_ns=500_000_000, joint_stamp_ns=0, wrench_stamp_ns=500_000_000))
+    assert status.stop.code == "stale_joint_state"
+    ctl.reset_stop()
+    _, status = ctl.tick(TickInputs(Q0, np.zeros(7), np.zeros(6), 0, 0, 0))
+    assert status.phase is Phase.ENGAGED
+
+
+def test_tick_refuses_wrong_shapes_with_a_clear_error() -> None:
+    with pytest.raises(InputError, match="shape"):
+        CooperativeController().tick(TickInputs(np.zeros(6), np.zeros(7), np.zeros(6), 0, 0, 0))
+
+
+def test_status_reports_phi_weights_bounds_and_level_contributions() -> None:
+    ctl = CooperativeController()
+    ctl.tick(TickInputs(Q0, np.zeros(7), np.zeros(6), 0, 0, 0))
+    _, status = ctl.tick(TickInputs(Q0, np.zeros(7), np.array([5.0, 0, 0, 0, 0, 0.5]), 0, 0, 0))
+    assert "level2.force" in status.active and "level2.torque" in status.active
+    assert np.allclose(sum(status.qdd_levels.values()), status.qdd)
+    assert status.chattering_bound()["level2"] == pytest.approx([0.02 * 0.05 * 5.0, 0.02 * 0.05 * 4.0], rel=1e-3)
+    doc = json.loads(json.dumps(status.to_dict()))
+    assert doc["phase"] == "engaged" and set(doc["phi"]) == {"guard", "level1", "level2"}
+    assert doc["W"]["level2"]["force"] >= 5.0
+
+
+def test_fast_core_gives_the_same_command_as_the_pseudo_code() -> None:
+    cfg = load_config(overrides={"guard.enabled": False, "level1.predictive": False})
+    fast = CooperativeController(cfg)
+    ref = PseudoCodeController(cfg, fast.model)
+    plant = KinematicPlant(q=Q0.copy(), bandwidth_hz=math.inf)
+    op = SpringOperator()
+    p, R = fast.model.tool_pose(plant.q)
+    op.grasp(p, R)
+    start = op.hand.copy()
+    worst = 0.0
+    for k in range(150):
+        op.hand = start + R[:, 0] * 0.1 * k * fast.ts
+        kin = fast.model.kinematics(plant.q)
+        w = op.wrench(kin.position, kin.rotation)
+        a, _ = fast.tick(TickInputs(plant.q.copy(), plant.dq.copy(), w, 0, 0, 0))
+        b = ref.tick(plant.q.copy(), plant.dq.copy(), w)
+        worst = max(worst, float(np.abs(a - b).max()))
+        plant.step(a, fast.ts)
+    assert worst < 1e-9
