@@ -100,6 +100,7 @@ class TickStatus:
         rpy: tool roll, pitch, yaw (rad).
         tool_speed_mps: linear tool speed of the command sent (m/s).
         stop: the latched protective stop, if any.
+        stop_count: protective stops since the controller was built.
         compute_us: the tick's own compute time (µs).
         ts: control period (s), for the chattering bound.
     """
@@ -111,6 +112,7 @@ class TickStatus:
     rpy: np.ndarray
     tool_speed_mps: float
     stop: StopReason | None
+    stop_count: int
     compute_us: float
     ts: float
 
@@ -150,6 +152,7 @@ class TickStatus:
             "rpy_deg": [math.degrees(float(x)) for x in self.rpy],
             "tool_speed_mps": self.tool_speed_mps,
             "stop": None if self.stop is None else {"code": self.stop.code, "detail": self.stop.detail},
+            "stop_count": self.stop_count,
             "compute_us": self.compute_us,
         }
 
@@ -235,8 +238,9 @@ class CooperativeController:
         self.solver = PrioritySolver(self.n, self.config.rank_tolerance)
         self.levels = build_levels(self.config, self.model)
         self.one_side = [lv for lv in self.levels if isinstance(lv, OneSideLevel)]
-        self.predictive_levels = [lv for lv in self.one_side if lv.predictive]
-        self._level_index = {id(lv): i for i, lv in enumerate(self.levels)}
+        self.predictive_levels = [
+            (i, lv) for i, lv in enumerate(self.levels) if isinstance(lv, OneSideLevel) and lv.predictive
+        ]
         m = self.model
         self.safety = SafetyLayer(self.config.safety, m.velocity_limit, m.acceleration_limit, m.lower, m.upper, self.ts)
         l1 = self.config.level1
@@ -261,7 +265,6 @@ class CooperativeController:
         for level in self.levels:
             level.reset()
         self.safety.reset()
-        self.tick_count = 0
 
     def tick(self, inputs: TickInputs) -> tuple[np.ndarray, TickStatus]:
         """Run one control period and return (q̇_c to send in rad/s, status)."""
@@ -272,7 +275,6 @@ class CooperativeController:
                 f"tick needs q and dq of shape ({self.n},) and a wrench of shape (6,), "
                 f"got {q.shape}, {dq.shape}, {wrench.shape}"
             )
-        self.tick_count += 1
         safety = self.safety
         safety.check_inputs(
             q, dq, wrench,
@@ -305,7 +307,7 @@ class CooperativeController:
                         "preposition_timeout",
                         f"the tool did not reach the level-1 bounds within {self.config.preposition.timeout_s:.0f} s",
                     )
-            else:
+            elif self.phase is Phase.ENGAGED:
                 ctx = TickContext(
                     kin=kin, dq=dq, wrench=wrench_f, wrench_rate=rate, p_dot=kin.J @ dq,
                     dq_cmd_prev=self.dq_cmd, ts=self.ts,
@@ -313,6 +315,8 @@ class CooperativeController:
                 solution, out = self._solve_and_limit(ctx)
                 qdd = solution.qdd
                 qdd_levels = {lv.name: c for lv, c in zip(self.levels, solution.contributions)}
+            else:  # refused to engage this very tick (outside the bounds, pre-positioning disabled)
+                out = safety.stop_step(self.dq_cmd)
             if safety.stopped:
                 self.phase = Phase.STOPPED
         self.dq_cmd = out
@@ -328,6 +332,7 @@ class CooperativeController:
             rpy=kin.rpy,
             tool_speed_mps=math.sqrt(float(tool_v @ tool_v)),
             stop=safety.stop_reason,
+            stop_count=safety.stop_count,
             compute_us=(time.perf_counter_ns() - t0) * 1e-3,
             ts=self.ts,
         )
@@ -347,10 +352,9 @@ class CooperativeController:
                 break
             qdd_sent = (out - prev) / self.ts
             added = False
-            for level in self.predictive_levels:
+            for j, level in self.predictive_levels:
                 extra = level.predicted_rows(ctx, qdd_sent)
                 if extra is not None:
-                    j = self._level_index[id(level)]
                     A, b = rows[j]
                     rows[j] = (np.vstack((A, extra[0])), np.concatenate((b, extra[1])))
                     added = True

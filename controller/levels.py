@@ -214,7 +214,7 @@ class OneSideLevel(Level):
         self.phi = np.full(m, -1.0)
         self.active = np.zeros(m, dtype=bool)
         self.predicted = np.zeros(m, dtype=bool)
-        self._none = np.zeros(m, dtype=bool)
+        self._no_rows = np.zeros(m, dtype=bool)
         self._G: np.ndarray | None = None
         self._rate_prev = np.zeros(m)
         self._drift = np.zeros(m)
@@ -236,7 +236,7 @@ class OneSideLevel(Level):
             # φ̂ before this tick's acceleration: σ + (Tₛ + K)·G·q̇_c,prev (see predicted_rows).
             self._rate_prev = G @ ctx.dq_cmd_prev
             self._drift = sigma + self._horizon * self._rate_prev
-            self.predicted = self._none
+            self.predicted = self._no_rows
         if float(phi.max()) < 0.0:
             return G[:0], sigma[:0]
         b = -(w[active] * self.u_plus)

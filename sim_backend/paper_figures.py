@@ -66,7 +66,7 @@ def figure5(traces: dict[str, Trace], path: Path) -> Path:
     axes[1, 0].set_ylabel("pos(φ)")
     axes[2, 0].set_ylabel("u (V)")
     # (d): a zoom on φ around a sliding phase, all three methods.
-    t0, t1 = 1.15, 1.35
+    t0, t1 = 0.40, 0.46
     ax = axes[0, 3]
     for name in names:
         tr = traces[name]

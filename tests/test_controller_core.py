@@ -173,3 +173,22 @@ def test_fast_core_gives_the_same_command_as_the_pseudo_code() -> None:
         worst = max(worst, float(np.abs(a - b).max()))
         plant.step(a, fast.ts)
     assert worst < 1e-9
+
+
+def test_an_inactive_level_1_gives_the_same_command_as_no_level_1() -> None:
+    """Inactive one-side rows are dropped before the solver: they use no degree of freedom."""
+    with_l1 = CooperativeController(load_config(overrides={"level1.predictive": False}))
+    without = CooperativeController(load_config(overrides={"level1.axes": []}))
+    q = Q0 + np.array([0.05, -0.05, 0.05, 0.05, -0.05, 0.0, 0.1])  # away from home: level 4 works
+    dq = np.array([0.02, -0.01, 0.0, 0.01, 0.0, 0.0, 0.03])  # moving: level 3 works
+    compared = 0
+    for _ in range(50):
+        w = np.array([0.5, 0.2, 0.0, 0.0, 0.0, 0.05])  # under the thresholds
+        a, status = with_l1.tick(TickInputs(q, dq, w, 0, 0, 0))
+        b, _ = without.tick(TickInputs(q, dq, w, 0, 0, 0))
+        if any(name.startswith("level1") for name in status.active):
+            break  # from here on level 1 acts, and the two must differ
+        assert np.allclose(a, b, atol=1e-12)
+        compared += 1
+        q, dq = q + with_l1.ts * a, a
+    assert compared >= 10
