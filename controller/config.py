@@ -19,7 +19,7 @@ import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from controller.errors import ConfigError
 
@@ -101,18 +101,8 @@ class Level1Config:
                 raise ConfigError("axes", f"unknown axis {a!r}; use any of {list(AXES)}")
         if len(set(self.axes)) != len(self.axes):
             raise ConfigError("axes", f"repeated axis in {list(self.axes)}")
-        for i, dev in enumerate(self.max_dev_deg):
-            _positive(f"max_dev_deg[{i}]", dev)
-        for i, v in enumerate(self.k):
-            _positive(f"k[{i}]", v)
-        for i, v in enumerate(self.w):
-            _positive(f"w[{i}]", v)
-        for i, v in enumerate(self.mu):
-            _non_negative(f"mu[{i}]", v)
-        for i, v in enumerate(self.w_floor):
-            _positive(f"w_floor[{i}]", v)
-        _positive("u_plus", self.u_plus)
-        _at_least_one("asg_window", self.asg_window)
+        _each(_positive, "max_dev_deg", self.max_dev_deg)
+        _validate_one_side_gains(self)
 
 
 @dataclass(frozen=True)
@@ -141,16 +131,7 @@ class Level2Config:
     def validate(self) -> None:
         _positive("f_l0_n", self.f_l0_n)
         _positive("f_gamma0_nm", self.f_gamma0_nm)
-        for i, v in enumerate(self.k):
-            _positive(f"k[{i}]", v)
-        for i, v in enumerate(self.w):
-            _positive(f"w[{i}]", v)
-        for i, v in enumerate(self.mu):
-            _non_negative(f"mu[{i}]", v)
-        for i, v in enumerate(self.w_floor):
-            _positive(f"w_floor[{i}]", v)
-        _positive("u_plus", self.u_plus)
-        _at_least_one("asg_window", self.asg_window)
+        _validate_one_side_gains(self)
 
 
 @dataclass(frozen=True)
@@ -284,6 +265,21 @@ def _positive(name: str, value: float) -> None:
 def _non_negative(name: str, value: float) -> None:
     if not (math.isfinite(value) and value >= 0.0):
         raise ConfigError(name, f"must be a finite number ≥ 0, got {value}")
+
+
+def _each(check: Callable[[str, float], None], name: str, values: tuple[float, ...]) -> None:
+    for i, v in enumerate(values):
+        check(f"{name}[{i}]", v)
+
+
+def _validate_one_side_gains(section: Level1Config | Level2Config) -> None:
+    """The fields levels 1 and 2 share: K, W, μ, the W floor, u⁺ and the ASG window."""
+    _each(_positive, "k", section.k)
+    _each(_positive, "w", section.w)
+    _each(_non_negative, "mu", section.mu)
+    _each(_positive, "w_floor", section.w_floor)
+    _positive("u_plus", section.u_plus)
+    _at_least_one("asg_window", section.asg_window)
 
 
 def _at_least_one(name: str, value: int) -> None:

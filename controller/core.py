@@ -238,6 +238,8 @@ class CooperativeController:
         self.solver = PrioritySolver(self.n, self.config.rank_tolerance)
         self.levels = build_levels(self.config, self.model)
         self.one_side = [lv for lv in self.levels if isinstance(lv, OneSideLevel)]
+        # The guard and level 1 lead the stack; the safety layer never trades them for speed.
+        self._protected = sum(1 for lv in self.levels if lv.name in ("guard", "level1"))
         self.predictive_levels = [
             (i, lv) for i, lv in enumerate(self.levels) if isinstance(lv, OneSideLevel) and lv.predictive
         ]
@@ -347,7 +349,10 @@ class CooperativeController:
         prev, kin = self.dq_cmd, ctx.kin
         for attempt in range(MAX_PREDICTIVE_PASSES + 1):
             solution = self.solver.solve(rows)
-            out = self.safety.filter(prev, solution.contributions, kin.q, kin.J[:3], solution.qdd)
+            keep = solution.projectors[self._protected - 1] if self._protected else None
+            out = self.safety.filter(
+                prev, solution.contributions, kin.q, kin.J[:3], solution.qdd, self._protected, keep
+            )
             if attempt == MAX_PREDICTIVE_PASSES or self.safety.stopped:
                 break
             qdd_sent = (out - prev) / self.ts

@@ -39,13 +39,18 @@ class PrioritySolution:
         qdd: the joint acceleration after all levels, shape (n,).
         contributions: per level, the increment (Aᵢ·Nᵢ₋₁)⁺(bᵢ − Aᵢ·q̈ᵢ₋₁), shape (n,) each.
         ranks: per level, the number of directions it was given.
-        null_space: the final projector N_M, shape (n, n).
+        projectors: per level, the projector Nᵢ onto what is left after levels 1…i, shape (n, n).
     """
 
     qdd: np.ndarray
     contributions: list[np.ndarray] = field(default_factory=list)
     ranks: list[int] = field(default_factory=list)
-    null_space: np.ndarray | None = None
+    projectors: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def null_space(self) -> np.ndarray:
+        """The projector after the last level, N_M."""
+        return self.projectors[-1]
 
 
 def truncated_pinv_and_rowspace(
@@ -109,6 +114,7 @@ class PrioritySolver:
         N = self._eye
         contributions: list[np.ndarray] = []
         ranks: list[int] = []
+        projectors: list[np.ndarray] = []
         for A, b in levels:
             if A is IDENTITY:
                 delta = N @ (b - qdd)
@@ -129,4 +135,5 @@ class PrioritySolver:
             qdd = qdd + delta
             contributions.append(delta)
             ranks.append(rank)
-        return PrioritySolution(qdd=qdd, contributions=contributions, ranks=ranks, null_space=N)
+            projectors.append(N)
+        return PrioritySolution(qdd=qdd, contributions=contributions, ranks=ranks, projectors=projectors)

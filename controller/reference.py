@@ -111,6 +111,6 @@ class PseudoCodeController:
         qdd4 = qdd3 + pinv(A4 @ N3) @ (b4 - A4 @ qdd3)
         # line 24 (+ the safety layer), line 26
         contributions = [qdd1, qdd2 - qdd1, qdd3 - qdd2, qdd4 - qdd3]
-        dq_c = self.safety.filter(self.dq_c_prev, contributions, q, J[:3])
+        dq_c = self.safety.filter(self.dq_c_prev, contributions, q, J[:3], qdd4, protected=1, keep=N1)
         self.dq_c_prev, self.phi1_prev, self.phi2_prev, self.F_prev = dq_c, phi1, phi2, F.copy()
         return dq_c

@@ -130,6 +130,8 @@ class SafetyLayer:
         q: np.ndarray,
         J_lin: np.ndarray,
         total: np.ndarray | None = None,
+        protected: int = 0,
+        keep: np.ndarray | None = None,
     ) -> np.ndarray:
         """Return the command to send (rad/s).
 
@@ -140,6 +142,14 @@ class SafetyLayer:
             q: measured joint positions (rad), for the braking room before the position limits.
             J_lin: the tool's linear Jacobian (3, n) at q.
             total: the sum of ``contributions`` if the caller has it already.
+            protected: how many leading contributions must pass whole if at all possible (the
+                joint-limit guard and level 1: the load's orientation is never traded for speed).
+                The contributions after them are admitted as one block, scaled together: that way
+                level 3 keeps cancelling what level 2's push does to the directions nobody above owns
+                (scaled one by one, level 2's side effects on pitch would pass while level 3 is cut).
+            keep: the projector onto the directions the protected levels leave free; when a limit
+                blocks them, the part of ``dq_prev`` in those directions (the operator-driven
+                motion) is braked, as little as needed, to make room.
         """
         if self.stop_reason is not None:
             return self.stop_step(dq_prev)
@@ -159,10 +169,17 @@ class SafetyLayer:
         v = J_lin @ out
         if float(v @ v) <= cap2 and bool(np.all(qdd >= lo)) and bool(np.all(qdd <= hi)):
             return out  # the common case: nothing to limit
-        return self._limited(dq_prev, contributions, lo, hi, J_lin)
+        return self._limited(dq_prev, contributions, lo, hi, J_lin, protected, keep)
 
     def _limited(
-        self, dq_prev: np.ndarray, contributions: list[np.ndarray], lo: np.ndarray, hi: np.ndarray, J_lin: np.ndarray
+        self,
+        dq_prev: np.ndarray,
+        contributions: list[np.ndarray],
+        lo: np.ndarray,
+        hi: np.ndarray,
+        J_lin: np.ndarray,
+        protected: int = 0,
+        keep: np.ndarray | None = None,
     ) -> np.ndarray:
         """Admit the contributions highest first, each scaled to fit (see the module docstring).
 
@@ -181,11 +198,26 @@ class SafetyLayer:
         v0 = tool_velocity(x)
         speed2 = sum(c * c for c in v0)
         if speed2 > cap * cap:
-            # J changed under an already capped command: decelerate toward it, as far as the box allows.
+            # J changed under an already capped command: start from the command scaled back onto the cap
+            # (as far as the box allows); the levels' contributions are then admitted from there.
             scale = cap / math.sqrt(speed2)
             goal = [((prev[i] + ts * x[i]) * scale - prev[i]) / ts for i in range(n)]
-            return dq_prev + ts * np.clip(np.array(goal), lo, hi)
-        for delta_arr in contributions:
+            x = [min(max(goal[i], lo_l[i]), hi_l[i]) for i in range(n)]
+        tail = contributions[protected:]
+        rest = [sum(tail)] if tail else []
+        if protected:
+            high = sum(contributions[:protected]).tolist()
+            c = [x[i] + high[i] for i in range(n)]
+            if self._fits(c, lo_l, hi_l, tool_velocity(c), cap):
+                x = c
+            elif keep is not None:
+                brake = (-(keep @ dq_prev) / ts).tolist()
+                beta = self._least_brake(c, brake, lo_l, hi_l, tool_velocity(c), rows, cap)
+                if beta is not None:
+                    x = [c[i] + beta * brake[i] for i in range(n)]
+                else:  # cannot make room: admit the protected part scaled, then the rest
+                    rest = list(contributions[:protected]) + rest
+        for delta_arr in rest:
             delta = delta_arr.tolist()
             s = 1.0
             for i in range(n):
@@ -202,6 +234,46 @@ class SafetyLayer:
             if s > 0.0:
                 x = [x[i] + s * delta[i] for i in range(n)]
         return dq_prev + ts * np.array(x)
+
+    @staticmethod
+    def _fits(x: list[float], lo: list[float], hi: list[float], v: list[float], cap: float) -> bool:
+        return all(lo[i] <= x[i] <= hi[i] for i in range(len(x))) and sum(c * c for c in v) <= cap * cap
+
+    def _least_brake(
+        self,
+        c: list[float],
+        brake: list[float],
+        lo: list[float],
+        hi: list[float],
+        v: list[float],
+        rows: list[list[float]],
+        cap: float,
+    ) -> float | None:
+        """Smallest β in [0, 1] with c + β·brake inside the box and the speed ball, or None."""
+        b_lo, b_hi = 0.0, 1.0
+        for i in range(len(c)):
+            d = brake[i]
+            if d > 0.0:
+                b_lo, b_hi = max(b_lo, (lo[i] - c[i]) / d), min(b_hi, (hi[i] - c[i]) / d)
+            elif d < 0.0:
+                b_lo, b_hi = max(b_lo, (hi[i] - c[i]) / d), min(b_hi, (lo[i] - c[i]) / d)
+            elif not lo[i] <= c[i] <= hi[i]:
+                return None
+        ts = self.ts
+        dv = [ts * sum(r[i] * brake[i] for i in range(len(c))) for r in rows]
+        aa = sum(x * x for x in v)
+        ad = sum(x * y for x, y in zip(v, dv))
+        dd = sum(x * x for x in dv)
+        if dd == 0.0:
+            if aa > cap * cap:
+                return None
+        else:
+            disc = ad * ad - dd * (aa - cap * cap)
+            if disc < 0.0:
+                return None
+            root = math.sqrt(disc)
+            b_lo, b_hi = max(b_lo, (-ad - root) / dd), min(b_hi, (-ad + root) / dd)
+        return b_lo if b_lo <= b_hi else None
 
     def stop_step(self, dq_prev: np.ndarray) -> np.ndarray:
         """One tick of a protective stop: toward zero along the current direction, within the limits."""

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.core import CooperativeController, TickInputs
 from controller.robot_model import SawyerModel
 
 
@@ -86,7 +87,7 @@ class SpringOperator:
 
 
 def run_push_release(
-    controller,
+    controller: CooperativeController,
     q0: np.ndarray,
     push_direction_tool: np.ndarray,
     hand_speed_mps: float = 0.1,
@@ -130,8 +131,6 @@ def run_push_release(
             op.release()
         kin = model.kinematics(plant.q)
         wrench = op.wrench(kin.position, kin.rotation)
-        from controller.core import TickInputs  # local import keeps this module free of a core cycle
-
         dq_cmd, status = controller.tick(TickInputs(plant.q.copy(), plant.dq.copy(), wrench, now_ns, now_ns, now_ns))
         plant.step(dq_cmd, ts)
         now_ns += int(ts * 1e9)

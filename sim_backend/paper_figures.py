@@ -15,6 +15,14 @@ E_MAX = 2.0
 COLORS = {"fsg_high": "tab:red", "fsg_low": "tab:orange", "asg": "tab:blue", "conventional": "tab:purple", "one_side": "tab:green"}
 
 
+def _finish(fig, title: str, path: Path) -> Path:
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _band(ax) -> None:
     for y in (E_MAX, -E_MAX):
         ax.axhline(y, color="k", lw=0.8, ls="--")
@@ -38,11 +46,7 @@ def figure4(traces: dict[str, Trace], path: Path) -> Path:
     ax_r.set_ylabel("speed (deg/s)")
     ax_r.set_xlabel("time (s)")
     ax_r.legend(loc="upper right", fontsize=8)
-    fig.suptitle("One-side SMC of a DC motor: FSG vs ASG (cf. paper Fig. 4)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, "One-side SMC of a DC motor: FSG vs ASG (cf. paper Fig. 4)", path)
 
 
 def figure5(traces: dict[str, Trace], path: Path) -> Path:
@@ -78,11 +82,7 @@ def figure5(traces: dict[str, Trace], path: Path) -> Path:
     ax.legend(fontsize=7)
     for r in (1, 2):
         axes[r, 3].axis("off")
-    fig.suptitle("Constraint functions, commutation and control (cf. paper Fig. 5)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, "Constraint functions, commutation and control (cf. paper Fig. 5)", path)
 
 
 def figure6(traces: dict[str, Trace], path: Path) -> Path:
@@ -108,11 +108,7 @@ def figure6(traces: dict[str, Trace], path: Path) -> Path:
     axes[4].plot(one.t, one.omega_ref, "k", lw=1)
     axes[4].set_ylabel("ω_ref (deg/s)")
     axes[4].set_xlabel("time (s)")
-    fig.suptitle("Conventional vs one-side SMC (cf. paper Fig. 6)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, "Conventional vs one-side SMC (cf. paper Fig. 6)", path)
 
 
 def write_figures(traces: dict[str, Trace], out_dir: Path) -> list[Path]:

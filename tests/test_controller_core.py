@@ -66,10 +66,28 @@ def test_cell_profile_brings_the_tool_to_a_real_stop_after_release() -> None:
     assert roll <= 1.0 + 1e-3 and pitch <= 1.0 + 1e-3
 
 
-def test_without_predictive_activation_the_paper_gains_lose_the_bound_at_20_ms() -> None:
-    """Why predictive activation exists: the literal law lets lower levels kick σ̇ past what u₁⁺ holds."""
+def fast_push(ctl: CooperativeController, direction: list[float]) -> dict:
+    """The hand outruns the 0.25 m/s tool speed cap: the limits bind on every tick."""
+    return run_push_release(
+        ctl, Q0, np.array(direction), hand_speed_mps=0.3, push_s=1.5, after_s=1.0,
+        operator=SpringOperator(stiffness_n_m=150.0),
+    )
+
+
+@pytest.mark.parametrize("direction", [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])
+def test_orientation_holds_when_the_operator_outruns_the_speed_cap(direction) -> None:
+    ctl = CooperativeController()
+    log = fast_push(ctl, direction)
+    band = math.degrees(ctl.ts * ctl.config.level1.u_plus)
+    assert max(deviation_deg(log, (180.0, 0.0))) <= 1.0 + band
+    assert log["tool_speed"].max() <= ctl.config.safety.tool_speed_max_mps + 0.02
+
+
+def test_without_predictive_activation_the_bound_is_lost_when_the_limits_bind() -> None:
+    """Why predictive activation exists: at the speed cap a lower level's kick to σ̇ cannot be undone
+    by the paper's u₁⁺ within the acceleration limits, so the literal law lets the pitch walk out."""
     ctl = CooperativeController(load_config(overrides={"level1.predictive": False}))
-    log = run_push_release(ctl, Q0, np.array([1.0, 0.0, 0.0]), push_s=3.0, after_s=1.0)
+    log = fast_push(ctl, [0.0, 0.0, -1.0])
     assert max(deviation_deg(log, (180.0, 0.0))) > 1.5
 
 

@@ -47,11 +47,21 @@ def test_higher_priority_contribution_is_kept_whole_when_it_fits() -> None:
     high = np.zeros(7)
     high[3] = 1.0  # well inside the acceleration limit
     low = np.full(7, 40.0)  # saturates
-    out = s.filter(np.zeros(7), [high, low], Q, J_LIN)
+    out = s.filter(np.zeros(7), [high, low], Q, J_LIN, protected=1)
     qdd = out / TS
     # The low contribution was scaled, the high one not: what remains of qdd beyond `high` is along `low`.
     rest = qdd - high
     assert np.allclose(rest / np.linalg.norm(rest), low / np.linalg.norm(low), atol=1e-9)
+
+
+def test_levels_below_the_protected_ones_are_scaled_together() -> None:
+    s = layer()
+    push = np.full(7, 40.0)  # saturates
+    cleanup = np.array([0.0, -30.0, 0.0, 10.0, 0.0, -5.0, 0.0])  # what level 3 does about its side effects
+    out = s.filter(np.zeros(7), [push, cleanup], Q, J_LIN)
+    total = push + cleanup
+    qdd = out / TS
+    assert np.allclose(qdd / np.linalg.norm(qdd), total / np.linalg.norm(total), atol=1e-9)
 
 
 def test_unsaturated_request_passes_untouched() -> None:
