@@ -99,6 +99,7 @@ class Prepositioner:
         self.rate = self.rate + np.clip(wish - self.rate, -self.step_max, self.step_max)
         p_dot = np.concatenate((self.config.position_gain * (self.start_position - kin.position), self.rate))
         posture = HOME_GAIN * (self.q0 - kin.q)
+        # The same priority solver, here on velocity-level tasks: J·q̇ = ṗ_d, then I·q̇ = posture.
         return self.solver.solve([(kin.J, p_dot), (IDENTITY, posture)]).qdd
 
     @property

@@ -8,11 +8,14 @@ q̇_c = q̇_prev + Tₛ·Σᵢ Δq̈ᵢ, the sum of the priority levels' contrib
 3. joint velocity ≤ URDF limit × speed ratio, and braking room before each joint's position limit;
 4. tool linear speed ≤ the cap (default 0.25 m/s).
 
-It does so *without breaking the priorities*: the contributions are admitted highest level first,
-each scaled by the largest factor s ∈ [0, 1] that keeps the sum inside all limits (a box in q̈ for
-1–3, a ball in tool velocity for 4, both convex). A lower level's contribution lies in the null space
-of the higher ones, so scaling it never disturbs them; clipping joints one by one would, and would
-let the orientation drift whenever the force level saturates an acceleration limit.
+It does so *without breaking the priorities*. All limits are convex in q̈ (a box for 1–3, a ball in
+tool velocity for 4), so a contribution can be scaled by the largest s ∈ [0, 1] that keeps the sum
+inside them. The protected contributions (the joint-limit guard and level 1) are admitted first and
+whole; if a limit blocks them, the part of the previous command they leave free (the motion the
+operator drove) is braked as little as needed to make room. The remaining levels are then admitted
+as one block, scaled together. Each lower contribution lies in the null space of the higher ones, so
+scaling it never disturbs them; clipping joints one by one would, and scaling level 2 and level 3
+separately would cut level 3's cleanup of level 2's side effects on roll and pitch first.
 
 A protective stop is raised by :meth:`SafetyLayer.check_inputs` on non-finite or stale inputs and on
 |F| above the limit, or by the caller (:meth:`trigger`). It is latched with its reason until

@@ -71,8 +71,9 @@ def test_theorem_1_discrete_time_finite_entry_and_staying_inside(seed: int) -> N
     """ẋ = d(t) + B·u with constraints φ = C·x − h ≤ 0 and u from (10) with u⁺ above the bound (11).
 
     Lfφ = C·d, so Σmax(Lfφᵢ, 0) ≤ Σ‖cᵢ‖·d_max. The proof's Lyapunov rate gives the entry time
-    T ≤ V(0)/(min(W)·u⁺ − Σ‖cᵢ‖·d_max); afterwards every φᵢ stays within one tick's growth, bounded a
-    priori by Tₛ·(‖cᵢ‖·d_max + u⁺·max(W)·κ), κ the largest absolute row sum of L·(L_a)⁺ over active sets a.
+    T ≤ V(0)/(min(W)·u⁺ − Σ‖cᵢ‖·d_max). In discrete time "inside" means within the chattering band,
+    one tick's growth from the boundary, bounded a priori by Tₛ·(‖cᵢ‖·d_max + u⁺·max(W)·κ), κ the
+    largest absolute row sum of L·(L_a)⁺ over active sets a; once inside, φ never leaves it.
     """
     rng = np.random.default_rng(seed)
     n, m = 4, 3
@@ -105,7 +106,7 @@ def test_theorem_1_discrete_time_finite_entry_and_staying_inside(seed: int) -> N
         t = k * ts
         phi = C @ x - h
         active = phi >= 0.0
-        if entered_at is None and not active.any():
+        if entered_at is None and (phi <= band).all():  # inside, up to the discrete chattering band
             entered_at = t
         if entered_at is not None:
             assert (phi <= band + 1e-12).all(), f"left the allowed region at t={t:.3f}: {phi} > {band}"
