@@ -30,31 +30,14 @@ from controller.config import load_config
 from controller.core import CooperativeController, TickInputs
 from controller.reference import PseudoCodeController
 from controller.robot_model import NEUTRAL_POSE
-from sim_backend.kinematic import KinematicPlant, SpringOperator
+from sim_backend.kinematic import run_push_release
 
 
 def record_inputs(seconds: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """(q, dq, wrench) per tick of a push along +x_tool (first half) and a release (second half)."""
-    ctl = CooperativeController()
-    model, ts = ctl.model, ctl.ts
-    plant = KinematicPlant(q=np.array(NEUTRAL_POSE))
-    op = SpringOperator()
-    p, R = model.tool_pose(plant.q)
-    op.grasp(p, R)
-    start, direction = op.hand.copy(), R[:, 0]
-    out = []
-    n = int(seconds / ts)
-    for k in range(n):
-        if k < n // 2:
-            op.hand = start + direction * 0.1 * k * ts
-        else:
-            op.release()
-        kin = model.kinematics(plant.q)
-        w = op.wrench(kin.position, kin.rotation)
-        out.append((plant.q.copy(), plant.dq.copy(), w))
-        cmd, _ = ctl.tick(TickInputs(plant.q.copy(), plant.dq.copy(), w, 0, 0, 0))
-        plant.step(cmd, ts)
-    return out
+    log = run_push_release(CooperativeController(), np.array(NEUTRAL_POSE), np.array([1.0, 0.0, 0.0]),
+                           push_s=seconds / 2, after_s=seconds / 2)
+    return list(zip(log["q"], log["dq"], log["force"]))
 
 
 def time_interleaved(steps: dict, inputs, repeats: int) -> dict[str, np.ndarray]:

@@ -21,7 +21,7 @@ import numpy as np
 from controller.orientation import wrap_angle
 from controller.priority import IDENTITY
 from controller.robot_model import KinematicState
-from controller.smc import AdaptiveSwitchingGain
+from controller.smc import AdaptiveSwitchingGain, modified_constraint
 
 
 @dataclass
@@ -227,7 +227,7 @@ class OneSideLevel(Level):
             sigma = np.concatenate([p[0] for p in parts])
             sigma_dot = np.concatenate([p[1] for p in parts])
             G = np.vstack([p[2] for p in parts])
-        phi = sigma + self.k * sigma_dot
+        phi = modified_constraint(sigma, sigma_dot, self.k)
         w = self.gains.update(phi)
         active = phi >= 0.0  # pos(0) = 1
         self.sigma, self.phi, self.active, self._G = sigma, phi, active, G

@@ -64,11 +64,6 @@ class KinematicState:
     J: np.ndarray
     Jn: np.ndarray
 
-    @property
-    def pose(self) -> np.ndarray:
-        """p = [x y z α β γ] (m, rad)."""
-        return np.concatenate((self.position, self.rpy))
-
 
 class SawyerModel:
     """Kinematic model of the Sawyer arm with a configurable tool frame.

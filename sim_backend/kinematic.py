@@ -109,8 +109,9 @@ def run_push_release(
         operator: the spring operator (default stiffness when omitted).
 
     Returns:
-        Time series per tick: ``t`` (s), ``position`` (m), ``rpy`` (rad), ``tool_speed`` (m/s),
-        ``force`` (tool-frame wrench), ``dq_cmd`` (rad/s), ``phase`` (str), ``grasped`` (bool).
+        Time series per tick: ``t`` (s), the controller's inputs ``q`` (rad), ``dq`` (rad/s) and
+        ``force`` (tool-frame wrench, N and N·m), ``position`` (m), ``rpy`` (rad), ``tool_speed`` (m/s),
+        ``dq_cmd`` (rad/s), ``phase`` (str), ``grasped`` (bool).
     """
     model: SawyerModel = controller.model
     ts = controller.ts
@@ -120,7 +121,8 @@ def run_push_release(
     op.grasp(p, R)
     direction_base = R @ (np.asarray(push_direction_tool, dtype=float) / np.linalg.norm(push_direction_tool))
     start = op.hand.copy()
-    log: dict[str, list] = {k: [] for k in ("t", "position", "rpy", "tool_speed", "force", "dq_cmd", "phase", "grasped")}
+    keys = ("t", "q", "dq", "position", "rpy", "tool_speed", "force", "dq_cmd", "phase", "grasped")
+    log: dict[str, list] = {k: [] for k in keys}
     n_ticks = int(round((push_s + after_s) / ts))
     now_ns = 0
     for k in range(n_ticks):
@@ -131,11 +133,14 @@ def run_push_release(
             op.release()
         kin = model.kinematics(plant.q)
         wrench = op.wrench(kin.position, kin.rotation)
-        dq_cmd, status = controller.tick(TickInputs(plant.q.copy(), plant.dq.copy(), wrench, now_ns, now_ns, now_ns))
+        q, dq = plant.q.copy(), plant.dq.copy()
+        dq_cmd, status = controller.tick(TickInputs(q, dq, wrench, now_ns, now_ns, now_ns))
         plant.step(dq_cmd, ts)
         now_ns += int(ts * 1e9)
         v = kin.J[:3] @ plant.dq
         log["t"].append(t)
+        log["q"].append(q)
+        log["dq"].append(dq)
         log["position"].append(kin.position)
         log["rpy"].append(kin.rpy)
         log["tool_speed"].append(math.sqrt(float(v @ v)))

@@ -210,3 +210,12 @@ def test_an_inactive_level_1_gives_the_same_command_as_no_level_1() -> None:
         compared += 1
         q, dq = q + with_l1.ts * a, a
     assert compared >= 10
+
+
+def test_optional_wrench_filter_is_a_first_order_low_pass() -> None:
+    ctl = CooperativeController(load_config(overrides={"wrench_filter_hz": 10.0}))
+    ctl.tick(TickInputs(Q0, np.zeros(7), np.zeros(6), 0, 0, 0))
+    _, status = ctl.tick(TickInputs(Q0, np.zeros(7), np.array([10.0, 0, 0, 0, 0, 0]), 0, 0, 0))
+    alpha = 1.0 - math.exp(-2.0 * math.pi * 10.0 * ctl.ts)
+    force_sigma = status.level("level2").sigma[0]  # |F_filtered| − F_l,0
+    assert force_sigma == pytest.approx(alpha * 10.0 - ctl.config.level2.f_l0_n)
