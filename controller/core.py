@@ -88,7 +88,7 @@ class LevelSnapshot(NamedTuple):
     u_plus: float
 
 
-@dataclass
+@dataclass(slots=True)
 class TickStatus:
     """What a tick did, for ``…/controller/status`` and for tests.
 

@@ -24,7 +24,7 @@ from controller.robot_model import KinematicState
 from controller.smc import AdaptiveSwitchingGain, modified_constraint
 
 
-@dataclass
+@dataclass(slots=True)
 class TickContext:
     """What a level may read in one tick.
 

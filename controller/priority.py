@@ -71,7 +71,10 @@ def truncated_pinv_and_rowspace(
             return np.zeros((n, 1)), np.zeros((n, 0))
         s = s2**0.5
         return (row / s2).reshape(n, 1), (row / s).reshape(n, 1)
-    lam, U = np.linalg.eigh(B @ B.T)  # ascending eigenvalues
+    if m == 2:
+        lam, U = _eigh_2x2(B)
+    else:
+        lam, U = np.linalg.eigh(B @ B.T)  # ascending eigenvalues
     t2 = threshold * threshold
     if lam[0] > t2:  # full row rank: the common case
         s = np.sqrt(lam)
@@ -84,6 +87,29 @@ def truncated_pinv_and_rowspace(
     s = np.sqrt(lam[keep])
     Vr = (B.T @ Ur) / s
     return (Vr / s) @ Ur.T, Vr
+
+
+def _eigh_2x2(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and eigenvectors of B·Bᵀ for a two-row B, in closed form.
+
+    Two-row levels are common (roll and pitch, force and torque) and LAPACK's call overhead dwarfs
+    the arithmetic at this size.
+    """
+    r0, r1 = B[0], B[1]
+    a, b, c = float(r0 @ r0), float(r0 @ r1), float(r1 @ r1)
+    mean, half = 0.5 * (a + c), 0.5 * (a - c)
+    radius = (half * half + b * b) ** 0.5
+    lo, hi = mean - radius, mean + radius
+    if radius == 0.0:  # a multiple of the identity: any basis
+        return np.array([lo, hi]), np.eye(2)
+    # Eigenvector of the larger eigenvalue: (b, hi − a) or (hi − c, b), whichever is better conditioned.
+    if half >= 0.0:
+        vx, vy = hi - c, b
+    else:
+        vx, vy = b, hi - a
+    norm = (vx * vx + vy * vy) ** 0.5
+    vx, vy = vx / norm, vy / norm
+    return np.array([lo, hi]), np.array([[-vy, vx], [vx, vy]])
 
 
 class PrioritySolver:
@@ -110,8 +136,10 @@ class PrioritySolver:
                 Aᵢ = I. bᵢ has shape (mᵢ,).
         """
         n = self.n
+        eye = self._eye
         qdd = np.zeros(n)
-        N = self._eye
+        N = eye
+        fresh = True  # nothing solved yet: N = I and q̈ = 0, so skip the products with them
         contributions: list[np.ndarray] = []
         ranks: list[int] = []
         projectors: list[np.ndarray] = []
@@ -120,19 +148,33 @@ class PrioritySolver:
                 delta = N @ (b - qdd)
                 rank = n - sum(ranks)
                 N = np.zeros((n, n))
-            elif A.shape[0] == 0:
-                delta = np.zeros(n)
-                rank = 0
+            elif A.shape[0] == 0:  # no rows in force: no degree of freedom used, nothing changes
+                contributions.append(np.zeros(n))
+                ranks.append(0)
+                projectors.append(N)
+                continue
             else:
-                B = A @ N
+                B = A if N is eye else A @ N
                 a = A.ravel()
                 threshold = self.tolerance * float(a @ a) ** 0.5
-                Bp, Vr = truncated_pinv_and_rowspace(B, threshold)
-                delta = Bp @ (b - A @ qdd)
-                rank = Vr.shape[1]
-                if rank:
-                    N = N - Vr @ Vr.T
-            qdd = qdd + delta
+                residual = b if fresh else b - A @ qdd
+                if B.shape[0] == 1:  # closed form: B⁺ = Bᵀ/‖B‖², N ← N − BᵀB/‖B‖²
+                    row = B[0]
+                    s2 = float(row @ row)
+                    if s2 > threshold * threshold:
+                        delta = row * (float(residual[0]) / s2)
+                        N = N - np.outer(row, row / s2)
+                        rank = 1
+                    else:
+                        delta, rank = np.zeros(n), 0
+                else:
+                    Bp, Vr = truncated_pinv_and_rowspace(B, threshold)
+                    delta = Bp @ residual
+                    rank = Vr.shape[1]
+                    if rank:
+                        N = N - Vr @ Vr.T
+            qdd = delta if fresh else qdd + delta
+            fresh = False
             contributions.append(delta)
             ranks.append(rank)
             projectors.append(N)

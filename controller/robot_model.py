@@ -43,7 +43,7 @@ class Offset:
         return pin.SE3(matrix_from_rpy(*self.rpy), np.asarray(self.xyz, dtype=float))
 
 
-@dataclass
+@dataclass(slots=True)
 class KinematicState:
     """Kinematic quantities of one configuration, all in the base frame unless stated.
 
@@ -106,7 +106,7 @@ class SawyerModel:
         self.nq = self.model.nq
 
     def kinematics(self, q: np.ndarray) -> KinematicState:
-        """Forward kinematics and both Jacobians at ``q`` (rad)."""
+        """Forward kinematics and both Jacobians at ``q`` (rad); the state keeps a reference to ``q``."""
         model, data, fid = self.model, self.data, self.tool_frame_id
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
@@ -115,11 +115,10 @@ class SawyerModel:
         roll, pitch, yaw = rpy_from_matrix(R)
         J_world = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
         Jn = pin.getFrameJacobian(model, data, fid, pin.LOCAL)
-        J = np.empty((6, self.nq))
-        J[:3] = J_world[:3]
+        J = J_world  # a fresh array from Pinocchio: its angular rows become RPY-rate rows in place
         J[3:] = rpy_rate_matrix_inverse(pitch, yaw) @ J_world[3:]
         return KinematicState(
-            q=np.array(q, dtype=float),
+            q=q,
             position=oMf.translation.copy(),
             rotation=R,
             rpy=np.array((roll, pitch, yaw)),

@@ -72,6 +72,10 @@ class SafetyLayer:
         self.ts = ts
         self.dv_max = self.a_max * ts
         self._two_a = 2.0 * self.a_max
+        # Inside these, even the full velocity limit leaves room to brake before the position limit.
+        braking = self.v_max**2 / self._two_a
+        self._brake_up = self.upper - braking
+        self._brake_down = self.lower + braking
         self.stop_reason: StopReason | None = None
         self.stop_count = 0
 
@@ -162,16 +166,23 @@ class SafetyLayer:
             self.trigger("non_finite_command", "the control law produced NaN or inf; check the inputs and gains")
             return self.stop_step(dq_prev)
         a = self.a_max
-        # Velocity bound per joint: the limit, tightened by the room needed to brake before q_min/q_max.
-        v_up = np.minimum(self.v_max, np.sqrt(self._two_a * np.maximum(self.upper - q, 0.0)))
-        v_down = np.minimum(self.v_max, np.sqrt(self._two_a * np.maximum(q - self.lower, 0.0)))
-        lo = np.maximum(-a, np.minimum((-v_down - dq_prev) / ts, a))
-        hi = np.minimum(a, np.maximum((v_up - dq_prev) / ts, -a))
-        cap2 = self.config.tool_speed_max_mps ** 2
+        # Velocity bound per joint: the limit, tightened near q_min/q_max by the room needed to brake.
+        if (q > self._brake_up).any() or (q < self._brake_down).any():
+            v_up = np.minimum(self.v_max, np.sqrt(self._two_a * np.maximum(self.upper - q, 0.0)))
+            v_down = np.minimum(self.v_max, np.sqrt(self._two_a * np.maximum(q - self.lower, 0.0)))
+        else:
+            v_up = v_down = self.v_max
         out = dq_prev + ts * qdd
         v = J_lin @ out
-        if float(v @ v) <= cap2 and bool(np.all(qdd >= lo)) and bool(np.all(qdd <= hi)):
+        if (
+            float(v @ v) <= self.config.tool_speed_max_mps**2
+            and (np.abs(qdd) <= a).all()
+            and (out <= v_up).all()
+            and (out >= -v_down).all()
+        ):
             return out  # the common case: nothing to limit
+        lo = np.maximum(-a, np.minimum((-v_down - dq_prev) / ts, a))
+        hi = np.minimum(a, np.maximum((v_up - dq_prev) / ts, -a))
         return self._limited(dq_prev, contributions, lo, hi, J_lin, protected, keep)
 
     def _limited(
