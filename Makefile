@@ -25,6 +25,7 @@ demo: install
 
 bench: install
 	$(BIN)/python benchmarks/controller_step.py --json $(OUT)/bench/controller_step.json
+	$(BIN)/python benchmarks/ft_ingest.py --json $(OUT)/bench/ft_ingest.json
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis *.egg-info

@@ -5,7 +5,9 @@ Subcommands (more arrive with the daemon, controller process and emulator issues
 * ``cotrans paper dc-motor --out DIR [--json FILE]`` — the paper's §6 DC-motor study: figures like
   Figs. 4–6 and the table of outcomes per case;
 * ``cotrans profile show [--profile FILE] [--set name=value …]`` — print a controller profile as it
-  resolves (defaults, file, overrides), or the error naming the bad field.
+  resolves (defaults, file, overrides), or the error naming the bad field;
+* ``cotrans ft --sensor HOST[:PORT] …`` — stream a Net F/T and print wrench and link statistics;
+* ``cotrans emulate-ft …`` — run the emulated Net F/T alone.
 """
 
 from __future__ import annotations
@@ -92,6 +94,94 @@ def cmd_profile_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _host_port(text: str, default_port: int) -> tuple[str, int]:
+    host, _, port = text.rpartition(":") if ":" in text else (text, "", "")
+    try:
+        return host, int(port) if port else default_port
+    except ValueError:
+        raise SystemExit(f"cotrans: --sensor must be HOST or HOST:PORT, got {text!r}") from None
+
+
+async def _run_ft(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from drivers.ati_netft.calibration import Calibration, fetch_calibration, set_rdt_rate
+    from drivers.ati_netft.client import NetFTClient
+    from drivers.ati_netft.errors import NetFTError
+    from drivers.ati_netft.rdt import RDT_PORT
+
+    host, port = _host_port(args.sensor, RDT_PORT)
+    try:
+        if args.counts_per_force is not None or args.counts_per_torque is not None:
+            if args.counts_per_force is None or args.counts_per_torque is None:
+                raise NetFTError("give both --counts-per-force and --counts-per-torque, or neither")
+            cal = Calibration(args.counts_per_force, args.counts_per_torque, args.force_unit, args.torque_unit)
+        else:
+            cal = await asyncio.to_thread(fetch_calibration, host, args.http_port)
+        if args.rate is not None:
+            await asyncio.to_thread(set_rdt_rate, host, args.rate, args.http_port)
+        async with NetFTClient(host, port, calibration=cal, buffered=args.buffered) as ft:
+            if args.bias:
+                await ft.bias()
+            deadline = None if args.duration is None else asyncio.get_running_loop().time() + args.duration
+            while deadline is None or asyncio.get_running_loop().time() < deadline:
+                await asyncio.sleep(0.2 if deadline is None else min(0.2, max(0.0, deadline - asyncio.get_running_loop().time())))
+                if not args.json and ft.latest is not None:
+                    w, st = ft.latest.wrench, ft.stats
+                    print(
+                        f"F [{w[0]:8.3f} {w[1]:8.3f} {w[2]:8.3f}] N  T [{w[3]:7.4f} {w[4]:7.4f} {w[5]:7.4f}] N·m  "
+                        f"{st.rate_hz:7.1f} Hz good {st.good} lost {st.lost} ooo {st.out_of_order} "
+                        f"dup {st.duplicate} bad {st.bad_datagrams} status 0x{ft.latest.status:08x}",
+                        flush=True,
+                    )
+            stats = ft.stats.as_dict()
+            latest = ft.latest
+    except NetFTError as exc:
+        print(f"cotrans ft: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        keys = ("good", "lost", "out_of_order", "duplicate", "bad_datagrams", "error_status", "rate_hz")
+        doc = {k: stats[k] for k in keys}
+        doc["last_wrench"] = list(latest.wrench) if latest is not None else None
+        doc["units"] = {"force": "N", "torque": "N·m"}
+        print(json.dumps(doc))
+    return 0
+
+
+def cmd_ft(args: argparse.Namespace) -> int:
+    import asyncio
+
+    try:
+        return asyncio.run(_run_ft(args))
+    except KeyboardInterrupt:
+        return 130
+
+
+def cmd_emulate_ft(args: argparse.Namespace) -> int:
+    import asyncio
+    import signal
+
+    from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig, constant
+
+    async def run() -> None:
+        config = EmulatorConfig(
+            host=args.host, port=args.port, http_port=None if args.http_port < 0 else args.http_port,
+            rate_hz=args.rate, records_per_datagram=args.records_per_datagram,
+        )
+        box = EmulatedNetFT(config, constant(args.wrench))
+        await box.start()
+        print(f"emulated Net F/T: RDT udp/{args.host}:{box.port}, HTTP {box.http_port}, {args.rate} Hz", flush=True)
+        done = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, done.set)
+        await done.wait()
+        await box.close()
+
+    asyncio.run(run())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cotrans", description="human-robot cooperative transport")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -110,6 +200,29 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--profile", help="a profile TOML file (default: the paper's §8.2 set)")
     show.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one field")
     show.set_defaults(func=cmd_profile_show)
+
+    ft = sub.add_parser("ft", help="stream an ATI Net F/T over RDT and print wrench and link statistics")
+    ft.add_argument("--sensor", required=True, help="HOST or HOST:PORT of the sensor (RDT port 49152 by default)")
+    ft.add_argument("--http-port", type=int, default=80, help="its web server, for netftapi2.xml (default 80)")
+    ft.add_argument("--rate", type=int, help="set the box's RDT output rate first (Hz, 1–7000)")
+    ft.add_argument("--duration", type=float, help="stop after this many seconds")
+    ft.add_argument("--bias", action="store_true", help="hardware-bias the sensor after starting")
+    ft.add_argument("--buffered", action="store_true", help="buffered streaming (several records per datagram)")
+    ft.add_argument("--json", action="store_true", help="print the final statistics as one JSON object")
+    ft.add_argument("--counts-per-force", type=float, help="override cfgcpf when the box has no HTTP")
+    ft.add_argument("--counts-per-torque", type=float, help="override cfgcpt when the box has no HTTP")
+    ft.add_argument("--force-unit", default="N", help="units of the override (default N)")
+    ft.add_argument("--torque-unit", default="Nm", help="units of the override (default Nm)")
+    ft.set_defaults(func=cmd_ft)
+
+    em = sub.add_parser("emulate-ft", help="run the emulated Net F/T alone")
+    em.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    em.add_argument("--port", type=int, default=49152, help="RDT UDP port (default 49152)")
+    em.add_argument("--http-port", type=int, default=8080, help="HTTP port (default 8080; -1 = no HTTP)")
+    em.add_argument("--rate", type=int, default=1000, help="RDT output rate in Hz (default 1000)")
+    em.add_argument("--records-per-datagram", type=int, default=1, help="RDT buffer size, 1–40 (default 1)")
+    em.add_argument("--wrench", type=float, nargs=6, default=[0.0] * 6, metavar="W", help="constant wrench, N and N·m")
+    em.set_defaults(func=cmd_emulate_ft)
     return parser
 
 

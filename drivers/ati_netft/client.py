@@ -1,0 +1,360 @@
+"""Asyncio RDT client for the ATI Net F/T and Ethernet Axia.
+
+Usage::
+
+    cal = await asyncio.to_thread(fetch_calibration, "192.168.1.1")
+    async with NetFTClient("192.168.1.1", calibration=cal) as ft:
+        async for sample in ft.samples():
+            print(sample.wrench)          # N and N·m, tool order Fx Fy Fz Tx Ty Tz
+
+What it does about the ways RDT goes wrong:
+
+* START travels over lossy UDP: it is retried (``start_retries`` × ``start_timeout_s``) until the
+  first record arrives, else :class:`NetFTTimeout`.
+* Every record's rdt_sequence is checked with a wrap-safe signed 32-bit difference: gaps count as
+  lost, a repeat as duplicate, an older one as out of order (both dropped); the tracking restarts on
+  every START and when the box's sequence restarts at 1.
+* A datagram of the wrong length or with garbage is counted (``bad_datagrams``) and skipped; the
+  client never stops on a packet. A non-zero status word is counted (``error_status``) and kept.
+* No record for ``stale_timeout_s``: the link is stale; with ``auto_restart`` START is sent again.
+  If the box answers at once, it was alive and streaming to someone else — RDT serves one client and
+  the newest START wins — so the client says so (``takeovers``, a warning) and takes the stream back.
+* STOP is sent on :meth:`stop`, also when the task running the client is cancelled.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import deque
+from dataclasses import asdict, dataclass
+from typing import AsyncIterator, Callable, NamedTuple
+
+from drivers.ati_netft import rdt
+from drivers.ati_netft.calibration import Calibration
+from drivers.ati_netft.errors import NetFTError, NetFTTimeout, RDTDecodeError
+
+log = logging.getLogger(__name__)
+
+STREAM_FIRST_SEQUENCE = 1
+"""Every stream starts at rdt_sequence 1: a backward jump to it is the box restarting, not reordering."""
+
+
+class Sample(NamedTuple):
+    """One record, converted.
+
+    Attributes:
+        t_ns: host arrival time, ``time.monotonic_ns()``.
+        rdt_sequence: the record's position in the stream (restarts at 1 on every START).
+        ft_sequence: the box's internal sample counter (7000 Hz on the Net F/T).
+        status: the status word (0 = healthy).
+        wrench: Fx, Fy, Fz (N), Tx, Ty, Tz (N·m), in the sensor frame, tare removed.
+    """
+
+    t_ns: int
+    rdt_sequence: int
+    ft_sequence: int
+    status: int
+    wrench: tuple[float, float, float, float, float, float]
+
+
+@dataclass
+class LinkStats:
+    """Counters of one client (they are never reset, except the rate window)."""
+
+    good: int = 0
+    lost: int = 0
+    out_of_order: int = 0
+    duplicate: int = 0
+    bad_datagrams: int = 0
+    error_status: int = 0
+    starts: int = 0
+    restarts: int = 0
+    takeovers: int = 0
+    sequence_restarts: int = 0
+    queue_overflow: int = 0
+    last_status: int = 0
+    last_error: str = ""
+    rate_hz: float = 0.0
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+class _Protocol(asyncio.DatagramProtocol):
+    def __init__(self, client: NetFTClient) -> None:
+        self.client = client
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        self.client._on_datagram(data)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable on a connected socket: RDT disabled, wrong host; keep going, say so.
+        self.client.stats.last_error = f"socket error: {exc}"
+
+
+class NetFTClient:
+    """RDT client; see the module docstring.
+
+    Args:
+        host: the sensor's address.
+        port: its RDT port (49152).
+        calibration: counts per unit and units; required (see :mod:`.calibration`).
+        buffered: use buffered streaming (0x0003, several records per datagram) instead of real-time.
+        start_retries: START attempts before giving up.
+        start_timeout_s: wait for the first record after each START (s).
+        stale_timeout_s: no record for this long marks the link stale (s).
+        auto_restart: re-send START when stale.
+        on_sample: called with every good :class:`Sample`, in the event loop.
+        queue_size: per-iterator buffer; when a consumer falls behind the oldest samples go (counted).
+    """
+
+    def __init__(
+        self,
+        host: str,
+        port: int = rdt.RDT_PORT,
+        *,
+        calibration: Calibration,
+        buffered: bool = False,
+        start_retries: int = 10,
+        start_timeout_s: float = 0.1,
+        stale_timeout_s: float = 0.25,
+        auto_restart: bool = True,
+        on_sample: Callable[[Sample], None] | None = None,
+        queue_size: int = 20_000,
+    ) -> None:
+        if calibration is None:
+            raise NetFTError("a calibration is required: read it with fetch_calibration() or configure it")
+        self.host, self.port = host, port
+        self.calibration = calibration
+        self.buffered = buffered
+        self.start_retries = start_retries
+        self.start_timeout_s = start_timeout_s
+        self.stale_timeout_s = stale_timeout_s
+        self.auto_restart = auto_restart
+        self.on_sample = on_sample
+        self.queue_size = queue_size
+        self.stats = LinkStats()
+        self.latest: Sample | None = None
+        self.stale = True
+        self._scales = calibration.scales()
+        self._tare = (0.0,) * 6
+        self._last_seq: int | None = None
+        self._first = asyncio.Event()
+        self._queues: list[deque[Sample]] = []
+        self._wakeups: list[asyncio.Event] = []
+        self._taps: list[Callable[[Sample], None]] = []
+        self._transport: asyncio.DatagramTransport | None = None
+        self._watchdog: asyncio.Task | None = None
+        self._last_rx_ns = 0
+        self._rate_count = 0
+        self._rate_t0 = time.monotonic_ns()
+        self._closing = False
+
+    # --- life cycle -------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Open the socket, start streaming (with retries) and the stale watchdog."""
+        loop = asyncio.get_running_loop()
+        self._transport, _ = await loop.create_datagram_endpoint(
+            lambda: _Protocol(self), remote_addr=(self.host, self.port)
+        )
+        try:
+            await self._start_stream()
+        except BaseException:
+            self._transport.close()
+            raise
+        self._watchdog = asyncio.create_task(self._watch(), name=f"netft-watchdog-{self.host}")
+
+    async def stop(self) -> None:
+        """Send STOP (twice: UDP) and close. Safe to call more than once."""
+        self._closing = True
+        if self._watchdog is not None:
+            self._watchdog.cancel()
+            try:
+                await self._watchdog
+            except asyncio.CancelledError:
+                pass
+            self._watchdog = None
+        if self._transport is not None and not self._transport.is_closing():
+            stop = rdt.encode_request(rdt.Command.STOP)
+            self._transport.sendto(stop)
+            self._transport.sendto(stop)
+            self._transport.close()
+        for event in self._wakeups:
+            event.set()
+
+    async def __aenter__(self) -> NetFTClient:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    # --- commands -----------------------------------------------------------------------------
+
+    def _send(self, command: rdt.Command, count: int = 0) -> None:
+        if self._transport is None or self._transport.is_closing():
+            raise NetFTError("the client is not started (or already stopped)")
+        self._transport.sendto(rdt.encode_request(command, count))
+
+    async def _start_stream(self) -> int:
+        """START until the first record arrives; returns the number of attempts it took."""
+        command = rdt.Command.START_BUFFERED if self.buffered else rdt.Command.START_REALTIME
+        self._last_seq = None  # the box restarts rdt_sequence at 1
+        for attempt in range(1, self.start_retries + 1):
+            self._first.clear()
+            self._send(command)
+            self.stats.starts += 1
+            try:
+                await asyncio.wait_for(self._first.wait(), self.start_timeout_s)
+                return attempt
+            except asyncio.TimeoutError:
+                continue
+        raise NetFTTimeout(
+            f"no RDT data from {self.host}:{self.port} after {self.start_retries} START requests "
+            f"({self.start_timeout_s * 1e3:.0f} ms each); check the address, that RDT is enabled, and the firewall"
+        )
+
+    async def bias(self) -> None:
+        """Hardware bias: the box zeroes its current reading (RDT 0x0042)."""
+        self._send(rdt.Command.SET_SOFTWARE_BIAS)
+
+    async def reset_latch(self) -> None:
+        """Clear a latched monitor condition (RDT 0x0041)."""
+        self._send(rdt.Command.RESET_THRESHOLD_LATCH)
+
+    async def tare(self, samples: int = 100, timeout_s: float = 2.0) -> tuple[float, ...]:
+        """Software tare: the mean of the next ``samples`` readings is subtracted from now on."""
+        collected: list[tuple[float, ...]] = []
+        done = asyncio.Event()
+        old = self._tare
+
+        def tap(s: Sample) -> None:
+            collected.append(tuple(w + o for w, o in zip(s.wrench, old)))  # undo the old tare
+            if len(collected) >= samples:
+                done.set()
+
+        self._taps.append(tap)
+        try:
+            await asyncio.wait_for(done.wait(), timeout_s)
+        except asyncio.TimeoutError:
+            raise NetFTTimeout(f"tare needed {samples} samples but got {len(collected)} in {timeout_s} s") from None
+        finally:
+            self._taps.remove(tap)
+        n = len(collected)
+        self._tare = tuple(sum(c[i] for c in collected) / n for i in range(6))
+        return self._tare
+
+    # --- receive ------------------------------------------------------------------------------
+
+    def _on_datagram(self, data: bytes) -> None:
+        t_ns = time.monotonic_ns()
+        stats = self.stats
+        try:
+            records = rdt.iter_datagram(data)
+        except RDTDecodeError as exc:
+            stats.bad_datagrams += 1
+            stats.last_error = str(exc)
+            return
+        sx, sy, sz, tx, ty, tz = self._scales
+        o = self._tare
+        for seq, ft_seq, status, fx, fy, fz, mx, my, mz in records:
+            last = self._last_seq
+            if last is not None:
+                d = (seq - last) & 0xFFFFFFFF
+                if d >= 0x8000_0000:
+                    d -= 0x1_0000_0000
+                if d == 0:
+                    stats.duplicate += 1
+                    continue
+                if d < 0:
+                    if seq == STREAM_FIRST_SEQUENCE:
+                        stats.sequence_restarts += 1  # the box began a new stream
+                    else:
+                        stats.out_of_order += 1
+                        continue
+                elif d > 1:
+                    stats.lost += d - 1
+            self._last_seq = seq
+            if status:
+                stats.error_status += 1
+                stats.last_status = status
+            sample = Sample(
+                t_ns,
+                seq,
+                ft_seq,
+                status,
+                (fx * sx - o[0], fy * sy - o[1], fz * sz - o[2], mx * tx - o[3], my * ty - o[4], mz * tz - o[5]),
+            )
+            stats.good += 1
+            self._deliver(sample)
+        self._last_rx_ns = t_ns
+        self._rate_count += len(records)
+        if not self._first.is_set():
+            self._first.set()
+        self.stale = False
+
+    def _deliver(self, sample: Sample) -> None:
+        self.latest = sample
+        if self.on_sample is not None:
+            self.on_sample(sample)
+        for tap in self._taps:
+            tap(sample)
+        for q, wake in zip(self._queues, self._wakeups):
+            if len(q) == q.maxlen:
+                self.stats.queue_overflow += 1
+            q.append(sample)
+            wake.set()
+
+    async def samples(self) -> AsyncIterator[Sample]:
+        """Every good sample from now on, in order, until the client stops."""
+        q: deque[Sample] = deque(maxlen=self.queue_size)
+        wake = asyncio.Event()
+        self._queues.append(q)
+        self._wakeups.append(wake)
+        try:
+            while True:
+                while q:
+                    yield q.popleft()
+                if self._closing:
+                    return
+                wake.clear()
+                await wake.wait()
+        finally:
+            i = self._queues.index(q)
+            del self._queues[i], self._wakeups[i]
+
+    # --- watchdog -----------------------------------------------------------------------------
+
+    async def _watch(self) -> None:
+        period = self.stale_timeout_s / 2
+        while True:
+            await asyncio.sleep(period)
+            now = time.monotonic_ns()
+            elapsed = (now - self._rate_t0) * 1e-9
+            if elapsed >= 1.0:
+                self.stats.rate_hz = self._rate_count / elapsed
+                self._rate_count, self._rate_t0 = 0, now
+            if (now - self._last_rx_ns) * 1e-9 <= self.stale_timeout_s:
+                continue
+            if not self.stale:
+                self.stale = True
+                log.warning("Net F/T %s: no data for %.0f ms, link stale", self.host, self.stale_timeout_s * 1e3)
+            if not self.auto_restart:
+                continue
+            try:
+                attempts = await self._start_stream()
+            except NetFTTimeout as exc:
+                self.stats.last_error = str(exc)
+                continue
+            self.stats.restarts += 1
+            if attempts == 1:
+                self.stats.takeovers += 1
+                log.warning(
+                    "Net F/T %s stopped streaming to us but answered a restart at once: another client "
+                    "probably took the stream (RDT serves one client; the newest START wins). "
+                    "We took it back; stop the other client.",
+                    self.host,
+                )

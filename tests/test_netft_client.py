@@ -1,0 +1,283 @@
+"""The asyncio RDT client against the emulated Net F/T and against crafted streams, on loopback."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from drivers.ati_netft import rdt
+from drivers.ati_netft.calibration import Calibration
+from drivers.ati_netft.client import NetFTClient
+from drivers.ati_netft.errors import NetFTTimeout
+from drivers.ati_netft.status import Severity, severity
+from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig, constant
+
+CAL = Calibration(1_000_000, 1_000_000)
+WRENCH = (1.0, -2.0, 3.0, 0.1, -0.2, 0.3)
+
+
+async def until(predicate, timeout_s: float = 3.0) -> None:
+    """Wait (bounded) until ``predicate()`` holds."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not reached in time")
+        await asyncio.sleep(0.005)
+
+
+class FakeSensor(asyncio.DatagramProtocol):
+    """A scripted sensor: records the requests and sends the datagrams a test crafts."""
+
+    def __init__(self) -> None:
+        self.requests: list[rdt.Request] = []
+        self.client: tuple | None = None
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        self.requests.append(rdt.decode_request(data))
+        self.client = addr
+        if self.requests[-1].command in rdt.STREAMING_COMMANDS:
+            self.send(rdt.encode_record(1, 0, 0, (0,) * 6))  # answer START like the box
+
+    def send(self, data: bytes) -> None:
+        self.transport.sendto(data, self.client)
+
+    def records(self, *seqs: int) -> None:
+        for s in seqs:
+            self.send(rdt.encode_record(s, s, 0, (1, 2, 3, 4, 5, 6)))
+
+
+def scripted_client(port: int, **kw) -> NetFTClient:
+    """A client for a FakeSensor, which only sends what the test crafts: no stale restarts."""
+    return NetFTClient("127.0.0.1", port, calibration=CAL, auto_restart=False, stale_timeout_s=10.0, **kw)
+
+
+async def fake_sensor() -> tuple[FakeSensor, int]:
+    loop = asyncio.get_running_loop()
+    transport, proto = await loop.create_datagram_endpoint(FakeSensor, local_addr=("127.0.0.1", 0))
+    return proto, transport.get_extra_info("sockname")[1]
+
+
+@pytest.mark.parametrize(("rate", "buffered", "per"), [(1000, False, 1), (7000, False, 1), (7000, True, 10)])
+def test_streams_from_the_emulator_without_loss(rate: int, buffered: bool, per: int) -> None:
+    async def run() -> None:
+        cfg = EmulatorConfig(port=0, http_port=None, rate_hz=rate, records_per_datagram=per)
+        async with EmulatedNetFT(cfg, constant(WRENCH)) as box:
+            got = []
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, buffered=buffered, on_sample=got.append) as ft:
+                await asyncio.sleep(3.0)
+                stats = ft.stats
+            assert stats.good >= 0.95 * 3.0 * rate
+            assert (stats.lost, stats.out_of_order, stats.duplicate, stats.bad_datagrams) == (0, 0, 0, 0)
+            assert got[-1].wrench == pytest.approx(WRENCH, abs=1e-6)
+            assert [s.rdt_sequence for s in got] == list(range(1, len(got) + 1))
+            if buffered:
+                assert box.datagrams_sent * per == box.records_sent
+
+    asyncio.run(run())
+
+
+def test_gaps_duplicates_and_reordering_are_counted_and_only_fresh_records_delivered() -> None:
+    async def run() -> None:
+        sensor, port = await fake_sensor()
+        got = []
+        async with scripted_client(port, on_sample=got.append) as ft:
+            sensor.records(2, 3, 5, 5, 4, 6)  # 1 came with the START
+            await until(lambda: ft.stats.good >= 5)
+            await asyncio.sleep(0.05)
+            assert [s.rdt_sequence for s in got] == [1, 2, 3, 5, 6]
+            assert (ft.stats.lost, ft.stats.duplicate, ft.stats.out_of_order) == (1, 1, 1)
+
+    asyncio.run(run())
+
+
+def test_sequence_wrap_from_2_32_minus_2_is_not_a_loss() -> None:
+    async def run() -> None:
+        sensor, port = await fake_sensor()
+        async with scripted_client(port) as ft:
+            ft._last_seq = 0xFFFFFFFD  # as if the stream had run that long
+            sensor.records(0xFFFFFFFE, 0xFFFFFFFF, 0, 1, 2)
+            await until(lambda: ft.stats.good >= 6)
+            assert (ft.stats.lost, ft.stats.out_of_order, ft.stats.sequence_restarts) == (0, 0, 0)
+            assert ft.latest.rdt_sequence == 2
+
+    asyncio.run(run())
+
+
+def test_wrap_with_a_gap_counts_exactly_the_missing_records() -> None:
+    async def run() -> None:
+        sensor, port = await fake_sensor()
+        async with scripted_client(port) as ft:
+            ft._last_seq = 0xFFFFFFFD  # as if the stream had run that long
+            sensor.records(0xFFFFFFFE, 2)
+            await until(lambda: ft.stats.good >= 3)
+            assert ft.stats.lost == 3  # 0xFFFFFFFF, 0 and 1
+            assert ft.stats.out_of_order == 0
+
+    asyncio.run(run())
+
+
+def test_a_new_start_and_a_box_side_restart_reset_the_sequence_tracking() -> None:
+    async def run() -> None:
+        sensor, port = await fake_sensor()
+        async with scripted_client(port) as ft:
+            sensor.records(*range(2, 101))
+            await until(lambda: ft.stats.good >= 100)
+            await ft._start_stream()  # our own restart: the box answers from 1 again
+            sensor.records(2, 3)
+            await until(lambda: ft.stats.good >= 103)
+            sensor.records(1, 2)  # the box restarted its stream by itself
+            await until(lambda: ft.stats.good >= 105)
+            assert (ft.stats.out_of_order, ft.stats.lost, ft.stats.sequence_restarts) == (0, 0, 1)
+
+    asyncio.run(run())
+
+
+def test_bad_datagrams_are_counted_and_never_stop_the_client() -> None:
+    async def run() -> None:
+        sensor, port = await fake_sensor()
+        async with scripted_client(port) as ft:
+            good = rdt.encode_record(2, 0, 0, (0,) * 6)
+            for bad in (good[:35], good + b"\x00", b"garbage!", good * 41, b"\xff" * 100):
+                sensor.send(bad)
+            sensor.records(3)
+            await until(lambda: ft.stats.good >= 2 and ft.stats.bad_datagrams >= 5)
+            assert ft.stats.bad_datagrams == 5 and ft.latest.rdt_sequence == 3
+            assert "multiple of 36" in ft.stats.last_error or "at most 40" in ft.stats.last_error
+
+    asyncio.run(run())
+
+
+def test_start_is_retried_then_refused_with_a_clear_error() -> None:
+    async def run() -> None:
+        loop = asyncio.get_running_loop()
+        silent, _ = await loop.create_datagram_endpoint(asyncio.DatagramProtocol, local_addr=("127.0.0.1", 0))
+        port = silent.get_extra_info("sockname")[1]
+        client = NetFTClient("127.0.0.1", port, calibration=CAL, start_retries=3, start_timeout_s=0.05)
+        with pytest.raises(NetFTTimeout, match="after 3 START"):
+            await client.start()
+        silent.close()
+
+    asyncio.run(run())
+
+
+def test_stale_link_is_detected_and_restarted() -> None:
+    async def run() -> None:
+        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stale_timeout_s=0.1) as ft:
+                await until(lambda: ft.stats.good > 50)
+                box.pause(0.5)
+                await until(lambda: ft.stale, 2.0)
+                await until(lambda: not ft.stale and ft.stats.restarts >= 1, 3.0)
+                assert ft.stats.takeovers == 0  # it took several STARTs: the link was down, not stolen
+                good = ft.stats.good
+                await until(lambda: ft.stats.good > good + 50)
+
+    asyncio.run(run())
+
+
+def test_a_second_client_taking_the_stream_is_reported() -> None:
+    async def run() -> None:
+        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stale_timeout_s=0.1) as first:
+                await until(lambda: first.stats.good > 20)
+                thief = NetFTClient("127.0.0.1", box.port, calibration=CAL, auto_restart=False)
+                await thief.start()
+                await until(lambda: first.stats.takeovers >= 1, 3.0)
+                await thief.stop()
+                assert box.takeovers >= 2  # the thief took it, then the first client took it back
+
+    asyncio.run(run())
+
+
+def test_hardware_bias_and_software_tare_zero_the_reading() -> None:
+    async def run() -> None:
+        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None), constant(WRENCH)) as box:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL) as ft:
+                offset = await ft.tare(50)
+                assert offset == pytest.approx(WRENCH, abs=1e-6)
+                await until(lambda: max(abs(x) for x in ft.latest.wrench) < 1e-6)
+                await ft.bias()  # now the box zeroes itself; the software tare must go too
+                await until(lambda: box.bias_counts != [0] * 6)
+                ft._tare = (0.0,) * 6
+                await asyncio.sleep(0.05)
+                assert ft.latest.wrench == pytest.approx((0.0,) * 6, abs=1e-6)
+
+    asyncio.run(run())
+
+
+def test_latched_monitor_condition_is_counted_and_cleared_on_request() -> None:
+    async def run() -> None:
+        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None)) as box:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL) as ft:
+                box.trip_monitor_condition()
+                await until(lambda: ft.latest.status == 0x80010000)
+                assert severity(ft.latest.status) is Severity.WARNING and ft.stats.error_status > 0
+                await ft.reset_latch()
+                await until(lambda: ft.latest.status == 0)
+
+    asyncio.run(run())
+
+
+def test_stop_is_sent_on_shutdown_and_on_cancellation() -> None:
+    async def run() -> None:
+        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None)) as box:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL):
+                await until(lambda: box.records_sent > 10)
+            await until(lambda: not box.streaming, 1.0)
+
+            async def consumer() -> None:
+                async with NetFTClient("127.0.0.1", box.port, calibration=CAL) as ft:
+                    async for _ in ft.samples():
+                        pass
+
+            task = asyncio.create_task(consumer())
+            await until(lambda: box.streaming)
+            task.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await task
+            await until(lambda: not box.streaming, 1.0)
+
+    asyncio.run(run())
+
+
+def test_async_iterator_yields_every_sample_in_order() -> None:
+    async def run() -> None:
+        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=2000)) as box:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL) as ft:
+                seqs = []
+                async for s in ft.samples():
+                    seqs.append(s.rdt_sequence)
+                    if len(seqs) == 500:
+                        break
+                assert seqs == list(range(seqs[0], seqs[0] + 500))
+
+    asyncio.run(run())
+
+
+def test_emulator_honours_a_finite_sample_count_and_survives_garbage() -> None:
+    async def run() -> None:
+        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=2000)) as box:
+            sensor_addr = ("127.0.0.1", box.port)
+            loop = asyncio.get_running_loop()
+            received: list[bytes] = []
+
+            class Sink(asyncio.DatagramProtocol):
+                def datagram_received(self, data, addr):
+                    received.append(data)
+
+            transport, _ = await loop.create_datagram_endpoint(Sink, remote_addr=sensor_addr)
+            transport.sendto(b"nonsense")
+            transport.sendto(rdt.encode_request(rdt.Command.START_REALTIME, 25))
+            await until(lambda: len(received) >= 25)
+            await asyncio.sleep(0.05)
+            assert [rdt.decode_record(d).rdt_sequence for d in received] == list(range(1, 26))
+            assert box.bad_requests == 1 and not box.streaming
+            transport.close()
+
+    asyncio.run(run())
