@@ -72,7 +72,11 @@ def test_streams_from_the_emulator_without_loss(rate: int, buffered: bool, per: 
             async with NetFTClient("127.0.0.1", box.port, calibration=CAL, buffered=buffered, on_sample=got.append) as ft:
                 await asyncio.sleep(3.0)
                 stats = ft.stats
-            assert stats.good >= 0.95 * 3.0 * rate
+                box.pause(1.0)  # quiesce, then compare what was sent with what arrived
+                await asyncio.sleep(0.05)
+                good, sent = stats.good, box.records_sent
+            assert good == sent  # every record the box sent arrived and was accepted
+            assert good >= 0.8 * 3.0 * rate  # and the box kept its rate (both share this loop)
             assert (stats.lost, stats.out_of_order, stats.duplicate, stats.bad_datagrams) == (0, 0, 0, 0)
             assert got[-1].wrench == pytest.approx(WRENCH, abs=1e-6)
             assert [s.rdt_sequence for s in got] == list(range(1, len(got) + 1))
@@ -281,3 +285,29 @@ def test_emulator_honours_a_finite_sample_count_and_survives_garbage() -> None:
             transport.close()
 
     asyncio.run(run())
+
+
+def test_a_box_set_to_lbf_and_lbf_in_reads_back_in_newtons_through_its_own_calibration() -> None:
+    from drivers.ati_netft.calibration import fetch_calibration
+
+    async def run() -> None:
+        cfg = EmulatorConfig(port=0, http_port=0, force_unit="lbf", torque_unit="lbf-in",
+                             counts_per_force=1000, counts_per_torque=1000)
+        async with EmulatedNetFT(cfg, constant(WRENCH)) as box:
+            cal = await asyncio.to_thread(fetch_calibration, "127.0.0.1", box.http_port)
+            async with NetFTClient("127.0.0.1", box.port, calibration=cal) as ft:
+                await until(lambda: ft.stats.good > 5)
+                # 1/1000 lbf and 1/1000 lbf·in per count: the rounding of counts bounds the error.
+                assert ft.latest.wrench == pytest.approx(WRENCH, abs=5e-3)
+
+    asyncio.run(run())
+
+
+def test_scripted_wrench_source_interpolates_and_holds_its_ends() -> None:
+    from sim_backend.netft_emulator import scripted
+
+    src = scripted([(0.0, [0.0] * 6), (1.0, [10.0, 0, 0, 0, 0, 1.0])])
+    assert src(-1.0)[0] == 0.0 and src(0.5)[0] == pytest.approx(5.0) and src(0.5)[5] == pytest.approx(0.5)
+    assert src(3.0)[0] == 10.0
+    with pytest.raises(ValueError, match="at least one"):
+        scripted([])

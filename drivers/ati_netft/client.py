@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import socket
 import time
 from collections import deque
 from dataclasses import asdict, dataclass
@@ -80,6 +81,27 @@ class LinkStats:
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+
+RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
+"""Socket receive buffer asked for. Each small datagram costs the kernel ~1 KB of buffer, so the
+default (~200 KB) holds only ~30 ms of a 7000 Hz stream: one stall of the event loop and records
+are dropped. The client reads everything as it comes, so a large buffer adds no latency."""
+
+
+def _enlarge_receive_buffer(sock: socket.socket | None) -> int:
+    """Ask for ``RECEIVE_BUFFER_BYTES`` (forcing past rmem_max when privileged); return what we got."""
+    if sock is None:
+        return 0
+    for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if option is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, option, RECEIVE_BUFFER_BYTES)
+            break
+        except OSError:
+            continue
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -151,6 +173,7 @@ class NetFTClient:
         self._rate_count = 0
         self._rate_t0 = time.monotonic_ns()
         self._closing = False
+        self.receive_buffer_bytes = 0
 
     # --- life cycle -------------------------------------------------------------------------
 
@@ -160,6 +183,7 @@ class NetFTClient:
         self._transport, _ = await loop.create_datagram_endpoint(
             lambda: _Protocol(self), remote_addr=(self.host, self.port)
         )
+        self.receive_buffer_bytes = _enlarge_receive_buffer(self._transport.get_extra_info("socket"))
         try:
             await self._start_stream()
         except BaseException:
