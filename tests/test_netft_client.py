@@ -206,9 +206,8 @@ def test_hardware_bias_and_software_tare_zero_the_reading() -> None:
                 offset = await ft.tare(50)
                 assert offset == pytest.approx(WRENCH, abs=1e-6)
                 await until(lambda: max(abs(x) for x in ft.latest.wrench) < 1e-6)
-                await ft.bias()  # now the box zeroes itself; the software tare must go too
+                await ft.bias()  # now the box zeroes itself, and the software tare is cleared
                 await until(lambda: box.bias_counts != [0] * 6)
-                ft._tare = (0.0,) * 6
                 await asyncio.sleep(0.05)
                 assert ft.latest.wrench == pytest.approx((0.0,) * 6, abs=1e-6)
 
@@ -311,3 +310,16 @@ def test_scripted_wrench_source_interpolates_and_holds_its_ends() -> None:
     assert src(3.0)[0] == 10.0
     with pytest.raises(ValueError, match="at least one"):
         scripted([])
+
+
+def test_a_failing_callback_is_counted_and_does_not_cost_records() -> None:
+    async def run() -> None:
+        def broken(sample) -> None:
+            raise RuntimeError("consumer bug")
+
+        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None)) as box:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, on_sample=broken) as ft:
+                await until(lambda: ft.stats.good > 20)
+                assert ft.stats.callback_errors == ft.stats.good and ft.stats.lost == 0
+
+    asyncio.run(run())

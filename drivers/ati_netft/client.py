@@ -75,6 +75,7 @@ class LinkStats:
     takeovers: int = 0
     sequence_restarts: int = 0
     queue_overflow: int = 0
+    callback_errors: int = 0
     last_status: int = 0
     last_error: str = ""
     rate_hz: float = 0.0
@@ -242,8 +243,14 @@ class NetFTClient:
         )
 
     async def bias(self) -> None:
-        """Hardware bias: the box zeroes its current reading (RDT 0x0042)."""
+        """Hardware bias: the box zeroes its current reading (RDT 0x0042). A software tare would
+        then subtract the load twice, so it is cleared."""
         self._send(rdt.Command.SET_SOFTWARE_BIAS)
+        self.clear_tare()
+
+    def clear_tare(self) -> None:
+        """Forget the software tare."""
+        self._tare = (0.0,) * 6
 
     async def reset_latch(self) -> None:
         """Clear a latched monitor condition (RDT 0x0041)."""
@@ -323,7 +330,13 @@ class NetFTClient:
     def _deliver(self, sample: Sample) -> None:
         self.latest = sample
         if self.on_sample is not None:
-            self.on_sample(sample)
+            try:
+                self.on_sample(sample)
+            except Exception as exc:  # a consumer's bug must not cost the other records or consumers
+                self.stats.callback_errors += 1
+                if self.stats.callback_errors == 1:
+                    log.exception("Net F/T %s: on_sample raised; further errors are only counted", self.host)
+                self.stats.last_error = f"on_sample raised {exc!r}"
         for tap in self._taps:
             tap(sample)
         for q, wake in zip(self._queues, self._wakeups):
