@@ -1,0 +1,401 @@
+"""ROS 1 message codecs for the Sawyer's topics — pure: bytes in, dataclasses out, and back.
+
+ROS 1 serialization (little-endian): integers and floats as is, ``bool`` as uint8, ``time`` as
+(uint32 sec, uint32 nsec), ``string`` as uint32 length + bytes, variable arrays as uint32 count +
+elements. Each type carries its ROS name, its md5 (computed here from the genmsg md5 text, and
+checked against the sums the robot uses in the tests) and its full definition, as a TCPROS
+connection header wants it.
+
+Decoders check every length against the bytes left, so a truncated frame or an absurd count raises
+:class:`~drivers.intera_udp.errors.RosDecodeError` instead of allocating gigabytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from drivers.intera_udp.errors import RosDecodeError
+
+_U32 = struct.Struct("<I")
+_I32 = struct.Struct("<i")
+_HEADER_FIXED = struct.Struct("<III")
+_F64 = struct.Struct("<d")
+
+
+def md5_of(md5_text: str) -> str:
+    """The ROS 1 md5 sum of a genmsg md5 text (constants, then fields; subtypes by their md5)."""
+    return hashlib.md5(md5_text.encode()).hexdigest()
+
+
+class Reader:
+    """Bounds-checked little-endian reader over one message body."""
+
+    __slots__ = ("data", "pos", "type_name")
+
+    def __init__(self, data: bytes | memoryview, type_name: str) -> None:
+        self.data = data
+        self.pos = 0
+        self.type_name = type_name
+
+    def _need(self, n: int, what: str) -> None:
+        if self.pos + n > len(self.data):
+            raise RosDecodeError(
+                f"{self.type_name}: truncated at byte {self.pos} reading {what} ({n} bytes needed, "
+                f"{len(self.data) - self.pos} left)"
+            )
+
+    def u8(self, what: str) -> int:
+        self._need(1, what)
+        v = self.data[self.pos]
+        self.pos += 1
+        return v
+
+    def u16(self, what: str) -> int:
+        self._need(2, what)
+        v = int.from_bytes(self.data[self.pos : self.pos + 2], "little")
+        self.pos += 2
+        return v
+
+    def u32(self, what: str) -> int:
+        self._need(4, what)
+        (v,) = _U32.unpack_from(self.data, self.pos)
+        self.pos += 4
+        return v
+
+    def i32(self, what: str) -> int:
+        self._need(4, what)
+        (v,) = _I32.unpack_from(self.data, self.pos)
+        self.pos += 4
+        return v
+
+    def f64(self, what: str) -> float:
+        self._need(8, what)
+        (v,) = _F64.unpack_from(self.data, self.pos)
+        self.pos += 8
+        return v
+
+    def string(self, what: str) -> str:
+        n = self.u32(f"{what} length")
+        self._need(n, what)
+        raw = bytes(self.data[self.pos : self.pos + n])
+        self.pos += n
+        try:
+            return raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise RosDecodeError(f"{self.type_name}: {what} is not valid UTF-8") from None
+
+    def strings(self, what: str) -> list[str]:
+        n = self.u32(f"{what} count")
+        self._need(4 * n, what)  # each string needs at least its length
+        return [self.string(f"{what}[{i}]") for i in range(n)]
+
+    def f64s(self, what: str) -> list[float]:
+        n = self.u32(f"{what} count")
+        self._need(8 * n, what)
+        values = list(struct.unpack_from(f"<{n}d", self.data, self.pos))
+        self.pos += 8 * n
+        return values
+
+    def done(self) -> None:
+        if self.pos != len(self.data):
+            raise RosDecodeError(f"{self.type_name}: {len(self.data) - self.pos} bytes left over after the message")
+
+
+def _string(s: str) -> bytes:
+    raw = s.encode("utf-8")
+    return _U32.pack(len(raw)) + raw
+
+
+def _strings(items: list[str]) -> bytes:
+    return _U32.pack(len(items)) + b"".join(_string(s) for s in items)
+
+
+def _f64s(values: list[float]) -> bytes:
+    return _U32.pack(len(values)) + struct.pack(f"<{len(values)}d", *values)
+
+
+HEADER_DEFINITION = "uint32 seq\ntime stamp\nstring frame_id\n"
+HEADER_MD5 = md5_of("uint32 seq\ntime stamp\nstring frame_id")
+_SEPARATOR = "\n" + "=" * 80 + "\n"
+
+
+@dataclass
+class Header:
+    """std_msgs/Header: a sequence number, a stamp (sec, nsec; wall clock) and a frame."""
+
+    seq: int = 0
+    stamp_sec: int = 0
+    stamp_nsec: int = 0
+    frame_id: str = ""
+
+    def encode(self) -> bytes:
+        return _HEADER_FIXED.pack(self.seq & 0xFFFFFFFF, self.stamp_sec, self.stamp_nsec) + _string(self.frame_id)
+
+    @classmethod
+    def read(cls, r: Reader) -> Header:
+        return cls(r.u32("header.seq"), r.u32("header.stamp.sec"), r.u32("header.stamp.nsec"), r.string("header.frame_id"))
+
+    @property
+    def stamp(self) -> float:
+        """The stamp in seconds."""
+        return self.stamp_sec + 1e-9 * self.stamp_nsec
+
+    @classmethod
+    def at(cls, t: float, seq: int = 0, frame_id: str = "") -> Header:
+        """A header stamped ``t`` seconds (wall clock)."""
+        sec = int(t)
+        return cls(seq, sec, int(round((t - sec) * 1e9)) % 1_000_000_000, frame_id)
+
+
+class Message(ABC):
+    """Base of the message types: ROS name, md5, definition, encode and decode."""
+
+    TYPE: ClassVar[str]
+    MD5: ClassVar[str]
+    DEFINITION: ClassVar[str]
+
+    @abstractmethod
+    def encode(self) -> bytes:
+        """The serialized body (without the 4-byte TCPROS length)."""
+
+    @classmethod
+    @abstractmethod
+    def decode(cls, data: bytes | memoryview) -> Message:
+        """Parse a body; raises RosDecodeError on anything malformed."""
+
+
+@dataclass
+class JointState(Message):
+    """sensor_msgs/JointState; positions in rad, velocities in rad/s, efforts in N·m."""
+
+    header: Header = field(default_factory=Header)
+    name: list[str] = field(default_factory=list)
+    position: list[float] = field(default_factory=list)
+    velocity: list[float] = field(default_factory=list)
+    effort: list[float] = field(default_factory=list)
+
+    TYPE = "sensor_msgs/JointState"
+    MD5 = md5_of(f"{HEADER_MD5} header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort")
+    DEFINITION = (
+        "Header header\n\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n"
+        + _SEPARATOR + "MSG: std_msgs/Header\n" + HEADER_DEFINITION
+    )
+
+    def encode(self) -> bytes:
+        return b"".join(
+            (self.header.encode(), _strings(self.name), _f64s(self.position), _f64s(self.velocity), _f64s(self.effort))
+        )
+
+    @classmethod
+    def decode(cls, data: bytes | memoryview) -> JointState:
+        r = Reader(data, cls.TYPE)
+        msg = cls(Header.read(r), r.strings("name"), r.f64s("position"), r.f64s("velocity"), r.f64s("effort"))
+        r.done()
+        return msg
+
+
+@dataclass
+class JointCommand(Message):
+    """intera_core_msgs/JointCommand: ``mode`` selects which arrays the robot reads."""
+
+    header: Header = field(default_factory=Header)
+    mode: int = 2
+    names: list[str] = field(default_factory=list)
+    position: list[float] = field(default_factory=list)
+    velocity: list[float] = field(default_factory=list)
+    acceleration: list[float] = field(default_factory=list)
+    effort: list[float] = field(default_factory=list)
+
+    POSITION_MODE: ClassVar[int] = 1
+    VELOCITY_MODE: ClassVar[int] = 2
+    TORQUE_MODE: ClassVar[int] = 3
+    TRAJECTORY_MODE: ClassVar[int] = 4
+    TYPE = "intera_core_msgs/JointCommand"
+    MD5 = md5_of(
+        "int32 POSITION_MODE=1\nint32 VELOCITY_MODE=2\nint32 TORQUE_MODE=3\nint32 TRAJECTORY_MODE=4\n"
+        f"{HEADER_MD5} header\nint32 mode\nstring[] names\nfloat64[] position\nfloat64[] velocity\n"
+        "float64[] acceleration\nfloat64[] effort"
+    )
+    DEFINITION = (
+        "Header header\n\nint32 mode\n\nstring[]  names\n\nfloat64[] position\nfloat64[] velocity\n"
+        "float64[] acceleration\nfloat64[] effort\n\nint32 POSITION_MODE=1\nint32 VELOCITY_MODE=2\n"
+        "int32 TORQUE_MODE=3\nint32 TRAJECTORY_MODE=4\n" + _SEPARATOR + "MSG: std_msgs/Header\n" + HEADER_DEFINITION
+    )
+
+    def encode(self) -> bytes:
+        return b"".join(
+            (
+                self.header.encode(),
+                _I32.pack(self.mode),
+                _strings(self.names),
+                _f64s(self.position),
+                _f64s(self.velocity),
+                _f64s(self.acceleration),
+                _f64s(self.effort),
+            )
+        )
+
+    @classmethod
+    def decode(cls, data: bytes | memoryview) -> JointCommand:
+        r = Reader(data, cls.TYPE)
+        msg = cls(
+            Header.read(r), r.i32("mode"), r.strings("names"), r.f64s("position"), r.f64s("velocity"),
+            r.f64s("acceleration"), r.f64s("effort"),
+        )
+        r.done()
+        return msg
+
+
+def _scalar(type_name: str, ros_type: str, fmt: str, py: type, doc: str) -> type:
+    st = struct.Struct("<" + fmt)
+    md5 = md5_of(f"{ros_type} data")
+
+    @dataclass
+    class Scalar(Message):
+        data: py = py()  # type: ignore[valid-type]
+
+        TYPE = type_name
+        MD5 = md5
+        DEFINITION = f"{ros_type} data\n"
+
+        def encode(self) -> bytes:
+            return st.pack(self.data)
+
+        @classmethod
+        def decode(cls, raw: bytes | memoryview):  # type: ignore[override]
+            if len(raw) != st.size:
+                raise RosDecodeError(f"{type_name} is {st.size} bytes, got {len(raw)}")
+            (value,) = st.unpack(raw)
+            return cls(py(value))
+
+    Scalar.__name__ = Scalar.__qualname__ = type_name.split("/")[1]
+    Scalar.__doc__ = doc
+    return Scalar
+
+
+Float64 = _scalar("std_msgs/Float64", "float64", "d", float, "std_msgs/Float64.")
+Bool = _scalar("std_msgs/Bool", "bool", "?", bool, "std_msgs/Bool (one byte).")
+UInt16 = _scalar("std_msgs/UInt16", "uint16", "H", int, "std_msgs/UInt16.")
+
+
+@dataclass
+class Empty(Message):
+    """std_msgs/Empty: no bytes."""
+
+    TYPE = "std_msgs/Empty"
+    MD5 = md5_of("")
+    DEFINITION = ""
+
+    def encode(self) -> bytes:
+        return b""
+
+    @classmethod
+    def decode(cls, data: bytes | memoryview) -> Empty:
+        if len(data):
+            raise RosDecodeError(f"std_msgs/Empty carries no bytes, got {len(data)}")
+        return cls()
+
+
+@dataclass
+class String(Message):
+    """std_msgs/String (used by the wiki's TCPROS example)."""
+
+    data: str = ""
+
+    TYPE = "std_msgs/String"
+    MD5 = md5_of("string data")
+    DEFINITION = "string data\n"
+
+    def encode(self) -> bytes:
+        return _string(self.data)
+
+    @classmethod
+    def decode(cls, data: bytes | memoryview) -> String:
+        r = Reader(data, cls.TYPE)
+        msg = cls(r.string("data"))
+        r.done()
+        return msg
+
+
+_ESTOP_BUTTON = (
+    "uint8 ESTOP_BUTTON_UNPRESSED=0\nuint8 ESTOP_BUTTON_PRESSED=1\nuint8 ESTOP_BUTTON_UNKNOWN=2\n"
+    "uint8 ESTOP_BUTTON_RELEASED=3\n"
+)
+_ESTOP_SOURCE = "uint8 ESTOP_SOURCE_NONE=0\nuint8 ESTOP_SOURCE_USER=1\nuint8 ESTOP_SOURCE_UNKNOWN=2\nuint8 ESTOP_SOURCE_FAULT=3\n"
+_STATE_FIELDS = "bool ready\nbool enabled\nbool stopped\nbool error\nbool lowVoltage\nuint8 estop_button\nuint8 estop_source"
+
+
+@dataclass
+class RobotAssemblyState(Message):
+    """intera_core_msgs/RobotAssemblyState (Intera ≥ 5.3): 6 bools and 2 uint8, 8 bytes."""
+
+    homed: bool = False
+    ready: bool = False
+    enabled: bool = False
+    stopped: bool = False
+    error: bool = False
+    low_voltage: bool = False
+    estop_button: int = 0
+    estop_source: int = 0
+
+    TYPE = "intera_core_msgs/RobotAssemblyState"
+    MD5 = md5_of(_ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_ENGINE=4\nbool homed\n" + _STATE_FIELDS)
+    DEFINITION = _ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_ENGINE=4\nbool homed\n" + _STATE_FIELDS + "\n"
+    _FMT: ClassVar[struct.Struct] = struct.Struct("<8B")
+
+    def encode(self) -> bytes:
+        return self._FMT.pack(
+            self.homed, self.ready, self.enabled, self.stopped, self.error, self.low_voltage,
+            self.estop_button, self.estop_source,
+        )
+
+    @classmethod
+    def decode(cls, data: bytes | memoryview) -> RobotAssemblyState:
+        if len(data) != 8:
+            raise RosDecodeError(f"{cls.TYPE} is 8 bytes, got {len(data)}")
+        v = cls._FMT.unpack(data)
+        return cls(*(bool(x) for x in v[:6]), v[6], v[7])
+
+
+@dataclass
+class AssemblyState(Message):
+    """intera_core_msgs/AssemblyState (Intera ≤ 5.2): RobotAssemblyState without ``homed``, 7 bytes."""
+
+    ready: bool = False
+    enabled: bool = False
+    stopped: bool = False
+    error: bool = False
+    low_voltage: bool = False
+    estop_button: int = 0
+    estop_source: int = 0
+
+    TYPE = "intera_core_msgs/AssemblyState"
+    MD5 = md5_of(_ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_BRAIN=4\n" + _STATE_FIELDS)
+    DEFINITION = _ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_BRAIN=4\n" + _STATE_FIELDS + "\n"
+    _FMT: ClassVar[struct.Struct] = struct.Struct("<7B")
+
+    def encode(self) -> bytes:
+        return self._FMT.pack(
+            self.ready, self.enabled, self.stopped, self.error, self.low_voltage, self.estop_button, self.estop_source
+        )
+
+    @classmethod
+    def decode(cls, data: bytes | memoryview) -> AssemblyState:
+        if len(data) != 7:
+            raise RosDecodeError(f"{cls.TYPE} is 7 bytes, got {len(data)}")
+        v = cls._FMT.unpack(data)
+        return cls(*(bool(x) for x in v[:5]), v[5], v[6])
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    t.TYPE: t
+    for t in (JointState, JointCommand, Float64, Bool, UInt16, Empty, String, RobotAssemblyState, AssemblyState)
+}
+"""Every type this module speaks, by ROS name."""
+
+BY_MD5: dict[str, type[Message]] = {t.MD5: t for t in MESSAGE_TYPES.values()}
+"""The same, by md5 (how a ``md5sum=*`` subscription learns what ``/robot/state`` really is)."""
