@@ -1,0 +1,258 @@
+"""A topic subscriber over TCPROS or UDPROS, following the publishers the master announces.
+
+For each publisher URI the subscriber asks ``requestTopic`` with its protocols in order of
+preference (UDPROS first when ``prefer_udp``), falling back to TCPROS when the publisher refuses
+UDP. Over TCPROS it sends its connection header and reads the publisher's (an ``error=`` reply is
+counted as refused); over UDPROS the headers travel inside the XML-RPC negotiation and datagrams are
+reassembled per connection. A dropped TCP link is retried with a backoff while the publisher is
+still listed (``reconnects``). With ``msg_type=None`` it subscribes with ``md5sum=*`` and decodes the
+type the publisher announces.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+import time
+import xmlrpc.client
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Callable
+
+from drivers.intera_udp import udpros
+from drivers.intera_udp.errors import InteraError, RosDecodeError
+from drivers.intera_udp.ros1_msgs import BY_MD5, MESSAGE_TYPES, Message
+from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, FrameReader, decode_header_fields, encode_header, encode_header_fields
+from drivers.intera_udp.xmlrpc_http import call
+
+if TYPE_CHECKING:
+    from drivers.intera_udp.node import RosNode
+
+log = logging.getLogger(__name__)
+
+MessageCallback = Callable[[Message, int], None]
+"""Called with (message, arrival time in monotonic ns)."""
+
+
+@dataclass
+class SubscriptionStats:
+    """Link statistics of one subscription."""
+
+    received: int = 0
+    bytes_received: int = 0
+    bad_frames: int = 0
+    gaps: int = 0
+    reconnects: int = 0
+    refused: int = 0
+    transport: str = ""
+    resolved_type: str = ""
+    last_latency_s: float = 0.0
+    max_latency_s: float = 0.0
+    last_error: str = ""
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+class _UdpSink(asyncio.DatagramProtocol):
+    def __init__(self, sub: Subscriber) -> None:
+        self.sub = sub
+        self.reassembler: udpros.Reassembler | None = None
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        if self.reassembler is None:
+            return
+        body = self.reassembler.feed(data)
+        if body is not None:
+            self.sub._deliver(body)
+
+
+class Subscriber:
+    """Created by :meth:`RosNode.subscriber`."""
+
+    def __init__(self, node: RosNode, topic: str, msg_type: type[Message] | None, callback: MessageCallback,
+                 prefer_udp: bool) -> None:
+        self.node = node
+        self.topic = topic
+        self.msg_type = msg_type
+        self.callback = callback
+        self.prefer_udp = prefer_udp
+        self.stats = SubscriptionStats()
+        self._decode_as = msg_type
+        self._tasks: dict[str, asyncio.Task] = {}
+        self._connected: set[str] = set()
+        self._last_seq: int | None = None
+        self._closed = False
+
+    @property
+    def type_name(self) -> str:
+        return self.msg_type.TYPE if self.msg_type is not None else "*"
+
+    @property
+    def md5(self) -> str:
+        return self.msg_type.MD5 if self.msg_type is not None else "*"
+
+    def connected_publishers(self) -> list[str]:
+        return sorted(self._connected)
+
+    async def update_publishers(self, uris: list[str]) -> None:
+        for uri in uris:
+            if uri not in self._tasks and not self._closed:
+                self._tasks[uri] = asyncio.create_task(self._follow(uri), name=f"sub{self.topic}<-{uri}")
+        for uri in list(self._tasks):
+            if uri not in uris:
+                self._tasks.pop(uri).cancel()
+                self._connected.discard(uri)
+
+    async def close(self) -> None:
+        self._closed = True
+        for task in self._tasks.values():
+            task.cancel()
+        for task in self._tasks.values():
+            try:
+                await task
+            except (asyncio.CancelledError, Exception):
+                pass
+        self._tasks.clear()
+
+    # --- per publisher --------------------------------------------------------------------------
+
+    async def _follow(self, uri: str) -> None:
+        backoff = 0.2
+        first = True
+        while not self._closed:
+            try:
+                await self._connect_once(uri)
+                backoff = 0.2
+            except asyncio.CancelledError:
+                raise
+            except (OSError, TimeoutError, asyncio.TimeoutError, InteraError, RosDecodeError, xmlrpc.client.Error) as exc:
+                self.stats.last_error = f"{uri}: {exc}"
+                if first:
+                    log.warning("subscriber %s: link to %s failed: %s", self.topic, uri, exc)
+            finally:
+                self._connected.discard(uri)
+            first = False
+            if self._closed:
+                return
+            self.stats.reconnects += 1
+            await asyncio.sleep(backoff)
+            backoff = min(2.0, backoff * 2)
+
+    def _subscriber_fields(self) -> dict[str, str]:
+        return {"callerid": self.node.name, "topic": self.topic, "md5sum": self.md5, "type": self.type_name,
+                "tcp_nodelay": "1"}
+
+    async def _connect_once(self, uri: str) -> None:
+        loop = asyncio.get_running_loop()
+        protocols: list = [["TCPROS"]]
+        udp = None
+        if self.prefer_udp:
+            udp, sink = await loop.create_datagram_endpoint(lambda: _UdpSink(self), local_addr=(self.node.bind_host, 0))
+            port = udp.get_extra_info("sockname")[1]
+            header = encode_header_fields({k: v for k, v in self._subscriber_fields().items() if k != "tcp_nodelay"})
+            protocols = [["UDPROS", xmlrpc.client.Binary(header), self.node.advertise_host, port, udpros.DEFAULT_MAX_DATAGRAM],
+                         ["TCPROS"]]
+        try:
+            code, status, params = await call(uri, "requestTopic", self.node.name, self.topic, protocols)
+            if code != 1 or not params:
+                raise InteraError(f"publisher {uri} refused {self.topic}: {status}")
+            if params[0] == "UDPROS" and udp is not None:
+                await self._run_udp(uri, udp, sink, params)
+            elif params[0] == "TCPROS":
+                if udp is not None:
+                    udp.close()
+                    udp = None
+                await self._run_tcp(uri, str(params[1]), int(params[2]))
+            else:
+                raise InteraError(f"publisher {uri} answered an unknown protocol {params[0]!r}")
+        finally:
+            if udp is not None:
+                udp.close()
+
+    def _adopt(self, header: dict[str, str]) -> None:
+        if "error" in header:
+            self.stats.refused += 1
+            raise InteraError(f"publisher refused {self.topic}: {header['error']}")
+        if self.msg_type is None:
+            cls = MESSAGE_TYPES.get(header.get("type", "")) or BY_MD5.get(header.get("md5sum", ""))
+            if cls is None:
+                raise InteraError(
+                    f"{self.topic} carries {header.get('type')} ({header.get('md5sum')}), a type this driver cannot decode"
+                )
+            self._decode_as = cls
+        self.stats.resolved_type = header.get("type", self.type_name)
+
+    async def _run_udp(self, uri: str, udp, sink: _UdpSink, params: list) -> None:
+        _, host, port, connection_id, max_datagram, raw_header = params
+        raw = raw_header.data if isinstance(raw_header, xmlrpc.client.Binary) else raw_header
+        self._adopt(decode_header_fields(raw))
+        sink.reassembler = udpros.Reassembler(int(connection_id))
+        self.stats.transport = "UDPROS"
+        self._connected.add(uri)
+        await asyncio.Event().wait()  # UDP has no end-of-stream: run until cancelled or the publisher leaves
+
+    async def _run_tcp(self, uri: str, host: str, port: int) -> None:
+        reader, writer = await asyncio.wait_for(asyncio.open_connection(host, port), 5.0)
+        try:
+            sock = writer.get_extra_info("socket")
+            if sock is not None:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            writer.write(encode_header(self._subscriber_fields()))
+            await writer.drain()
+            frames = FrameReader(limit=MAX_HEADER_BYTES)
+            header = None
+            while header is None:
+                chunk = await asyncio.wait_for(reader.read(65536), 5.0)
+                if not chunk:
+                    raise InteraError(f"publisher {uri} closed before its header")
+                got = frames.feed(chunk)
+                if got:
+                    header = decode_header_fields(got[0])
+                    self._adopt(header)
+                    rest = got[1:]
+            self.stats.transport = "TCPROS"
+            self._connected.add(uri)
+            frames.limit = 16 * 1024 * 1024
+            for body in rest:
+                self._deliver(body)
+            for body in frames.feed(b""):
+                self._deliver(body)
+            while True:
+                chunk = await reader.read(65536)
+                if not chunk:
+                    return
+                for body in frames.feed(chunk):
+                    self._deliver(body)
+        finally:
+            writer.close()
+
+    def _deliver(self, body: bytes) -> None:
+        t_ns = time.monotonic_ns()
+        stats = self.stats
+        stats.received += 1
+        stats.bytes_received += len(body)
+        cls = self._decode_as
+        if cls is None:
+            return
+        try:
+            msg = cls.decode(body)
+        except RosDecodeError as exc:
+            stats.bad_frames += 1
+            if stats.bad_frames == 1:
+                log.warning("subscriber %s: bad message (%s); further ones are only counted", self.topic, exc)
+            stats.last_error = str(exc)
+            return
+        header = getattr(msg, "header", None)
+        if header is not None:
+            if self._last_seq is not None and header.seq > self._last_seq + 1:
+                stats.gaps += header.seq - self._last_seq - 1
+            self._last_seq = header.seq
+            if header.stamp_sec:
+                latency = time.time() - header.stamp
+                stats.last_latency_s = latency
+                stats.max_latency_s = max(stats.max_latency_s, latency)
+        try:
+            self.callback(msg, t_ns)
+        except Exception:  # the consumer's bug must not kill the link
+            log.exception("subscriber %s: callback raised", self.topic)
