@@ -7,7 +7,9 @@ Subcommands (more arrive with the daemon, controller process and emulator issues
 * ``cotrans profile show [--profile FILE] [--set name=value …]`` — print a controller profile as it
   resolves (defaults, file, overrides), or the error naming the bad field;
 * ``cotrans ft --sensor HOST[:PORT] …`` — stream a Net F/T and print wrench and link statistics;
-* ``cotrans emulate-ft …`` — run the emulated Net F/T alone.
+* ``cotrans emulate-ft …`` — run the emulated Net F/T alone;
+* ``cotrans robot --master URI …`` — talk to a Sawyer (or the emulated one) and print its state;
+* ``cotrans emulate-robot [--port 11311]`` — run the emulated ROS master and Sawyer alone.
 """
 
 from __future__ import annotations
@@ -182,6 +184,70 @@ def cmd_emulate_ft(args: argparse.Namespace) -> int:
     return 0
 
 
+async def _run_robot(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from drivers.intera_udp.errors import InteraError
+    from drivers.intera_udp.sawyer import SawyerLink
+
+    try:
+        async with SawyerLink(args.master, advertise_host=args.advertise, prefer_udp=not args.tcp) as robot:
+            await robot.wait_for_state(5.0)
+            if args.enable:
+                await robot.enable()
+            loop = asyncio.get_running_loop()
+            deadline = None if args.duration is None else loop.time() + args.duration
+            while deadline is None or loop.time() < deadline:
+                await asyncio.sleep(0.5 if deadline is None else max(0.0, min(0.5, deadline - loop.time())))
+                if not args.json and robot.arm is not None:
+                    s = robot.stats()
+                    js, st = s["joint_states"], s["robot_state"] or {}
+                    q = " ".join(f"{x:+.3f}" for x in robot.arm.position)
+                    print(f"q [{q}] rad  {js['rate_hz']:6.1f} Hz {js['transport']} gaps {js['gaps']}  "
+                          f"enabled {st.get('enabled')} stopped {st.get('stopped')}", flush=True)
+            stats = robot.stats()
+            last = None if robot.arm is None else [float(x) for x in robot.arm.position]
+    except InteraError as exc:
+        print(f"cotrans robot: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        from controller.robot_model import ARM_JOINTS
+
+        print(json.dumps({"joint_states": stats["joint_states"], "robot_state": stats["robot_state"],
+                          "names": list(ARM_JOINTS), "last_position": last}))
+    return 0
+
+
+def cmd_robot(args: argparse.Namespace) -> int:
+    import asyncio
+
+    try:
+        return asyncio.run(_run_robot(args))
+    except KeyboardInterrupt:
+        return 130
+
+
+def cmd_emulate_robot(args: argparse.Namespace) -> int:
+    import asyncio
+    import signal
+
+    from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
+    from sim_backend.ros_master import EmulatedRosMaster
+
+    async def run() -> None:
+        async with EmulatedRosMaster(args.host, args.port, sawyer_parameters()) as master:
+            async with EmulatedSawyer(master.uri, host=args.host):
+                print(f"emulated Sawyer: ROS master {master.uri}", flush=True)
+                done = asyncio.Event()
+                loop = asyncio.get_running_loop()
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    loop.add_signal_handler(sig, done.set)
+                await done.wait()
+
+    asyncio.run(run())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cotrans", description="human-robot cooperative transport")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -223,6 +289,20 @@ def build_parser() -> argparse.ArgumentParser:
     em.add_argument("--records-per-datagram", type=int, default=1, help="RDT buffer size, 1–40 (default 1)")
     em.add_argument("--wrench", type=float, nargs=6, default=[0.0] * 6, metavar="W", help="constant wrench, N and N·m")
     em.set_defaults(func=cmd_emulate_ft)
+
+    rb = sub.add_parser("robot", help="talk to a Sawyer over ROS 1 and print its state and joint states")
+    rb.add_argument("--master", required=True, help="the robot's ROS master URI, e.g. http://sawyer.local:11311")
+    rb.add_argument("--advertise", default="127.0.0.1", help="the IP of this machine that the robot can reach")
+    rb.add_argument("--enable", action="store_true", help="enable the arm")
+    rb.add_argument("--duration", type=float, help="stop after this many seconds")
+    rb.add_argument("--tcp", action="store_true", help="joint states over TCPROS instead of UDPROS")
+    rb.add_argument("--json", action="store_true", help="print the final statistics as one JSON object")
+    rb.set_defaults(func=cmd_robot)
+
+    er = sub.add_parser("emulate-robot", help="run the emulated ROS master and Sawyer alone")
+    er.add_argument("--host", default="127.0.0.1", help="address to bind and advertise (default 127.0.0.1)")
+    er.add_argument("--port", type=int, default=11311, help="master port (default 11311; 0 picks one)")
+    er.set_defaults(func=cmd_emulate_robot)
     return parser
 
 

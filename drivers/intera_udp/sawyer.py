@@ -1,0 +1,210 @@
+"""The Sawyer link: joint states and robot state in, enable/stop and joint commands out.
+
+::
+
+    async with SawyerLink("http://sawyer.local:11311", advertise_host="192.168.1.10") as robot:
+        await robot.enable()
+        await robot.set_command_timeout(0.2)
+        if await robot.command_ready(2.0):
+            robot.send_velocity(dq)          # rad/s, right_j0 … right_j6
+
+* ``/robot/joint_states`` is subscribed over UDPROS when the robot grants it (TCPROS otherwise) and
+  mapped by name: head_pan and torso_t0 are dropped, the arm comes out as right_j0 … right_j6.
+* ``/robot/state`` is subscribed with ``md5sum=*``: Intera ≥ 5.3 sends RobotAssemblyState, ≤ 5.2
+  AssemblyState; the publisher's reply says which.
+* Commands are only sent once the robot's subscriber is connected (a command published before is
+  silently lost); until then :meth:`send_velocity` returns False and counts the command.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.robot_model import ARM_JOINTS
+from drivers.intera_udp.errors import InteraError
+from drivers.intera_udp.node import RosNode
+from drivers.intera_udp.ros1_msgs import (
+    AssemblyState,
+    Bool,
+    Empty,
+    Float64,
+    Header,
+    JointCommand,
+    JointState,
+    Message,
+    RobotAssemblyState,
+    UInt16,
+)
+
+_ARM_INDEX = {n: i for i, n in enumerate(ARM_JOINTS)}
+
+
+@dataclass
+class ArmState:
+    """The arm's joint state: arrival time (monotonic ns), robot stamp (s, wall clock), positions
+    (rad), velocities (rad/s), efforts (N·m), all in right_j0 … right_j6 order."""
+
+    t_ns: int
+    stamp: float
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+class SawyerLink:
+    """A ROS 1 node speaking Intera to one Sawyer."""
+
+    def __init__(self, master_uri: str, advertise_host: str = "127.0.0.1", node_name: str = "/cotrans_intera",
+                 prefer_udp: bool = True) -> None:
+        self.node = RosNode(node_name, master_uri, advertise_host=advertise_host)
+        self.prefer_udp = prefer_udp
+        self.arm: ArmState | None = None
+        self.state: RobotAssemblyState | AssemblyState | None = None
+        self.commands_sent = 0
+        self.commands_unsent = 0
+        self.incomplete_joint_states = 0
+        self._rate_t0 = time.monotonic()
+        self._rate_n = 0
+        self.joint_state_rate_hz = 0.0
+
+    async def start(self) -> None:
+        n = self.node
+        await n.start()
+        self.joint_sub = await n.subscriber("/robot/joint_states", JointState, self._on_joint_states, self.prefer_udp)
+        self.state_sub = await n.subscriber("/robot/state", None, self._on_state)
+        self.command_pub = await n.publisher("/robot/limb/right/joint_command", JointCommand)
+        self.timeout_pub = await n.publisher("/robot/limb/right/joint_command_timeout", Float64, latch=True)
+        self.rate_pub = await n.publisher("/robot/joint_state_publish_rate", UInt16, latch=True)
+        self.enable_pub = await n.publisher("/robot/set_super_enable", Bool)
+        self.reset_pub = await n.publisher("/robot/set_super_reset", Empty)
+        self.stop_pub = await n.publisher("/robot/set_super_stop", Empty)
+
+    async def close(self) -> None:
+        await self.node.close()
+
+    async def __aenter__(self) -> SawyerLink:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # --- inputs -----------------------------------------------------------------------------------
+
+    def _on_joint_states(self, msg: Message, t_ns: int) -> None:
+        assert isinstance(msg, JointState)
+        pos, vel, eff = np.full(7, np.nan), np.full(7, np.nan), np.zeros(7)
+        seen = 0
+        for k, name in enumerate(msg.name):
+            i = _ARM_INDEX.get(name)
+            if i is None:
+                continue  # head_pan, torso_t0
+            seen += 1
+            if k < len(msg.position):
+                pos[i] = msg.position[k]
+            if k < len(msg.velocity):
+                vel[i] = msg.velocity[k]
+            if k < len(msg.effort):
+                eff[i] = msg.effort[k]
+        if seen < 7 or not np.isfinite(pos).all():
+            self.incomplete_joint_states += 1
+            return
+        self.arm = ArmState(t_ns, msg.header.stamp, pos, np.nan_to_num(vel), eff)
+        self._rate_n += 1
+        now = time.monotonic()
+        if now - self._rate_t0 >= 1.0:
+            self.joint_state_rate_hz = self._rate_n / (now - self._rate_t0)
+            self._rate_n, self._rate_t0 = 0, now
+
+    def _on_state(self, msg: Message, t_ns: int) -> None:
+        if isinstance(msg, (RobotAssemblyState, AssemblyState)):
+            self.state = msg
+
+    # --- robot commands ----------------------------------------------------------------------------
+
+    async def wait_for_state(self, timeout_s: float = 5.0) -> RobotAssemblyState | AssemblyState:
+        deadline = time.monotonic() + timeout_s
+        while self.state is None:
+            if time.monotonic() > deadline:
+                raise InteraError(f"no /robot/state within {timeout_s:.0f} s; is the robot's master reachable?")
+            await asyncio.sleep(0.02)
+        return self.state
+
+    async def enable(self, timeout_s: float = 5.0) -> None:
+        """Enable the arm (resetting a stop first), publishing until the state says enabled."""
+        state = await self.wait_for_state(timeout_s)
+        if state.stopped:
+            await self.reset()
+        deadline = time.monotonic() + timeout_s
+        while not (self.state is not None and self.state.enabled):
+            if time.monotonic() > deadline:
+                raise InteraError(f"the robot did not enable within {timeout_s:.0f} s (e-stop pressed?)")
+            self.enable_pub.publish(Bool(True))
+            await asyncio.sleep(0.1)
+
+    async def disable(self) -> None:
+        self.enable_pub.publish(Bool(False))
+
+    async def reset(self) -> None:
+        await self.reset_pub.wait_for_subscriber(2.0)
+        self.reset_pub.publish(Empty())
+        await asyncio.sleep(0.1)
+
+    async def stop(self) -> None:
+        """The software e-stop (``/robot/set_super_stop``)."""
+        await self.stop_pub.wait_for_subscriber(2.0)
+        self.stop_pub.publish(Empty())
+
+    async def set_command_timeout(self, seconds: float) -> None:
+        """Latched: the robot holds position when commands stop for this long."""
+        self.timeout_pub.publish(Float64(seconds))
+
+    async def set_joint_state_rate(self, hz: int) -> None:
+        self.rate_pub.publish(UInt16(hz))
+
+    async def command_ready(self, timeout_s: float) -> bool:
+        """True once the robot's joint_command subscriber is connected."""
+        return await self.command_pub.wait_for_subscriber(timeout_s)
+
+    def _send(self, mode: int, values: np.ndarray) -> bool:
+        if self.command_pub.subscriber_count == 0:
+            self.commands_unsent += 1
+            return False
+        values = [float(v) for v in values]
+        cmd = JointCommand(Header.at(time.time(), self.commands_sent), mode, list(ARM_JOINTS))
+        if mode == JointCommand.VELOCITY_MODE:
+            cmd.velocity = values
+        else:
+            cmd.position = values
+        self.command_pub.publish(cmd)
+        self.commands_sent += 1
+        return True
+
+    def send_velocity(self, dq: np.ndarray) -> bool:
+        """VELOCITY_MODE command (rad/s); False (and counted) if the robot is not listening yet."""
+        return self._send(JointCommand.VELOCITY_MODE, dq)
+
+    def send_position(self, q: np.ndarray) -> bool:
+        """POSITION_MODE command (rad), e.g. for pre-positioning."""
+        return self._send(JointCommand.POSITION_MODE, q)
+
+    def stats(self) -> dict:
+        js = self.joint_sub.stats
+        return {
+            "joint_states": {
+                "received": js.received, "rate_hz": self.joint_state_rate_hz, "transport": js.transport,
+                "gaps": js.gaps, "reconnects": js.reconnects, "bad_frames": js.bad_frames,
+                "latency_s": js.last_latency_s, "max_latency_s": js.max_latency_s,
+                "incomplete": self.incomplete_joint_states,
+            },
+            "robot_state": None if self.state is None else {
+                "type": self.state_sub.stats.resolved_type, "enabled": self.state.enabled,
+                "stopped": self.state.stopped, "error": self.state.error,
+                "estop_button": self.state.estop_button, "estop_source": self.state.estop_source,
+            },
+            "commands": {"sent": self.commands_sent, "unsent": self.commands_unsent},
+        }

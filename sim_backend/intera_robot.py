@@ -1,0 +1,190 @@
+"""An emulated Sawyer robot node: the Intera topics over ROS 1, driven by a pluggable motion backend.
+
+Publishes ``/robot/joint_states`` (the 9 names a real robot sends, 100 Hz by default and the rate
+asked on ``/robot/joint_state_publish_rate``) and ``/robot/state`` (RobotAssemblyState, 100 Hz);
+honours ``/robot/set_super_enable``, ``…_reset``, ``…_stop``, the latched
+``/robot/limb/right/joint_command_timeout`` (clamped to [0, 1] s like the simulator) and
+``/robot/limb/right/joint_command`` in POSITION_MODE and VELOCITY_MODE within the URDF limits.
+When commands stop for longer than the timeout the arm holds its position, as the real controller
+falls back to position mode. Commands while disabled are ignored (and counted).
+
+The motion backend is :class:`KinematicArm` here (an integrator with velocity and acceleration
+limits); the PyBullet emulator plugs in later with the same two methods.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller.robot_model import ACCELERATION_LIMITS, ARM_JOINTS, NEUTRAL_POSE, SawyerModel
+from drivers.intera_udp.node import RosNode
+from drivers.intera_udp.ros1_msgs import Bool, Empty, Float64, Header, JointCommand, JointState, RobotAssemblyState, UInt16
+
+ROBOT_JOINT_NAMES = ["head_pan", *ARM_JOINTS, "torso_t0"]
+"""What a real Sawyer sends on /robot/joint_states, in its order."""
+SPEED_RATIO = 0.3
+"""Position-mode speed as a fraction of the URDF velocity limit (the SDK default)."""
+
+
+@dataclass
+class KinematicArm:
+    """Joint integrator with the URDF velocity limits and the acceleration limits."""
+
+    q: np.ndarray = field(default_factory=lambda: np.array(NEUTRAL_POSE))
+    dq: np.ndarray = field(default_factory=lambda: np.zeros(7))
+
+    def __post_init__(self) -> None:
+        m = SawyerModel()
+        self.v_max, self.lower, self.upper = m.velocity_limit, m.lower, m.upper
+        self.a_max = np.asarray(ACCELERATION_LIMITS)
+
+    def step(self, dt: float, target_velocity: np.ndarray) -> None:
+        """Track ``target_velocity`` (rad/s) within the limits for ``dt`` seconds."""
+        target = np.clip(target_velocity, -self.v_max, self.v_max)
+        self.dq = self.dq + np.clip(target - self.dq, -self.a_max * dt, self.a_max * dt)
+        q = self.q + dt * self.dq
+        hit = (q < self.lower) | (q > self.upper)
+        self.q = np.clip(q, self.lower, self.upper)
+        self.dq[hit] = 0.0
+
+    def velocity_toward(self, target_q: np.ndarray) -> np.ndarray:
+        """Position mode: a velocity that reaches ``target_q`` at the speed ratio and brakes in time."""
+        err = target_q - self.q
+        v = np.sqrt(2.0 * self.a_max * np.abs(err)) * np.sign(err)
+        return np.clip(v, -SPEED_RATIO * self.v_max, SPEED_RATIO * self.v_max)
+
+
+class EmulatedSawyer:
+    """The robot node; ``await start()`` against a master (real or :class:`EmulatedRosMaster`)."""
+
+    def __init__(self, master_uri: str, host: str = "127.0.0.1", arm: KinematicArm | None = None,
+                 name: str = "/robot_node") -> None:
+        self.node = RosNode(name, master_uri, advertise_host=host)
+        self.arm = arm or KinematicArm()
+        self.rate_hz = 100
+        self.enabled = False
+        self.stopped = False
+        self.command_timeout_s = 0.2
+        self.mode = 0
+        self.target = np.zeros(7)
+        self.last_command = 0.0
+        self.commands_received = self.commands_ignored = self.timeouts = 0
+        self._seq = 0
+        self._task: asyncio.Task | None = None
+
+    async def start(self) -> None:
+        n = self.node
+        await n.start()
+        self.js_pub = await n.publisher("/robot/joint_states", JointState)
+        self.state_pub = await n.publisher("/robot/state", RobotAssemblyState)
+        await n.subscriber("/robot/limb/right/joint_command", JointCommand, self._on_command)
+        await n.subscriber("/robot/limb/right/joint_command_timeout", Float64, self._on_timeout)
+        await n.subscriber("/robot/set_super_enable", Bool, self._on_enable)
+        await n.subscriber("/robot/set_super_reset", Empty, self._on_reset)
+        await n.subscriber("/robot/set_super_stop", Empty, self._on_stop)
+        await n.subscriber("/robot/joint_state_publish_rate", UInt16, self._on_rate)
+        self._task = asyncio.create_task(self._run(), name="emulated-sawyer")
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+        await self.node.close()
+
+    async def __aenter__(self) -> EmulatedSawyer:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # --- topics ---------------------------------------------------------------------------------
+
+    def _on_command(self, msg: JointCommand, t_ns: int) -> None:
+        if not self.enabled:
+            self.commands_ignored += 1
+            return
+        index = {n: i for i, n in enumerate(ARM_JOINTS)}
+        values = msg.velocity if msg.mode == JointCommand.VELOCITY_MODE else msg.position
+        if msg.mode not in (JointCommand.VELOCITY_MODE, JointCommand.POSITION_MODE) or len(values) != len(msg.names):
+            self.commands_ignored += 1
+            return
+        target = self.arm.q.copy() if msg.mode == JointCommand.POSITION_MODE else np.zeros(7)
+        for name, v in zip(msg.names, values):
+            if name in index and math.isfinite(v):
+                target[index[name]] = v
+        self.mode, self.target, self.last_command = msg.mode, target, time.monotonic()
+        self.commands_received += 1
+
+    def _on_timeout(self, msg: Float64, t_ns: int) -> None:
+        self.command_timeout_s = min(1.0, max(0.0, msg.data))
+
+    def _on_enable(self, msg: Bool, t_ns: int) -> None:
+        if not self.stopped:
+            self.enabled = bool(msg.data)
+
+    def _on_reset(self, msg: Empty, t_ns: int) -> None:
+        self.stopped = False
+
+    def _on_stop(self, msg: Empty, t_ns: int) -> None:
+        self.stopped, self.enabled, self.mode = True, False, 0
+
+    def _on_rate(self, msg: UInt16, t_ns: int) -> None:
+        if 1 <= msg.data <= 1000:
+            self.rate_hz = int(msg.data)
+
+    # --- motion and publishing ---------------------------------------------------------------
+
+    async def _run(self) -> None:
+        dt = 0.002
+        next_js = next_state = time.monotonic()
+        while True:
+            await asyncio.sleep(dt)
+            now = time.monotonic()
+            if self.mode and now - self.last_command > self.command_timeout_s:
+                self.mode = 0  # the controller falls back to holding position
+                self.timeouts += 1
+            if not self.enabled or self.mode == 0:
+                target_v = np.zeros(7)
+            elif self.mode == JointCommand.VELOCITY_MODE:
+                target_v = self.target
+            else:
+                target_v = self.arm.velocity_toward(self.target)
+            self.arm.step(dt, target_v)
+            period = 1.0 / self.rate_hz
+            if next_js < now - 10 * period:  # fell far behind (a stall, or a rate change): resynchronise
+                next_js = now
+            while now >= next_js:  # the loop wakes every ~2 ms: send what is due, keep the mean rate
+                next_js += period
+                self._publish_joint_states()
+            if now >= next_state:
+                next_state = now + 0.01
+                self.state_pub.publish(RobotAssemblyState(homed=True, ready=self.enabled, enabled=self.enabled,
+                                                          stopped=self.stopped, estop_source=1 if self.stopped else 0))
+
+    def _publish_joint_states(self) -> None:
+        self._seq += 1
+        q, dq = self.arm.q.tolist(), self.arm.dq.tolist()
+        self.js_pub.publish(
+            JointState(Header.at(time.time(), self._seq), ROBOT_JOINT_NAMES, [0.0, *q, 0.0], [0.0, *dq, 0.0], [0.0] * 9)
+        )
+
+
+def sawyer_parameters() -> dict:
+    """The parameter-server keys the SDK reads, with the values a Sawyer has."""
+    return {
+        "/robot_config/right_config/joint_names": list(ARM_JOINTS),
+        "/robot_config/assembly_names": ["head", "right", "torso"],
+        "/named_poses/right/poses/neutral": list(NEUTRAL_POSE),
+        "/manifest/robot_class": "sawyer",
+        "/manifest/robot_software/version/HLR_VERSION_STRING": "5.3.0.0",
+        "/robot_config/joint_config/joint_acceleration_limit": dict(zip(ARM_JOINTS, ACCELERATION_LIMITS)),
+    }
