@@ -26,6 +26,7 @@ demo: install
 bench: install
 	$(BIN)/python benchmarks/controller_step.py --json $(OUT)/bench/controller_step.json
 	$(BIN)/python benchmarks/ft_ingest.py --json $(OUT)/bench/ft_ingest.json
+	$(BIN)/python benchmarks/intera_link.py --json $(OUT)/bench/intera_link.json
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis *.egg-info

@@ -236,13 +236,17 @@ def cmd_emulate_robot(args: argparse.Namespace) -> int:
 
     async def run() -> None:
         async with EmulatedRosMaster(args.host, args.port, sawyer_parameters()) as master:
-            async with EmulatedSawyer(master.uri, host=args.host):
+            async with EmulatedSawyer(master.uri, host=args.host) as robot:
                 print(f"emulated Sawyer: ROS master {master.uri}", flush=True)
                 done = asyncio.Event()
                 loop = asyncio.get_running_loop()
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.add_signal_handler(sig, done.set)
                 await done.wait()
+                lat = sorted(robot.command_latencies_s)
+                pick = (lambda f: lat[min(len(lat) - 1, int(f * len(lat)))] if lat else None)
+                print(json.dumps({"commands_received": robot.commands_received, "commands_ignored": robot.commands_ignored,
+                                  "command_latency_s": {"p50": pick(0.5), "p99": pick(0.99), "n": len(lat)}}), flush=True)
 
     asyncio.run(run())
     return 0

@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,6 +75,8 @@ class EmulatedSawyer:
         self.target = np.zeros(7)
         self.last_command = 0.0
         self.commands_received = self.commands_ignored = self.timeouts = 0
+        self.command_latencies_s: deque[float] = deque(maxlen=100_000)
+        """Receipt time − header stamp of each command (wall clock; same host only)."""
         self._seq = 0
         self._task: asyncio.Task | None = None
 
@@ -109,6 +112,8 @@ class EmulatedSawyer:
     # --- topics ---------------------------------------------------------------------------------
 
     def _on_command(self, msg: JointCommand, t_ns: int) -> None:
+        if msg.header.stamp_sec:
+            self.command_latencies_s.append(time.time() - msg.header.stamp)
         if not self.enabled:
             self.commands_ignored += 1
             return
