@@ -118,11 +118,12 @@ def test_master_api_registration_lookup_params_and_unregister_on_exit(master_uri
 
 @needs_master
 @needs_rospy
-def test_rospy_publisher_reaches_our_tcpros_subscriber(master_uri) -> None:
+def test_rospy_publisher_reaches_our_subscriber_falling_back_to_tcpros(master_uri) -> None:
     async def run() -> None:
         async with RosNode("/cotrans_sub", master_uri) as node:
             got: list[JointState] = []
-            sub = await node.subscriber("/peer/joint_states", JointState, lambda m, t: got.append(m))
+            # rospy has no UDPROS: asked for it first, it answers TCPROS, and we follow.
+            sub = await node.subscriber("/peer/joint_states", JointState, lambda m, t: got.append(m), prefer_udp=True)
             peer = rospy_peer(master_uri, "pub_joint_states", "4")
             try:
                 await until(lambda: len(got) >= 20, 15.0)
