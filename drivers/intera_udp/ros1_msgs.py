@@ -15,7 +15,7 @@ from __future__ import annotations
 import hashlib
 import struct
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import astuple, dataclass, field
 from typing import ClassVar
 
 from drivers.intera_udp.errors import RosDecodeError
@@ -329,8 +329,25 @@ _ESTOP_SOURCE = "uint8 ESTOP_SOURCE_NONE=0\nuint8 ESTOP_SOURCE_USER=1\nuint8 EST
 _STATE_FIELDS = "bool ready\nbool enabled\nbool stopped\nbool error\nbool lowVoltage\nuint8 estop_button\nuint8 estop_source"
 
 
+class _PackedState(Message):
+    """A message of booleans then uint8 fields, one byte each (the robot state types)."""
+
+    _FMT: ClassVar[struct.Struct]
+    _BOOLS: ClassVar[int]
+
+    def encode(self) -> bytes:
+        return self._FMT.pack(*astuple(self))
+
+    @classmethod
+    def decode(cls, data: bytes | memoryview):  # type: ignore[override]
+        if len(data) != cls._FMT.size:
+            raise RosDecodeError(f"{cls.TYPE} is {cls._FMT.size} bytes, got {len(data)}")
+        v = cls._FMT.unpack(data)
+        return cls(*(bool(x) for x in v[: cls._BOOLS]), *v[cls._BOOLS :])
+
+
 @dataclass
-class RobotAssemblyState(Message):
+class RobotAssemblyState(_PackedState):
     """intera_core_msgs/RobotAssemblyState (Intera ≥ 5.3): 6 bools and 2 uint8, 8 bytes."""
 
     homed: bool = False
@@ -346,23 +363,11 @@ class RobotAssemblyState(Message):
     MD5 = md5_of(_ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_ENGINE=4\nbool homed\n" + _STATE_FIELDS)
     DEFINITION = _ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_ENGINE=4\nbool homed\n" + _STATE_FIELDS + "\n"
     _FMT: ClassVar[struct.Struct] = struct.Struct("<8B")
-
-    def encode(self) -> bytes:
-        return self._FMT.pack(
-            self.homed, self.ready, self.enabled, self.stopped, self.error, self.low_voltage,
-            self.estop_button, self.estop_source,
-        )
-
-    @classmethod
-    def decode(cls, data: bytes | memoryview) -> RobotAssemblyState:
-        if len(data) != 8:
-            raise RosDecodeError(f"{cls.TYPE} is 8 bytes, got {len(data)}")
-        v = cls._FMT.unpack(data)
-        return cls(*(bool(x) for x in v[:6]), v[6], v[7])
+    _BOOLS: ClassVar[int] = 6
 
 
 @dataclass
-class AssemblyState(Message):
+class AssemblyState(_PackedState):
     """intera_core_msgs/AssemblyState (Intera ≤ 5.2): RobotAssemblyState without ``homed``, 7 bytes."""
 
     ready: bool = False
@@ -377,18 +382,7 @@ class AssemblyState(Message):
     MD5 = md5_of(_ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_BRAIN=4\n" + _STATE_FIELDS)
     DEFINITION = _ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_BRAIN=4\n" + _STATE_FIELDS + "\n"
     _FMT: ClassVar[struct.Struct] = struct.Struct("<7B")
-
-    def encode(self) -> bytes:
-        return self._FMT.pack(
-            self.ready, self.enabled, self.stopped, self.error, self.low_voltage, self.estop_button, self.estop_source
-        )
-
-    @classmethod
-    def decode(cls, data: bytes | memoryview) -> AssemblyState:
-        if len(data) != 7:
-            raise RosDecodeError(f"{cls.TYPE} is 7 bytes, got {len(data)}")
-        v = cls._FMT.unpack(data)
-        return cls(*(bool(x) for x in v[:5]), v[5], v[6])
+    _BOOLS: ClassVar[int] = 5
 
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
