@@ -23,12 +23,12 @@ import os
 import socket
 from typing import Any
 
+from drivers.intera_udp.errors import RosDecodeError
 from drivers.intera_udp.master import MasterClient
 from drivers.intera_udp.publisher import Publisher
 from drivers.intera_udp.ros1_msgs import Message
 from drivers.intera_udp.subscriber import MessageCallback, Subscriber
-from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, FrameReader, decode_header, encode_header
-from drivers.intera_udp.errors import RosDecodeError
+from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, FrameReader, decode_header_fields, encode_header
 from drivers.intera_udp.xmlrpc_http import XmlRpcServer
 
 log = logging.getLogger(__name__)
@@ -145,7 +145,7 @@ class RosNode:
                     raise ConnectionError("closed before sending its header")
                 got = frames.feed(chunk)
                 if got:
-                    header = decode_header(len(got[0]).to_bytes(4, "little") + got[0])
+                    header = decode_header_fields(got[0])
             topic = header.get("topic", "")
             pub = self.publishers.get(topic)
             if pub is None:
