@@ -1,0 +1,201 @@
+"""CDR (little-endian, XCDR1) codecs for the ROS 2 types cotrans puts on Zenoh — pure.
+
+Payloads carry the 4-byte encapsulation header ``00 01 00 00`` (CDR_LE), as rmw_zenoh, MCAP's
+``ros2msg`` profile and Foxglove expect. Alignment is relative to the byte after that header:
+each primitive on a multiple of its size; a string is uint32 length (terminating NUL included),
+the bytes and the NUL; a sequence is uint32 count then its elements.
+
+Types: ``geometry_msgs/msg/WrenchStamped`` and ``sensor_msgs/msg/JointState`` (ROS 2: the header
+stamp is builtin_interfaces/Time, int32 sec + uint32 nanosec). Decoders raise :class:`CdrError`
+(a ``ValueError``) naming what was wrong.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+ENCAPSULATION_LE = b"\x00\x01\x00\x00"
+
+
+class CdrError(ValueError):
+    """Bytes that are not the expected CDR payload."""
+
+
+class _Writer:
+    def __init__(self) -> None:
+        self.buf = bytearray(ENCAPSULATION_LE)
+
+    def _align(self, n: int) -> None:
+        pad = (-(len(self.buf) - 4)) % n
+        self.buf += b"\x00" * pad
+
+    def i32(self, v: int) -> None:
+        self._align(4)
+        self.buf += struct.pack("<i", v)
+
+    def u32(self, v: int) -> None:
+        self._align(4)
+        self.buf += struct.pack("<I", v)
+
+    def f64s_fixed(self, values: tuple[float, ...]) -> None:
+        self._align(8)
+        self.buf += struct.pack(f"<{len(values)}d", *values)
+
+    def string(self, s: str) -> None:
+        raw = s.encode("utf-8") + b"\x00"
+        self.u32(len(raw))
+        self.buf += raw
+
+    def strings(self, items: list[str]) -> None:
+        self.u32(len(items))
+        for s in items:
+            self.string(s)
+
+    def f64_seq(self, values: list[float]) -> None:
+        self.u32(len(values))
+        if values:
+            self.f64s_fixed(tuple(values))
+
+
+class _Reader:
+    def __init__(self, data: bytes | memoryview, type_name: str) -> None:
+        if len(data) < 4 or bytes(data[:4]) != ENCAPSULATION_LE:
+            raise CdrError(f"{type_name}: expected the CDR_LE encapsulation header 00 01 00 00")
+        self.data = memoryview(data)
+        self.pos = 4
+        self.type_name = type_name
+
+    def _align(self, n: int) -> None:
+        self.pos += (-(self.pos - 4)) % n
+
+    def _need(self, n: int, what: str) -> None:
+        if self.pos + n > len(self.data):
+            raise CdrError(f"{self.type_name}: truncated reading {what} at byte {self.pos}")
+
+    def i32(self, what: str) -> int:
+        self._align(4)
+        self._need(4, what)
+        (v,) = struct.unpack_from("<i", self.data, self.pos)
+        self.pos += 4
+        return v
+
+    def u32(self, what: str) -> int:
+        self._align(4)
+        self._need(4, what)
+        (v,) = struct.unpack_from("<I", self.data, self.pos)
+        self.pos += 4
+        return v
+
+    def f64s_fixed(self, n: int, what: str) -> tuple[float, ...]:
+        self._align(8)
+        self._need(8 * n, what)
+        v = struct.unpack_from(f"<{n}d", self.data, self.pos)
+        self.pos += 8 * n
+        return v
+
+    def string(self, what: str) -> str:
+        n = self.u32(f"{what} length")
+        if n == 0:
+            raise CdrError(f"{self.type_name}: {what} has length 0 (a CDR string includes its NUL)")
+        self._need(n, what)
+        raw = bytes(self.data[self.pos : self.pos + n])
+        self.pos += n
+        if raw[-1] != 0:
+            raise CdrError(f"{self.type_name}: {what} is not NUL-terminated")
+        try:
+            return raw[:-1].decode("utf-8")
+        except UnicodeDecodeError:
+            raise CdrError(f"{self.type_name}: {what} is not valid UTF-8") from None
+
+    def strings(self, what: str) -> list[str]:
+        n = self.u32(f"{what} count")
+        self._need(5 * n, what)  # each needs a length and at least its NUL
+        return [self.string(f"{what}[{i}]") for i in range(n)]
+
+    def f64_seq(self, what: str) -> list[float]:
+        n = self.u32(f"{what} count")
+        if n == 0:
+            return []
+        self._align(8)
+        self._need(8 * n, what)
+        return list(self.f64s_fixed(n, what))
+
+    def done(self) -> None:
+        # Trailing padding up to 4 bytes is allowed (CDR payloads may be padded to a word).
+        if len(self.data) - self.pos > 3:
+            raise CdrError(f"{self.type_name}: {len(self.data) - self.pos} bytes left over")
+
+
+@dataclass
+class Stamp:
+    """builtin_interfaces/Time: wall-clock seconds and nanoseconds."""
+
+    sec: int = 0
+    nanosec: int = 0
+
+    @classmethod
+    def from_ns(cls, t_ns: int) -> Stamp:
+        return cls(t_ns // 1_000_000_000, t_ns % 1_000_000_000)
+
+
+@dataclass
+class WrenchStamped:
+    """geometry_msgs/msg/WrenchStamped: force (N) and torque (N·m) in ``frame_id``."""
+
+    stamp: Stamp = field(default_factory=Stamp)
+    frame_id: str = ""
+    force: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    torque: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    TYPE = "geometry_msgs/msg/WrenchStamped"
+
+    def encode(self) -> bytes:
+        w = _Writer()
+        w.i32(self.stamp.sec)
+        w.u32(self.stamp.nanosec)
+        w.string(self.frame_id)
+        w.f64s_fixed(tuple(self.force) + tuple(self.torque))
+        return bytes(w.buf)
+
+    @classmethod
+    def decode(cls, data: bytes | memoryview) -> WrenchStamped:
+        r = _Reader(data, cls.TYPE)
+        stamp = Stamp(r.i32("stamp.sec"), r.u32("stamp.nanosec"))
+        frame = r.string("frame_id")
+        v = r.f64s_fixed(6, "wrench")
+        r.done()
+        return cls(stamp, frame, v[:3], v[3:])  # type: ignore[arg-type]
+
+
+@dataclass
+class JointStateCdr:
+    """sensor_msgs/msg/JointState (ROS 2): positions (rad), velocities (rad/s), efforts (N·m)."""
+
+    stamp: Stamp = field(default_factory=Stamp)
+    frame_id: str = ""
+    name: list[str] = field(default_factory=list)
+    position: list[float] = field(default_factory=list)
+    velocity: list[float] = field(default_factory=list)
+    effort: list[float] = field(default_factory=list)
+
+    TYPE = "sensor_msgs/msg/JointState"
+
+    def encode(self) -> bytes:
+        w = _Writer()
+        w.i32(self.stamp.sec)
+        w.u32(self.stamp.nanosec)
+        w.string(self.frame_id)
+        w.strings(self.name)
+        w.f64_seq(self.position)
+        w.f64_seq(self.velocity)
+        w.f64_seq(self.effort)
+        return bytes(w.buf)
+
+    @classmethod
+    def decode(cls, data: bytes | memoryview) -> JointStateCdr:
+        r = _Reader(data, cls.TYPE)
+        msg = cls(Stamp(r.i32("stamp.sec"), r.u32("stamp.nanosec")), r.string("frame_id"), r.strings("name"),
+                  r.f64_seq("position"), r.f64_seq("velocity"), r.f64_seq("effort"))
+        r.done()
+        return msg

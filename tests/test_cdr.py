@@ -1,0 +1,88 @@
+"""CDR payloads for Zenoh: round trips, byte-for-byte agreement with rosbags, refusals, fuzzing."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bridge.cdr import CdrError, JointStateCdr, Stamp, WrenchStamped
+
+rosbags = pytest.importorskip("rosbags.typesys", reason="rosbags is the reference CDR implementation (test extra)")
+TS = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
+
+
+def _ref_wrench(m: WrenchStamped) -> bytes:
+    t = TS.types
+    msg = t["geometry_msgs/msg/WrenchStamped"](
+        t["std_msgs/msg/Header"](t["builtin_interfaces/msg/Time"](m.stamp.sec, m.stamp.nanosec), m.frame_id),
+        t["geometry_msgs/msg/Wrench"](t["geometry_msgs/msg/Vector3"](*m.force), t["geometry_msgs/msg/Vector3"](*m.torque)),
+    )
+    return bytes(TS.serialize_cdr(msg, m.TYPE))
+
+
+def _ref_joint_state(m: JointStateCdr) -> bytes:
+    import numpy as np
+
+    t = TS.types
+    msg = t["sensor_msgs/msg/JointState"](
+        t["std_msgs/msg/Header"](t["builtin_interfaces/msg/Time"](m.stamp.sec, m.stamp.nanosec), m.frame_id),
+        list(m.name), np.array(m.position, dtype=float), np.array(m.velocity, dtype=float), np.array(m.effort, dtype=float),
+    )
+    return bytes(TS.serialize_cdr(msg, m.TYPE))
+
+
+floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
+names = st.lists(st.text(max_size=12), max_size=9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(0, 999_999_999), st.text(max_size=20), st.tuples(floats, floats, floats),
+       st.tuples(floats, floats, floats))
+def test_wrench_stamped_matches_rosbags_and_round_trips(sec, ns, frame, force, torque) -> None:
+    m = WrenchStamped(Stamp(sec, ns), frame, force, torque)
+    data = m.encode()
+    assert data == _ref_wrench(m)
+    assert WrenchStamped.decode(data) == m
+
+
+@settings(max_examples=200, deadline=None)
+@given(names, st.data())
+def test_joint_state_matches_rosbags_and_round_trips(name, data) -> None:
+    n = len(name)
+    vals = [data.draw(st.lists(floats, min_size=k, max_size=k)) for k in (n, n, 0)]
+    m = JointStateCdr(Stamp(5, 6), "base", name, *vals)
+    raw = m.encode()
+    assert raw == _ref_joint_state(m)
+    assert JointStateCdr.decode(raw) == m
+
+
+def test_known_wrench_bytes_with_the_encapsulation_header_and_padding() -> None:
+    data = WrenchStamped(Stamp(1, 2), "tool", (1.0, 2.0, 3.0), (4.0, 5.0, 6.0)).encode()
+    assert data[:4].hex() == "00010000"
+    assert data[4:24].hex() == "01000000" "02000000" "05000000" "746f6f6c00" "000000"
+    assert len(data) == 4 + 24 + 48  # 5 bytes of string, then padding to 8 before the doubles
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        (b"\x00\x00\x00\x00" + b"\x00" * 60, "encapsulation"),
+        (WrenchStamped().encode()[:-8], "truncated"),
+        (b"\x00\x01\x00\x00" + b"\x00" * 8 + b"\x00\x00\x00\x00", "length 0"),
+        (b"\x00\x01\x00\x00" + b"\x00" * 8 + b"\x02\x00\x00\x00ab", "NUL"),
+    ],
+)
+def test_bad_payloads_are_refused_saying_what(data, message) -> None:
+    with pytest.raises(CdrError, match=message):
+        WrenchStamped.decode(data)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_fuzzed_bytes_decode_or_raise_only_cdr_error(data: bytes) -> None:
+    for cls in (WrenchStamped, JointStateCdr):
+        try:
+            cls.decode(b"\x00\x01\x00\x00" + data)
+        except CdrError:
+            pass
