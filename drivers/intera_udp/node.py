@@ -23,7 +23,7 @@ import os
 import socket
 from typing import Any
 
-from drivers.intera_udp.errors import RosDecodeError
+from drivers.intera_udp.errors import InteraError, RosDecodeError
 from drivers.intera_udp.master import MasterClient
 from drivers.intera_udp.publisher import Publisher
 from drivers.intera_udp.ros1_msgs import Message
@@ -123,6 +123,8 @@ class RosNode:
         """Subscribe ``topic``. ``msg_type`` None subscribes with ``md5sum=*`` and decodes whatever
         type the publisher announces (if this module knows it). ``prefer_udp`` asks for UDPROS first
         and falls back to TCPROS when the publisher refuses."""
+        if topic in self.subscribers:
+            raise InteraError(f"node {self.name} already subscribes {topic}; share that subscription")
         sub = Subscriber(self, topic, msg_type, callback, prefer_udp)
         self.subscribers[topic] = sub
         type_name = msg_type.TYPE if msg_type is not None else "*"
