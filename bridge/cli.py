@@ -9,7 +9,9 @@ Subcommands (more arrive with the daemon, controller process and emulator issues
 * ``cotrans ft --sensor HOST[:PORT] …`` — stream a Net F/T and print wrench and link statistics;
 * ``cotrans emulate-ft …`` — run the emulated Net F/T alone;
 * ``cotrans robot --master URI …`` — talk to a Sawyer (or the emulated one) and print its state;
-* ``cotrans emulate-robot [--port 11311]`` — run the emulated ROS master and Sawyer alone.
+* ``cotrans emulate-robot [--port 11311]`` — run the emulated ROS master and Sawyer alone;
+* ``cotrans daemon --config site.toml [--set name=value …]`` — the bridge daemon;
+* ``cotrans controller [--config loop.toml] [--set name=value …]`` — the controller process.
 """
 
 from __future__ import annotations
@@ -252,6 +254,62 @@ def cmd_emulate_robot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load(cls, path, sets, what: str):
+    from controller.config import load_toml, parse_override
+    from controller.errors import ConfigError
+
+    try:
+        return load_toml(cls, path, dict(parse_override(x) for x in sets))
+    except ConfigError as exc:
+        raise SystemExit(f"cotrans {what}: {exc}") from None
+
+
+def cmd_daemon(args: argparse.Namespace) -> int:
+    import asyncio
+    import logging
+    import signal
+
+    from bridge.daemon import BridgeDaemon
+    from bridge.site_config import SiteConfig
+
+    cfg = _load(SiteConfig, args.config, args.set, "daemon")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+    async def run() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await BridgeDaemon(cfg).run(stop)
+
+    try:
+        asyncio.run(run())
+    except Exception as exc:  # a start-up failure: say what and exit non-zero
+        print(f"cotrans daemon: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def cmd_controller(args: argparse.Namespace) -> int:
+    import logging
+    import signal
+    import threading
+
+    from controller.loop import ControllerLoop, LoopConfig
+
+    cfg = _load(LoopConfig, args.config, args.set, "controller")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        ControllerLoop(cfg).run(stop)
+    except Exception as exc:
+        print(f"cotrans controller: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cotrans", description="human-robot cooperative transport")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -307,6 +365,16 @@ def build_parser() -> argparse.ArgumentParser:
     er.add_argument("--host", default="127.0.0.1", help="address to bind and advertise (default 127.0.0.1)")
     er.add_argument("--port", type=int, default=11311, help="master port (default 11311; 0 picks one)")
     er.set_defaults(func=cmd_emulate_robot)
+
+    dm = sub.add_parser("daemon", help="the bridge daemon: Net F/T and Sawyer on Zenoh, with watchdogs")
+    dm.add_argument("--config", help="site TOML (see site.toml)")
+    dm.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one field")
+    dm.set_defaults(func=cmd_daemon)
+
+    ct = sub.add_parser("controller", help="the controller process over Zenoh")
+    ct.add_argument("--config", help="loop TOML (fields of controller.loop.LoopConfig)")
+    ct.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one field")
+    ct.set_defaults(func=cmd_controller)
     return parser
 
 

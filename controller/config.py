@@ -369,35 +369,42 @@ def parse_override(text: str) -> tuple[str, Any]:
     return name.strip(), value
 
 
-def load_config(
-    path: Path | str | None = None, overrides: Mapping[str, Any] | None = None
-) -> ControllerConfig:
-    """Load a profile (default: the paper's §8.2 set), apply dotted-name overrides and validate.
+def load_toml(cls: type, path: Path | str | None = None, overrides: Mapping[str, Any] | None = None) -> Any:
+    """Any config dataclass of the project from defaults, a TOML file and dotted overrides, validated.
 
     Raises:
         ConfigError: naming the first field that is unknown, mistyped or out of range.
     """
-    table = _as_table(ControllerConfig())
+    table = _as_table(cls())
     if path is not None:
         p = Path(path)
         try:
             loaded = tomllib.loads(p.read_text())
         except FileNotFoundError:
-            raise ConfigError("profile", f"file not found: {p}") from None
+            raise ConfigError("file", f"not found: {p}") from None
         except tomllib.TOMLDecodeError as exc:
-            raise ConfigError("profile", f"{p} is not valid TOML: {exc}") from None
+            raise ConfigError("file", f"{p} is not valid TOML: {exc}") from None
         _merge(table, loaded, "")
     for dotted, value in (overrides or {}).items():
         _set_dotted(table, dotted, value)
-    config = _build(ControllerConfig, table)
-    config.validate()
+    config = _build(cls, table)
+    validate = getattr(config, "validate", None)
+    if validate is not None:
+        validate()
     return config
+
+
+def load_config(
+    path: Path | str | None = None, overrides: Mapping[str, Any] | None = None
+) -> ControllerConfig:
+    """Load a controller profile (default: the paper's §8.2 set), apply overrides and validate."""
+    return load_toml(ControllerConfig, path, overrides)
 
 
 def _merge(base: dict[str, Any], new: Mapping[str, Any], prefix: str) -> None:
     for key, value in new.items():
         if key not in base:
-            raise ConfigError(prefix + key, "unknown field; check the spelling against the paper profile")
+            raise ConfigError(prefix + key, "unknown field; check the spelling against the documented fields")
         if isinstance(base[key], dict):
             if not isinstance(value, Mapping):
                 raise ConfigError(prefix + key, f"must be a table, got {value!r}")

@@ -21,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -59,9 +60,10 @@ class SawyerLink:
     """A ROS 1 node speaking Intera to one Sawyer."""
 
     def __init__(self, master_uri: str, advertise_host: str = "127.0.0.1", node_name: str = "/cotrans_intera",
-                 prefer_udp: bool = True) -> None:
+                 prefer_udp: bool = True, on_arm: Callable[[ArmState], None] | None = None) -> None:
         self.node = RosNode(node_name, master_uri, advertise_host=advertise_host)
         self.prefer_udp = prefer_udp
+        self.on_arm = on_arm
         self.arm: ArmState | None = None
         self.state: RobotAssemblyState | AssemblyState | None = None
         self.commands_sent = 0
@@ -114,6 +116,8 @@ class SawyerLink:
             self.incomplete_joint_states += 1
             return
         self.arm = ArmState(t_ns, msg.header.stamp, pos, np.nan_to_num(vel), eff)
+        if self.on_arm is not None:
+            self.on_arm(self.arm)
         self._rate_n += 1
         now = time.monotonic()
         if now - self._rate_t0 >= 1.0:

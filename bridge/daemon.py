@@ -1,0 +1,221 @@
+"""The bridge daemon: Net F/T and Sawyer on one side, Zenoh on the other, watchdogs in between.
+
+Puts (DESIGN key space): ``…/ft/wrench`` (WrenchStamped, CDR, tool frame, N and N·m, as many as
+``sensor.publish_rate_hz``), ``…/robot/joint_states`` (JointState, CDR, right_j0…6),
+``…/robot/state``, ``…/ft/status`` and ``…/bridge/health`` (JSON). Serves ``…/ft/bias`` (a query
+biases the sensor). Subscribes ``…/cmd/joint_velocity`` and forwards it as VELOCITY_MODE.
+
+Every forwarded command passes the safety layer (velocity, acceleration and tool-speed clamps at
+``watchdog.speed_ratio``). Watchdogs, evaluated every ``watchdog.period_s``:
+
+* stale command → ramp to zero within the acceleration limits, then stop sending (the robot's own
+  command timeout holds the arm);
+* stale wrench, stale joint states, the controller's liveliness token gone, |F| over the limit →
+  protective stop: ramp to zero, say why on ``…/bridge/health``; the stop clears once the cause has
+  cleared (the controller latches its own stop and must be reset there).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import time
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
+from bridge.site_config import SiteConfig
+from bridge.zenoh_io import CDR, JSON, Keys, open_session
+from controller.config import SafetyConfig
+from controller.robot_model import ARM_JOINTS, SawyerModel
+from controller.safety import SafetyLayer
+from drivers.ati_netft.calibration import Calibration, resolve_calibration
+from drivers.ati_netft.client import NetFTClient, Sample
+from drivers.intera_udp.sawyer import ArmState, SawyerLink
+
+log = logging.getLogger(__name__)
+
+
+class BridgeDaemon:
+    """One robot cell's bridge; ``await run(stop_event)``."""
+
+    def __init__(self, config: SiteConfig) -> None:
+        self.cfg = config
+        self.keys = Keys(config.robot_name)
+        w = config.watchdog
+        model = SawyerModel()
+        self.model = model
+        self.safety = SafetyLayer(
+            SafetyConfig(speed_ratio=w.speed_ratio, tool_speed_max_mps=w.tool_speed_max_mps, force_limit_n=w.force_limit_n),
+            model.velocity_limit, model.acceleration_limit, model.lower, model.upper, w.period_s,
+        )
+        self.sent = np.zeros(7)
+        self.cmd: np.ndarray | None = None
+        self.cmd_t = 0.0
+        self.wrench_t = 0.0
+        self.arm_t = 0.0
+        self.last_force = 0.0
+        self.controller_alive = False
+        self.stop_reason: dict[str, Any] | None = None
+        self.stops = 0
+        self.bad_commands = 0
+        self.forwarded = 0
+        self.ramping_after_stale = False
+        self._wrench_period = 0.0 if config.sensor.publish_rate_hz == 0 else 1.0 / config.sensor.publish_rate_hz
+        self._last_wrench_put = 0.0
+
+    # --- inputs --------------------------------------------------------------------------------------
+
+    def _on_wrench(self, s: Sample) -> None:
+        now = time.monotonic()
+        self.wrench_t = now
+        f = s.wrench
+        self.last_force = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        if now - self._last_wrench_put >= self._wrench_period:
+            self._last_wrench_put = now
+            msg = WrenchStamped(Stamp.from_ns(time.time_ns()), self.cfg.sensor.frame_id, f[:3], f[3:])
+            self.z_wrench.put(msg.encode())
+
+    def _on_arm(self, arm: ArmState) -> None:
+        self.arm_t = time.monotonic()
+        msg = JointStateCdr(Stamp.from_ns(int(arm.stamp * 1e9)), "base", list(ARM_JOINTS),
+                            arm.position.tolist(), arm.velocity.tolist(), arm.effort.tolist())
+        self.z_joints.put(msg.encode())
+
+    def _on_cmd(self, payload: bytes) -> None:
+        try:
+            msg = JointStateCdr.decode(payload)
+            index = {n: i for i, n in enumerate(msg.name)}
+            dq = np.array([msg.velocity[index[n]] for n in ARM_JOINTS])
+            if not np.isfinite(dq).all():
+                raise ValueError("non-finite velocity")
+        except (ValueError, KeyError, IndexError) as exc:
+            self.bad_commands += 1
+            if self.bad_commands == 1:
+                log.warning("bridge: bad command on %s (%s); further ones are only counted", self.keys.cmd, exc)
+            return
+        self.cmd, self.cmd_t = dq, time.monotonic()
+
+    def _on_alive(self, kind: zenoh.SampleKind) -> None:
+        self.controller_alive = kind == zenoh.SampleKind.PUT
+
+    # --- watchdogs ------------------------------------------------------------------------------------
+
+    def _stop_cause(self, now: float) -> tuple[str, str] | None:
+        w = self.cfg.watchdog
+        if now - self.wrench_t > w.wrench_timeout_s:
+            return "stale_wrench", f"no wrench for {(now - self.wrench_t) * 1e3:.0f} ms (limit {w.wrench_timeout_s * 1e3:.0f} ms)"
+        if now - self.arm_t > w.joint_state_timeout_s:
+            return "stale_joint_state", f"no joint states for {(now - self.arm_t) * 1e3:.0f} ms"
+        if w.require_controller_alive and not self.controller_alive:
+            return "controller_lost", "the controller's liveliness token is gone"
+        if self.last_force > w.force_limit_n:
+            return "force_limit", f"|F| = {self.last_force:.1f} N exceeds {w.force_limit_n:.1f} N"
+        return None
+
+    def _step(self, link: SawyerLink) -> None:
+        now = time.monotonic()
+        cause = self._stop_cause(now)
+        if cause is not None and self.stop_reason is None:
+            self.stops += 1
+            self.stop_reason = {"code": cause[0], "detail": cause[1], "t": time.time()}
+            log.warning("bridge protective stop: %s", cause[1])
+        elif cause is None and self.stop_reason is not None:
+            self.stop_reason = None
+        stale_cmd = self.cmd is None or now - self.cmd_t > self.cfg.watchdog.command_timeout_s
+        if self.stop_reason is not None or stale_cmd:
+            if not self.sent.any():
+                return  # at rest: let the robot's own timeout hold the arm
+            out = self.safety.stop_step(self.sent)
+        else:
+            q = link.arm.position if link.arm is not None else np.zeros(7)
+            J = self.model.kinematics(q).J[:3]
+            out = self.safety.filter(self.sent, [(self.cmd - self.sent) / self.cfg.watchdog.period_s], q, J)
+        if link.send_velocity(out):
+            self.sent = out
+            self.forwarded += 1
+
+    def health(self, now: float) -> dict:
+        w = self.cfg.watchdog
+        return {
+            "state": "stopped" if self.stop_reason else ("idle" if self.cmd is None else "forwarding"),
+            "stop": self.stop_reason,
+            "stops": self.stops,
+            "watchdogs": {
+                "wrench_age_s": now - self.wrench_t, "joint_state_age_s": now - self.arm_t,
+                "command_age_s": None if self.cmd is None else now - self.cmd_t,
+                "controller_alive": self.controller_alive, "force_n": self.last_force,
+                "timeouts_s": {"command": w.command_timeout_s, "wrench": w.wrench_timeout_s,
+                               "joint_states": w.joint_state_timeout_s},
+            },
+            "commands": {"forwarded": self.forwarded, "bad": self.bad_commands,
+                         "last_sent": [float(x) for x in self.sent]},
+        }
+
+    # --- main -----------------------------------------------------------------------------------------
+
+    async def run(self, stop: asyncio.Event) -> None:
+        cfg, keys = self.cfg, self.keys
+        loop = asyncio.get_running_loop()
+        session = await asyncio.to_thread(open_session, cfg.zenoh)
+        try:
+            self.z_wrench = session.declare_publisher(keys.wrench, encoding=CDR.with_schema(WrenchStamped.TYPE),
+                                                      congestion_control=zenoh.CongestionControl.DROP, express=True)
+            self.z_joints = session.declare_publisher(keys.joint_states, encoding=CDR.with_schema(JointStateCdr.TYPE),
+                                                      express=True)
+            z_state = session.declare_publisher(keys.robot_state, encoding=JSON)
+            z_ft = session.declare_publisher(keys.ft_status, encoding=JSON)
+            z_health = session.declare_publisher(keys.health, encoding=JSON)
+            s = cfg.sensor
+            override = Calibration(s.counts_per_force, s.counts_per_torque, s.force_unit, s.torque_unit) \
+                if s.counts_per_force > 0 else None
+            cal = await asyncio.to_thread(resolve_calibration, s.host, s.http_port, override)
+            ft = NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self._on_wrench)
+            link = SawyerLink(cfg.robot.master_uri, cfg.robot.advertise_host, prefer_udp=cfg.robot.prefer_udp,
+                              on_arm=self._on_arm)
+            await ft.start()
+            await link.start()
+            await link.set_command_timeout(cfg.robot.command_timeout_s)
+            await link.set_joint_state_rate(cfg.robot.joint_state_rate_hz)
+            if cfg.robot.enable_on_start:
+                await link.enable()
+
+            cmd_sub = session.declare_subscriber(
+                keys.cmd, lambda smp: loop.call_soon_threadsafe(self._on_cmd, bytes(smp.payload.to_bytes())))
+            alive_sub = session.liveliness().declare_subscriber(
+                keys.alive("controller"), lambda smp: loop.call_soon_threadsafe(self._on_alive, smp.kind), history=True)
+            bias_q = session.declare_queryable(
+                keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
+            token = session.liveliness().declare_token(keys.alive("bridge"))
+            next_report = 0.0
+            try:
+                while not stop.is_set():
+                    self._step(link)
+                    now = time.monotonic()
+                    if now >= next_report:
+                        next_report = now + 0.1
+                        z_health.put(json.dumps(self.health(now)))
+                        z_state.put(json.dumps(link.stats()))
+                        z_ft.put(json.dumps({**ft.stats.as_dict(), "stale": ft.stale, "units": {"force": "N", "torque": "N·m"},
+                                             "status": ft.latest.status if ft.latest else None}))
+                    try:
+                        await asyncio.wait_for(stop.wait(), cfg.watchdog.period_s)
+                    except asyncio.TimeoutError:
+                        pass
+            finally:
+                for _ in range(3):  # zero command, then release: the robot's timeout holds the arm
+                    link.send_velocity(np.zeros(7))
+                for handle in (cmd_sub, alive_sub, bias_q, token):
+                    handle.undeclare()
+                await ft.stop()
+                await link.close()
+        finally:
+            session.close()
+
+    def _bias(self, ft: NetFTClient, query: zenoh.Query) -> None:
+        asyncio.ensure_future(ft.bias())
+        query.reply(self.keys.ft_bias, json.dumps({"biased": True}))

@@ -1,0 +1,112 @@
+"""End to end: emulated Net F/T and Sawyer, the bridge daemon and the controller as four processes
+over real sockets and a real Zenoh session; commands flow, a watchdog fires, SIGTERM is clean."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from bridge.cdr import JointStateCdr
+from bridge.zenoh_io import Keys, ZenohConfig, open_session
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def spawn(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "bridge.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def end(proc: subprocess.Popen, timeout_s: float = 10.0) -> tuple[int, str, float]:
+    """SIGTERM by PID; return (exit code, output, seconds it took to exit)."""
+    t0 = time.monotonic()
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGTERM)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.kill(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate(timeout=5)
+    return proc.returncode, out, time.monotonic() - t0
+
+
+def wait_for(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigterm_is_clean() -> None:
+    ft = spawn("emulate-ft", "--port", "0", "--http-port", "0", "--rate", "1000")
+    robot = spawn("emulate-robot", "--port", "0")
+    procs = [ft, robot]
+    try:
+        m = re.search(r"udp/127\.0\.0\.1:(\d+), HTTP (\d+)", ft.stdout.readline())
+        master = robot.stdout.readline().strip().rsplit(" ", 1)[-1]
+        assert m and master.startswith("http://")
+        zport = free_port()
+        daemon = spawn("daemon", "--set", "sensor.host=127.0.0.1", "--set", f"sensor.rdt_port={m.group(1)}",
+                       "--set", f"sensor.http_port={m.group(2)}", "--set", f"robot.master_uri={master}",
+                       "--set", "robot.advertise_host=127.0.0.1", "--set", f'zenoh.listen=["tcp/127.0.0.1:{zport}"]')
+        procs.append(daemon)
+        endpoint = f"tcp/127.0.0.1:{zport}"
+        controller = spawn("controller", "--set", f'zenoh.connect=["{endpoint}"]')
+        procs.append(controller)
+
+        keys = Keys()
+        health: list[dict] = []
+        status: list[dict] = []
+        cmds: list[JointStateCdr] = []
+        lock = threading.Lock()
+        session = open_session(ZenohConfig(listen=(), connect=(endpoint,)))
+        subs = [
+            session.declare_subscriber(keys.health, lambda s: health.append(json.loads(s.payload.to_string()))),
+            session.declare_subscriber(keys.controller_status, lambda s: status.append(json.loads(s.payload.to_string()))),
+            session.declare_subscriber(keys.cmd, lambda s: cmds.append(JointStateCdr.decode(bytes(s.payload.to_bytes())))),
+        ]
+        try:
+            wait_for(lambda: status and status[-1]["phase"] == "engaged", 40, "the controller to engage")
+            wait_for(lambda: health and health[-1]["state"] == "forwarding" and health[-1]["commands"]["forwarded"] > 50,
+                     20, "the bridge to forward commands")
+            wait_for(lambda: len(cmds) > 50, 10, "commands on the cmd key")
+            assert cmds[-1].name[0] == "right_j0" and len(cmds[-1].velocity) == 7
+            assert health[-1]["watchdogs"]["controller_alive"] is True
+
+            t_kill = time.monotonic()
+            end(ft)  # the sensor goes away
+            wait_for(lambda: health[-1]["stop"] is not None, 5, "a protective stop")
+            stopped_after = time.monotonic() - t_kill
+            assert health[-1]["stop"]["code"] == "stale_wrench"
+            assert stopped_after < 0.1 + 0.3  # wrench timeout + the health report period and slack
+            wait_for(lambda: not any(health[-1]["commands"]["last_sent"]), 3, "the command to ramp to zero")
+        finally:
+            for s in subs:
+                s.undeclare()
+            session.close()
+
+        rc_c, out_c, dt_c = end(controller)
+        rc_d, out_d, dt_d = end(daemon)
+        assert rc_c == 0 and rc_d == 0, out_c + out_d
+        assert dt_d < 2.0, f"daemon took {dt_d:.2f} s to stop"
+        rc_r, out_r, _ = end(robot)
+        final = json.loads([ln for ln in out_r.splitlines() if ln.startswith("{")][-1])
+        assert final["commands_received"] > 50
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                end(p)
