@@ -79,6 +79,8 @@ class EmulatedSawyer:
         """Receipt time − header stamp of each command (wall clock; same host only)."""
         self._seq = 0
         self._task: asyncio.Task | None = None
+        self.silent_until = 0.0
+        """Test hook: no joint states are published before this monotonic time."""
 
     async def start(self) -> None:
         n = self.node
@@ -169,7 +171,8 @@ class EmulatedSawyer:
                 next_js = now
             while now >= next_js:  # the loop wakes every ~2 ms: send what is due, keep the mean rate
                 next_js += period
-                self._publish_joint_states()
+                if now >= self.silent_until:
+                    self._publish_joint_states()
             if now >= next_state:
                 next_state = now + 0.01
                 self.state_pub.publish(RobotAssemblyState(homed=True, ready=self.enabled, enabled=self.enabled,
