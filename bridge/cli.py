@@ -20,6 +20,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -310,6 +311,58 @@ def cmd_controller(args: argparse.Namespace) -> int:
     return 0
 
 
+def _zenoh_from(args: argparse.Namespace):
+    from bridge.zenoh_io import ZenohConfig
+
+    return ZenohConfig(mode=args.mode, listen=(), connect=tuple(args.connect or ["tcp/127.0.0.1:7447"]))
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from bridge.record import Recorder
+    from bridge.zenoh_io import Keys, open_session
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(_zenoh_from(args))
+    rec = Recorder(session, Keys(args.robot).all, args.file)
+    try:
+        stop.wait(args.duration)
+    finally:
+        rec.close()
+        session.close()
+    print(f"wrote {args.file}: {rec.messages} messages", flush=True)
+    return 0
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from bridge.monitor import Monitor, render
+    from bridge.zenoh_io import Keys, open_session
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(_zenoh_from(args))
+    mon = Monitor(session, Keys(args.robot).all)
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    try:
+        while not stop.wait(1.0):
+            snap = mon.snapshot()
+            print(json.dumps(snap) if args.json else render(snap) + "\n", flush=True)
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+    finally:
+        mon.close()
+        session.close()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cotrans", description="human-robot cooperative transport")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -375,6 +428,18 @@ def build_parser() -> argparse.ArgumentParser:
     ct.add_argument("--config", help="loop TOML (fields of controller.loop.LoopConfig)")
     ct.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one field")
     ct.set_defaults(func=cmd_controller)
+
+    for name, helptext in (("record", "record every cotrans key into MCAP"), ("monitor", "live view of every cotrans key")):
+        p = sub.add_parser(name, help=helptext)
+        if name == "record":
+            p.add_argument("file", help="the .mcap file to write")
+        p.add_argument("--duration", type=float, help="stop after this many seconds")
+        p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint(s) (default tcp/127.0.0.1:7447)")
+        p.add_argument("--mode", default="peer", help="Zenoh mode (peer or client)")
+        p.add_argument("--robot", default="sawyer", help="the <robot> of the key space")
+        if name == "monitor":
+            p.add_argument("--json", action="store_true", help="one JSON line per second")
+        p.set_defaults(func=cmd_record if name == "record" else cmd_monitor)
     return parser
 
 

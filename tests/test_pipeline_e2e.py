@@ -10,10 +10,10 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
-
-import pytest
+from pathlib import Path
 
 from bridge.cdr import JointStateCdr
 from bridge.zenoh_io import Keys, ZenohConfig, open_session
@@ -51,6 +51,27 @@ def wait_for(predicate, timeout_s: float, what: str) -> None:
         time.sleep(0.02)
 
 
+def check_recording(path: Path, keys: Keys) -> None:
+    """The MCAP file is complete and its CDR channels decode with mcap_ros2, as Foxglove would."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 100
+        topics = {c.topic for c in summary.channels.values()}
+        assert {keys.wrench, keys.joint_states, keys.cmd, keys.health, keys.controller_status} <= topics
+        seen = set()
+        for schema, channel, message, decoded in reader.iter_decoded_messages(topics=[keys.wrench, keys.joint_states]):
+            seen.add(channel.topic)
+            if channel.topic == keys.joint_states:
+                assert list(decoded.name)[0] == "right_j0"
+            if len(seen) == 2:
+                break
+        assert seen == {keys.wrench, keys.joint_states}
+
+
 def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigterm_is_clean() -> None:
     ft = spawn("emulate-ft", "--port", "0", "--http-port", "0", "--rate", "1000")
     robot = spawn("emulate-robot", "--port", "0")
@@ -67,6 +88,10 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
         endpoint = f"tcp/127.0.0.1:{zport}"
         controller = spawn("controller", "--set", f'zenoh.connect=["{endpoint}"]')
         procs.append(controller)
+        mcap_path = Path(tempfile.mkdtemp()) / "run.mcap"
+        recorder = spawn("record", str(mcap_path), "--connect", endpoint)
+        monitor = spawn("monitor", "--json", "--duration", "3", "--connect", endpoint)
+        procs += [recorder, monitor]
 
         keys = Keys()
         health: list[dict] = []
@@ -98,6 +123,15 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
             for s in subs:
                 s.undeclare()
             session.close()
+
+        rc_m, out_m, _ = end(monitor, timeout_s=15)
+        lines = [json.loads(ln) for ln in out_m.splitlines() if ln.startswith("{")]
+        assert lines and any(keys.wrench in ln and keys.controller_status in ln for ln in lines)
+        assert max(ln.get(keys.joint_states, {}).get("rate_hz", 0) for ln in lines) > 50
+
+        rc_rec, out_rec, dt_rec = end(recorder)
+        assert rc_rec == 0 and dt_rec < 2.0
+        check_recording(mcap_path, keys)
 
         rc_c, out_c, dt_c = end(controller)
         rc_d, out_d, dt_d = end(daemon)
