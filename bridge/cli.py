@@ -363,6 +363,25 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from bridge.zenoh_io import ZenohConfig, open_session
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    cfg = ZenohConfig(mode="router", listen=tuple(args.listen), connect=tuple(args.connect), config_file=args.config or "")
+    session = open_session(cfg)
+    print(f"zenoh router {session.info.zid()} listening on {list(args.listen) or '(config)'}", flush=True)
+    try:
+        stop.wait()
+    finally:
+        session.close()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cotrans", description="human-robot cooperative transport")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -440,6 +459,12 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "monitor":
             p.add_argument("--json", action="store_true", help="one JSON line per second")
         p.set_defaults(func=cmd_record if name == "record" else cmd_monitor)
+
+    rt = sub.add_parser("router", help="a Zenoh router (Python session in router mode) for multi-host cells")
+    rt.add_argument("--listen", action="append", default=[], help="endpoint to listen on, e.g. tcp/0.0.0.0:7447")
+    rt.add_argument("--connect", action="append", default=[], help="another router to connect to")
+    rt.add_argument("--config", help="a zenoh json5 file (e.g. deploy/zenoh/router-secure.json5)")
+    rt.set_defaults(func=cmd_router)
     return parser
 
 

@@ -41,7 +41,7 @@ def open_session(cfg: ZenohConfig) -> zenoh.Session:
     c.insert_json5("mode", json.dumps(cfg.mode))
     if not cfg.config_file:
         c.insert_json5("scouting/multicast/enabled", "false")
-    if cfg.listen and cfg.mode != "client":
+    if cfg.listen and cfg.mode != "client":  # a client never listens
         c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     if cfg.connect:
         c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
