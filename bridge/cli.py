@@ -382,6 +382,19 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot(args: argparse.Namespace) -> int:
+    from bridge.plots import plot_file
+
+    try:
+        paths = plot_file(args.file, args.out, args.profile, args.robot)
+    except (OSError, ValueError) as exc:
+        print(f"cotrans plot: {exc}", file=sys.stderr)
+        return 2
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cotrans", description="human-robot cooperative transport")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -465,6 +478,13 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--connect", action="append", default=[], help="another router to connect to")
     rt.add_argument("--config", help="a zenoh json5 file (e.g. deploy/zenoh/router-secure.json5)")
     rt.set_defaults(func=cmd_router)
+
+    pl = sub.add_parser("plot", help="figures like the paper's Figs. 9–14 from a recorded MCAP file")
+    pl.add_argument("file", help="an MCAP file from cotrans record")
+    pl.add_argument("--out", required=True, help="directory for the PNG files")
+    pl.add_argument("--profile", help="the controller profile used (bounds and thresholds); default: paper")
+    pl.add_argument("--robot", default="sawyer", help="the <robot> of the key space")
+    pl.set_defaults(func=cmd_plot)
     return parser
 
 

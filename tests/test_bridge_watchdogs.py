@@ -62,3 +62,26 @@ def test_each_watchdog_fires_within_its_timeout_and_ramps_to_zero(fault: str) ->
             driver.cancel()
 
     asyncio.run(run())
+
+
+def test_shutdown_is_clean_within_a_second_stop_sent_unregistered_zero_command() -> None:
+    async def run() -> None:
+        async with Cell() as cell:
+            d = cell.daemon
+            driver = asyncio.create_task(cell.drive([0.2, 0, 0, 0, 0, 0, 0], 10.0))
+            await until(lambda: d.sent[0] > 0.15, 5, "motion")
+            received_before = cell.robot.commands_received
+            t0 = time.monotonic()
+            cell.stop.set()
+            await asyncio.wait_for(cell.task, 5)
+            took = time.monotonic() - t0
+            driver.cancel()
+            assert took < 1.0, f"shutdown took {took:.2f} s"
+            await until(lambda: not cell.box.streaming, 1, "the Net F/T to be told STOP")
+            pubs, subs, _ = cell.master.system_state("/probe")[2]
+            assert not any("/cotrans_intera" in nodes for _, nodes in pubs + subs)  # unregistered
+            assert cell.robot.commands_received > received_before  # the final zero commands arrived
+            assert not cell.robot.target.any()
+            cell.task = asyncio.create_task(asyncio.sleep(0))  # already stopped: let __aexit__ through
+
+    asyncio.run(run())

@@ -132,6 +132,13 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
         rc_rec, out_rec, dt_rec = end(recorder)
         assert rc_rec == 0 and dt_rec < 2.0
         check_recording(mcap_path, keys)
+        from bridge.cli import main
+
+        figs = mcap_path.parent / "figs"
+        assert main(["plot", str(mcap_path), "--out", str(figs)]) == 0
+        pngs = sorted(figs.glob("fig*.png"))
+        assert [p.name.split("_")[0] for p in pngs] == ["fig10", "fig11", "fig12", "fig13", "fig14", "fig9"]
+        assert all(p.stat().st_size > 10_000 for p in pngs)
 
         rc_c, out_c, dt_c = end(controller)
         rc_d, out_d, dt_d = end(daemon)
