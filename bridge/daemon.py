@@ -5,8 +5,11 @@ Puts (DESIGN key space): ``…/ft/wrench`` (WrenchStamped, CDR, tool frame, N an
 ``…/robot/state``, ``…/ft/status`` and ``…/bridge/health`` (JSON). Serves ``…/ft/bias`` (a query
 biases the sensor). Subscribes ``…/cmd/joint_velocity`` and forwards it as VELOCITY_MODE.
 
-Every forwarded command passes the safety layer (velocity, acceleration and tool-speed clamps at
-``watchdog.speed_ratio``). Watchdogs, evaluated every ``watchdog.period_s``:
+Each command is forwarded as soon as it arrives (the acceleration clamp uses the actual time since
+the previous one) and passes the safety layer (velocity, acceleration and tool-speed clamps at
+``watchdog.speed_ratio``). Samples carry their origin's monotonic time as an 8-byte attachment:
+the wrench its RDT arrival, the command the controller's put; the command's latency to the robot's
+socket is reported in the health. Watchdogs, evaluated every ``watchdog.period_s``:
 
 * stale command → ramp to zero within the acceleration limits, then stop sending (the robot's own
   command timeout holds the arm);
@@ -21,7 +24,9 @@ import asyncio
 import json
 import logging
 import math
+import struct
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -38,6 +43,21 @@ from drivers.ati_netft.client import NetFTClient, Sample
 from drivers.intera_udp.sawyer import ArmState, SawyerLink
 
 log = logging.getLogger(__name__)
+
+
+def _percentiles_us(ns: deque[int]) -> dict | None:
+    if not ns:
+        return None
+    a = np.fromiter(ns, dtype=float) * 1e-3
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "n": int(a.size)}
+
+
+def _attachment_ns(sample: zenoh.Sample) -> int | None:
+    att = sample.attachment
+    if att is None:
+        return None
+    raw = bytes(att.to_bytes())
+    return struct.unpack("<q", raw)[0] if len(raw) == 8 else None
 
 
 class BridgeDaemon:
@@ -67,6 +87,9 @@ class BridgeDaemon:
         self.ramping_after_stale = False
         self._wrench_period = 0.0 if config.sensor.publish_rate_hz == 0 else 1.0 / config.sensor.publish_rate_hz
         self._last_wrench_put = 0.0
+        self._last_sent_t = 0.0
+        self.link: SawyerLink | None = None
+        self.cmd_latency_ns: deque[int] = deque(maxlen=5000)
 
     # --- inputs --------------------------------------------------------------------------------------
 
@@ -78,7 +101,7 @@ class BridgeDaemon:
         if now - self._last_wrench_put >= self._wrench_period:
             self._last_wrench_put = now
             msg = WrenchStamped(Stamp.from_ns(time.time_ns()), self.cfg.sensor.frame_id, f[:3], f[3:])
-            self.z_wrench.put(msg.encode())
+            self.z_wrench.put(msg.encode(), attachment=struct.pack("<q", s.t_ns))
 
     def _on_arm(self, arm: ArmState) -> None:
         self.arm_t = time.monotonic()
@@ -86,7 +109,7 @@ class BridgeDaemon:
                             arm.position.tolist(), arm.velocity.tolist(), arm.effort.tolist())
         self.z_joints.put(msg.encode())
 
-    def _on_cmd(self, payload: bytes) -> None:
+    def _on_cmd(self, payload: bytes, sent_ns: int | None = None) -> None:
         try:
             msg = JointStateCdr.decode(payload)
             index = {n: i for i, n in enumerate(msg.name)}
@@ -99,6 +122,10 @@ class BridgeDaemon:
                 log.warning("bridge: bad command on %s (%s); further ones are only counted", self.keys.cmd, exc)
             return
         self.cmd, self.cmd_t = dq, time.monotonic()
+        if self.link is not None and self.stop_reason is None:
+            self._forward(self.link)
+            if sent_ns is not None:
+                self.cmd_latency_ns.append(time.monotonic_ns() - sent_ns)
 
     def _on_alive(self, kind: zenoh.SampleKind) -> None:
         self.controller_alive = kind == zenoh.SampleKind.PUT
@@ -117,7 +144,22 @@ class BridgeDaemon:
             return "force_limit", f"|F| = {self.last_force:.1f} N exceeds {w.force_limit_n:.1f} N"
         return None
 
+    def _send(self, link: SawyerLink, out: np.ndarray) -> None:
+        if link.send_velocity(out):
+            self.sent = out
+            self.forwarded += 1
+            self._last_sent_t = time.monotonic()
+
+    def _forward(self, link: SawyerLink) -> None:
+        """Send the latest command through the clamps, now."""
+        now = time.monotonic()
+        self.safety.set_period(min(0.1, max(self.cfg.watchdog.period_s, now - self._last_sent_t)))
+        q = link.arm.position if link.arm is not None else np.zeros(7)
+        J = self.model.kinematics(q).J[:3]
+        self._send(link, self.safety.filter(self.sent, [(self.cmd - self.sent) / self.safety.ts], q, J))
+
     def _step(self, link: SawyerLink) -> None:
+        """The periodic watchdog: latch or clear a stop; ramp to zero while stopped or stale."""
         now = time.monotonic()
         cause = self._stop_cause(now)
         if cause is not None and self.stop_reason is None:
@@ -127,17 +169,10 @@ class BridgeDaemon:
         elif cause is None and self.stop_reason is not None:
             self.stop_reason = None
         stale_cmd = self.cmd is None or now - self.cmd_t > self.cfg.watchdog.command_timeout_s
-        if self.stop_reason is not None or stale_cmd:
-            if not self.sent.any():
-                return  # at rest: let the robot's own timeout hold the arm
-            out = self.safety.stop_step(self.sent)
-        else:
-            q = link.arm.position if link.arm is not None else np.zeros(7)
-            J = self.model.kinematics(q).J[:3]
-            out = self.safety.filter(self.sent, [(self.cmd - self.sent) / self.cfg.watchdog.period_s], q, J)
-        if link.send_velocity(out):
-            self.sent = out
-            self.forwarded += 1
+        if (self.stop_reason is not None or stale_cmd) and self.sent.any():
+            self.safety.set_period(self.cfg.watchdog.period_s)
+            self._send(link, self.safety.stop_step(self.sent))
+        # At rest nothing is sent: the robot's own timeout holds the arm.
 
     def health(self, now: float) -> dict:
         w = self.cfg.watchdog
@@ -153,7 +188,8 @@ class BridgeDaemon:
                                "joint_states": w.joint_state_timeout_s},
             },
             "commands": {"forwarded": self.forwarded, "bad": self.bad_commands,
-                         "last_sent": [float(x) for x in self.sent]},
+                         "last_sent": [float(x) for x in self.sent],
+                         "latency_us": _percentiles_us(self.cmd_latency_ns)},
         }
 
     # --- main -----------------------------------------------------------------------------------------
@@ -179,13 +215,15 @@ class BridgeDaemon:
                               on_arm=self._on_arm)
             await ft.start()
             await link.start()
+            self.link = link
             await link.set_command_timeout(cfg.robot.command_timeout_s)
             await link.set_joint_state_rate(cfg.robot.joint_state_rate_hz)
             if cfg.robot.enable_on_start:
                 await link.enable()
 
             cmd_sub = session.declare_subscriber(
-                keys.cmd, lambda smp: loop.call_soon_threadsafe(self._on_cmd, bytes(smp.payload.to_bytes())))
+                keys.cmd, lambda smp: loop.call_soon_threadsafe(
+                    self._on_cmd, bytes(smp.payload.to_bytes()), _attachment_ns(smp)))
             alive_sub = session.liveliness().declare_subscriber(
                 keys.alive("controller"), lambda smp: loop.call_soon_threadsafe(self._on_alive, smp.kind), history=True)
             bias_q = session.declare_queryable(

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -45,6 +46,8 @@ class LoopConfig:
     """Give up start-up when the inputs are not fresh within this time."""
     status_rate_hz: float = 10.0
     """How often …/controller/status is put."""
+    ts_s: float = 0.0
+    """Control period override (s); 0 keeps the profile's Tₛ."""
     zenoh: ZenohConfig = field(default_factory=lambda: ZenohConfig(listen=(), connect=("tcp/127.0.0.1:7447",)))
 
     def validate(self) -> None:
@@ -78,7 +81,10 @@ class ControllerLoop:
 
     def __init__(self, cfg: LoopConfig, controller_config: ControllerConfig | None = None) -> None:
         self.cfg = cfg
-        self.core = CooperativeController(controller_config or load_config(cfg.profile or None))
+        if controller_config is None:
+            overrides = {"ts_s": cfg.ts_s} if cfg.ts_s > 0 else None
+            controller_config = load_config(cfg.profile or None, overrides)
+        self.core = CooperativeController(controller_config)
         self.keys = Keys(cfg.robot_name)
         self.ticks = self.late = self.missed = self.bad_inputs = 0
         self.jitter_us: list[float] = []
@@ -166,8 +172,10 @@ class ControllerLoop:
             dq, status = self.core.tick(inputs)
             self.ticks += 1
             msg = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], dq.tolist(), [])
-            cmd_pub.put(msg.encode())
+            cmd_pub.put(msg.encode(), attachment=struct.pack("<q", time.monotonic_ns()))
             if self.ticks % status_every == 0:
                 doc = status.to_dict()
-                doc["loop"] = {"ticks": self.ticks, "late": self.late, "missed": self.missed, "bad_inputs": self.bad_inputs}
+                jit = np.asarray(self.jitter_us[-5000:])
+                doc["loop"] = {"ticks": self.ticks, "late": self.late, "missed": self.missed,
+                               "bad_inputs": self.bad_inputs, "jitter_p99_us": float(np.percentile(jit, 99)) if jit.size else None}
                 status_pub.put(json.dumps(doc))

@@ -79,6 +79,12 @@ class SafetyLayer:
         self.stop_reason: StopReason | None = None
         self.stop_count = 0
 
+    def set_period(self, ts: float) -> None:
+        """Change the time between commands (s) the acceleration clamp assumes; for a caller whose
+        commands are not periodic (the bridge forwards each one as it arrives)."""
+        self.ts = ts
+        self.dv_max = self.a_max * ts
+
     @property
     def stopped(self) -> bool:
         return self.stop_reason is not None
