@@ -55,6 +55,10 @@ class LoopConfig:
             raise ConfigError("input_timeout_s", f"must be positive, got {self.input_timeout_s}")
         if not self.status_rate_hz > 0:
             raise ConfigError("status_rate_hz", f"must be positive, got {self.status_rate_hz}")
+        try:
+            self.zenoh.validate()
+        except ConfigError as exc:
+            raise ConfigError(f"zenoh.{exc.field}", exc.problem) from None
 
 
 class _Latest:

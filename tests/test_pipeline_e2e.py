@@ -15,6 +15,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from bridge.cdr import JointStateCdr
 from bridge.zenoh_io import Keys, ZenohConfig, open_session
 
@@ -151,3 +153,20 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
         for p in procs:
             if p.poll() is None:
                 end(p)
+
+
+@pytest.mark.parametrize(
+    ("argv", "field"),
+    [
+        (["daemon", "--set", "watchdog.speed_ratio=2"], "watchdog.speed_ratio"),
+        (["daemon", "--set", "sensor.hots=1.2.3.4"], "sensor.hots"),
+        (["daemon", "--set", "robot.command_timeout_s=3"], "robot.command_timeout_s"),
+        (["controller", "--set", "zenoh.mode=broker"], "zenoh.mode"),
+    ],
+)
+def test_a_bad_config_stops_start_up_naming_the_field(argv, field) -> None:
+    from bridge.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert field in str(info.value)
