@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.intera_udp.node import RosNode
-from drivers.intera_udp.ros1_msgs import Header, JointCommand, JointState, UInt16
+from drivers.intera_udp.ros1_msgs import JointState, UInt16
 from drivers.intera_udp.sawyer import SawyerLink
 
 

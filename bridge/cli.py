@@ -17,9 +17,12 @@ Subcommands (more arrive with the daemon, controller process and emulator issues
 from __future__ import annotations
 
 import argparse
+import asyncio
 import dataclasses
 import json
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -34,6 +37,23 @@ COLUMNS = (
     ("chattering_bound", "(20) deg/s"),
     ("frac_active", "t(active)"),
 )
+
+
+def _signal_event() -> threading.Event:
+    """An event set by SIGINT or SIGTERM, for the commands that run until told to stop."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def _async_signal_event() -> asyncio.Event:
+    """The same inside a running event loop."""
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    return stop
 
 
 def format_table(rows: dict[str, dict[str, float]]) -> str:
@@ -108,7 +128,6 @@ def _host_port(text: str, default_port: int) -> tuple[str, int]:
 
 
 async def _run_ft(args: argparse.Namespace) -> int:
-    import asyncio
 
     from drivers.ati_netft.calibration import Calibration, fetch_calibration, set_rdt_rate
     from drivers.ati_netft.client import NetFTClient
@@ -154,7 +173,6 @@ async def _run_ft(args: argparse.Namespace) -> int:
 
 
 def cmd_ft(args: argparse.Namespace) -> int:
-    import asyncio
 
     try:
         return asyncio.run(_run_ft(args))
@@ -163,9 +181,6 @@ def cmd_ft(args: argparse.Namespace) -> int:
 
 
 def cmd_emulate_ft(args: argparse.Namespace) -> int:
-    import asyncio
-    import signal
-
     from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig, constant
 
     async def run() -> None:
@@ -176,11 +191,7 @@ def cmd_emulate_ft(args: argparse.Namespace) -> int:
         box = EmulatedNetFT(config, constant(args.wrench))
         await box.start()
         print(f"emulated Net F/T: RDT udp/{args.host}:{box.port}, HTTP {box.http_port}, {args.rate} Hz", flush=True)
-        done = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, done.set)
-        await done.wait()
+        await _async_signal_event().wait()
         await box.close()
 
     asyncio.run(run())
@@ -188,7 +199,6 @@ def cmd_emulate_ft(args: argparse.Namespace) -> int:
 
 
 async def _run_robot(args: argparse.Namespace) -> int:
-    import asyncio
 
     from drivers.intera_udp.errors import InteraError
     from drivers.intera_udp.sawyer import SawyerLink
@@ -222,7 +232,6 @@ async def _run_robot(args: argparse.Namespace) -> int:
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
-    import asyncio
 
     try:
         return asyncio.run(_run_robot(args))
@@ -231,9 +240,6 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
 
 def cmd_emulate_robot(args: argparse.Namespace) -> int:
-    import asyncio
-    import signal
-
     from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
     from sim_backend.ros_master import EmulatedRosMaster
 
@@ -241,11 +247,7 @@ def cmd_emulate_robot(args: argparse.Namespace) -> int:
         async with EmulatedRosMaster(args.host, args.port, sawyer_parameters()) as master:
             async with EmulatedSawyer(master.uri, host=args.host) as robot:
                 print(f"emulated Sawyer: ROS master {master.uri}", flush=True)
-                done = asyncio.Event()
-                loop = asyncio.get_running_loop()
-                for sig in (signal.SIGINT, signal.SIGTERM):
-                    loop.add_signal_handler(sig, done.set)
-                await done.wait()
+                await _async_signal_event().wait()
                 lat = sorted(robot.command_latencies_s)
                 pick = (lambda f: lat[min(len(lat) - 1, int(f * len(lat)))] if lat else None)
                 print(json.dumps({"commands_received": robot.commands_received, "commands_ignored": robot.commands_ignored,
@@ -266,9 +268,7 @@ def _load(cls, path, sets, what: str):
 
 
 def cmd_daemon(args: argparse.Namespace) -> int:
-    import asyncio
     import logging
-    import signal
 
     from bridge.daemon import BridgeDaemon
     from bridge.site_config import SiteConfig
@@ -277,11 +277,7 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
 
     async def run() -> None:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        await BridgeDaemon(cfg).run(stop)
+        await BridgeDaemon(cfg).run(_async_signal_event())
 
     try:
         asyncio.run(run())
@@ -293,16 +289,12 @@ def cmd_daemon(args: argparse.Namespace) -> int:
 
 def cmd_controller(args: argparse.Namespace) -> int:
     import logging
-    import signal
-    import threading
 
     from controller.loop import ControllerLoop, LoopConfig
 
     cfg = _load(LoopConfig, args.config, args.set, "controller")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = _signal_event()
     try:
         ControllerLoop(cfg).run(stop)
     except Exception as exc:
@@ -318,15 +310,10 @@ def _zenoh_from(args: argparse.Namespace):
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
     from bridge.record import Recorder
     from bridge.zenoh_io import Keys, open_session
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = _signal_event()
     session = open_session(_zenoh_from(args))
     rec = Recorder(session, Keys(args.robot).all, args.file)
     try:
@@ -339,15 +326,10 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
     from bridge.monitor import Monitor, render
     from bridge.zenoh_io import Keys, open_session
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = _signal_event()
     session = open_session(_zenoh_from(args))
     mon = Monitor(session, Keys(args.robot).all)
     deadline = None if args.duration is None else time.monotonic() + args.duration
@@ -364,14 +346,9 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
     from bridge.zenoh_io import ZenohConfig, open_session
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = _signal_event()
     cfg = ZenohConfig(mode="router", listen=tuple(args.listen), connect=tuple(args.connect), config_file=args.config or "")
     session = open_session(cfg)
     print(f"zenoh router {session.info.zid()} listening on {list(args.listen) or '(config)'}", flush=True)

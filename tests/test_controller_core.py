@@ -107,7 +107,7 @@ def test_prepositioning_brings_experiment_2_into_its_bounds_then_engages() -> No
     )
     ctl = CooperativeController(cfg)
     plant = KinematicPlant(q=Q0.copy())
-    phases, prev, cmds = [], np.zeros(7), []
+    phases, cmds = [], []
     for _ in range(int(20.0 / ctl.ts)):
         dq, status = ctl.tick(TickInputs(plant.q.copy(), plant.dq.copy(), np.zeros(6), 0, 0, 0))
         phases.append(status.phase)

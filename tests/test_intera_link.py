@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from drivers.intera_udp import tcpros, udpros
+from drivers.intera_udp import udpros
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import Float64, JointState
 from drivers.intera_udp.sawyer import SawyerLink

@@ -11,7 +11,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -99,7 +98,6 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
         health: list[dict] = []
         status: list[dict] = []
         cmds: list[JointStateCdr] = []
-        lock = threading.Lock()
         session = open_session(ZenohConfig(listen=(), connect=(endpoint,)))
         subs = [
             session.declare_subscriber(keys.health, lambda s: health.append(json.loads(s.payload.to_string()))),
