@@ -18,11 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
-import re
-import signal
 import struct
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -32,6 +28,7 @@ import numpy as np
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
 from drivers.ati_netft.client import NetFTClient
+from sim_backend.launch import start_emulated_ft, stop_process
 
 REFERENCE = struct.Struct(">IIIiiiiii")
 
@@ -85,18 +82,11 @@ async def ingest(port: int, seconds: float) -> dict:
 
 
 def run_ingest(rate: int, seconds: float) -> dict:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "bridge.cli", "emulate-ft", "--port", "0", "--http-port", "-1", "--rate", str(rate)],
-        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    proc, port, _ = start_emulated_ft("--http-port", "-1", "--rate", str(rate))
     try:
-        m = re.search(r"udp/127\.0\.0\.1:(\d+)", proc.stdout.readline())
-        if not m:
-            raise RuntimeError("the emulator did not report its port")
-        return asyncio.run(ingest(int(m.group(1)), seconds))
+        return asyncio.run(ingest(port, seconds))
     finally:
-        os.kill(proc.pid, signal.SIGTERM)
-        proc.wait(timeout=10)
+        stop_process(proc)
 
 
 def main(argv: list[str] | None = None) -> int:

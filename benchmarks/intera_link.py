@@ -14,10 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
-import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -26,20 +23,12 @@ import numpy as np
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import JointState, UInt16
 from drivers.intera_udp.sawyer import SawyerLink
-
-
-def start_robot() -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "emulate-robot", "--port", "0"],
-                            stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    uri = proc.stdout.readline().strip().rsplit(" ", 1)[-1]
-    if not uri.startswith("http://"):
-        raise RuntimeError(f"the emulated robot did not start: {uri!r}")
-    return proc, uri
+from sim_backend.launch import start_emulated_robot, stop_process
 
 
 def stop_robot(proc: subprocess.Popen) -> dict:
-    os.kill(proc.pid, signal.SIGTERM)
-    out, _ = proc.communicate(timeout=15)
+    """End the emulated robot and read the JSON summary it prints on exit."""
+    out = stop_process(proc, timeout_s=15)[1]
     lines = [ln for ln in out.splitlines() if ln.startswith("{")]
     return json.loads(lines[-1]) if lines else {}
 
@@ -119,12 +108,12 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for udp in (True, False):
         for rate in (100, 500, 800):
-            proc, uri = start_robot()
+            proc, uri = start_emulated_robot()
             try:
                 rows.append(asyncio.run(joint_states(uri, rate, udp, args.seconds)))
             finally:
                 stop_robot(proc)
-    proc, uri = start_robot()
+    proc, uri = start_emulated_robot()
     try:
         sent = asyncio.run(commands(uri, args.seconds))
     finally:

@@ -18,10 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import re
-import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -32,40 +28,19 @@ from pathlib import Path
 import numpy as np
 
 from bridge.zenoh_io import Keys, ZenohConfig, open_session
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def spawn(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "bridge.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-
-def end(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        os.kill(p.pid, signal.SIGTERM)
-    try:
-        p.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        os.kill(p.pid, signal.SIGKILL)
-        p.communicate(timeout=5)
+from sim_backend.launch import cli_process as spawn
+from sim_backend.launch import free_port, start_emulated_ft, start_emulated_robot, stop_process
 
 
 def run_cell(ts: float, seconds: float) -> dict:
-    ft = spawn("emulate-ft", "--port", "0", "--http-port", "0", "--rate", "1000")
-    robot = spawn("emulate-robot", "--port", "0")
+    ft, rdt_port, http_port = start_emulated_ft("--http-port", "0", "--rate", "1000")
+    robot, master = start_emulated_robot()
     procs = [ft, robot]
     try:
-        m = re.search(r"udp/127\.0\.0\.1:(\d+), HTTP (\d+)", ft.stdout.readline())
-        master = robot.stdout.readline().strip().rsplit(" ", 1)[-1]
         zport = free_port()
         endpoint = f"tcp/127.0.0.1:{zport}"
-        procs.append(spawn("daemon", "--set", "sensor.host=127.0.0.1", "--set", f"sensor.rdt_port={m.group(1)}",
-                           "--set", f"sensor.http_port={m.group(2)}", "--set", f"robot.master_uri={master}",
+        procs.append(spawn("daemon", "--set", "sensor.host=127.0.0.1", "--set", f"sensor.rdt_port={rdt_port}",
+                           "--set", f"sensor.http_port={http_port}", "--set", f"robot.master_uri={master}",
                            "--set", "robot.advertise_host=127.0.0.1", "--set", f'zenoh.listen=["{endpoint}"]'))
         procs.append(spawn("controller", "--set", f'zenoh.connect=["{endpoint}"]', "--set", f"ts_s={ts}"))
         keys = Keys()
@@ -109,7 +84,7 @@ def run_cell(ts: float, seconds: float) -> dict:
                 "missed_frac": missed / max(1, ticks + missed), "ticks": ticks, "late": last["late"]}
     finally:
         for p in reversed(procs):
-            end(p)
+            stop_process(p)
 
 
 def zenoh_floor(n: int = 2000) -> dict:

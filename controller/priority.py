@@ -58,19 +58,12 @@ def truncated_pinv_and_rowspace(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pseudoinverse of B and the orthonormal basis Vᵣ of its retained row space.
 
-    Singular values s ≤ ``threshold`` are treated as zero in both results.
+    Singular values s ≤ ``threshold`` are treated as zero in both results. B has at least two rows.
 
     Returns:
         (B⁺ of shape (n, m), Vᵣ of shape (n, r)).
     """
-    m, n = B.shape
-    if m == 1:
-        row = B[0]
-        s2 = float(row @ row)
-        if s2 <= threshold * threshold:
-            return np.zeros((n, 1)), np.zeros((n, 0))
-        s = s2**0.5
-        return (row / s2).reshape(n, 1), (row / s).reshape(n, 1)
+    m, n = B.shape  # m ≥ 2: PrioritySolver.solve handles one-row levels in closed form itself
     if m == 2:
         lam, U = _eigh_2x2(B)
     else:

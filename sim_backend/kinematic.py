@@ -66,11 +66,6 @@ class SpringOperator:
         self.hand = tool_position.copy()
         self.hand_rotation = tool_rotation.copy()
 
-    def twist(self, angle_rad: float) -> None:
-        """Turn the hand about its own z axis (the tool z axis at grasp) by ``angle_rad``."""
-        c, s = math.cos(angle_rad), math.sin(angle_rad)
-        self.hand_rotation = self.hand_rotation @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
     def release(self) -> None:
         self.hand = None
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import time
 
 from bridge.cdr import JointStateCdr, Stamp
@@ -14,14 +13,9 @@ from bridge.site_config import RobotConfig, SensorConfig, SiteConfig, WatchdogCo
 from bridge.zenoh_io import Keys, ZenohConfig, open_session
 from controller.robot_model import ARM_JOINTS
 from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
+from sim_backend.launch import free_port
 from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig
 from sim_backend.ros_master import EmulatedRosMaster
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 async def until(predicate, timeout_s: float, what: str) -> float:

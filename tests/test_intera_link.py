@@ -7,11 +7,9 @@ import asyncio
 import json
 import os
 import shutil
-import signal
 import socket
 import struct
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -22,6 +20,7 @@ from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import Float64, JointState
 from drivers.intera_udp.sawyer import SawyerLink
 from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
+from sim_backend.launch import start_emulated_robot, stop_process
 from sim_backend.ros_master import EmulatedRosMaster
 
 
@@ -225,20 +224,11 @@ def test_truncated_frames_and_bad_udpros_datagrams_are_counted() -> None:
 
 @pytest.fixture
 def emulator_master():
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "emulate-robot", "--port", "0"],
-                            stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc, uri = start_emulated_robot()
     try:
-        line = proc.stdout.readline()
-        uri = line.strip().rsplit(" ", 1)[-1]
-        assert uri.startswith("http://"), line
         yield uri
     finally:
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
+        stop_process(proc)
 
 
 def _ros_env(uri: str) -> dict[str, str]:

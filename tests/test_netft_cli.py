@@ -3,37 +3,22 @@
 from __future__ import annotations
 
 import json
-import os
-import re
-import signal
-import subprocess
-import sys
 import time
 
 import pytest
 
 from bridge.cli import main
+from sim_backend.launch import start_emulated_ft, stop_process
 
 
 @pytest.fixture
 def emulator_process():
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "bridge.cli", "emulate-ft", "--port", "0", "--http-port", "0", "--rate", "1000",
-         "--wrench", "1", "2", "3", "0.1", "0.2", "0.3"],
-        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    proc, port, http_port = start_emulated_ft("--http-port", "0", "--rate", "1000",
+                                              "--wrench", "1", "2", "3", "0.1", "0.2", "0.3")
     try:
-        line = proc.stdout.readline()  # blocks until the emulator reports its ports
-        m = re.search(r"udp/127\.0\.0\.1:(\d+), HTTP (\d+)", line)
-        assert m, f"unexpected emulator banner: {line!r}"
-        yield int(m.group(1)), int(m.group(2))
+        yield port, http_port
     finally:
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
+        stop_process(proc)
 
 
 def test_ft_json_reports_statistics_and_the_last_wrench_in_si_units(emulator_process, capsys) -> None:

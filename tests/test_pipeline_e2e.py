@@ -4,12 +4,6 @@ over real sockets and a real Zenoh session; commands flow, a watchdog fires, SIG
 from __future__ import annotations
 
 import json
-import os
-import re
-import signal
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -18,30 +12,9 @@ import pytest
 
 from bridge.cdr import JointStateCdr
 from bridge.zenoh_io import Keys, ZenohConfig, open_session
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def spawn(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "bridge.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-
-def end(proc: subprocess.Popen, timeout_s: float = 10.0) -> tuple[int, str, float]:
-    """SIGTERM by PID; return (exit code, output, seconds it took to exit)."""
-    t0 = time.monotonic()
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGTERM)
-    try:
-        out, _ = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        os.kill(proc.pid, signal.SIGKILL)
-        out, _ = proc.communicate(timeout=5)
-    return proc.returncode, out, time.monotonic() - t0
+from sim_backend.launch import cli_process as spawn
+from sim_backend.launch import free_port, start_emulated_ft, start_emulated_robot
+from sim_backend.launch import stop_process as end
 
 
 def wait_for(predicate, timeout_s: float, what: str) -> None:
@@ -74,16 +47,13 @@ def check_recording(path: Path, keys: Keys) -> None:
 
 
 def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigterm_is_clean() -> None:
-    ft = spawn("emulate-ft", "--port", "0", "--http-port", "0", "--rate", "1000")
-    robot = spawn("emulate-robot", "--port", "0")
+    ft, rdt_port, http_port = start_emulated_ft("--http-port", "0", "--rate", "1000")
+    robot, master = start_emulated_robot()
     procs = [ft, robot]
     try:
-        m = re.search(r"udp/127\.0\.0\.1:(\d+), HTTP (\d+)", ft.stdout.readline())
-        master = robot.stdout.readline().strip().rsplit(" ", 1)[-1]
-        assert m and master.startswith("http://")
         zport = free_port()
-        daemon = spawn("daemon", "--set", "sensor.host=127.0.0.1", "--set", f"sensor.rdt_port={m.group(1)}",
-                       "--set", f"sensor.http_port={m.group(2)}", "--set", f"robot.master_uri={master}",
+        daemon = spawn("daemon", "--set", "sensor.host=127.0.0.1", "--set", f"sensor.rdt_port={rdt_port}",
+                       "--set", f"sensor.http_port={http_port}", "--set", f"robot.master_uri={master}",
                        "--set", "robot.advertise_host=127.0.0.1", "--set", f'zenoh.listen=["tcp/127.0.0.1:{zport}"]')
         procs.append(daemon)
         endpoint = f"tcp/127.0.0.1:{zport}"

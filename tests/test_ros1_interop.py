@@ -6,8 +6,6 @@ from __future__ import annotations
 import asyncio
 import os
 import shutil
-import signal
-import socket
 import subprocess
 import time
 import xmlrpc.client
@@ -18,6 +16,7 @@ import pytest
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import Float64, JointState, String
 from drivers.intera_udp.xmlrpc_http import call
+from sim_backend.launch import free_port, stop_process
 
 PEERS = Path(__file__).parent / "ros_peers"
 SYSTEM_PYTHON = "/usr/bin/python3"
@@ -41,22 +40,9 @@ needs_roscpp = pytest.mark.skipif(
 )
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def stop(proc: subprocess.Popen) -> str:
     """End a process we started, by its PID; return what it printed."""
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGTERM)
-    try:
-        out, _ = proc.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        os.kill(proc.pid, signal.SIGKILL)
-        out, _ = proc.communicate(timeout=10)
-    return out or ""
+    return stop_process(proc)[1]
 
 
 @pytest.fixture(scope="module")

@@ -294,9 +294,7 @@ class NetFTClient:
         for seq, ft_seq, status, fx, fy, fz, mx, my, mz in records:
             last = self._last_seq
             if last is not None:
-                d = (seq - last) & 0xFFFFFFFF
-                if d >= 0x8000_0000:
-                    d -= 0x1_0000_0000
+                d = rdt.sequence_delta(seq, last)
                 if d == 0:
                     stats.duplicate += 1
                     continue
