@@ -1,0 +1,131 @@
+"""Headless lockstep runs: PyBullet world, scenario and controller in one process on a simulated clock.
+
+No sockets and no waiting: each control period the controller reads the world's joints and the
+sensor (bias removed, as the bridge does after its bias request), and its command is held for the
+period's physics steps. This runs scenarios many times faster than real time, for quick experiments
+and parameter studies; the full stack (``cotrans demo``) is what proves the protocols.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from controller.config import ControllerConfig
+from controller.core import CooperativeController, Phase, TickInputs
+from sim_backend.physics import SawyerWorld, WorldConfig
+from sim_backend.scenario import Scenario, ScenarioRunner
+from sim_backend.trace import LevelCounts, RunFacts, TraceSample
+
+MOVING_SPEED_MPS = 0.003
+"""The runner's 'robot is moving' threshold on tool speed (m/s)."""
+MOVING_RATE_RAD_S = 0.02
+"""… and on tool angular speed (rad/s)."""
+
+
+def world_config_for(scenario: Scenario, base: WorldConfig | None = None) -> WorldConfig:
+    """The world a scenario asks for: payload, start posture, operator stiffness."""
+    cfg = base or WorldConfig()
+    cfg = replace(cfg, tool=replace(cfg.tool, payload=scenario.payload))
+    if scenario.start_q is not None:
+        cfg = replace(cfg, start_q=scenario.start_q)
+    if scenario.operator_stiffness_n_m is not None:
+        cfg = replace(cfg, operator=replace(cfg.operator, stiffness_n_m=float(scenario.operator_stiffness_n_m)))
+    return cfg
+
+
+def is_moving(world: SawyerWorld) -> bool:
+    """Whether a person would see the tool move."""
+    return world.tool_speed > MOVING_SPEED_MPS or float(np.linalg.norm(world.angular_velocity)) > MOVING_RATE_RAD_S
+
+
+@dataclass
+class LockstepResult:
+    trace: list[TraceSample]
+    facts: RunFacts
+    sim_s: float
+    """Simulated time (s)."""
+    wall_s: float
+    """Wall-clock time the run took (s)."""
+    settle_timeouts: int
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+def constrained_angles(config: ControllerConfig) -> dict[str, tuple[float, float]]:
+    """Level 1's constrained angles → (reference, bound) in degrees."""
+    index = {"roll": 0, "pitch": 1, "yaw": 2}
+    l1 = config.level1
+    return {a: (float(l1.ref_deg[index[a]]), float(l1.max_dev_deg[index[a]])) for a in l1.axes}
+
+
+def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfig | None = None,
+                 max_s: float = 600.0, after_done_s: float = 0.0) -> LockstepResult:
+    """Play ``scenario`` with an in-process controller; stop when it is done (plus ``after_done_s``)
+    or after ``max_s`` simulated seconds."""
+    w = SawyerWorld(world_config_for(scenario, world))
+    runner = ScenarioRunner(scenario)
+    ctrl = CooperativeController(config)
+    steps_per_tick = max(1, int(round(config.ts_s / w.dt)))
+    counts = LevelCounts()
+    stops: list[str] = []
+    trace: list[TraceSample] = []
+    bias = w.wrench.copy()  # the controller biases the sensor before engaging; nobody holds the handle yet
+    last_phase: Phase | None = None
+    done_at: float | None = None
+    wall0 = time.perf_counter()
+    compute: list[float] = []
+    try:
+        while w.time_s < max_s:
+            now_ns = int(round(w.time_s * 1e9))
+            dq_cmd, status = ctrl.tick(TickInputs(w.q.copy(), w.dq.copy(), w.wrench - bias, now_ns, now_ns, now_ns))
+            compute.append(status.compute_us)
+            if last_phase is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED:
+                bias = w.wrench.copy()  # the load hangs differently after pre-positioning: bias again
+            if status.stop is not None and (not stops or status.stop_count > len(stops)):
+                stops.append(status.stop.code)
+            last_phase = status.phase
+            if runner.grasped:
+                counts.ticks += 1
+                for snap in status.levels:
+                    if snap.name in ("level1", "level2") and (np.any(snap.active) or np.any(snap.predicted)):
+                        setattr(counts, snap.name, getattr(counts, snap.name) + 1)
+            w.set_command(dq_cmd)
+            commanded = status.phase is Phase.ENGAGED
+            for _ in range(steps_per_tick):
+                hand = runner.update(w.time_s, w.handle_position, is_moving(w), commanded)
+                h = w.hand
+                h.grasped, h.target, h.velocity = hand.grasped, hand.target, hand.velocity
+                h.turn_rad, h.turn_rate = hand.turn_rad, hand.turn_rate
+                w.step()
+            trace.append(TraceSample(w.time_s, tuple(w.position), tuple(w.rpy), w.tool_speed, runner.grasped,
+                                     "done" if runner.done else scenario.steps[runner.index].phase))
+            if runner.done:
+                done_at = w.time_s if done_at is None else done_at
+                if w.time_s - done_at >= after_done_s:
+                    break
+        wall = time.perf_counter() - wall0
+        band = _band_deg(ctrl, config)
+        c = np.asarray(compute)
+        facts = RunFacts(constrained=constrained_angles(config), band_deg=band, counts=counts, safety_stops=stops,
+                         missed_ticks=0,
+                         loop={"tick_median_us": float(np.median(c)), "tick_p99_us": float(np.percentile(c, 99))})
+        return LockstepResult(trace, facts, w.time_s, wall, runner.settle_timeouts)
+    finally:
+        w.close()
+
+
+def _band_deg(ctrl: CooperativeController, config: ControllerConfig) -> dict[str, float]:
+    """Eq. (20)'s chattering band of level 1 per constrained axis, in degrees, at the final gains."""
+    from controller.smc import chattering_bound
+
+    for lv in ctrl.one_side:
+        if lv.name == "level1":
+            band = chattering_bound(ctrl.ts, lv.u_plus, lv.gains.gain)
+            return {n: math.degrees(float(b)) for n, b in zip(lv.names, band)}
+    return {}

@@ -1,0 +1,155 @@
+"""A run's ground truth and its results table: the same for the lockstep mode and the full stack.
+
+The emulator (or the lockstep loop) appends one :class:`TraceSample` per sample of the tool's true
+pose; the controller contributes counts of ticks with level 1 and level 2 active. :func:`summarize`
+turns them into the figures the demo prints and writes (``--json`` keys of issue 6), and
+:func:`format_results` into a table beside the paper's numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+STILL_SPEED_MPS = 0.005
+"""The tool counts as stopped below this speed (5 mm/s, the acceptance threshold)."""
+
+PAPER_EXPERIMENT1 = {"max_dev_deg": {"roll": 0.2, "pitch": 0.5}, "level1_active_frac": 0.10, "level2_active_frac": 0.65}
+"""What the paper reports for experiment 1 (§8.3): max deviations ≈ 0.2° and 0.5°, level 1 active ≈ 10 %
+and level 2 ≈ 65 % of the time."""
+
+
+@dataclass(frozen=True)
+class TraceSample:
+    """The true state at one instant (emulator time)."""
+
+    t: float
+    """Scenario time (s)."""
+    position: tuple[float, float, float]
+    """Tool frame origin (m, base frame)."""
+    rpy: tuple[float, float, float]
+    """Tool roll, pitch, yaw (rad)."""
+    tool_speed: float
+    """Tool origin speed (m/s)."""
+    grasped: bool
+    phase: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"t": self.t, "position": list(self.position), "rpy": list(self.rpy), "tool_speed": self.tool_speed,
+                "grasped": self.grasped, "phase": self.phase}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "TraceSample":
+        return cls(float(d["t"]), tuple(d["position"]), tuple(d["rpy"]), float(d["tool_speed"]), bool(d["grasped"]),
+                   str(d["phase"]))
+
+
+@dataclass
+class LevelCounts:
+    """Controller ticks in the grasped window, and how many had each level active."""
+
+    ticks: int = 0
+    level1: int = 0
+    level2: int = 0
+
+
+@dataclass
+class RunFacts:
+    """What a run produced besides the trace."""
+
+    constrained: dict[str, tuple[float, float]]
+    """Constrained angle → (reference, bound) in degrees."""
+    band_deg: dict[str, float] = field(default_factory=dict)
+    """Chattering band (eq. 20) per constrained angle (deg), as the controller reports it."""
+    counts: LevelCounts = field(default_factory=LevelCounts)
+    safety_stops: list[str] = field(default_factory=list)
+    """Reasons of the protective stops (controller and bridge), in order."""
+    missed_ticks: int = 0
+    loop: dict[str, Any] = field(default_factory=dict)
+    """Loop timing (tick compute and jitter percentiles, µs) where known."""
+
+
+def _wrap_deg(x: np.ndarray) -> np.ndarray:
+    return (x + 180.0) % 360.0 - 180.0
+
+
+def summarize(trace: list[TraceSample], facts: RunFacts) -> dict[str, Any]:
+    """The results of a run; keys as ``cotrans demo --json`` writes them.
+
+    Deviations count from the first grasp (after any pre-positioning) to the end; ranges and the
+    level fractions over the time the hand holds the handle; the stop time is from the last release
+    to the first instant after which the tool stays below 5 mm/s.
+    """
+    if not trace:
+        raise ValueError("the run produced no trace: did the emulator start and the scenario run?")
+    t = np.array([s.t for s in trace])
+    pos = np.array([s.position for s in trace])
+    rpy = np.degrees(np.array([s.rpy for s in trace]))
+    speed = np.array([s.tool_speed for s in trace])
+    grasped = np.array([s.grasped for s in trace])
+    first = int(np.argmax(grasped)) if grasped.any() else len(trace)
+    axes = {"roll": 0, "pitch": 1, "yaw": 2}
+    max_dev = {}
+    for name, (ref, _bound) in facts.constrained.items():
+        dev = np.abs(_wrap_deg(rpy[first:, axes[name]] - ref))
+        max_dev[name] = float(dev.max()) if dev.size else math.nan
+    held = pos[grasped] if grasped.any() else pos[:0]
+    range_m = [float(held[:, i].max() - held[:, i].min()) if len(held) else 0.0 for i in range(3)]
+    stop_time = None
+    releases = np.flatnonzero(grasped[:-1] & ~grasped[1:])
+    if releases.size:
+        r = int(releases[-1]) + 1
+        fast = np.flatnonzero(speed[r:] >= STILL_SPEED_MPS)
+        last_fast = r + int(fast[-1]) if fast.size else r - 1
+        if last_fast + 1 < len(trace):
+            stop_time = float(max(0.0, t[last_fast + 1] - t[r]))
+    c = facts.counts
+    return {
+        "max_dev_deg": max_dev,
+        "bound_deg": {k: v[1] for k, v in facts.constrained.items()},
+        "band_deg": dict(facts.band_deg),
+        "level1_active_frac": c.level1 / c.ticks if c.ticks else 0.0,
+        "level2_active_frac": c.level2 / c.ticks if c.ticks else 0.0,
+        "range_m": dict(zip("xyz", range_m)),
+        "max_tool_speed": float(speed[first:].max()) if first < len(trace) else float(speed.max()),
+        "stop_time_s": stop_time,
+        "safety_stops": list(facts.safety_stops),
+        "missed_ticks": int(facts.missed_ticks),
+        "duration_s": float(t[-1] - t[0]),
+        "loop": dict(facts.loop),
+    }
+
+
+def format_results(summary: dict[str, Any], scenario: str) -> str:
+    """The results table, with the paper's experiment-1 figures beside ours where they exist."""
+    paper = PAPER_EXPERIMENT1 if scenario == "experiment1" else {}
+    rows: list[tuple[str, str, str]] = []
+    for name, dev in summary["max_dev_deg"].items():
+        bound = summary["bound_deg"][name]
+        band = summary["band_deg"].get(name)
+        extra = f" (bound {bound:g}°" + (f" + band {band:.3f}°)" if band is not None else ")")
+        ref = paper.get("max_dev_deg", {}).get(name)
+        rows.append((f"max deviation {name}", f"{dev:.3f}°{extra}", f"≈ {ref}°" if ref is not None else "—"))
+    for key, label in (("level1_active_frac", "level 1 active"), ("level2_active_frac", "level 2 active")):
+        ref = paper.get(key)
+        rows.append((label, f"{100 * summary[key]:.1f} % of the time", f"≈ {100 * ref:.0f} %" if ref is not None else "—"))
+    r = summary["range_m"]
+    rows.append(("distance covered x / y / z", f"{r['x']:.3f} / {r['y']:.3f} / {r['z']:.3f} m", "≈ 1 m in X and Y" if paper else "—"))
+    rows.append(("max tool speed", f"{summary['max_tool_speed']:.3f} m/s", "—"))
+    st = summary["stop_time_s"]
+    rows.append(("time to stop after release", "no release" if st is None else f"{st:.2f} s (< 5 mm/s)", "—"))
+    stops = summary["safety_stops"]
+    rows.append(("safety stops", f"{len(stops)}" + (f": {', '.join(stops)}" if stops else ""), "—"))
+    rows.append(("missed ticks", str(summary["missed_ticks"]), "—"))
+    loop = summary.get("loop") or {}
+    if loop:
+        rows.append(("loop timing", ", ".join(f"{k} {v:.0f}" if isinstance(v, (int, float)) else f"{k} {v}"
+                                               for k, v in loop.items()), "15 µs/tick (C, i5-3470)"))
+    w = (max(len(a) for a, _, _ in rows), max(len(b) for _, b, _ in rows))
+    head = f"{'':<{w[0]}}  {'cotrans':<{w[1]}}  paper"
+    lines = [head, "-" * (len(head) + 16)]
+    lines += [f"{a:<{w[0]}}  {b:<{w[1]}}  {c}" for a, b, c in rows]
+    return "\n".join(lines)
