@@ -1,6 +1,6 @@
 """The ``cotrans`` command line.
 
-Subcommands (more arrive with the daemon, controller process and emulator issues):
+Subcommands:
 
 * ``cotrans paper dc-motor --out DIR [--json FILE]`` — the paper's §6 DC-motor study: figures like
   Figs. 4–6 and the table of outcomes per case;
@@ -10,6 +10,9 @@ Subcommands (more arrive with the daemon, controller process and emulator issues
 * ``cotrans emulate-ft …`` — run the emulated Net F/T alone;
 * ``cotrans robot --master URI …`` — talk to a Sawyer (or the emulated one) and print its state;
 * ``cotrans emulate-robot [--port 11311]`` — run the emulated ROS master and Sawyer alone;
+* ``cotrans emulate --scenario NAME [--faults SPEC]`` — the PyBullet cell behind both endpoints;
+* ``cotrans demo [--scenario NAME] [--faults SPEC] [--out DIR] [--json FILE] [--lockstep]`` — the
+  full stack (emulator, bridge, controller as processes over Zenoh) with figures and results;
 * ``cotrans daemon --config site.toml [--set name=value …]`` — the bridge daemon;
 * ``cotrans controller [--config loop.toml] [--set name=value …]`` — the controller process.
 """
@@ -18,14 +21,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import dataclasses
 import json
 import signal
 import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 COLUMNS = (
     ("max_abs_error", "max|e| deg/s"),
@@ -82,31 +84,8 @@ def cmd_paper_dc_motor(args: argparse.Namespace) -> int:
     return 0
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (tuple, list)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return repr(v)
-
-
-def profile_as_toml(config: Any) -> str:
-    """Render a ControllerConfig as TOML (top-level fields first, then one table per section)."""
-    top, sections = [], []
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        if dataclasses.is_dataclass(value):
-            body = "\n".join(f"{g.name} = {_toml_value(getattr(value, g.name))}" for g in dataclasses.fields(value))
-            sections.append(f"[{f.name}]\n{body}")
-        else:
-            top.append(f"{f.name} = {_toml_value(value)}")
-    return "\n".join(top) + "\n\n" + "\n\n".join(sections) + "\n"
-
-
 def cmd_profile_show(args: argparse.Namespace) -> int:
-    from controller.config import load_config, parse_override
+    from controller.config import load_config, parse_override, profile_as_toml
     from controller.errors import ConfigError
 
     try:
@@ -254,6 +233,48 @@ def cmd_emulate_robot(args: argparse.Namespace) -> int:
                                   "command_latency_s": {"p50": pick(0.5), "p99": pick(0.99), "n": len(lat)}}), flush=True)
 
     asyncio.run(run())
+    return 0
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    import logging
+
+    from bridge.zenoh_io import ZenohConfig
+    from sim_backend.emulator import Emulator, EmulatorSettings
+    from sim_backend.faults import FaultSpecError
+    from sim_backend.scenario import ScenarioError
+
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    zcfg = ZenohConfig(listen=tuple(args.listen or ["tcp/127.0.0.1:0"]),
+                       connect=tuple(args.connect or ["tcp/127.0.0.1:7447"]))
+    settings = EmulatorSettings(host=args.host, rdt_port=args.rdt_port, http_port=args.http_port,
+                                ros_port=args.ros_port, rdt_rate_hz=args.rate, scenario=args.scenario or "",
+                                faults=args.faults or "", seed=args.seed, robot_name=args.robot, zenoh=zcfg)
+
+    async def run() -> None:
+        async with Emulator(settings) as em:
+            print(em.banner(), flush=True)
+            await _async_signal_event().wait()
+            print(json.dumps(em.report()), flush=True)
+
+    try:
+        asyncio.run(run())
+    except (FaultSpecError, ScenarioError) as exc:
+        print(f"cotrans emulate: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from sim_backend.demo import DemoError, DemoOptions, run_demo
+
+    opts = DemoOptions(scenario=args.scenario, faults=args.faults or "", out=Path(args.out),
+                       json_path=Path(args.json) if args.json else None, lockstep=args.lockstep)
+    try:
+        run_demo(opts)
+    except DemoError as exc:
+        print(f"cotrans demo: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -413,6 +434,29 @@ def build_parser() -> argparse.ArgumentParser:
     em.add_argument("--records-per-datagram", type=int, default=1, help="RDT buffer size, 1–40 (default 1)")
     em.add_argument("--wrench", type=float, nargs=6, default=[0.0] * 6, metavar="W", help="constant wrench, N and N·m")
     em.set_defaults(func=cmd_emulate_ft)
+
+    ec = sub.add_parser("emulate", help="run the emulated cell (PyBullet Sawyer, Net F/T, ROS master) with a scenario")
+    ec.add_argument("--scenario", help="scenario name (experiment1, experiment2, push_release) or TOML file")
+    ec.add_argument("--faults", help="fault spec, e.g. rdt.loss=0.05,joint_command.latency_ms=20")
+    ec.add_argument("--host", default="127.0.0.1", help="address every endpoint binds (default 127.0.0.1)")
+    ec.add_argument("--rdt-port", type=int, default=49152, help="RDT UDP port (default 49152; 0 = free)")
+    ec.add_argument("--http-port", type=int, default=8080, help="Net F/T HTTP port (default 8080; 0 = free; -1 = none)")
+    ec.add_argument("--ros-port", type=int, default=11311, help="ROS master port (default 11311; 0 = free)")
+    ec.add_argument("--rate", type=int, default=1000, help="RDT output rate in Hz (default 1000)")
+    ec.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and the fault draws")
+    ec.add_argument("--robot", default="sawyer", help="the <robot> of the Zenoh key space")
+    ec.add_argument("--connect", action="append", help="Zenoh endpoint to connect to (default tcp/127.0.0.1:7447)")
+    ec.add_argument("--listen", action="append", help="Zenoh endpoint to listen on (default tcp/127.0.0.1:0)")
+    ec.set_defaults(func=cmd_emulate)
+
+    dm = sub.add_parser("demo", help="the full stack on the emulator: a scenario, its figures and results")
+    dm.add_argument("--scenario", default="experiment1", help="scenario name or file (default experiment1)")
+    dm.add_argument("--faults", help="fault spec for the emulator's links")
+    dm.add_argument("--out", default="demo-out", help="directory for the MCAP, the figures and the profile")
+    dm.add_argument("--json", help="also write the results as JSON here")
+    dm.add_argument("--lockstep", action="store_true",
+                    help="headless: controller in-process on a simulated clock, no sockets (fast)")
+    dm.set_defaults(func=cmd_demo)
 
     rb = sub.add_parser("robot", help="talk to a Sawyer over ROS 1 and print its state and joint states")
     rb.add_argument("--master", required=True, help="the robot's ROS master URI, e.g. http://sawyer.local:11311")

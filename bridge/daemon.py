@@ -211,6 +211,9 @@ class BridgeDaemon:
                 if s.counts_per_force > 0 else None
             cal = await asyncio.to_thread(resolve_calibration, s.host, s.http_port, override)
             ft = NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self._on_wrench)
+            # Declared before the wrench flows: a controller asks for a bias as soon as its inputs are fresh.
+            bias_q = session.declare_queryable(
+                keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
             link = SawyerLink(cfg.robot.master_uri, cfg.robot.advertise_host, prefer_udp=cfg.robot.prefer_udp,
                               on_arm=self._on_arm)
             await ft.start()
@@ -226,8 +229,6 @@ class BridgeDaemon:
                     self._on_cmd, bytes(smp.payload.to_bytes()), _attachment_ns(smp)))
             alive_sub = session.liveliness().declare_subscriber(
                 keys.alive("controller"), lambda smp: loop.call_soon_threadsafe(self._on_alive, smp.kind), history=True)
-            bias_q = session.declare_queryable(
-                keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
             token = session.liveliness().declare_token(keys.alive("bridge"))
             next_report = 0.0
             try:

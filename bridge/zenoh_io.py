@@ -62,6 +62,8 @@ class Keys:
         self.cmd = f"{p}/cmd/joint_velocity"
         self.controller_status = f"{p}/controller/status"
         self.health = f"{p}/bridge/health"
+        self.emulator_truth = f"{p}/emulator/truth"
+        self.emulator_faults = f"{p}/emulator/faults"
         self.all = f"{p}/**"
 
     def alive(self, role: str) -> str:

@@ -14,6 +14,7 @@ names say so (``_deg``, ``_deg_s``).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 import typing
@@ -417,3 +418,25 @@ def default_config() -> ControllerConfig:
     """The paper profile."""
     return load_config(PAPER_PROFILE)
 
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def profile_as_toml(config: Any) -> str:
+    """Render a ControllerConfig as TOML (top-level fields first, then one table per section)."""
+    top, sections = [], []
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            body = "\n".join(f"{g.name} = {_toml_value(getattr(value, g.name))}" for g in dataclasses.fields(value))
+            sections.append(f"[{f.name}]\n{body}")
+        else:
+            top.append(f"{f.name} = {_toml_value(value)}")
+    return "\n".join(top) + "\n\n" + "\n\n".join(sections) + "\n"

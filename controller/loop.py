@@ -21,11 +21,12 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import zenoh
 
 from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
 from bridge.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
 from controller.config import ControllerConfig, load_config
-from controller.core import CooperativeController, TickInputs
+from controller.core import CooperativeController, Phase, TickInputs
 from controller.errors import ConfigError, ControllerError
 from controller.robot_model import ARM_JOINTS
 
@@ -42,6 +43,8 @@ class LoopConfig:
     """Controller profile TOML (empty: the paper's §8.2 profile)."""
     bias_on_start: bool = True
     """Ask the bridge to bias the sensor before engaging (nobody should touch the handle then)."""
+    bias_after_preposition: bool = True
+    """Ask again when pre-positioning ends: the tool hangs differently, so its weight reads differently."""
     input_timeout_s: float = 10.0
     """Give up start-up when the inputs are not fresh within this time."""
     status_rate_hz: float = 10.0
@@ -92,6 +95,9 @@ class ControllerLoop:
         self.keys = Keys(cfg.robot_name)
         self.ticks = self.late = self.missed = self.bad_inputs = 0
         self.jitter_us: list[float] = []
+        self.active_ticks = {"level1": 0, "level2": 0}
+        """Ticks with a row of level 1 / level 2 active (reported in status, for the demo's fractions)."""
+        self._session = None
 
     def _inputs(self, joints: _Latest, wrench: _Latest, now_ns: int) -> TickInputs | None:
         jp, jt = joints.get()
@@ -111,7 +117,7 @@ class ControllerLoop:
 
     def run(self, stop: threading.Event) -> None:
         cfg, keys, ts = self.cfg, self.keys, self.core.ts
-        session = open_session(cfg.zenoh)
+        session = self._session = open_session(cfg.zenoh)
         joints, wrench = _Latest(), _Latest()
         subs = [
             session.declare_subscriber(keys.joint_states, lambda s: joints.put(bytes(s.payload.to_bytes()))),
@@ -123,7 +129,10 @@ class ControllerLoop:
         try:
             self._wait_for_inputs(joints, wrench, stop)
             if cfg.bias_on_start and not stop.is_set():
-                replies = list(session.get(keys.ft_bias, timeout=2.0))
+                for _attempt in range(3):
+                    replies = list(session.get(keys.ft_bias, timeout=1.0))
+                    if replies or stop.is_set():
+                        break
                 if not replies:
                     log.warning("controller: nobody answered %s; running without a fresh bias", keys.ft_bias)
                 time.sleep(0.1)
@@ -136,6 +145,13 @@ class ControllerLoop:
             for s in subs:
                 s.undeclare()
             session.close()
+
+    def _request_bias(self) -> None:
+        """Ask the bridge for a bias without blocking the loop (the reply comes on Zenoh's thread)."""
+        def on_reply(reply) -> None:
+            log.info("controller: sensor biased again after pre-positioning")
+
+        self._session.get(self.keys.ft_bias, zenoh.handlers.Callback(on_reply), timeout=2.0)
 
     def _wait_for_inputs(self, joints: _Latest, wrench: _Latest, stop: threading.Event) -> None:
         deadline = time.monotonic() + self.cfg.input_timeout_s
@@ -173,13 +189,20 @@ class ControllerLoop:
             inputs = self._inputs(joints, wrench, now)
             if inputs is None:
                 continue
+            before = self.core.phase
             dq, status = self.core.tick(inputs)
             self.ticks += 1
+            for snap in status.levels:
+                if snap.name in self.active_ticks and (snap.active.any() or snap.predicted.any()):
+                    self.active_ticks[snap.name] += 1
+            if before is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED and self.cfg.bias_after_preposition:
+                self._request_bias()
             msg = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], dq.tolist(), [])
             cmd_pub.put(msg.encode(), attachment=struct.pack("<q", time.monotonic_ns()))
             if self.ticks % status_every == 0:
                 doc = status.to_dict()
                 jit = np.asarray(self.jitter_us[-5000:])
                 doc["loop"] = {"ticks": self.ticks, "late": self.late, "missed": self.missed,
+                               "active_ticks": dict(self.active_ticks),
                                "bad_inputs": self.bad_inputs, "jitter_p99_us": float(np.percentile(jit, 99)) if jit.size else None}
                 status_pub.put(json.dumps(doc))

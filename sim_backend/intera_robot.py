@@ -8,8 +8,10 @@ honours ``/robot/set_super_enable``, ``…_reset``, ``…_stop``, the latched
 When commands stop for longer than the timeout the arm holds its position, as the real controller
 falls back to position mode. Commands while disabled are ignored (and counted).
 
-The motion backend is :class:`KinematicArm` here (an integrator with velocity and acceleration
-limits); the PyBullet emulator plugs in later with the same two methods.
+The motion backend is :class:`KinematicArm` by default (an integrator with velocity and acceleration
+limits); :class:`sim_backend.emulator.PhysicsArm` plugs in the PyBullet world with the same
+interface. Joint states out and joint commands in can pass through a
+:class:`~sim_backend.faults.FaultyLink` each (fault injection).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 from controller.robot_model import ACCELERATION_LIMITS, ARM_JOINTS, NEUTRAL_POSE, SawyerModel
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import Bool, Empty, Float64, Header, JointCommand, JointState, RobotAssemblyState, UInt16
+from sim_backend.faults import FaultyLink
 
 ROBOT_JOINT_NAMES = ["head_pan", *ARM_JOINTS, "torso_t0"]
 """What a real Sawyer sends on /robot/joint_states, in its order."""
@@ -55,16 +58,22 @@ class KinematicArm:
 
     def velocity_toward(self, target_q: np.ndarray) -> np.ndarray:
         """Position mode: a velocity that reaches ``target_q`` at the speed ratio and brakes in time."""
-        err = target_q - self.q
-        v = np.sqrt(2.0 * self.a_max * np.abs(err)) * np.sign(err)
-        return np.clip(v, -SPEED_RATIO * self.v_max, SPEED_RATIO * self.v_max)
+        return position_mode_velocity(self.q, target_q, self.a_max, self.v_max)
+
+
+def position_mode_velocity(q: np.ndarray, target_q: np.ndarray, a_max: np.ndarray, v_max: np.ndarray) -> np.ndarray:
+    """The joint velocity (rad/s) of a position move to ``target_q`` at the speed ratio, braking in time."""
+    err = target_q - q
+    v = np.sqrt(2.0 * a_max * np.abs(err)) * np.sign(err)
+    return np.clip(v, -SPEED_RATIO * v_max, SPEED_RATIO * v_max)
 
 
 class EmulatedSawyer:
     """The robot node; ``await start()`` against a master (real or :class:`EmulatedRosMaster`)."""
 
     def __init__(self, master_uri: str, host: str = "127.0.0.1", arm: KinematicArm | None = None,
-                 name: str = "/robot_node") -> None:
+                 name: str = "/robot_node", joint_states_link: FaultyLink | None = None,
+                 command_link: FaultyLink | None = None) -> None:
         self.node = RosNode(name, master_uri, advertise_host=host)
         self.arm = arm or KinematicArm()
         self.rate_hz = 100
@@ -81,13 +90,17 @@ class EmulatedSawyer:
         self._task: asyncio.Task | None = None
         self.silent_until = 0.0
         """Test hook: no joint states are published before this monotonic time."""
+        self.joint_states_link = joint_states_link
+        self.command_link = command_link
 
     async def start(self) -> None:
         n = self.node
         await n.start()
         self.js_pub = await n.publisher("/robot/joint_states", JointState)
         self.state_pub = await n.publisher("/robot/state", RobotAssemblyState)
-        await n.subscriber("/robot/limb/right/joint_command", JointCommand, self._on_command)
+        commands = await n.subscriber("/robot/limb/right/joint_command", JointCommand, self._on_command)
+        if self.command_link is not None:
+            commands.tap = self.command_link.send
         await n.subscriber("/robot/limb/right/joint_command_timeout", Float64, self._on_timeout)
         await n.subscriber("/robot/set_super_enable", Bool, self._on_enable)
         await n.subscriber("/robot/set_super_reset", Empty, self._on_reset)
@@ -150,12 +163,18 @@ class EmulatedSawyer:
 
     # --- motion and publishing ---------------------------------------------------------------
 
+    @property
+    def commanded(self) -> bool:
+        """Enabled and following velocity commands that keep coming."""
+        return (self.enabled and self.mode == JointCommand.VELOCITY_MODE
+                and time.monotonic() - self.last_command < max(self.command_timeout_s, 0.05))
+
     async def _run(self) -> None:
-        dt = 0.002
-        next_js = next_state = time.monotonic()
+        next_js = next_state = last = time.monotonic()
         while True:
-            await asyncio.sleep(dt)
+            await asyncio.sleep(0.002)
             now = time.monotonic()
+            dt, last = min(now - last, 0.1), now  # the wake-up interval, not the asked one
             if self.mode and now - self.last_command > self.command_timeout_s:
                 self.mode = 0  # the controller falls back to holding position
                 self.timeouts += 1
@@ -181,9 +200,12 @@ class EmulatedSawyer:
     def _publish_joint_states(self) -> None:
         self._seq += 1
         q, dq = self.arm.q.tolist(), self.arm.dq.tolist()
-        self.js_pub.publish(
-            JointState(Header.at(time.time(), self._seq), ROBOT_JOINT_NAMES, [0.0, *q, 0.0], [0.0, *dq, 0.0], [0.0] * 9)
-        )
+        body = JointState(Header.at(time.time(), self._seq), ROBOT_JOINT_NAMES, [0.0, *q, 0.0], [0.0, *dq, 0.0],
+                          [0.0] * 9).encode()
+        if self.joint_states_link is None:
+            self.js_pub.publish_bytes(body)
+        else:
+            self.joint_states_link.send(body, self.js_pub.publish_bytes)
 
 
 def sawyer_parameters() -> dict:

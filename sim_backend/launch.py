@@ -1,7 +1,8 @@
 """Start cotrans commands as separate processes and end them by PID — for tests and benchmarks.
 
-The emulators print their addresses on their first line of output; :func:`start_emulated_ft` and
-:func:`start_emulated_robot` read it, so callers can bind to port 0 and still find them.
+The emulators print their addresses on one line at start; :func:`start_emulated_ft`,
+:func:`start_emulated_robot` and :func:`start_emulator` read it, so callers can bind to port 0 and
+still find them.
 """
 
 from __future__ import annotations
@@ -12,7 +13,9 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from dataclasses import dataclass
 
 
 def free_port() -> int:
@@ -22,10 +25,29 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def cli_process(*args: str) -> subprocess.Popen:
-    """``cotrans <args>`` in a new process with unbuffered, captured output."""
-    return subprocess.Popen([sys.executable, "-m", "bridge.cli", *args], stdout=subprocess.PIPE,
+def cli_process(*args: str, drain: bool = False) -> subprocess.Popen:
+    """``cotrans <args>`` in a new process with unbuffered, captured output.
+
+    With ``drain`` a thread reads the output as it comes into ``proc.output_lines`` (so a long run
+    never blocks on a full pipe); :func:`stop_process` returns it all the same."""
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    if drain:
+        _drain(proc)
+    return proc
+
+
+def _drain(proc: subprocess.Popen) -> None:
+    proc.output_lines = []
+    proc.output_event = threading.Event()  # set at every new line
+
+    def read() -> None:
+        for line in proc.stdout:
+            proc.output_lines.append(line)
+            proc.output_event.set()
+
+    proc.output_reader = threading.Thread(target=read, daemon=True)
+    proc.output_reader.start()
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> tuple[int, str, float]:
@@ -33,6 +55,15 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> tuple[int, 
     t0 = time.monotonic()
     if proc.poll() is None:
         os.kill(proc.pid, signal.SIGTERM)
+    reader = getattr(proc, "output_reader", None)
+    if reader is not None:
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+        reader.join(timeout=5)
+        return proc.returncode, "".join(proc.output_lines), time.monotonic() - t0
     try:
         out, _ = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
@@ -61,3 +92,34 @@ def start_emulated_robot() -> tuple[subprocess.Popen, str]:
         stop_process(proc)
         raise RuntimeError(f"the emulated robot did not start: {line!r}")
     return proc, uri
+
+
+@dataclass(frozen=True)
+class CellAddresses:
+    """Where ``cotrans emulate`` serves the hardware's endpoints."""
+
+    rdt_port: int
+    http_port: int | None
+    master_uri: str
+
+
+BANNER = re.compile(r"emulated cell: RDT udp/[\d.]+:(\d+), HTTP (\w+), ROS master (\S+),")
+
+
+def start_emulator(*args: str, timeout_s: float = 30.0) -> tuple[subprocess.Popen, CellAddresses]:
+    """``cotrans emulate --rdt-port 0 --http-port 0 --ros-port 0 …``; returns (process, addresses).
+
+    Lines before the banner (PyBullet prints its build time when imported) are skipped."""
+    proc = cli_process("emulate", "--rdt-port", "0", "--http-port", "0", "--ros-port", "0", *args, drain=True)
+    deadline = time.monotonic() + timeout_s
+    m = None
+    while m is None:
+        m = next((BANNER.search(x) for x in proc.output_lines if BANNER.search(x)), None)
+        if m is None and (time.monotonic() > deadline or proc.poll() is not None):
+            _, out, _ = stop_process(proc)
+            raise RuntimeError(f"the emulator did not start within {timeout_s:.0f} s: {out[-2000:]!r}")
+        if m is None:
+            proc.output_event.wait(0.1)
+            proc.output_event.clear()
+    http = int(m.group(2)) if m.group(2).isdigit() else None
+    return proc, CellAddresses(int(m.group(1)), http, m.group(3))

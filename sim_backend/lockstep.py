@@ -18,7 +18,7 @@ from controller.config import ControllerConfig
 from controller.core import CooperativeController, Phase, TickInputs
 from sim_backend.physics import SawyerWorld, WorldConfig
 from sim_backend.scenario import Scenario, ScenarioRunner
-from sim_backend.trace import LevelCounts, RunFacts, TraceSample
+from sim_backend.trace import LevelCounts, RunFacts, TraceSample, constrained_angles
 
 MOVING_SPEED_MPS = 0.003
 """The runner's 'robot is moving' threshold on tool speed (m/s)."""
@@ -27,11 +27,13 @@ MOVING_RATE_RAD_S = 0.02
 
 
 def world_config_for(scenario: Scenario, base: WorldConfig | None = None) -> WorldConfig:
-    """The world a scenario asks for: payload, start posture, operator stiffness."""
+    """The world a scenario asks for: payload, start posture, velocity-loop disturbances, operator stiffness."""
     cfg = base or WorldConfig()
     cfg = replace(cfg, tool=replace(cfg.tool, payload=scenario.payload))
     if scenario.start_q is not None:
         cfg = replace(cfg, start_q=scenario.start_q)
+    if scenario.disturbances:
+        cfg = replace(cfg, velocity_loop=replace(cfg.velocity_loop, **scenario.disturbances))
     if scenario.operator_stiffness_n_m is not None:
         cfg = replace(cfg, operator=replace(cfg.operator, stiffness_n_m=float(scenario.operator_stiffness_n_m)))
     return cfg
@@ -55,13 +57,6 @@ class LockstepResult:
     @property
     def real_time_factor(self) -> float:
         return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
-
-
-def constrained_angles(config: ControllerConfig) -> dict[str, tuple[float, float]]:
-    """Level 1's constrained angles → (reference, bound) in degrees."""
-    index = {"roll": 0, "pitch": 1, "yaw": 2}
-    l1 = config.level1
-    return {a: (float(l1.ref_deg[index[a]]), float(l1.max_dev_deg[index[a]])) for a in l1.axes}
 
 
 def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfig | None = None,

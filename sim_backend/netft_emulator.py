@@ -4,8 +4,9 @@ Like the box it streams to one client at a time (the newest START wins), in real
 record per datagram) or buffered mode (``records_per_datagram`` records per datagram), at up to
 7000 Hz; it honours STOP, sample counts, software bias (0x0042) and the threshold-latch reset
 (0x0041); its status word can be set, and the monitor-condition latch tripped, from a test. Its
-wrench comes from a pluggable source (:func:`constant`, :func:`scripted`, later the PyBullet
-sensor), given in N and N·m and sent in counts of the configured units.
+wrench comes from a pluggable source (:func:`constant`, :func:`scripted`, or the PyBullet sensor
+of :mod:`sim_backend.emulator`), given in N and N·m and sent in counts of the configured units.
+Both directions can pass through a :class:`~sim_backend.faults.FaultyLink`.
 
 HTTP: ``GET /netftapi2.xml`` (cfgcpf, cfgcpt, scfgfu, scfgtu, comrdtrate, comrdtbsiz, runstat …)
 and the setters ``GET /comm.cgi?comrdtrate=N`` and ``?comrdtbsiz=K``, answered ``302 Found``.
@@ -23,6 +24,7 @@ from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import FORCE_UNITS_N, TORQUE_UNITS_NM
 from drivers.ati_netft.errors import RDTDecodeError
 from drivers.ati_netft.status import NetFTStatus
+from sim_backend.faults import FaultyLink
 
 WrenchSource = Callable[[float], Sequence[float]]
 """t (s since the emulator started) → [Fx Fy Fz Tx Ty Tz] in N and N·m."""
@@ -84,7 +86,11 @@ class _RDTProtocol(asyncio.DatagramProtocol):
         self.box = box
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
-        self.box._on_request(data, addr)
+        box = self.box
+        if box.request_link is None:
+            box._on_request(data, addr)
+        else:
+            box.request_link.send(data, lambda d: box._on_request(d, addr))
 
 
 class EmulatedNetFT:
@@ -116,6 +122,10 @@ class EmulatedNetFT:
         self._transport: asyncio.DatagramTransport | None = None
         self._http: asyncio.base_events.Server | None = None
         self._task: asyncio.Task | None = None
+        self.request_link: FaultyLink | None = None
+        """Fault injection on the requests from the client (None: a perfect link)."""
+        self.record_link: FaultyLink | None = None
+        """Fault injection on the RDT datagrams to the client (None: a perfect link)."""
 
     # --- life cycle -------------------------------------------------------------------------
 
@@ -243,7 +253,11 @@ class EmulatedNetFT:
         for _ in range(count):
             self._seq = (self._seq + 1) & 0xFFFFFFFF
             parts.append(rdt.encode_record(self._seq, ft_seq, self.status, counts))
-        self._transport.sendto(b"".join(parts), self._client)
+        data, client, transport = b"".join(parts), self._client, self._transport
+        if self.record_link is None:
+            transport.sendto(data, client)
+        else:
+            self.record_link.send(data, lambda d: transport.sendto(d, client))
         self.datagrams_sent += 1
         self.records_sent += count
         self._emitted += count

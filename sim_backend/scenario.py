@@ -13,7 +13,9 @@ A scenario file (``sim_backend/scenarios/<name>.toml``) has a few top-level sett
 * ``release`` — let go of the handle.
 
 Top level: ``name``, ``description``, ``payload`` (carry the shot glass), ``start_q`` (rad, optional),
-``operator_stiffness_n_m`` (optional) and ``[controller]`` with profile overrides in the
+``operator_stiffness_n_m`` (optional), ``[disturbances]`` (fields of
+:class:`sim_backend.physics.VelocityLoopConfig`: ``stiction_rad_s``, ``bias_rad_s``, ``noise_rad_s``,
+``bandwidth_hz``) and ``[controller]`` with profile overrides in the
 ``cotrans profile show --set`` form (``"level1.ref_deg" = [210.0, 0.0, 0.0]``), which the demo
 applies to the controller it starts.
 """
@@ -89,6 +91,8 @@ class Scenario:
     operator_stiffness_n_m: float | None = None
     controller: dict[str, Any] = field(default_factory=dict)
     """Controller profile overrides (dotted name → value)."""
+    disturbances: dict[str, Any] = field(default_factory=dict)
+    """Velocity-loop settings of the emulated robot (field → value)."""
 
     def scripted_duration(self) -> float:
         """Sum of the steps' scripted durations (s), settles excluded."""
@@ -118,7 +122,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
     """Build a :class:`Scenario` from a TOML document, refusing unknown or bad fields by name."""
-    known = {"name", "description", "payload", "start_q", "operator_stiffness_n_m", "controller", "steps"}
+    known = {"name", "description", "payload", "start_q", "operator_stiffness_n_m", "controller", "disturbances",
+             "steps"}
     for key in doc:
         if key not in known:
             raise ScenarioError(f"{where}: unknown field {key!r} (known: {', '.join(sorted(known))})")
@@ -158,6 +163,13 @@ def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
     controller = doc.get("controller", {})
     if not isinstance(controller, dict):
         raise ScenarioError(f"{where}: [controller] must be a table of profile overrides")
+    disturbances = doc.get("disturbances", {})
+    allowed = {"stiction_rad_s", "bias_rad_s", "noise_rad_s", "bandwidth_hz"}
+    if not isinstance(disturbances, dict) or set(disturbances) - allowed:
+        raise ScenarioError(f"{where}: [disturbances] takes only {', '.join(sorted(allowed))}")
+    bias = disturbances.get("bias_rad_s")
+    if bias is not None and not (isinstance(bias, list) and len(bias) == 7):
+        raise ScenarioError(f"{where}: disturbances.bias_rad_s must list 7 joint velocity biases (rad/s)")
     return Scenario(
         name=str(doc.get("name", Path(where).stem)),
         description=str(doc.get("description", "")),
@@ -166,6 +178,8 @@ def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
         start_q=None if start_q is None else tuple(float(x) for x in start_q),
         operator_stiffness_n_m=doc.get("operator_stiffness_n_m"),
         controller=dict(controller),
+        disturbances={k: tuple(float(x) for x in v) if isinstance(v, list) else float(v)
+                      for k, v in disturbances.items()},
     )
 
 

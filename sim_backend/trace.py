@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from controller.config import ControllerConfig
 
 STILL_SPEED_MPS = 0.005
 """The tool counts as stopped below this speed (5 mm/s, the acceptance threshold)."""
@@ -153,3 +156,10 @@ def format_results(summary: dict[str, Any], scenario: str) -> str:
     lines = [head, "-" * (len(head) + 16)]
     lines += [f"{a:<{w[0]}}  {b:<{w[1]}}  {c}" for a, b, c in rows]
     return "\n".join(lines)
+
+
+def constrained_angles(config: "ControllerConfig") -> dict[str, tuple[float, float]]:
+    """Level 1's constrained angles → (reference, bound) in degrees."""
+    index = {"roll": 0, "pitch": 1, "yaw": 2}
+    l1 = config.level1
+    return {a: (float(l1.ref_deg[index[a]]), float(l1.max_dev_deg[index[a]])) for a in l1.axes}

@@ -160,7 +160,10 @@ class Publisher:
 
     def publish(self, msg: Message) -> None:
         """Send ``msg`` to every subscriber now (never blocks; a stuck TCP peer loses messages)."""
-        body = msg.encode()
+        self.publish_bytes(msg.encode())
+
+    def publish_bytes(self, body: bytes) -> None:
+        """Send an already serialized message body (what :meth:`publish` sends after encoding)."""
         data = frame(body)
         if self.latch:
             self._last = data

@@ -64,7 +64,7 @@ class _UdpSink(asyncio.DatagramProtocol):
             return
         body = self.reassembler.feed(data)
         if body is not None:
-            self.sub._deliver(body)
+            self.sub._receive(body)
 
 
 class Subscriber:
@@ -83,6 +83,9 @@ class Subscriber:
         self._connected: set[str] = set()
         self._last_seq: int | None = None
         self._closed = False
+        self.tap: Callable[[bytes, Callable[[bytes], None]], None] | None = None
+        """An emulator hook: sees each message body before it is decoded and calls the function it
+        is given with what should be delivered (fault injection); None delivers directly."""
 
     @property
     def type_name(self) -> str:
@@ -215,17 +218,23 @@ class Subscriber:
             self._connected.add(uri)
             frames.limit = 16 * 1024 * 1024
             for body in rest:
-                self._deliver(body)
+                self._receive(body)
             for body in frames.feed(b""):
-                self._deliver(body)
+                self._receive(body)
             while True:
                 chunk = await reader.read(65536)
                 if not chunk:
                     return
                 for body in frames.feed(chunk):
-                    self._deliver(body)
+                    self._receive(body)
         finally:
             writer.close()
+
+    def _receive(self, body: bytes) -> None:
+        if self.tap is None:
+            self._deliver(body)
+        else:
+            self.tap(body, self._deliver)
 
     def _deliver(self, body: bytes) -> None:
         t_ns = time.monotonic_ns()

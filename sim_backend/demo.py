@@ -1,0 +1,338 @@
+"""``cotrans demo``: a scenario on the full stack, with a recording, figures and a results table.
+
+The full stack is three processes besides this one — ``cotrans emulate`` (the PyBullet cell
+behind the Net F/T and Intera endpoints), ``cotrans daemon`` (the bridge) and ``cotrans controller``
+— all on loopback, over the hardware protocols and Zenoh. This process hosts the Zenoh endpoint
+the others connect to, records everything to MCAP, shows progress from the emulator's ground truth
+and, when the scenario is done, ends the processes by PID and summarises the run.
+
+``--lockstep`` runs the same scenario headless instead (:mod:`sim_backend.lockstep`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from controller.config import ControllerConfig, load_config, profile_as_toml
+from controller.errors import ConfigError
+from sim_backend.scenario import Scenario, ScenarioError, load_scenario
+from sim_backend.trace import LevelCounts, RunFacts, TraceSample, constrained_angles, format_results, summarize
+
+SETTLE_ALLOWANCE_S = 60.0
+"""Time allowed on top of the scripted steps for start-up and every ``settle`` step (s)."""
+
+
+class DemoError(RuntimeError):
+    """The demo could not run or finish; the message says which part failed and shows its output."""
+
+
+@dataclass
+class DemoOptions:
+    """What ``cotrans demo`` was asked to do."""
+
+    scenario: str = "experiment1"
+    """Scenario name or file."""
+    faults: str = ""
+    """Fault spec for the emulator."""
+    out: Path = Path("demo-out")
+    """Directory for run.mcap, the figures and profile.toml."""
+    json_path: Path | None = None
+    """Where to write the results as JSON (None: nowhere)."""
+    lockstep: bool = False
+    """Headless, in-process, simulated clock."""
+    robot: str = "sawyer"
+    """The <robot> of the key space."""
+    stream: TextIO = field(default_factory=lambda: sys.stdout)
+    """Where progress and results go."""
+
+
+def scenario_config(scenario: Scenario) -> ControllerConfig:
+    """The paper's profile with the scenario's overrides."""
+    try:
+        return load_config(None, scenario.controller)
+    except ConfigError as exc:
+        raise DemoError(f"scenario {scenario.name}: its [controller] overrides are refused: {exc}") from None
+
+
+def run_demo(opts: DemoOptions) -> dict[str, Any]:
+    """Run, print the results table, write the figures (and JSON); returns the results."""
+    try:
+        scenario = load_scenario(opts.scenario)
+    except ScenarioError as exc:
+        raise DemoError(str(exc)) from None
+    config = scenario_config(scenario)
+    out = opts.out
+    out.mkdir(parents=True, exist_ok=True)
+    profile_path = out / "profile.toml"
+    profile_path.write_text(f"# controller profile of the {scenario.name} demo (paper §8.2 + scenario overrides)\n"
+                            + profile_as_toml(config))
+    say = opts.stream
+    paths: list[Path] = []
+    if opts.lockstep:
+        from sim_backend.lockstep import run_lockstep
+
+        print(f"cotrans demo: {scenario.name} in lockstep (controller in-process, simulated clock)", file=say, flush=True)
+        result = run_lockstep(scenario, config, max_s=scenario.scripted_duration() + SETTLE_ALLOWANCE_S)
+        trace, facts = result.trace, result.facts
+        summary = summarize(trace, facts)
+        summary["real_time_factor"] = result.real_time_factor
+        summary["settle_timeouts"] = result.settle_timeouts
+    else:
+        trace, facts, extra = _full_stack(opts, scenario, profile_path, config)
+        summary = summarize(trace, facts)
+        summary.update(extra)
+        from bridge.plots import plot_file
+
+        paths += plot_file(extra["mcap"], out, str(profile_path), opts.robot)
+    paths.append(write_truth_figure(trace, facts, out / "tool_truth.png", scenario.name))
+    summary["scenario"] = scenario.name
+    summary["mode"] = "lockstep" if opts.lockstep else "full stack"
+    print(format_results(summary, scenario.name), file=say)
+    rtf = summary.get("real_time_factor")
+    if rtf is not None:
+        print(f"real-time factor {rtf:.2f}", file=say)
+    for p in paths:
+        print(f"wrote {p}", file=say)
+    if not opts.lockstep:
+        print(f"recording: {summary['mcap']} (open it in Foxglove)", file=say)
+    if opts.json_path is not None:
+        opts.json_path.parent.mkdir(parents=True, exist_ok=True)
+        opts.json_path.write_text(json.dumps(summary, indent=2) + "\n")
+        print(f"wrote {opts.json_path}", file=say)
+    say.flush()
+    return summary
+
+
+# --- the full stack ----------------------------------------------------------------------------------
+
+
+class _Collected:
+    """Samples of one key with their arrival time (monotonic s), appended from Zenoh's thread."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[float, dict]] = []
+
+    def __call__(self, sample: Any) -> None:
+        try:
+            doc = json.loads(sample.payload.to_string())
+        except (ValueError, UnicodeDecodeError):
+            return
+        self.items.append((time.monotonic(), doc))
+
+    @property
+    def last(self) -> dict | None:
+        return self.items[-1][1] if self.items else None
+
+
+def _full_stack(opts: DemoOptions, scenario: Scenario, profile_path: Path,
+                config: ControllerConfig) -> tuple[list[TraceSample], RunFacts, dict[str, Any]]:
+    from bridge.record import Recorder
+    from bridge.zenoh_io import Keys, ZenohConfig, open_session
+    from sim_backend.launch import cli_process, free_port, start_emulator, stop_process
+
+    keys = Keys(opts.robot)
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    loopback = '["tcp/127.0.0.1:0"]'
+    session = open_session(ZenohConfig(mode="router", listen=(hub,)))  # routes between the three peers
+    mcap = opts.out / "run.mcap"
+    recorder = Recorder(session, keys.all, mcap)
+    truth, status, health = _Collected(), _Collected(), _Collected()
+    subs = [session.declare_subscriber(k, c) for k, c in
+            ((keys.emulator_truth, truth), (keys.controller_status, status), (keys.health, health))]
+    procs: dict[str, Any] = {}
+    outputs: dict[str, str] = {}
+    say = opts.stream
+    try:
+        args = ["--scenario", opts.scenario, "--connect", hub, "--robot", opts.robot]
+        if opts.faults:
+            args += ["--faults", opts.faults]
+        try:
+            procs["emulator"], cell = start_emulator(*args)
+        except RuntimeError as exc:
+            raise DemoError(str(exc)) from None
+        sets = {
+            "robot_name": opts.robot, "sensor.host": "127.0.0.1", "sensor.rdt_port": cell.rdt_port,
+            "sensor.http_port": cell.http_port, "robot.master_uri": cell.master_uri,
+            "robot.advertise_host": "127.0.0.1", "zenoh.listen": loopback, "zenoh.connect": f'["{hub}"]',
+        }
+        procs["daemon"] = cli_process("daemon", *_set_args(sets), drain=True)
+        procs["controller"] = cli_process("controller", *_set_args({
+            "robot_name": opts.robot, "profile": f'"{profile_path}"', "zenoh.listen": loopback,
+            "zenoh.connect": f'["{hub}"]'}), drain=True)
+        print(f"cotrans demo: {scenario.name} on the full stack (emulator, bridge, controller as processes; "
+              f"Zenoh at {hub}); faults: {opts.faults or 'none'}", file=say, flush=True)
+        _follow(procs, truth, status, config, scenario.scripted_duration() + SETTLE_ALLOWANCE_S, say)
+    finally:
+        for name in ("controller", "daemon", "emulator"):  # the controller first: its stop is what a cell sees
+            if name in procs:
+                outputs[name] = stop_process(procs[name])[1]
+        for s in subs:
+            s.undeclare()
+        recorder.close()
+        session.close()
+    trace = [TraceSample.from_dict(d) for _, d in truth.items]
+    facts = _facts(truth.items, status.items, health.items, config)
+    extra: dict[str, Any] = {"mcap": str(mcap), "recorded_messages": recorder.messages}
+    last_truth = truth.last or {}
+    extra["real_time_factor"] = last_truth.get("real_time_factor")
+    extra["settle_timeouts"] = last_truth.get("settle_timeouts")
+    extra["emulator_report"] = _last_json(outputs.get("emulator", ""))
+    return trace, facts, extra
+
+
+def _set_args(sets: dict[str, Any]) -> list[str]:
+    out = []
+    for k, v in sets.items():
+        out += ["--set", f"{k}={v}"]
+    return out
+
+
+def _follow(procs: dict, truth: _Collected, status: _Collected, config: ControllerConfig, limit_s: float,
+            say: TextIO) -> None:
+    """Print progress until the scenario is done; fail if a process dies or time runs out."""
+    tty = hasattr(say, "isatty") and say.isatty()
+    start = time.monotonic()
+    next_line = 0.0
+    axes = {"roll": 0, "pitch": 1, "yaw": 2}
+    index = {a: i for i, a in enumerate(config.level1.axes)}
+    while True:
+        for name, proc in procs.items():
+            if proc.poll() is not None:
+                out = "".join(getattr(proc, "output_lines", []))[-3000:]
+                raise DemoError(f"the {name} exited early with code {proc.returncode}:\n{out}")
+        doc = truth.last
+        if doc is not None and doc.get("done"):
+            break
+        elapsed = time.monotonic() - start
+        if elapsed > limit_s:
+            raise DemoError(f"the scenario did not finish within {limit_s:.0f} s (phase "
+                            f"{doc.get('phase') if doc else 'unknown'}); is the controller engaged?")
+        if doc is not None and (tty or elapsed >= next_line):
+            devs = " ".join(
+                f"{a} {_wrap(math.degrees(doc['rpy'][axes[a]]) - config.level1.ref_deg[axes[a]]):+.2f}°" for a in index)
+            force = float(np.linalg.norm(doc.get("operator_wrench", [0.0] * 3)[:3]))
+            st = status.last or {}
+            line = (f"[{doc['t']:6.1f} s] {doc['phase']:<28} {devs}  |F| {force:4.1f} N  "
+                    f"v {doc['tool_speed']:.3f} m/s  controller {st.get('phase', '—')}")
+            print(("\r" + line) if tty else line, end="" if tty else "\n", file=say, flush=True)
+            next_line = elapsed + 2.0
+        time.sleep(0.1)
+    if tty:
+        print(file=say)
+
+
+def _wrap(deg: float) -> float:
+    return (deg + 180.0) % 360.0 - 180.0
+
+
+def _facts(truth: list[tuple[float, dict]], status: list[tuple[float, dict]], health: list[tuple[float, dict]],
+           config: ControllerConfig) -> RunFacts:
+    """Level activity in the grasped window, stops, and loop timing from what the processes published."""
+    grasped_at = [t for t, d in truth if d.get("grasped")]
+    counts = LevelCounts()
+    if grasped_at:
+        window = [d["loop"] for t, d in status if grasped_at[0] <= t <= grasped_at[-1] and "loop" in d]
+        if len(window) >= 2:
+            a, b = window[0], window[-1]
+            counts = LevelCounts(b["ticks"] - a["ticks"], b["active_ticks"]["level1"] - a["active_ticks"]["level1"],
+                                 b["active_ticks"]["level2"] - a["active_ticks"]["level2"])
+    # Stops count once the controller has engaged: before that the bridge holds the robot by design
+    # (no controller yet), which is start-up, not a protective stop.
+    # And they count until the scenario is done: ending the processes afterwards stops the bridge too.
+    engaged = next((t for t, d in status if d.get("phase") == "engaged"), math.inf)
+    done = next((t for t, d in truth if d.get("done")), math.inf)
+    status = [(t, d) for t, d in status if t <= done]
+    health = [(t, d) for t, d in health if t <= done]
+    stops, seen_c, seen_b = [], 0, None
+    for _, d in status:
+        if d.get("stop_count", 0) > seen_c:
+            seen_c = d["stop_count"]
+            stops.append(f"controller:{(d.get('stop') or {}).get('code', '?')}")
+    for t, d in health:
+        n = d.get("stops", 0)
+        if t >= engaged and seen_b is not None and n > seen_b:
+            stops.append(f"bridge:{(d.get('stop') or {}).get('code', '?')}")
+        if t >= engaged:
+            seen_b = n
+    band: dict[str, float] = {}
+    loop: dict[str, Any] = {}
+    missed = 0
+    if status:
+        last = status[-1][1]
+        band = {k: math.degrees(v) for k, v in last.get("chattering_bound", {}).get("level1", {}).items()}
+        compute = np.array([d["compute_us"] for _, d in status if "compute_us" in d])
+        loop = {"tick_median_us": float(np.median(compute)), "tick_p99_us": float(np.percentile(compute, 99))}
+        lp = last.get("loop", {})
+        missed = int(lp.get("missed", 0))
+        if lp.get("jitter_p99_us") is not None:
+            loop["jitter_p99_us"] = float(lp["jitter_p99_us"])
+    return RunFacts(constrained=constrained_angles(config), band_deg=band, counts=counts, safety_stops=stops,
+                    missed_ticks=missed, loop=loop)
+
+
+def _last_json(output: str) -> dict | None:
+    for line in reversed(output.splitlines()):
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                return json.loads(line)
+            except ValueError:
+                return None
+    return None
+
+
+# --- figure ---------------------------------------------------------------------------------------------
+
+
+def write_truth_figure(trace: list[TraceSample], facts: RunFacts, path: Path, title: str) -> Path:
+    """The emulator's ground truth: tool path in X–Y, constrained angles against their bounds, tool speed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.array([s.t for s in trace])
+    pos = np.array([s.position for s in trace])
+    rpy = np.degrees(np.array([s.rpy for s in trace]))
+    grasped = np.array([s.grasped for s in trace])
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.5))
+    ax[0].plot(pos[:, 0], pos[:, 1], lw=1.0)
+    ax[0].plot(pos[grasped, 0], pos[grasped, 1], ".", ms=1.5, label="hand on the handle")
+    ax[0].set_xlabel("x (m)")
+    ax[0].set_ylabel("y (m)")
+    ax[0].set_aspect("equal", adjustable="datalim")
+    ax[0].legend(fontsize=7)
+    ax[0].set_title("tool path (base frame)")
+    axes = {"roll": 0, "pitch": 1, "yaw": 2}
+    for name, (ref, bound) in facts.constrained.items():
+        ax[1].plot(t, _wrap_array(rpy[:, axes[name]] - ref), lw=0.9, label=f"{name} − {ref:g}°")
+        ax[1].axhline(bound, color="k", lw=0.6, ls="--")
+        ax[1].axhline(-bound, color="k", lw=0.6, ls="--")
+    ax[1].set_xlabel("time (s)")
+    ax[1].set_ylabel("deviation (deg)")
+    ax[1].legend(fontsize=7)
+    ax[1].set_title("constrained angles (true) and bounds")
+    ax[2].plot(t, np.array([s.tool_speed for s in trace]) * 1e3, lw=0.8)
+    ax[2].fill_between(t, 0, 1, where=grasped, transform=ax[2].get_xaxis_transform(), alpha=0.15, label="grasped")
+    ax[2].set_xlabel("time (s)")
+    ax[2].set_ylabel("tool speed (mm/s)")
+    ax[2].legend(fontsize=7)
+    ax[2].set_title("tool speed (true)")
+    fig.suptitle(f"{title}: emulator ground truth")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _wrap_array(x: np.ndarray) -> np.ndarray:
+    return (x + 180.0) % 360.0 - 180.0

@@ -1,0 +1,272 @@
+"""The emulated cell: the PyBullet world behind the hardware's own endpoints, with fault injection.
+
+One asyncio process serves what the bridge would find on a robot network:
+
+* an ATI Net F/T (RDT on UDP, ``/netftapi2.xml`` on HTTP) streaming the simulated wrist sensor;
+* a ROS 1 master and the Sawyer robot node: ``/robot/joint_states`` from the simulated joints,
+  ``/robot/limb/right/joint_command`` driving them, the command timeout holding position;
+* the operator's hand playing a scenario against the world's clock.
+
+The robot node's loop advances the physics by the time that really passed (1 kHz steps), so the
+world runs in real time; ``real_time_factor`` says whether it keeps up. On Zenoh, beside the bridge:
+
+* ``cotrans/<robot>/emulator/truth`` (JSON, 50 Hz): the true tool pose and speed, the hand, the phase;
+* ``cotrans/<robot>/emulator/faults`` (queryable): an empty query returns the faults and their counters;
+  a payload is a fault spec to apply (``rdt.loss=0.1``), or ``reset`` for perfect links;
+* liveliness ``cotrans/<robot>/alive/emulator``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from bridge.zenoh_io import JSON, Keys, ZenohConfig, open_session
+from controller.robot_model import ACCELERATION_LIMITS
+from sim_backend.faults import FaultPlan, FaultSpecError
+from sim_backend.intera_robot import EmulatedSawyer, position_mode_velocity, sawyer_parameters
+from sim_backend.lockstep import is_moving, world_config_for
+from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig
+from sim_backend.physics import SawyerWorld, WorldConfig
+from sim_backend.ros_master import EmulatedRosMaster
+from sim_backend.scenario import Scenario, ScenarioRunner, load_scenario
+from sim_backend.trace import TraceSample
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EmulatorSettings:
+    """``cotrans emulate`` settings."""
+
+    host: str = "127.0.0.1"
+    """Address every endpoint binds (loopback by default)."""
+    rdt_port: int = 49152
+    """Net F/T RDT UDP port (0: a free one)."""
+    http_port: int = 8080
+    """Net F/T web server port (0: a free one; −1: none)."""
+    ros_port: int = 11311
+    """ROS master port (0: a free one)."""
+    rdt_rate_hz: int = 1000
+    """RDT output rate (the box's comrdtrate)."""
+    scenario: str = ""
+    """Scenario name or file; empty: nobody touches the handle."""
+    faults: str = ""
+    """Fault spec applied at start (see :mod:`sim_backend.faults`)."""
+    seed: int = 0
+    """Seed of the sensor noise and of the fault draws."""
+    robot_name: str = "sawyer"
+    """The <robot> of the key space."""
+    truth_rate_hz: float = 50.0
+    """Rate of …/emulator/truth (Hz)."""
+    zenoh: ZenohConfig = field(default_factory=lambda: ZenohConfig(connect=("tcp/127.0.0.1:7447",)))
+
+
+class PhysicsArm:
+    """The robot node's motion backend: PyBullet joints, stepped by the time that passed.
+
+    Args:
+        world: the physics.
+        runner: the operator's scenario (None: no hand).
+        commanded: whether the robot is under velocity command right now (the scenario's ``settle``).
+        max_catch_up_s: a stall longer than this is not caught up; the lost time is counted.
+    """
+
+    def __init__(self, world: SawyerWorld, runner: ScenarioRunner | None, commanded: Callable[[], bool],
+                 max_catch_up_s: float = 0.1) -> None:
+        self.world = world
+        self.runner = runner
+        self.commanded = commanded
+        self.max_steps = max(1, int(max_catch_up_s / world.dt))
+        self.v_max = world.v_max
+        self.a_max = np.asarray(ACCELERATION_LIMITS)
+        self.dropped_s = 0.0
+        """Real time the physics skipped because the process stalled (s)."""
+        self.wall_started = time.monotonic()
+        self._acc = 0.0
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.world.q
+
+    @property
+    def dq(self) -> np.ndarray:
+        return self.world.dq
+
+    def velocity_toward(self, target_q: np.ndarray) -> np.ndarray:
+        return position_mode_velocity(self.world.q, target_q, self.a_max, self.v_max)
+
+    def step(self, dt: float, target_velocity: np.ndarray) -> None:
+        """Hold ``target_velocity`` (rad/s) for the ``dt`` seconds that passed, in physics steps."""
+        w = self.world
+        self._acc += dt
+        n = int(self._acc / w.dt)
+        self._acc -= n * w.dt
+        if n > self.max_steps:
+            self.dropped_s += (n - self.max_steps) * w.dt
+            n = self.max_steps
+        w.set_command(target_velocity)
+        commanded = self.commanded()
+        for _ in range(n):
+            if self.runner is not None:
+                hand = self.runner.update(w.time_s, w.handle_position, is_moving(w), commanded)
+                h = w.hand
+                h.grasped, h.target, h.velocity = hand.grasped, hand.target, hand.velocity
+                h.turn_rad, h.turn_rate = hand.turn_rad, hand.turn_rate
+            w.step()
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated over wall-clock time since start."""
+        wall = time.monotonic() - self.wall_started
+        return self.world.time_s / wall if wall > 0 else 1.0
+
+
+class Emulator:
+    """``await start()``, then point a bridge at :attr:`rdt_port`, :attr:`http_port`, :attr:`master_uri`."""
+
+    def __init__(self, settings: EmulatorSettings, world: WorldConfig | None = None) -> None:
+        self.settings = s = settings
+        self.scenario: Scenario | None = load_scenario(s.scenario) if s.scenario else None
+        self.world_config = world_config_for(self.scenario, world) if self.scenario else (world or WorldConfig())
+        self.faults = FaultPlan(seed=s.seed)
+        if s.faults:
+            self.faults.apply(s.faults)
+        self.keys = Keys(s.robot_name)
+        self.world: SawyerWorld | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._zenoh: list[Any] = []
+
+    async def start(self) -> None:
+        s = self.settings
+        self._loop = asyncio.get_running_loop()
+        self.world = SawyerWorld(self.world_config)
+        self.runner = ScenarioRunner(self.scenario) if self.scenario else None
+        self.master = EmulatedRosMaster(s.host, s.ros_port, sawyer_parameters())
+        await self.master.start()
+        links = self.faults.links
+        self.sawyer = EmulatedSawyer(self.master.uri, host=s.host, joint_states_link=links["joint_states"],
+                                     command_link=links["joint_command"])
+        self.arm = PhysicsArm(self.world, self.runner, lambda: self.sawyer.commanded)
+        self.sawyer.arm = self.arm
+        await self.sawyer.start()
+        world = self.world
+        self.box = EmulatedNetFT(
+            EmulatorConfig(host=s.host, port=s.rdt_port, http_port=None if s.http_port < 0 else s.http_port,
+                           rate_hz=s.rdt_rate_hz),
+            source=lambda t: world.wrench,
+        )
+        self.box.record_link, self.box.request_link = links["rdt"], links["rdt_requests"]
+        await self.box.start()
+        self.session = open_session(s.zenoh)
+        self.truth_pub = self.session.declare_publisher(self.keys.emulator_truth, encoding=JSON)
+        self._zenoh = [
+            self.truth_pub,
+            self.session.declare_queryable(self.keys.emulator_faults, self._on_faults_query),
+            self.session.liveliness().declare_token(self.keys.alive("emulator")),
+        ]
+        self._tasks.append(asyncio.create_task(self._publish_truth(), name="emulator-truth"))
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            try:
+                await t
+            except asyncio.CancelledError:
+                pass
+        for z in self._zenoh:
+            z.undeclare()
+        if self._zenoh:
+            self.session.close()
+        await self.box.close()
+        await self.sawyer.close()
+        await self.master.close()
+        if self.world is not None:
+            self.world.close()
+
+    async def __aenter__(self) -> "Emulator":
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    @property
+    def master_uri(self) -> str:
+        return self.master.uri
+
+    def banner(self) -> str:
+        """One line with every address (tests and the demo read it)."""
+        return (f"emulated cell: RDT udp/{self.settings.host}:{self.box.port}, HTTP {self.box.http_port}, "
+                f"ROS master {self.master.uri}, scenario {self.scenario.name if self.scenario else 'none'}, "
+                f"faults {self.faults.report()['spec']}")
+
+    def truth(self) -> dict[str, Any]:
+        """The true state now, JSON-ready (what …/emulator/truth carries)."""
+        w, r = self.world, self.runner
+        phase = "idle" if r is None else ("done" if r.done else r.scenario.steps[r.index].phase)
+        sample = TraceSample(w.time_s, tuple(w.position), tuple(w.rpy), w.tool_speed, w.hand.grasped, phase)
+        doc = sample.to_dict()
+        doc.update(
+            operator_wrench=w.operator_wrench.tolist(),
+            sensor_wrench=w.wrench.tolist(),
+            q=w.q.tolist(),
+            commanded=self.sawyer.commanded,
+            done=bool(r is not None and r.done),
+            settle_timeouts=0 if r is None else r.settle_timeouts,
+            real_time_factor=self.arm.real_time_factor,
+            dropped_s=self.arm.dropped_s,
+        )
+        return doc
+
+    def report(self) -> dict[str, Any]:
+        """Faults, their counters, and what the endpoints counted."""
+        doc = self.faults.report()
+        doc["endpoints"] = {
+            "robot": {"commands_received": self.sawyer.commands_received, "commands_ignored": self.sawyer.commands_ignored,
+                      "command_timeouts": self.sawyer.timeouts},
+            "netft": {"requests": self.box.requests, "bad_requests": self.box.bad_requests,
+                      "datagrams_sent": self.box.datagrams_sent},
+        }
+        doc["real_time_factor"] = self.arm.real_time_factor
+        doc["sim_s"] = self.world.time_s
+        return doc
+
+    async def _publish_truth(self) -> None:
+        period = 1.0 / self.settings.truth_rate_hz
+        next_t = time.monotonic()
+        while True:
+            next_t += period
+            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+            self.truth_pub.put(json.dumps(self.truth()))
+
+    def _on_faults_query(self, query: Any) -> None:
+        """Zenoh's thread: hand the request to the event loop (the links live there) and reply."""
+        payload = query.payload.to_string().strip() if query.payload is not None else ""
+        future = asyncio.run_coroutine_threadsafe(self._faults_request(payload), self._loop)
+        try:
+            ok, doc = future.result(timeout=2.0)
+        except concurrent.futures.TimeoutError:
+            ok, doc = False, {"error": "the emulator's loop did not answer within 2 s"}
+        doc["ok"] = ok
+        query.reply(self.keys.emulator_faults, json.dumps(doc))
+
+    async def _faults_request(self, payload: str) -> tuple[bool, dict[str, Any]]:
+        if payload == "reset":
+            self.faults.reset()
+        elif payload:
+            try:
+                self.faults.apply(payload)
+            except FaultSpecError as exc:
+                return False, {"error": str(exc), **self.report()}
+            log.info("faults now %s", self.faults.report()["spec"])
+        return True, self.report()
