@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: install test demo bench clean
+.PHONY: install test demo dc-motor bench clean
 
 install: $(STAMP)
 
@@ -19,14 +19,20 @@ $(STAMP): pyproject.toml
 test: install
 	$(BIN)/python -m pytest -q
 
-# Until the emulator lands, the main job is the paper's DC-motor reproduction (figures + table).
+# The main job: the paper's experiment 1 on the full stack (emulator, bridge, controller as processes).
 demo: install
+	$(BIN)/cotrans demo --out $(OUT)/demo --json $(OUT)/demo/results.json
+	@echo "figures and the profile in $(OUT)/demo/, recording $(OUT)/demo/run.mcap (Foxglove), results $(OUT)/demo/results.json"
+
+# The paper's §6 DC-motor study (figures + table).
+dc-motor: install
 	$(BIN)/cotrans paper dc-motor --out $(OUT)/dc-motor --json $(OUT)/dc-motor/metrics.json
 
 bench: install
 	$(BIN)/python benchmarks/controller_step.py --json $(OUT)/bench/controller_step.json
 	$(BIN)/python benchmarks/ft_ingest.py --json $(OUT)/bench/ft_ingest.json
 	$(BIN)/python benchmarks/intera_link.py --json $(OUT)/bench/intera_link.json
+	$(BIN)/python benchmarks/emulator_rtf.py --json $(OUT)/bench/emulator_rtf.json
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis *.egg-info

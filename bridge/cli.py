@@ -239,17 +239,20 @@ def cmd_emulate_robot(args: argparse.Namespace) -> int:
 def cmd_emulate(args: argparse.Namespace) -> int:
     import logging
 
-    from bridge.zenoh_io import ZenohConfig
     from sim_backend.emulator import Emulator, EmulatorSettings
     from sim_backend.faults import FaultSpecError
     from sim_backend.scenario import ScenarioError
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    zcfg = ZenohConfig(listen=tuple(args.listen or ["tcp/127.0.0.1:0"]),
-                       connect=tuple(args.connect or ["tcp/127.0.0.1:7447"]))
-    settings = EmulatorSettings(host=args.host, rdt_port=args.rdt_port, http_port=args.http_port,
-                                ros_port=args.ros_port, rdt_rate_hz=args.rate, scenario=args.scenario or "",
-                                faults=args.faults or "", seed=args.seed, robot_name=args.robot, zenoh=zcfg)
+    flags = {"host": args.host, "rdt_port": args.rdt_port, "http_port": args.http_port, "ros_port": args.ros_port,
+             "rdt_rate_hz": args.rate, "scenario": args.scenario, "faults": args.faults, "seed": args.seed,
+             "robot_name": args.robot}
+    sets = list(args.set) + [f"{k}={json.dumps(v)}" for k, v in flags.items() if v is not None]
+    if args.listen:
+        sets.append(f"zenoh.listen={json.dumps(args.listen)}")
+    if args.connect:
+        sets.append(f"zenoh.connect={json.dumps(args.connect)}")
+    settings = _load(EmulatorSettings, args.config, sets, "emulate")
 
     async def run() -> None:
         async with Emulator(settings) as em:
@@ -436,15 +439,17 @@ def build_parser() -> argparse.ArgumentParser:
     em.set_defaults(func=cmd_emulate_ft)
 
     ec = sub.add_parser("emulate", help="run the emulated cell (PyBullet Sawyer, Net F/T, ROS master) with a scenario")
+    ec.add_argument("--config", help="emulator settings TOML (fields of sim_backend.emulator.EmulatorSettings)")
+    ec.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one settings field")
     ec.add_argument("--scenario", help="scenario name (experiment1, experiment2, push_release) or TOML file")
     ec.add_argument("--faults", help="fault spec, e.g. rdt.loss=0.05,joint_command.latency_ms=20")
-    ec.add_argument("--host", default="127.0.0.1", help="address every endpoint binds (default 127.0.0.1)")
-    ec.add_argument("--rdt-port", type=int, default=49152, help="RDT UDP port (default 49152; 0 = free)")
-    ec.add_argument("--http-port", type=int, default=8080, help="Net F/T HTTP port (default 8080; 0 = free; -1 = none)")
-    ec.add_argument("--ros-port", type=int, default=11311, help="ROS master port (default 11311; 0 = free)")
-    ec.add_argument("--rate", type=int, default=1000, help="RDT output rate in Hz (default 1000)")
-    ec.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and the fault draws")
-    ec.add_argument("--robot", default="sawyer", help="the <robot> of the Zenoh key space")
+    ec.add_argument("--host", help="address every endpoint binds (default 127.0.0.1)")
+    ec.add_argument("--rdt-port", type=int, help="RDT UDP port (default 49152; 0 = free)")
+    ec.add_argument("--http-port", type=int, help="Net F/T HTTP port (default 8080; 0 = free; -1 = none)")
+    ec.add_argument("--ros-port", type=int, help="ROS master port (default 11311; 0 = free)")
+    ec.add_argument("--rate", type=int, help="RDT output rate in Hz (default 1000)")
+    ec.add_argument("--seed", type=int, help="seed of the sensor noise and the fault draws (default 0)")
+    ec.add_argument("--robot", help="the <robot> of the Zenoh key space (default sawyer)")
     ec.add_argument("--connect", action="append", help="Zenoh endpoint to connect to (default tcp/127.0.0.1:7447)")
     ec.add_argument("--listen", action="append", help="Zenoh endpoint to listen on (default tcp/127.0.0.1:0)")
     ec.set_defaults(func=cmd_emulate)

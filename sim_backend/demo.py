@@ -2,8 +2,8 @@
 
 The full stack is three processes besides this one — ``cotrans emulate`` (the PyBullet cell
 behind the Net F/T and Intera endpoints), ``cotrans daemon`` (the bridge) and ``cotrans controller``
-— all on loopback, over the hardware protocols and Zenoh. This process hosts the Zenoh endpoint
-the others connect to, records everything to MCAP, shows progress from the emulator's ground truth
+— all on loopback, over the hardware protocols and Zenoh (the bridge listens, the others connect to
+it, as in a cell). This process records everything to MCAP, shows progress from the emulator's ground truth
 and, when the scenario is done, ends the processes by PID and summarises the run.
 
 ``--lockstep`` runs the same scenario headless instead (:mod:`sim_backend.lockstep`).
@@ -139,16 +139,16 @@ def _full_stack(opts: DemoOptions, scenario: Scenario, profile_path: Path,
     from sim_backend.launch import cli_process, free_port, start_emulator, stop_process
 
     keys = Keys(opts.robot)
+    # The bridge is the Zenoh hub, as in a cell (the controller connects to it); the emulator and this
+    # process connect to it too. Not this process: it records, and a stall here must not stall routing.
     hub = f"tcp/127.0.0.1:{free_port()}"
     loopback = '["tcp/127.0.0.1:0"]'
-    session = open_session(ZenohConfig(mode="router", listen=(hub,)))  # routes between the three peers
     mcap = opts.out / "run.mcap"
-    recorder = Recorder(session, keys.all, mcap)
     truth, status, health = _Collected(), _Collected(), _Collected()
-    subs = [session.declare_subscriber(k, c) for k, c in
-            ((keys.emulator_truth, truth), (keys.controller_status, status), (keys.health, health))]
     procs: dict[str, Any] = {}
     outputs: dict[str, str] = {}
+    session = recorder = None
+    subs: list[Any] = []
     say = opts.stream
     try:
         args = ["--scenario", opts.scenario, "--connect", hub, "--robot", opts.robot]
@@ -161,9 +161,13 @@ def _full_stack(opts: DemoOptions, scenario: Scenario, profile_path: Path,
         sets = {
             "robot_name": opts.robot, "sensor.host": "127.0.0.1", "sensor.rdt_port": cell.rdt_port,
             "sensor.http_port": cell.http_port, "robot.master_uri": cell.master_uri,
-            "robot.advertise_host": "127.0.0.1", "zenoh.listen": loopback, "zenoh.connect": f'["{hub}"]',
+            "robot.advertise_host": "127.0.0.1", "zenoh.listen": f'["{hub}"]', "zenoh.connect": "[]",
         }
         procs["daemon"] = cli_process("daemon", *_set_args(sets), drain=True)
+        session = open_session(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(hub,)))
+        recorder = Recorder(session, keys.all, mcap)
+        subs = [session.declare_subscriber(k, c) for k, c in
+                ((keys.emulator_truth, truth), (keys.controller_status, status), (keys.health, health))]
         procs["controller"] = cli_process("controller", *_set_args({
             "robot_name": opts.robot, "profile": f'"{profile_path}"', "zenoh.listen": loopback,
             "zenoh.connect": f'["{hub}"]'}), drain=True)
@@ -174,13 +178,15 @@ def _full_stack(opts: DemoOptions, scenario: Scenario, profile_path: Path,
         for name in ("controller", "daemon", "emulator"):  # the controller first: its stop is what a cell sees
             if name in procs:
                 outputs[name] = stop_process(procs[name])[1]
-        for s in subs:
-            s.undeclare()
-        recorder.close()
-        session.close()
+        for sub in subs:
+            sub.undeclare()
+        if recorder is not None:
+            recorder.close()
+        if session is not None:
+            session.close()
     trace = [TraceSample.from_dict(d) for _, d in truth.items]
     facts = _facts(truth.items, status.items, health.items, config)
-    extra: dict[str, Any] = {"mcap": str(mcap), "recorded_messages": recorder.messages}
+    extra: dict[str, Any] = {"mcap": str(mcap), "recorded_messages": recorder.messages if recorder else 0}
     last_truth = truth.last or {}
     extra["real_time_factor"] = last_truth.get("real_time_factor")
     extra["settle_timeouts"] = last_truth.get("settle_timeouts")
@@ -255,11 +261,13 @@ def _facts(truth: list[tuple[float, dict]], status: list[tuple[float, dict]], he
     for _, d in status:
         if d.get("stop_count", 0) > seen_c:
             seen_c = d["stop_count"]
-            stops.append(f"controller:{(d.get('stop') or {}).get('code', '?')}")
+            stop = d.get("stop") or {}
+            stops.append(f"controller:{stop.get('code', '?')} ({stop.get('detail', '')})")
     for t, d in health:
         n = d.get("stops", 0)
         if t >= engaged and seen_b is not None and n > seen_b:
-            stops.append(f"bridge:{(d.get('stop') or {}).get('code', '?')}")
+            stop = d.get("stop") or {}
+            stops.append(f"bridge:{stop.get('code', '?')} ({stop.get('detail', '')})")
         if t >= engaged:
             seen_b = n
     band: dict[str, float] = {}

@@ -30,7 +30,7 @@ import numpy as np
 
 from bridge.zenoh_io import JSON, Keys, ZenohConfig, open_session
 from controller.robot_model import ACCELERATION_LIMITS
-from sim_backend.faults import FaultPlan, FaultSpecError
+from sim_backend.faults import FaultPlan, FaultSpecError, parse_spec
 from sim_backend.intera_robot import EmulatedSawyer, position_mode_velocity, sawyer_parameters
 from sim_backend.lockstep import is_moving, world_config_for
 from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig
@@ -67,6 +67,29 @@ class EmulatorSettings:
     truth_rate_hz: float = 50.0
     """Rate of …/emulator/truth (Hz)."""
     zenoh: ZenohConfig = field(default_factory=lambda: ZenohConfig(connect=("tcp/127.0.0.1:7447",)))
+    """Zenoh session: listens on loopback, connects to the bridge's default endpoint."""
+
+    def validate(self) -> None:
+        from controller.errors import ConfigError
+
+        if not 1 <= self.rdt_rate_hz <= 7000:
+            raise ConfigError("rdt_rate_hz", f"must be 1–7000 Hz, got {self.rdt_rate_hz}")
+        if not self.truth_rate_hz > 0:
+            raise ConfigError("truth_rate_hz", f"must be positive, got {self.truth_rate_hz}")
+        for name in ("rdt_port", "ros_port"):
+            if not 0 <= getattr(self, name) <= 65535:
+                raise ConfigError(name, f"must be a port 0–65535, got {getattr(self, name)}")
+        if not -1 <= self.http_port <= 65535:
+            raise ConfigError("http_port", f"must be a port 0–65535 or -1 for none, got {self.http_port}")
+        if self.faults:
+            try:
+                parse_spec(self.faults)
+            except FaultSpecError as exc:
+                raise ConfigError("faults", str(exc)) from None
+        try:
+            self.zenoh.validate()
+        except ConfigError as exc:
+            raise ConfigError(f"zenoh.{exc.field}", exc.problem) from None
 
 
 class PhysicsArm:
@@ -89,7 +112,10 @@ class PhysicsArm:
         self.a_max = np.asarray(ACCELERATION_LIMITS)
         self.dropped_s = 0.0
         """Real time the physics skipped because the process stalled (s)."""
-        self.wall_started = time.monotonic()
+        self.wall_started: float | None = None
+        """Monotonic time of the first step (the real-time factor counts from there)."""
+        self.max_gap_s = 0.0
+        """Longest interval between two physics updates (s): the emulator's own stalls."""
         self._acc = 0.0
 
     @property
@@ -106,6 +132,9 @@ class PhysicsArm:
     def step(self, dt: float, target_velocity: np.ndarray) -> None:
         """Hold ``target_velocity`` (rad/s) for the ``dt`` seconds that passed, in physics steps."""
         w = self.world
+        if self.wall_started is None:
+            self.wall_started = time.monotonic() - dt
+        self.max_gap_s = max(self.max_gap_s, dt)
         self._acc += dt
         n = int(self._acc / w.dt)
         self._acc -= n * w.dt
@@ -125,6 +154,8 @@ class PhysicsArm:
     @property
     def real_time_factor(self) -> float:
         """Simulated over wall-clock time since start."""
+        if self.wall_started is None:
+            return 1.0
         wall = time.monotonic() - self.wall_started
         return self.world.time_s / wall if wall > 0 else 1.0
 
@@ -233,11 +264,13 @@ class Emulator:
         doc = self.faults.report()
         doc["endpoints"] = {
             "robot": {"commands_received": self.sawyer.commands_received, "commands_ignored": self.sawyer.commands_ignored,
-                      "command_timeouts": self.sawyer.timeouts},
+                      "command_timeouts": self.sawyer.timeouts,
+                      "command_bad_frames": self.sawyer.command_sub.stats.bad_frames},
             "netft": {"requests": self.box.requests, "bad_requests": self.box.bad_requests,
                       "datagrams_sent": self.box.datagrams_sent},
         }
         doc["real_time_factor"] = self.arm.real_time_factor
+        doc["max_physics_gap_s"] = self.arm.max_gap_s
         doc["sim_s"] = self.world.time_s
         return doc
 

@@ -235,27 +235,30 @@ class FaultyLink:
             self._held.handle = asyncio.get_running_loop().call_later(self.REORDER_HOLD_S, self._release_held)
             return
         for _ in range(copies):
-            self._schedule(data, deliver, now)
+            self._schedule(data, deliver)
         if held is not None:  # the held-back one goes out right after the message that overtook it
             if held.handle is not None:
                 held.handle.cancel()
-            self._schedule(held.data, held.deliver, now)
+            self._schedule(held.data, held.deliver)
 
     def _release_held(self) -> None:
         held, self._held = self._held, None
         if held is not None:
-            self._schedule(held.data, held.deliver, self._clock())
+            self._schedule(held.data, held.deliver)
 
-    def _schedule(self, data: bytes, deliver: Deliver, now: float) -> None:
+    def _schedule(self, data: bytes, deliver: Deliver) -> None:
         f = self.faults
         if not f.latency_ms:
             self._out(data, deliver)
             return
+        loop = asyncio.get_running_loop()
         delay = (f.latency_ms + self._rng.uniform(-f.jitter_ms, f.jitter_ms)) * 1e-3
-        due = max(now + delay, self._last_due)  # never overtake an earlier message
+        # Strictly after the previous one: never overtake it, and timers due at the same instant
+        # have no defined order.
+        due = max(loop.time() + delay, self._last_due + 1e-6)
         self._last_due = due
         self.counters.delayed += 1
-        asyncio.get_running_loop().call_later(max(0.0, due - now), self._out, data, deliver)
+        loop.call_at(due, self._out, data, deliver)
 
     def _out(self, data: bytes, deliver: Deliver) -> None:
         self.counters.delivered += 1

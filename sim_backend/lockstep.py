@@ -27,7 +27,7 @@ MOVING_RATE_RAD_S = 0.02
 
 
 def world_config_for(scenario: Scenario, base: WorldConfig | None = None) -> WorldConfig:
-    """The world a scenario asks for: payload, start posture, velocity-loop disturbances, operator stiffness."""
+    """The world a scenario asks for: payload, start posture, velocity-loop disturbances, the hand's spring."""
     cfg = base or WorldConfig()
     cfg = replace(cfg, tool=replace(cfg.tool, payload=scenario.payload))
     if scenario.start_q is not None:
@@ -35,7 +35,9 @@ def world_config_for(scenario: Scenario, base: WorldConfig | None = None) -> Wor
     if scenario.disturbances:
         cfg = replace(cfg, velocity_loop=replace(cfg.velocity_loop, **scenario.disturbances))
     if scenario.operator_stiffness_n_m is not None:
-        cfg = replace(cfg, operator=replace(cfg.operator, stiffness_n_m=float(scenario.operator_stiffness_n_m)))
+        cfg = replace(cfg, operator=replace(cfg.operator, stiffness_n_m=scenario.operator_stiffness_n_m))
+    if scenario.operator_damping_n_s_m is not None:
+        cfg = replace(cfg, operator=replace(cfg.operator, damping_n_s_m=scenario.operator_damping_n_s_m))
     return cfg
 
 

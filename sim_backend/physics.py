@@ -165,6 +165,13 @@ def world_urdf(tool: ToolConfig) -> str:
     return text.replace("</robot>", plate + "</robot>")
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for 3-vectors; np.cross costs ~20 µs a call, which is most of a physics step."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
 class SawyerWorld:
     """The PyBullet world; call :meth:`step` at ``physics_hz`` with the hand and command set."""
 
@@ -280,7 +287,7 @@ class SawyerWorld:
     @property
     def tool_speed(self) -> float:
         """Linear speed of the tool frame origin (m/s)."""
-        v = self.handle_velocity - np.cross(self.angular_velocity, self.rotation @ self.plate_com)
+        v = self.handle_velocity - _cross(self.angular_velocity, self.rotation @ self.plate_com)
         return float(np.linalg.norm(v))
 
     def _apply_hand(self) -> None:
@@ -308,7 +315,7 @@ class SawyerWorld:
         if tz:
             self._p.applyExternalTorque(self.body, self.plate_link, torque.tolist(), pybullet.WORLD_FRAME)
         f_tool = self.rotation.T @ force
-        self.operator_wrench = np.concatenate([f_tool, np.cross(self.plate_com, f_tool) + [0.0, 0.0, tz]])
+        self.operator_wrench = np.concatenate([f_tool, _cross(self.plate_com, f_tool) + [0.0, 0.0, tz]])
 
     def _sensor_load(self) -> np.ndarray:
         """The load of the tool on the sensor, about the sensor origin, in the sensor frame.
@@ -318,7 +325,7 @@ class SawyerWorld:
         """
         reaction = np.array(self._p.getJointState(self.body, self.sensor_joint)[2])
         force = reaction[:3]
-        torque_origin = reaction[3:] + np.cross(self.plate_com, force)
+        torque_origin = reaction[3:] + _cross(self.plate_com, force)
         return -np.concatenate([force, torque_origin])
 
 

@@ -13,7 +13,7 @@ A scenario file (``sim_backend/scenarios/<name>.toml``) has a few top-level sett
 * ``release`` — let go of the handle.
 
 Top level: ``name``, ``description``, ``payload`` (carry the shot glass), ``start_q`` (rad, optional),
-``operator_stiffness_n_m`` (optional), ``[disturbances]`` (fields of
+``operator_stiffness_n_m`` and ``operator_damping_n_s_m`` (optional), ``[disturbances]`` (fields of
 :class:`sim_backend.physics.VelocityLoopConfig`: ``stiction_rad_s``, ``bias_rad_s``, ``noise_rad_s``,
 ``bandwidth_hz``) and ``[controller]`` with profile overrides in the
 ``cotrans profile show --set`` form (``"level1.ref_deg" = [210.0, 0.0, 0.0]``), which the demo
@@ -89,6 +89,7 @@ class Scenario:
     payload: bool = False
     start_q: tuple[float, ...] | None = None
     operator_stiffness_n_m: float | None = None
+    operator_damping_n_s_m: float | None = None
     controller: dict[str, Any] = field(default_factory=dict)
     """Controller profile overrides (dotted name → value)."""
     disturbances: dict[str, Any] = field(default_factory=dict)
@@ -122,8 +123,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
     """Build a :class:`Scenario` from a TOML document, refusing unknown or bad fields by name."""
-    known = {"name", "description", "payload", "start_q", "operator_stiffness_n_m", "controller", "disturbances",
-             "steps"}
+    known = {"name", "description", "payload", "start_q", "operator_stiffness_n_m", "operator_damping_n_s_m",
+             "controller", "disturbances", "steps"}
     for key in doc:
         if key not in known:
             raise ScenarioError(f"{where}: unknown field {key!r} (known: {', '.join(sorted(known))})")
@@ -176,11 +177,21 @@ def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
         steps=tuple(steps),
         payload=bool(doc.get("payload", False)),
         start_q=None if start_q is None else tuple(float(x) for x in start_q),
-        operator_stiffness_n_m=doc.get("operator_stiffness_n_m"),
+        operator_stiffness_n_m=_positive_or_none(doc, "operator_stiffness_n_m", where),
+        operator_damping_n_s_m=_positive_or_none(doc, "operator_damping_n_s_m", where),
         controller=dict(controller),
         disturbances={k: tuple(float(x) for x in v) if isinstance(v, list) else float(v)
                       for k, v in disturbances.items()},
     )
+
+
+def _positive_or_none(doc: dict[str, Any], name: str, where: str) -> float | None:
+    value = doc.get(name)
+    if value is None:
+        return None
+    if not isinstance(value, (int, float)) or not value >= 0:
+        raise ScenarioError(f"{where}: {name} must be a number ≥ 0, got {value!r}")
+    return float(value)
 
 
 @dataclass
@@ -221,7 +232,7 @@ class ScenarioRunner:
         self.still_since: float | None = None
         self.settle_timeouts = 0
         self.events: list[tuple[float, str]] = []
-        """(time, "grasp" | "release" | "done" | step phase) as they happen."""
+        """(time, phase) of each step as it starts, and (time, "done") at the end."""
         self._started = False
 
     @property
@@ -247,10 +258,8 @@ class ScenarioRunner:
             self.hand = handle.copy()
             self.hand_start = handle.copy()
             self.turn = self.turn_start = 0.0
-            self.events.append((t, "grasp"))
         elif step.action == "release":
             self.grasped = False
-            self.events.append((t, "release"))
 
     def update(self, t: float, handle: np.ndarray, moving: bool, commanded: bool) -> HandCommand:
         """The hand at time ``t`` (s) given the handle position (m), whether the robot moves, and

@@ -94,6 +94,7 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
                 s.undeclare()
             session.close()
 
+        monitor.wait(timeout=15)  # it stops by itself after --duration 3: let it print every line
         rc_m, out_m, _ = end(monitor, timeout_s=15)
         lines = [json.loads(ln) for ln in out_m.splitlines() if ln.startswith("{")]
         assert lines and any(keys.wrench in ln and keys.controller_status in ln for ln in lines)

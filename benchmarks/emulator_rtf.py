@@ -1,0 +1,120 @@
+"""Benchmark: how fast the emulator runs — the full stack against the wall clock, and lockstep mode.
+
+Measured in one run:
+
+* ``physics_step``: one :meth:`SawyerWorld.step` (motors, hand, PyBullet step, sensor) against the
+  reference ``bare_step``, PyBullet's ``stepSimulation`` alone on the same world, each timed per
+  step (median and p99, µs) in interleaved passes;
+* ``lockstep_rtf``: simulated seconds per wall second of ``cotrans demo --lockstep`` runs of a
+  scenario (median and worst of the repeats), and the reference ``physics_only_rtf`` of the same
+  world stepped with no controller, no scenario and no trace;
+* ``full_stack_rtf``: the emulator's own real-time factor at the end of a ``cotrans demo`` run
+  (emulator, bridge, controller and recorder as processes on this machine), and the longest stall
+  of its physics loop.
+
+Prints a table and, with ``--json FILE``, writes the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pybullet
+
+from sim_backend.demo import scenario_config
+from sim_backend.lockstep import run_lockstep
+from sim_backend.physics import SawyerWorld
+from sim_backend.scenario import load_scenario
+
+
+def time_steps(passes: int, steps: int) -> dict[str, np.ndarray]:
+    world = SawyerWorld()
+    try:
+        samples: dict[str, list[int]] = {"physics_step": [], "bare_step": []}
+        for _ in range(passes):
+            for name in samples:
+                step = world.step if name == "physics_step" else (
+                    lambda: pybullet.stepSimulation(physicsClientId=world.client))
+                bucket = samples[name]
+                for _ in range(steps):
+                    t0 = time.perf_counter_ns()
+                    step()
+                    bucket.append(time.perf_counter_ns() - t0)
+        return {k: np.asarray(v) * 1e-3 for k, v in samples.items()}
+    finally:
+        world.close()
+
+
+def physics_only_rtf(seconds: float) -> float:
+    world = SawyerWorld()
+    try:
+        n = int(seconds / world.dt)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            world.step()
+        return seconds / (time.perf_counter() - t0)
+    finally:
+        world.close()
+
+
+def lockstep_rtfs(name: str, repeats: int) -> list[float]:
+    sc = load_scenario(name)
+    cfg = scenario_config(sc)
+    return [run_lockstep(sc, cfg, max_s=sc.scripted_duration() + 60).real_time_factor for _ in range(repeats)]
+
+
+def full_stack(name: str) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        proc = subprocess.run([sys.executable, "-m", "bridge.cli", "demo", "--scenario", name, "--out", str(out),
+                               "--json", str(out / "r.json")], capture_output=True, text=True, timeout=600)
+        if proc.returncode != 0:
+            raise SystemExit(f"the full-stack demo failed:\n{proc.stdout[-2000:]}{proc.stderr[-2000:]}")
+        doc = json.loads((out / "r.json").read_text())
+    report = doc.get("emulator_report") or {}
+    return {"full_stack_rtf": doc["real_time_factor"], "full_stack_max_physics_gap_ms": 1e3 * report.get("max_physics_gap_s", 0.0),
+            "full_stack_missed_ticks": doc["missed_ticks"], "full_stack_sim_s": report.get("sim_s")}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="experiment1", help="scenario for the real-time factors (default experiment1)")
+    ap.add_argument("--repeats", type=int, default=3, help="lockstep runs (default 3)")
+    ap.add_argument("--no-full-stack", action="store_true", help="skip the full-stack run")
+    ap.add_argument("--json", help="write the figures here")
+    args = ap.parse_args(argv)
+
+    per_step = time_steps(passes=4, steps=2000)
+    results: dict = {"machine": platform.processor() or platform.machine(), "python": platform.python_version(),
+                     "scenario": args.scenario}
+    for name, v in per_step.items():
+        results[f"{name}_median_us"] = float(np.median(v))
+        results[f"{name}_p99_us"] = float(np.percentile(v, 99))
+    results["step_overhead_ratio"] = results["physics_step_median_us"] / results["bare_step_median_us"]
+    rtfs = lockstep_rtfs(args.scenario, args.repeats)
+    results["lockstep_rtf_median"] = float(np.median(rtfs))
+    results["lockstep_rtf_worst"] = float(min(rtfs))
+    results["physics_only_rtf"] = physics_only_rtf(10.0)
+    results["lockstep_vs_physics_only"] = results["lockstep_rtf_median"] / results["physics_only_rtf"]
+    if not args.no_full_stack:
+        results.update(full_stack(args.scenario))
+    width = max(len(k) for k in results)
+    for k, v in results.items():
+        print(f"{k:<{width}}  {v:.3f}" if isinstance(v, float) else f"{k:<{width}}  {v}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""The paper's experiments and the push-and-release scenario, judged on the emulator's ground truth:
+headless in lockstep, and end to end with emulator, bridge and controller as separate processes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+
+from sim_backend.demo import scenario_config
+from sim_backend.lockstep import run_lockstep
+from sim_backend.scenario import load_scenario
+from sim_backend.trace import summarize
+
+
+def lockstep(name: str) -> dict:
+    sc = load_scenario(name)
+    result = run_lockstep(sc, scenario_config(sc), max_s=sc.scripted_duration() + 60)
+    assert result.settle_timeouts == 0, "the robot never came to rest before the grasp"
+    return summarize(result.trace, result.facts)
+
+
+def within_bounds(summary: dict) -> None:
+    for angle, dev in summary["max_dev_deg"].items():
+        limit = summary["bound_deg"][angle] + summary["band_deg"][angle]
+        assert dev <= limit, f"{angle} deviated {dev:.3f}° > bound + band {limit:.3f}°"
+
+
+def experiment1_accepted(s: dict) -> None:
+    assert set(s["max_dev_deg"]) == {"roll", "pitch"}
+    within_bounds(s)
+    assert s["range_m"]["x"] >= 0.5 and s["range_m"]["y"] >= 0.5
+    assert s["stop_time_s"] is not None and s["stop_time_s"] < 1.0
+    assert s["safety_stops"] == []
+    assert s["level2_active_frac"] > 0.1  # the hand's force is what moves the tool
+
+
+def test_experiment1_in_lockstep_holds_roll_and_pitch_covers_half_a_metre_in_x_and_y_and_stops() -> None:
+    experiment1_accepted(lockstep("experiment1"))
+
+
+def test_experiment2_in_lockstep_pre_positions_to_210_0_0_and_holds_all_three_angles() -> None:
+    s = lockstep("experiment2")
+    assert set(s["max_dev_deg"]) == {"roll", "pitch", "yaw"}
+    within_bounds(s)
+    assert s["range_m"]["x"] >= 0.15 and s["range_m"]["y"] >= 0.25
+    assert s["safety_stops"] == []
+
+
+def test_push_release_in_lockstep_follows_the_push_and_stops_within_a_second() -> None:
+    s = lockstep("push_release")
+    within_bounds(s)
+    assert s["range_m"]["x"] > 0.12
+    assert s["stop_time_s"] is not None and s["stop_time_s"] < 1.0
+
+
+def run_demo_process(tmp_path: Path, *args: str, timeout_s: float) -> tuple[dict, str]:
+    out = tmp_path / "demo"
+    proc = subprocess.run([sys.executable, "-m", "bridge.cli", "demo", "--out", str(out), "--json", str(out / "r.json"),
+                           *args], capture_output=True, text=True, timeout=timeout_s)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return json.loads((out / "r.json").read_text()), proc.stdout
+
+
+def test_experiment1_on_the_full_stack_meets_the_acceptance_and_leaves_figures_and_a_recording(tmp_path: Path) -> None:
+    s, printed = run_demo_process(tmp_path, timeout_s=220)
+    experiment1_accepted(s)
+    assert s["mode"] == "full stack" and s["missed_ticks"] == 0
+    assert s["real_time_factor"] > 0.95
+    for key in ("max_dev_deg", "bound_deg", "level1_active_frac", "level2_active_frac", "range_m", "max_tool_speed",
+                "stop_time_s", "safety_stops", "missed_ticks"):
+        assert key in s
+    assert "max deviation roll" in printed and "≈ 0.2°" in printed  # the paper's figure beside ours
+    out = tmp_path / "demo"
+    for fig in ("fig9_constraints.png", "fig10_angles.png", "tool_truth.png"):
+        assert (out / fig).stat().st_size > 10_000
+    from mcap.reader import make_reader
+
+    with open(out / "run.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    topics = {c.topic for c in summary.channels.values()}
+    assert {"cotrans/sawyer/emulator/truth", "cotrans/sawyer/cmd/joint_velocity", "cotrans/sawyer/ft/wrench"} <= topics
+    report = s["emulator_report"]
+    assert report["endpoints"]["robot"]["commands_received"] > 500
+
+
+def test_experiment2_on_the_full_stack_holds_all_three_angles_once_pre_positioned(tmp_path: Path) -> None:
+    s, _ = run_demo_process(tmp_path, "--scenario", "experiment2", timeout_s=220)
+    assert set(s["max_dev_deg"]) == {"roll", "pitch", "yaw"}
+    within_bounds(s)
+    assert s["safety_stops"] == []
+    assert s["stop_time_s"] is not None and s["stop_time_s"] < 1.0
