@@ -175,11 +175,20 @@ class Emulator:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task] = []
         self._zenoh: list[Any] = []
+        self._ready = False
 
     async def start(self) -> None:
         s = self.settings
         self._loop = asyncio.get_running_loop()
         self.world = SawyerWorld(self.world_config)
+        # Zenoh first: opening a session blocks for a while, and the physics must not stall behind it.
+        self.session = await asyncio.to_thread(open_session, s.zenoh)
+        self.truth_pub = self.session.declare_publisher(self.keys.emulator_truth, encoding=JSON)
+        self._zenoh = [
+            self.truth_pub,
+            self.session.declare_queryable(self.keys.emulator_faults, self._on_faults_query),
+            self.session.liveliness().declare_token(self.keys.alive("emulator")),
+        ]
         self.runner = ScenarioRunner(self.scenario) if self.scenario else None
         self.master = EmulatedRosMaster(s.host, s.ros_port, sawyer_parameters())
         await self.master.start()
@@ -197,14 +206,8 @@ class Emulator:
         )
         self.box.record_link, self.box.request_link = links["rdt"], links["rdt_requests"]
         await self.box.start()
-        self.session = open_session(s.zenoh)
-        self.truth_pub = self.session.declare_publisher(self.keys.emulator_truth, encoding=JSON)
-        self._zenoh = [
-            self.truth_pub,
-            self.session.declare_queryable(self.keys.emulator_faults, self._on_faults_query),
-            self.session.liveliness().declare_token(self.keys.alive("emulator")),
-        ]
         self._tasks.append(asyncio.create_task(self._publish_truth(), name="emulator-truth"))
+        self._ready = True
 
     async def close(self) -> None:
         for t in self._tasks:
@@ -294,6 +297,8 @@ class Emulator:
         query.reply(self.keys.emulator_faults, json.dumps(doc))
 
     async def _faults_request(self, payload: str) -> tuple[bool, dict[str, Any]]:
+        if not self._ready:
+            return False, {"error": "the emulator is still starting; ask again in a moment"}
         if payload == "reset":
             self.faults.reset()
         elif payload:

@@ -44,8 +44,9 @@ def query_faults(session, payload: str | None = None) -> dict:
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:  # the emulator's session may still be connecting
         replies = list(session.get(Keys().emulator_faults, payload=payload, timeout=2.0))
-        if replies:
-            return json.loads(replies[0].ok.payload.to_string())
+        doc = json.loads(replies[0].ok.payload.to_string()) if replies else None
+        if doc is not None and "still starting" not in doc.get("error", ""):
+            return doc
         time.sleep(0.2)
     raise AssertionError("the emulator's faults queryable never answered")
 
