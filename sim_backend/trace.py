@@ -119,6 +119,7 @@ def summarize(trace: list[TraceSample], facts: RunFacts) -> dict[str, Any]:
         "range_m": dict(zip("xyz", range_m)),
         "max_tool_speed": float(speed[first:].max()) if first < len(trace) else float(speed.max()),
         "stop_time_s": stop_time,
+        "released": bool(releases.size),
         "safety_stops": list(facts.safety_stops),
         "missed_ticks": int(facts.missed_ticks),
         "duration_s": float(t[-1] - t[0]),
@@ -143,7 +144,11 @@ def format_results(summary: dict[str, Any], scenario: str) -> str:
     rows.append(("distance covered x / y / z", f"{r['x']:.3f} / {r['y']:.3f} / {r['z']:.3f} m", "≈ 1 m in X and Y" if paper else "—"))
     rows.append(("max tool speed", f"{summary['max_tool_speed']:.3f} m/s", "—"))
     st = summary["stop_time_s"]
-    rows.append(("time to stop after release", "no release" if st is None else f"{st:.2f} s (< 5 mm/s)", "—"))
+    if not summary.get("released"):
+        stop_text = "no release"
+    else:
+        stop_text = "did not stop (≥ 5 mm/s at the end)" if st is None else f"{st:.2f} s (< 5 mm/s)"
+    rows.append(("time to stop after release", stop_text, "—"))
     stops = summary["safety_stops"]
     rows.append(("safety stops", f"{len(stops)}" + (f": {', '.join(stops)}" if stops else ""), "—"))
     rows.append(("missed ticks", str(summary["missed_ticks"]), "—"))

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 
 from sim_backend.demo import scenario_config
 from sim_backend.lockstep import run_lockstep
@@ -93,3 +94,23 @@ def test_experiment2_on_the_full_stack_holds_all_three_angles_once_pre_positione
     within_bounds(s)
     assert s["safety_stops"] == []
     assert s["stop_time_s"] is not None and s["stop_time_s"] < 1.0
+
+
+def test_results_count_deviation_from_the_grasp_range_while_held_and_the_stop_after_the_release() -> None:
+    import math
+
+    from sim_backend.trace import RunFacts, TraceSample
+
+    def sample(t: float, x: float, roll_deg: float, speed: float, held: bool) -> TraceSample:
+        return TraceSample(t, (x, 0.0, 0.2), (math.radians(roll_deg), 0.0, 0.0), speed, held, "p")
+
+    trace = [sample(0.0, 0.0, 150.0, 0.0, False),  # pre-positioning: far off, not counted
+             sample(1.0, 0.0, 180.4, 0.0, True), sample(2.0, 0.3, -179.5, 0.1, True),  # 0.5° across ±180
+             sample(3.0, 0.5, 180.0, 0.1, False), sample(3.5, 0.6, 180.0, 0.004, False),
+             sample(3.6, 0.6, 180.0, 0.006, False), sample(4.0, 0.6, 180.0, 0.001, False)]
+    s = summarize(trace, RunFacts(constrained={"roll": (180.0, 1.0)}))
+    assert s["max_dev_deg"]["roll"] == pytest.approx(0.5)
+    assert s["range_m"]["x"] == pytest.approx(0.3)  # only while held
+    assert s["stop_time_s"] == pytest.approx(1.0)  # from the release at 3.0 until it stays below 5 mm/s
+    trace[-1] = sample(4.0, 0.6, 180.0, 0.01, False)
+    assert summarize(trace, RunFacts(constrained={"roll": (180.0, 1.0)}))["stop_time_s"] is None
