@@ -272,7 +272,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from sim_backend.demo import DemoError, DemoOptions, run_demo
 
     opts = DemoOptions(scenario=args.scenario, faults=args.faults or "", out=Path(args.out),
-                       json_path=Path(args.json) if args.json else None, lockstep=args.lockstep)
+                       json_path=Path(args.json) if args.json else None, lockstep=args.lockstep,
+                       input_timeout_s=args.input_timeout)
     try:
         run_demo(opts)
     except DemoError as exc:
@@ -461,6 +462,8 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--json", help="also write the results as JSON here")
     dm.add_argument("--lockstep", action="store_true",
                     help="headless: controller in-process on a simulated clock, no sockets (fast)")
+    dm.add_argument("--input-timeout", type=float, default=0.2,
+                    help="stale-input timeout of controller and bridge in s (default 0.2; a cell uses 0.1)")
     dm.set_defaults(func=cmd_demo)
 
     rb = sub.add_parser("robot", help="talk to a Sawyer over ROS 1 and print its state and joint states")

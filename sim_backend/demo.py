@@ -26,6 +26,12 @@ from controller.errors import ConfigError
 from sim_backend.scenario import Scenario, ScenarioError, load_scenario
 from sim_backend.trace import LevelCounts, RunFacts, TraceSample, constrained_angles, format_results, summarize
 
+INPUT_TIMEOUT_S = 0.2
+"""Stale-input timeout of the controller and the bridge's watchdogs in the demo (s). A cell uses
+0.1 s; this shared 2-core machine sometimes pauses every process at once for 30–130 ms (measured:
+all four processes woke late together), which 0.1 s turns into a latched protective stop. 0.2 s is
+still within the robot's own command timeout."""
+
 SETTLE_ALLOWANCE_S = 60.0
 """Time allowed on top of the scripted steps for start-up and every ``settle`` step (s)."""
 
@@ -50,14 +56,19 @@ class DemoOptions:
     """Headless, in-process, simulated clock."""
     robot: str = "sawyer"
     """The <robot> of the key space."""
+    input_timeout_s: float = INPUT_TIMEOUT_S
+    """Stale-input timeout of controller and bridge (s); see :data:`INPUT_TIMEOUT_S`."""
     stream: TextIO = field(default_factory=lambda: sys.stdout)
     """Where progress and results go."""
 
 
-def scenario_config(scenario: Scenario) -> ControllerConfig:
-    """The paper's profile with the scenario's overrides."""
+def scenario_config(scenario: Scenario, input_timeout_s: float | None = None) -> ControllerConfig:
+    """The paper's profile with the scenario's overrides (and the demo's input timeout, if given)."""
+    overrides = dict(scenario.controller)
+    if input_timeout_s is not None:
+        overrides["safety.joint_state_timeout_s"] = overrides["safety.wrench_timeout_s"] = input_timeout_s
     try:
-        return load_config(None, scenario.controller)
+        return load_config(None, overrides)
     except ConfigError as exc:
         raise DemoError(f"scenario {scenario.name}: its [controller] overrides are refused: {exc}") from None
 
@@ -68,7 +79,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         scenario = load_scenario(opts.scenario)
     except ScenarioError as exc:
         raise DemoError(str(exc)) from None
-    config = scenario_config(scenario)
+    config = scenario_config(scenario, None if opts.lockstep else opts.input_timeout_s)
     out = opts.out
     out.mkdir(parents=True, exist_ok=True)
     profile_path = out / "profile.toml"
@@ -95,6 +106,8 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     paths.append(write_truth_figure(trace, facts, out / "tool_truth.png", scenario.name))
     summary["scenario"] = scenario.name
     summary["mode"] = "lockstep" if opts.lockstep else "full stack"
+    if not opts.lockstep:
+        summary["input_timeout_s"] = opts.input_timeout_s
     print(format_results(summary, scenario.name), file=say)
     rtf = summary.get("real_time_factor")
     if rtf is not None:
@@ -162,6 +175,7 @@ def _full_stack(opts: DemoOptions, scenario: Scenario, profile_path: Path,
             "robot_name": opts.robot, "sensor.host": "127.0.0.1", "sensor.rdt_port": cell.rdt_port,
             "sensor.http_port": cell.http_port, "robot.master_uri": cell.master_uri,
             "robot.advertise_host": "127.0.0.1", "zenoh.listen": f'["{hub}"]', "zenoh.connect": "[]",
+            "watchdog.wrench_timeout_s": opts.input_timeout_s, "watchdog.joint_state_timeout_s": opts.input_timeout_s,
         }
         procs["daemon"] = cli_process("daemon", *_set_args(sets), drain=True)
         session = open_session(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(hub,)))
@@ -172,7 +186,8 @@ def _full_stack(opts: DemoOptions, scenario: Scenario, profile_path: Path,
             "robot_name": opts.robot, "profile": f'"{profile_path}"', "zenoh.listen": loopback,
             "zenoh.connect": f'["{hub}"]'}), drain=True)
         print(f"cotrans demo: {scenario.name} on the full stack (emulator, bridge, controller as processes; "
-              f"Zenoh at {hub}); faults: {opts.faults or 'none'}", file=say, flush=True)
+              f"Zenoh at {hub}); faults: {opts.faults or 'none'}; input timeouts {opts.input_timeout_s * 1e3:.0f} ms",
+              file=say, flush=True)
         _follow(procs, truth, status, config, scenario.scripted_duration() + SETTLE_ALLOWANCE_S, say)
     finally:
         for name in ("controller", "daemon", "emulator"):  # the controller first: its stop is what a cell sees
@@ -266,8 +281,9 @@ def _facts(truth: list[tuple[float, dict]], status: list[tuple[float, dict]], he
     for t, d in health:
         n = d.get("stops", 0)
         if t >= engaged and seen_b is not None and n > seen_b:
-            stop = d.get("stop") or {}
-            stops.append(f"bridge:{stop.get('code', '?')} ({stop.get('detail', '')})")
+            stop = d.get("stop")
+            stops.append(f"bridge:{stop['code']} ({stop['detail']})" if stop else
+                         "bridge:transient (cleared before its next health report)")
         if t >= engaged:
             seen_b = n
     band: dict[str, float] = {}

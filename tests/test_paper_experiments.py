@@ -114,3 +114,16 @@ def test_results_count_deviation_from_the_grasp_range_while_held_and_the_stop_af
     assert s["stop_time_s"] == pytest.approx(1.0)  # from the release at 3.0 until it stays below 5 mm/s
     trace[-1] = sample(4.0, 0.6, 180.0, 0.01, False)
     assert summarize(trace, RunFacts(constrained={"roll": (180.0, 1.0)}))["stop_time_s"] is None
+
+
+def test_push_release_on_the_full_stack_with_faults_on_both_links_still_holds_and_counts_them(tmp_path: Path) -> None:
+    s, printed = run_demo_process(
+        tmp_path, "--scenario", "push_release",
+        "--faults", "rdt.loss=0.05,joint_states.loss=0.05,joint_command.latency_ms=10,joint_command.jitter_ms=3",
+        timeout_s=200)
+    within_bounds(s)
+    assert s["range_m"]["x"] > 0.12
+    links = s["emulator_report"]["links"]
+    assert links["rdt"]["counters"]["lost"] > 50 and links["joint_states"]["counters"]["lost"] > 5
+    assert links["joint_command"]["counters"]["delayed"] == links["joint_command"]["counters"]["offered"] > 100
+    assert "faults: rdt.loss=0.05" in printed
