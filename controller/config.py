@@ -45,27 +45,78 @@ class ToolConfig:
 
 @dataclass(frozen=True)
 class GuardConfig:
-    """Level 0, above the paper's level 1: one-side SMC keeping every joint off its limits."""
+    """Level 0, above the paper's level 1: one-side SMC on the robot's own limits — joint limits,
+    reach (the stretched, singular posture), the tool's radius around the shoulder, and fences."""
 
     enabled: bool = True
-    """Include the joint-limit guard level."""
+    """Include the guard level."""
     margin_deg: float = 5.0
     """Keep-out margin inside each URDF joint limit (deg)."""
     k: float = 0.1
-    """Approaching parameter K of φ = σ + K·σ̇ (s)."""
+    """Approaching parameter K of φ = σ + K·σ̇ (s), for every guard constraint."""
     w: float = 1.0
-    """Switching-gain weight."""
+    """Switching-gain weight of the joint-limit rows (rad)."""
     u_plus: float = 0.2
-    """Switching gain u⁺; the guard's joint acceleration when active is w·u⁺/K (rad/s²)."""
+    """Switching gain u⁺; an active row decelerates at w·u⁺/K in its own units (rad/s² for joints)."""
     predictive: bool = True
-    """Predictive activation (see controller.levels.OneSideLevel): a joint about to cross its margin
+    """Predictive activation (see controller.levels.OneSideLevel): a row about to cross its bound
     within one tick is held on it."""
+    reach: bool = False
+    """Include the reach constraint: the smallest singular value of [J_v; L·J_ω] stays above a floor.
+    Off by default until issue 9 has tuned the stack with it (see the README)."""
+    min_singular_value: float = 0.08
+    """Floor of that singular value (m/rad). Sawyer's neutral pose has 0.11, straightening the elbow
+    (right_j3 → 0) takes it towards 0; 0.08 keeps the elbow bent by ≈ 40°."""
+    singular_length_m: float = 0.3
+    """L: the length that scales the angular rows, so one number covers translation and rotation (m)."""
+    w_reach: float = 0.1
+    """Switching-gain weight of the reach row (m/rad)."""
+    max_radius_m: float = 0.0
+    """Largest distance of the tool frame origin from the shoulder (right_j1's origin), m; 0 = none
+    (the default until issue 9 is done). The elbow straightens at ≈ 0.81 m with the default tool."""
+    fence_planes: tuple[tuple[float, float, float, float], ...] = ()
+    """Planes (nx, ny, nz, d) in the base frame: the tool origin stays where n·p ≥ d (n is normalised).
+    A table top at height h with 5 cm clearance is (0, 0, 1, h + 0.05)."""
+    fence_box_m: tuple[float, ...] = ()
+    """A box (x_min, y_min, z_min, x_max, y_max, z_max) in the base frame the tool origin stays inside
+    (m); empty = none."""
+    w_workspace: float = 0.25
+    """Switching-gain weight of the radius and fence rows (m): they decelerate at w·u⁺/K (m/s²)."""
 
     def validate(self) -> None:
         _positive("margin_deg", self.margin_deg)
         _positive("k", self.k)
         _positive("w", self.w)
         _positive("u_plus", self.u_plus)
+        _positive("min_singular_value", self.min_singular_value)
+        _positive("singular_length_m", self.singular_length_m)
+        _positive("w_reach", self.w_reach)
+        _non_negative("max_radius_m", self.max_radius_m)
+        _positive("w_workspace", self.w_workspace)
+        for i, plane in enumerate(self.fence_planes):
+            if not math.isfinite(sum(plane)) or math.hypot(*plane[:3]) < 1e-9:
+                raise ConfigError(f"fence_planes[{i}]", f"needs a finite, non-zero normal (nx, ny, nz, d), got {plane}")
+        if self.fence_box_m:
+            b = self.fence_box_m
+            if len(b) != 6 or not all(math.isfinite(x) for x in b) or any(b[i] >= b[i + 3] for i in range(3)):
+                raise ConfigError("fence_box_m", f"must be (x_min, y_min, z_min, x_max, y_max, z_max) with min < max, got {b}")
+
+    def fences(self) -> list[tuple[tuple[float, float, float], float, str]]:
+        """Every fence as (unit normal, offset, name): the planes, then the box's six faces."""
+        out = []
+        for i, (nx, ny, nz, d) in enumerate(self.fence_planes):
+            norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+            out.append(((nx / norm, ny / norm, nz / norm), d / norm, f"plane{i}"))
+        if self.fence_box_m:
+            lo, hi = self.fence_box_m[:3], self.fence_box_m[3:]
+            for axis, name in enumerate("xyz"):
+                n = [0.0, 0.0, 0.0]
+                n[axis] = 1.0
+                out.append((tuple(n), lo[axis], f"box_{name}_min"))
+                n = [0.0, 0.0, 0.0]
+                n[axis] = -1.0
+                out.append((tuple(n), -hi[axis], f"box_{name}_max"))
+        return out
 
 
 @dataclass(frozen=True)
@@ -181,8 +232,24 @@ class SafetyConfig:
     """Protective stop when the joint states are older than this (s)."""
     wrench_timeout_s: float = 0.1
     """Protective stop when the wrench is older than this (s)."""
+    violation_time_s: float = 0.5
+    """Protective stop when a level-1 or guard constraint stays beyond its bound by more than the
+    excess below for this long (s): the stack can no longer hold it, so carrying on is blind."""
+    level1_excess_deg: float = 2.0
+    """How far past its level-1 bound an angle may be before that clock runs (deg)."""
+    guard_excess_deg: float = 2.0
+    """… a joint past its guard margin (deg)."""
+    guard_excess_m: float = 0.03
+    """… the tool past its radius or a fence (m)."""
+    guard_excess_reach: float = 0.03
+    """… the smallest singular value below its floor (m/rad)."""
 
     def validate(self) -> None:
+        _positive("violation_time_s", self.violation_time_s)
+        _positive("level1_excess_deg", self.level1_excess_deg)
+        _positive("guard_excess_deg", self.guard_excess_deg)
+        _positive("guard_excess_m", self.guard_excess_m)
+        _positive("guard_excess_reach", self.guard_excess_reach)
         if not 0.0 < self.speed_ratio <= 1.0:
             raise ConfigError("speed_ratio", f"must be in (0, 1], got {self.speed_ratio}")
         _positive("tool_speed_max_mps", self.tool_speed_max_mps)

@@ -23,14 +23,18 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from controller.config import AXES, ControllerConfig, default_config
+from controller.config import AXES, ControllerConfig, GuardConfig, default_config
 from controller.errors import InputError
 from controller.levels import (
+    Constraint,
+    FenceConstraint,
     HomePostureLevel,
     JointLimitConstraint,
     Level,
     OneSideLevel,
     OrientationBounds,
+    RadiusConstraint,
+    ReachConstraint,
     SpeedReductionLevel,
     TickContext,
     WrenchThresholds,
@@ -170,19 +174,36 @@ def build_model(config: ControllerConfig) -> SawyerModel:
     )
 
 
+def guard_constraints(g: GuardConfig, model: SawyerModel) -> tuple[list[Constraint], np.ndarray]:
+    """The guard's constraint groups (joint limits, reach, radius, fences) and a weight W per row."""
+    constraints: list[Constraint] = [JointLimitConstraint(model.lower, model.upper, math.radians(g.margin_deg))]
+    weights = [g.w] * (2 * model.nq)
+    if g.reach:
+        constraints.append(ReachConstraint(g.min_singular_value, g.singular_length_m))
+        weights.append(g.w_reach)
+    if g.max_radius_m > 0.0:
+        constraints.append(RadiusConstraint(g.max_radius_m, model.joint_origin("right_j1", np.zeros(model.nq))))
+        weights.append(g.w_workspace)
+    fences = g.fences()
+    if fences:
+        constraints.append(FenceConstraint([(np.array(n), d) for n, d, _ in fences], tuple(nm for _, _, nm in fences)))
+        weights += [g.w_workspace] * len(fences)
+    return constraints, np.asarray(weights, dtype=float)
+
+
 def build_levels(config: ControllerConfig, model: SawyerModel) -> list[Level]:
     """The priority stack from the configuration: guard, 1, 2, 3, 4 (highest first)."""
     ts = config.ts_s
     levels: list[Level] = []
     g = config.guard
     if g.enabled:
-        n2 = 2 * model.nq
+        constraints, weights = guard_constraints(g, model)
         levels.append(
             OneSideLevel(
                 "guard",
-                [JointLimitConstraint(model.lower, model.upper, math.radians(g.margin_deg))],
-                np.full(n2, g.k),
-                AdaptiveSwitchingGain(np.full(n2, g.w), 0.0, np.full(n2, g.w), ts),
+                constraints,
+                np.full(weights.size, g.k),
+                AdaptiveSwitchingGain(weights, 0.0, weights, ts),
                 g.u_plus,
                 predictive=g.predictive,
             )

@@ -74,6 +74,93 @@ class JointLimitConstraint(Constraint):
         return G @ ctx.kin.q + self._offset, G @ ctx.dq, G
 
 
+def world_jacobian(kin: KinematicState) -> np.ndarray:
+    """The tool's geometric Jacobian [v; ω] in base axes (6 × 7): column k is [z_k × (p − p_k); z_k]."""
+    return np.vstack((kin.J[:3], kin.rotation @ kin.Jn[3:]))
+
+
+def smallest_singular_value_gradient(jac: np.ndarray, length_m: float) -> tuple[float, np.ndarray]:
+    """s_min of A = [J_v; L·J_ω] and its gradient ∂s_min/∂q (per joint), for a serial revolute chain.
+
+    A's rows mix m/rad and rad/rad, so the angular rows are scaled by a characteristic length L (m):
+    s_min is then the slowest tool speed (m/s per rad/s) in the worst direction of motion and turn.
+    The gradient is analytic: ∂s/∂q_i = uᵀ(∂A/∂q_i)v with (u, v) the singular vectors of s_min, and
+    for the geometric Jacobian ∂J_k/∂q_i = z_i × J_k for i ≤ k (both halves), while for i > k only
+    the linear half moves, ∂J_k,v/∂q_i = z_k × J_i,v. With z_k = J_k,ω this needs J alone.
+    """
+    A = np.vstack((jac[:3], length_m * jac[3:]))
+    U, S, Vt = np.linalg.svd(A)
+    u, v = U[:, 5], Vt[5]
+    up, uw = u[:3], u[3:]
+    Jv, z = jac[:3].T, jac[3:].T  # (7, 3): rows are J_k,v and z_k
+    # i ≤ k: uᵀ ∂A_k/∂q_i = z_i · (J_k,v × u_p + L·z_k × u_w); summed over k ≥ i with weights v_k.
+    c = np.cross(Jv, up) + length_m * np.cross(z, uw)
+    suffix = np.cumsum((v[:, None] * c)[::-1], axis=0)[::-1]
+    term1 = np.einsum("ij,ij->i", z, suffix)
+    # i > k: uᵀ ∂A_k/∂q_i = u_p · (z_k × J_i,v) = J_i,v · (u_p × z_k); summed over k < i.
+    prefix = np.vstack((np.zeros(3), np.cumsum(v[:-1, None] * z[:-1], axis=0)))
+    term2 = np.einsum("ij,ij->i", Jv, np.cross(up, prefix))
+    return float(S[5]), term1 + term2
+
+
+class ReachConstraint(Constraint):
+    """Stay away from the stretched (singular) posture: s_min_floor − s_min([J_v; L·J_ω]) ≤ 0.
+
+    σ in m/rad; σ̇ = G·q̇ with G = −∂s_min/∂q (:func:`smallest_singular_value_gradient`).
+    """
+
+    names = ("reach",)
+
+    def __init__(self, floor: float, length_m: float) -> None:
+        self.floor = floor
+        self.length_m = length_m
+
+    def evaluate(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s, grad = smallest_singular_value_gradient(world_jacobian(ctx.kin), self.length_m)
+        G = -grad[None, :]
+        return np.array([self.floor - s]), G @ ctx.dq, G
+
+
+class RadiusConstraint(Constraint):
+    """Keep the tool within ``max_radius`` of the shoulder (the origin of right_j1): ‖p − p_s‖ − r ≤ 0 (m).
+
+    The shoulder moves only with right_j0, about the base z axis: ∂p_s/∂q₀ = z₀ × p_s.
+    """
+
+    names = ("radius",)
+
+    def __init__(self, max_radius: float, shoulder_at_zero: np.ndarray) -> None:
+        self.max_radius = max_radius
+        self.shoulder_at_zero = np.asarray(shoulder_at_zero, dtype=float)
+
+    def evaluate(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q0 = float(ctx.kin.q[0])
+        c, s = math.cos(q0), math.sin(q0)
+        x, y, zc = self.shoulder_at_zero
+        shoulder = np.array((c * x - s * y, s * x + c * y, zc))
+        d = ctx.kin.position - shoulder
+        r = float(np.linalg.norm(d))
+        n = d / r if r > 0.0 else np.zeros(3)
+        Jv = ctx.kin.J[:3].copy()
+        Jv[:, 0] -= np.array((-shoulder[1], shoulder[0], 0.0))  # the shoulder's own motion with q₀
+        G = (n @ Jv)[None, :]
+        return np.array([r - self.max_radius]), G @ ctx.dq, G
+
+
+class FenceConstraint(Constraint):
+    """Planes the tool origin must stay on the positive side of: d − n·p ≤ 0 for each (n, d), n a unit
+    normal in the base frame (a table top is n = (0, 0, 1), d = its height plus a clearance)."""
+
+    def __init__(self, planes: list[tuple[np.ndarray, float]], names: tuple[str, ...]) -> None:
+        self.normals = np.array([n for n, _ in planes], dtype=float).reshape(-1, 3)
+        self.offsets = np.array([d for _, d in planes], dtype=float)
+        self.names = names
+
+    def evaluate(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        G = -(self.normals @ ctx.kin.J[:3])
+        return self.offsets - self.normals @ ctx.kin.position, G @ ctx.dq, G
+
+
 class OrientationBounds(Constraint):
     """|wrap(θ − θ_ref)| − θ_max ≤ 0 for a subset of roll, pitch, yaw: eqs. (25)–(27), G = H₁·J (29).
 

@@ -126,6 +126,11 @@ class SawyerModel:
             Jn=Jn,
         )
 
+    def joint_origin(self, name: str, q: np.ndarray) -> np.ndarray:
+        """Origin of joint ``name`` (m, base frame) at ``q``."""
+        pin.forwardKinematics(self.model, self.data, q)
+        return self.data.oMi[self.model.getJointId(name)].translation.copy()
+
     def tool_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tool position (m) and rotation matrix in the base frame, without Jacobians."""
         pin.framesForwardKinematics(self.model, self.data, q)

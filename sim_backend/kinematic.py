@@ -11,11 +11,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from controller.core import CooperativeController, TickInputs
 from controller.robot_model import SawyerModel
+
+if TYPE_CHECKING:
+    from sim_backend.physics import WorldConfig
 
 
 @dataclass
@@ -144,3 +148,79 @@ def run_push_release(
         log["phase"].append(status.phase.value)
         log["grasped"].append(op.hand is not None)
     return {k: np.array(v) for k, v in log.items()}
+
+
+class KinematicWorld:
+    """The kinematic plant and a hand with the interface of :class:`sim_backend.physics.SawyerWorld`,
+    so scenarios run in lockstep without physics (``run_lockstep(..., plant="kinematic")``).
+
+    No gravity, no inertia: the sensor reads exactly what the hand applies (the spring-damper and the
+    torsional grip of the world's :class:`~sim_backend.physics.OperatorConfig`), in the tool frame.
+    """
+
+    def __init__(self, config: "WorldConfig | None" = None, model: SawyerModel | None = None) -> None:
+        from sim_backend.physics import Hand, WorldConfig
+
+        self.config = cfg = config or WorldConfig()
+        self.dt = 1.0 / cfg.physics_hz
+        self.time_s = 0.0
+        self.model = model or SawyerModel()
+        self.plant = KinematicPlant(q=np.array(cfg.start_q, dtype=float), bandwidth_hz=cfg.velocity_loop.bandwidth_hz,
+                                    substep_s=self.dt)
+        self.v_max = self.model.velocity_limit
+        self.hand = Hand()
+        self.command = np.zeros(7)
+        self.wrench = np.zeros(6)
+        self.operator_wrench = self.wrench
+        self._grasp_rotation: np.ndarray | None = None
+        self._update()
+
+    def close(self) -> None:
+        """Nothing to release (the interface of the physics world)."""
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.plant.q
+
+    @property
+    def dq(self) -> np.ndarray:
+        return self.plant.dq
+
+    def set_command(self, dq_cmd: np.ndarray) -> None:
+        cmd = np.asarray(dq_cmd, dtype=float)
+        self.command = np.clip(np.where(np.isfinite(cmd), cmd, 0.0), -self.v_max, self.v_max)
+
+    def _update(self) -> None:
+        kin = self.model.kinematics(self.plant.q)
+        self.position = self.handle_position = kin.position
+        self.rotation = kin.rotation
+        self.rpy = kin.rpy
+        v = kin.Jn @ self.plant.dq  # [v; ω] in tool axes
+        self.handle_velocity = kin.rotation @ v[:3]
+        self.angular_velocity = kin.rotation @ v[3:]
+        self.tool_speed = float(np.linalg.norm(v[:3]))
+
+    def step(self) -> None:
+        self.plant.step(self.command, self.dt)
+        self.time_s += self.dt
+        self._update()
+        h, op = self.hand, self.config.operator
+        if not h.grasped:
+            self._grasp_rotation = None
+            self.wrench = np.zeros(6)
+        else:
+            if self._grasp_rotation is None:
+                self._grasp_rotation = self.rotation.copy()
+            force = op.stiffness_n_m * (h.target - self.handle_position) + op.damping_n_s_m * (
+                h.velocity - self.handle_velocity)
+            norm = float(np.linalg.norm(force))
+            if norm > op.max_force_n:
+                force *= op.max_force_n / norm
+            c, s = math.cos(h.turn_rad), math.sin(h.turn_rad)
+            rel = self.rotation.T @ self._grasp_rotation @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            twist = math.atan2(rel[1, 0], rel[0, 0])
+            tz = op.torsion_nm_rad * twist + op.torsion_damping_nm_s_rad * (
+                h.turn_rate - float(self.angular_velocity @ self.rotation[:, 2]))
+            tz = max(-op.max_torque_nm, min(op.max_torque_nm, tz))
+            self.wrench = np.concatenate([self.rotation.T @ force, [0.0, 0.0, tz]])
+        self.operator_wrench = self.wrench

@@ -62,10 +62,18 @@ class LockstepResult:
 
 
 def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfig | None = None,
-                 max_s: float = 600.0, after_done_s: float = 0.0) -> LockstepResult:
+                 max_s: float = 600.0, after_done_s: float = 0.0, plant: str = "pybullet") -> LockstepResult:
     """Play ``scenario`` with an in-process controller; stop when it is done (plus ``after_done_s``)
-    or after ``max_s`` simulated seconds."""
-    w = SawyerWorld(world_config_for(scenario, world))
+    or after ``max_s`` simulated seconds. ``plant`` is ``pybullet`` (the emulator's physics) or
+    ``kinematic`` (:class:`sim_backend.kinematic.KinematicWorld`: no dynamics, an exact sensor)."""
+    if plant == "pybullet":
+        w = SawyerWorld(world_config_for(scenario, world))
+    elif plant == "kinematic":
+        from sim_backend.kinematic import KinematicWorld
+
+        w = KinematicWorld(world_config_for(scenario, world))
+    else:
+        raise ValueError(f"plant must be 'pybullet' or 'kinematic', got {plant!r}")
     runner = ScenarioRunner(scenario)
     ctrl = CooperativeController(config)
     steps_per_tick = max(1, int(round(config.ts_s / w.dt)))

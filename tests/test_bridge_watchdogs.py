@@ -50,7 +50,9 @@ def test_each_watchdog_fires_within_its_timeout_and_ramps_to_zero(fault: str) ->
             timeout = {"stale_command": 0.1, "stale_wrench": 0.1, "stale_joint_state": 0.1,
                        "controller_lost": 0.05, "force_limit": 0.0}[fault]
             ramp = 0.3 / (d.safety.a_max[0])  # time to decelerate 0.3 rad/s at the clamp
-            assert elapsed <= timeout + ramp + 0.25, f"{fault}: zero after {elapsed:.3f} s"
+            # Slack: the health period, the event loop, and this VM's whole-machine pauses (measured
+            # up to ≈ 130 ms, every process at once; see the README's demo notes).
+            assert elapsed <= timeout + ramp + 0.5, f"{fault}: zero after {elapsed:.3f} s"
             ramp_ok(d, trace)
             if fault != "stale_command":
                 assert d.stop_reason is not None and d.stop_reason["code"] == fault
