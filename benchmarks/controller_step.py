@@ -2,10 +2,13 @@
 
 Inputs are recorded once from a closed-loop push-and-release run (kinematic plant, spring operator),
 so the ticks have the realistic mix of active and inactive constraints. Each controller then replays
-the same inputs; every tick is timed with ``perf_counter_ns``. Three controllers are measured in the
+the same inputs; every tick is timed with ``perf_counter_ns``. Four controllers are measured in the
 same run:
 
-* ``tick``: the cotrans core with the default (paper) profile — guard level and predictive activation on;
+* ``tick``: the cotrans core with the default (paper) profile — guard level (joint limits, reach,
+  radius) and predictive activation on;
+* ``tick_joint_guard_only``: the same with the guard's workspace rows off (joint limits only), so the
+  difference is what reach and radius cost;
 * ``tick_paper_equiv``: the core with the guard and predictive activation off (the same algorithm as
   the reference; both produce the same command to ~1e-14);
 * ``naive``: :class:`controller.reference.PseudoCodeController`, the pseudo-code with ``np.linalg.pinv``.
@@ -90,7 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     inputs = record_inputs(args.seconds)
     default = load_config()
     equiv = load_config(overrides={"guard.enabled": False, "level1.predictive": False})
-    steps = {"tick": core_step(default), "tick_paper_equiv": core_step(equiv), "naive": naive_step(equiv)}
+    joints_only = load_config(overrides={"guard.reach": False, "guard.max_radius_m": 0.0})
+    steps = {"tick": core_step(default), "tick_joint_guard_only": core_step(joints_only),
+             "tick_paper_equiv": core_step(equiv), "naive": naive_step(equiv)}
     results = {
         name: {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)), "n": int(t.size)}
         for name, t in time_interleaved(steps, inputs, args.repeats).items()
@@ -103,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         "speedup": results["naive"]["median_us"] / results["tick"]["median_us"],
         "paper_equiv_median_us": results["tick_paper_equiv"]["median_us"],
         "paper_equiv_speedup": results["naive"]["median_us"] / results["tick_paper_equiv"]["median_us"],
+        "workspace_guard_cost_us": results["tick"]["median_us"] - results["tick_joint_guard_only"]["median_us"],
         "details": results,
         "ticks_per_pass": len(inputs),
         "python": sys.version.split()[0],
@@ -112,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'controller':<18}{'median µs':>12}{'p99 µs':>12}{'ticks':>8}")
     for name, r in results.items():
         print(f"{name:<18}{r['median_us']:>12.1f}{r['p99_us']:>12.1f}{r['n']:>8}")
-    print(f"speed-up (naive / tick): {summary['speedup']:.2f}×; paper-equivalent: {summary['paper_equiv_speedup']:.2f}×")
+    print(f"speed-up (naive / tick): {summary['speedup']:.2f}×; paper-equivalent: {summary['paper_equiv_speedup']:.2f}×; "
+          f"workspace guard (reach + radius) costs {summary['workspace_guard_cost_us']:.1f} µs a tick")
     if args.json:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -61,19 +61,19 @@ class GuardConfig:
     predictive: bool = True
     """Predictive activation (see controller.levels.OneSideLevel): a row about to cross its bound
     within one tick is held on it."""
-    reach: bool = False
-    """Include the reach constraint: the smallest singular value of [J_v; L·J_ω] stays above a floor.
-    Off by default until issue 9 has tuned the stack with it (see the README)."""
-    min_singular_value: float = 0.08
-    """Floor of that singular value (m/rad). Sawyer's neutral pose has 0.11, straightening the elbow
-    (right_j3 → 0) takes it towards 0; 0.08 keeps the elbow bent by ≈ 40°."""
+    reach: bool = True
+    """Include the reach constraint: the smallest singular value of [J_v; L·J_ω] stays above a floor
+    (a backstop near singular postures the radius does not cover, e.g. of the wrist)."""
+    min_singular_value: float = 0.05
+    """Floor of that singular value (m/rad). Sawyer's neutral pose has 0.11; straightening the elbow
+    (right_j3 → 0) takes it to ≈ 0.02, where roll and pitch are lost."""
     singular_length_m: float = 0.3
     """L: the length that scales the angular rows, so one number covers translation and rotation (m)."""
     w_reach: float = 0.1
     """Switching-gain weight of the reach row (m/rad)."""
-    max_radius_m: float = 0.0
-    """Largest distance of the tool frame origin from the shoulder (right_j1's origin), m; 0 = none
-    (the default until issue 9 is done). The elbow straightens at ≈ 0.81 m with the default tool."""
+    max_radius_m: float = 0.78
+    """Largest distance of the tool frame origin from the shoulder (right_j1's origin), m; 0 = none.
+    The elbow straightens at ≈ 0.81 m with the default tool."""
     fence_planes: tuple[tuple[float, float, float, float], ...] = ()
     """Planes (nx, ny, nz, d) in the base frame: the tool origin stays where n·p ≥ d (n is normalised).
     A table top at height h with 5 cm clearance is (0, 0, 1, h + 0.05)."""
@@ -179,8 +179,15 @@ class Level2Config:
     """Switching gain u₂⁺."""
     asg_window: int = 1
     """Relaxed commutation window (ticks), see level 1."""
+    min_free_fraction: float = 0.3
+    """Level 2 acts only where the levels above leave its rows at least this free (the norm of a row
+    projected into their null space over its own norm); a push that the guard mostly blocks is
+    ignored instead of being amplified into motion sideways, so the operator feels a wall. Not in
+    the paper; 1e-3 (the solver's own tolerance) gives the paper's behaviour."""
 
     def validate(self) -> None:
+        if not 0.0 < self.min_free_fraction < 1.0:
+            raise ConfigError("min_free_fraction", f"must be in (0, 1), got {self.min_free_fraction}")
         _positive("f_l0_n", self.f_l0_n)
         _positive("f_gamma0_nm", self.f_gamma0_nm)
         _validate_one_side_gains(self)
@@ -194,10 +201,17 @@ class Level3Config:
     """Velocity gain K₃,ᵥ (1/s)."""
     u_plus: float = 1.0
     """Switching gain u₃⁺ of the conventional SMC term (m/s², rad/s²)."""
+    min_free_fraction: float = 0.03
+    """Level 3 gets only the directions the levels above leave at least this free (a singular value
+    of its projected rows over the norm of its own rows). Not in the paper, whose behaviour is the
+    solver's 1e-3: when the guard takes a row, directions barely left free were inverted into
+    accelerations of 10³ rad/s² that the limits then scaled the whole lower block down for."""
 
     def validate(self) -> None:
         _positive("k_v", self.k_v)
         _non_negative("u_plus", self.u_plus)
+        if not 0.0 < self.min_free_fraction < 1.0:
+            raise ConfigError("min_free_fraction", f"must be in (0, 1), got {self.min_free_fraction}")
 
 
 @dataclass(frozen=True)

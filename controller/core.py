@@ -42,7 +42,7 @@ from controller.levels import (
 from controller.preposition import Prepositioner
 from controller.priority import PrioritySolution, PrioritySolver
 from controller.robot_model import Offset, SawyerModel
-from controller.safety import SafetyLayer, StopReason
+from controller.safety import SafetyLayer, StopReason, ViolationWatch
 from controller.smc import AdaptiveSwitchingGain, chattering_bound
 
 
@@ -261,6 +261,8 @@ class CooperativeController:
         self.one_side = [lv for lv in self.levels if isinstance(lv, OneSideLevel)]
         # The guard and level 1 lead the stack; the safety layer never trades them for speed.
         self._protected = sum(1 for lv in self.levels if lv.name in ("guard", "level1"))
+        free = {"level2": self.config.level2.min_free_fraction, "speed": self.config.level3.min_free_fraction}
+        self._tolerances = [free.get(lv.name) for lv in self.levels]
         self.predictive_levels = [
             (i, lv) for i, lv in enumerate(self.levels) if isinstance(lv, OneSideLevel) and lv.predictive
         ]
@@ -276,6 +278,7 @@ class CooperativeController:
             self.solver,
             self.ts,
         )
+        self.watches = self._violation_watches()
         fc = self.config.wrench_filter_hz
         self._filter_alpha = 1.0 if fc == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * self.ts)
         self.reset()
@@ -287,6 +290,8 @@ class CooperativeController:
         self.phase: Phase | None = None
         for level in self.levels:
             level.reset()
+        for _, watch, _ in self.watches:
+            watch.reset()
         self.safety.reset()
 
     def tick(self, inputs: TickInputs) -> tuple[np.ndarray, TickStatus]:
@@ -337,6 +342,9 @@ class CooperativeController:
                 )
                 solution, out = self._solve_and_limit(ctx)
                 qdd = solution.qdd
+                self._watch_violations()
+                if self.safety.stopped:  # held too long past a bound: brake instead of carrying on
+                    out = self.safety.stop_step(self.dq_cmd)
                 qdd_levels = {lv.name: c for lv, c in zip(self.levels, solution.contributions)}
             else:  # refused to engage this very tick (outside the bounds, pre-positioning disabled)
                 out = safety.stop_step(self.dq_cmd)
@@ -361,6 +369,29 @@ class CooperativeController:
         )
         return out, status
 
+    def _violation_watches(self) -> list[tuple[OneSideLevel, ViolationWatch, str]]:
+        """One watch per protected level: (level, watch, stop code)."""
+        sc = self.config.safety
+        out = []
+        for lv in self.one_side:
+            if lv.name == "guard":
+                units = tuple("rad" if n.startswith("j") else ("m/rad" if n == "reach" else "m") for n in lv.names)
+                per = {"rad": math.radians(sc.guard_excess_deg), "m/rad": sc.guard_excess_reach, "m": sc.guard_excess_m}
+                allowance = np.array([per[u] for u in units])
+                out.append((lv, ViolationWatch(lv.names, allowance, units, sc.violation_time_s), "guard_violated"))
+            elif lv.name == "level1":
+                units = ("rad",) * len(lv.names)
+                allowance = np.full(len(lv.names), math.radians(sc.level1_excess_deg))
+                out.append((lv, ViolationWatch(lv.names, allowance, units, sc.violation_time_s), "orientation_lost"))
+        return out
+
+    def _watch_violations(self) -> None:
+        for level, watch, code in self.watches:
+            message = watch.update(level.sigma, self.ts)
+            if message is not None:
+                self.safety.trigger(code, f"{level.name}: {message}")
+                return
+
     def _solve_and_limit(self, ctx: TickContext) -> tuple[PrioritySolution, np.ndarray]:
         """Solve the stack and pass it through the safety layer; while a predictive level finds that the
         *limited* command would push a constraint out within the tick, add its rows and do it again
@@ -369,7 +400,7 @@ class CooperativeController:
         rows = [level.rows(ctx) for level in self.levels]
         prev, kin = self.dq_cmd, ctx.kin
         for attempt in range(MAX_PREDICTIVE_PASSES + 1):
-            solution = self.solver.solve(rows)
+            solution = self.solver.solve(rows, self._tolerances)
             keep = solution.projectors[self._protected - 1] if self._protected else None
             out = self.safety.filter(
                 prev, solution.contributions, kin.q, kin.J[:3], solution.qdd, self._protected, keep
@@ -407,5 +438,7 @@ class CooperativeController:
     def reset_stop(self) -> None:
         """Clear a latched protective stop; the next tick re-decides between pre-positioning and engaging."""
         self.safety.reset()
+        for _, watch, _ in self.watches:
+            watch.reset()
         self.phase = None
         self.wrench_prev = None

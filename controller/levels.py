@@ -79,6 +79,13 @@ def world_jacobian(kin: KinematicState) -> np.ndarray:
     return np.vstack((kin.J[:3], kin.rotation @ kin.Jn[3:]))
 
 
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b for (m, 3) arrays (either may be a single 3-vector); np.cross is several times slower."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
 def smallest_singular_value_gradient(jac: np.ndarray, length_m: float) -> tuple[float, np.ndarray]:
     """s_min of A = [J_v; L·J_ω] and its gradient ∂s_min/∂q (per joint), for a serial revolute chain.
 
@@ -89,36 +96,49 @@ def smallest_singular_value_gradient(jac: np.ndarray, length_m: float) -> tuple[
     the linear half moves, ∂J_k,v/∂q_i = z_k × J_i,v. With z_k = J_k,ω this needs J alone.
     """
     A = np.vstack((jac[:3], length_m * jac[3:]))
-    U, S, Vt = np.linalg.svd(A)
-    u, v = U[:, 5], Vt[5]
+    lam, U = np.linalg.eigh(A @ A.T)  # 6 × 6: cheaper than an SVD of A; ascending
+    s = math.sqrt(max(float(lam[0]), 0.0))
+    u = U[:, 0]
+    v = (A.T @ u) / s if s > 0.0 else np.zeros(A.shape[1])
     up, uw = u[:3], u[3:]
     Jv, z = jac[:3].T, jac[3:].T  # (7, 3): rows are J_k,v and z_k
     # i ≤ k: uᵀ ∂A_k/∂q_i = z_i · (J_k,v × u_p + L·z_k × u_w); summed over k ≥ i with weights v_k.
-    c = np.cross(Jv, up) + length_m * np.cross(z, uw)
+    c = _cross_rows(Jv, up) + length_m * _cross_rows(z, uw)
     suffix = np.cumsum((v[:, None] * c)[::-1], axis=0)[::-1]
-    term1 = np.einsum("ij,ij->i", z, suffix)
+    term1 = (z * suffix).sum(axis=1)
     # i > k: uᵀ ∂A_k/∂q_i = u_p · (z_k × J_i,v) = J_i,v · (u_p × z_k); summed over k < i.
-    prefix = np.vstack((np.zeros(3), np.cumsum(v[:-1, None] * z[:-1], axis=0)))
-    term2 = np.einsum("ij,ij->i", Jv, np.cross(up, prefix))
-    return float(S[5]), term1 + term2
+    prefix = np.zeros_like(z)
+    np.cumsum(v[:-1, None] * z[:-1], axis=0, out=prefix[1:])
+    term2 = (Jv * _cross_rows(up, prefix)).sum(axis=1)
+    return s, term1 + term2
 
 
 class ReachConstraint(Constraint):
     """Stay away from the stretched (singular) posture: s_min_floor − s_min([J_v; L·J_ω]) ≤ 0.
 
-    σ in m/rad; σ̇ = G·q̇ with G = −∂s_min/∂q (:func:`smallest_singular_value_gradient`).
+    σ in m/rad; σ̇ = G·q̇ with G = −∂s_min/∂q (:func:`smallest_singular_value_gradient`). Far from the
+    floor (s_min above ``skip_above`` × floor) the gradient is not computed and the row reports
+    σ̇ = 0: at the joint speed limits s_min moves by well under that gap within a tick, so the row
+    cannot activate there, and the tick saves most of the constraint's cost.
     """
 
     names = ("reach",)
+    skip_above = 1.5
 
     def __init__(self, floor: float, length_m: float) -> None:
         self.floor = floor
         self.length_m = length_m
+        self._zero = np.zeros((1, 7))
 
     def evaluate(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        s, grad = smallest_singular_value_gradient(world_jacobian(ctx.kin), self.length_m)
+        jac = world_jacobian(ctx.kin)
+        A = np.vstack((jac[:3], self.length_m * jac[3:]))
+        s_min = math.sqrt(max(float(np.linalg.eigvalsh(A @ A.T)[0]), 0.0))
+        if s_min > self.skip_above * self.floor:
+            return np.array([self.floor - s_min]), np.zeros(1), self._zero
+        s_min, grad = smallest_singular_value_gradient(jac, self.length_m)
         G = -grad[None, :]
-        return np.array([self.floor - s]), G @ ctx.dq, G
+        return np.array([self.floor - s_min]), G @ ctx.dq, G
 
 
 class RadiusConstraint(Constraint):

@@ -97,6 +97,8 @@ class ControllerLoop:
         self.jitter_us: list[float] = []
         self.active_ticks = {"level1": 0, "level2": 0}
         """Ticks with a row of level 1 / level 2 active (reported in status, for the demo's fractions)."""
+        self.guard_ticks: dict[str, int] = {}
+        """Ticks each guard constraint was active (status reports them as seconds)."""
         self._session = None
 
     def _inputs(self, joints: _Latest, wrench: _Latest, now_ns: int) -> TickInputs | None:
@@ -195,6 +197,10 @@ class ControllerLoop:
             for snap in status.levels:
                 if snap.name in self.active_ticks and (snap.active.any() or snap.predicted.any()):
                     self.active_ticks[snap.name] += 1
+                if snap.name == "guard":
+                    for name, a, p in zip(snap.names, snap.active, snap.predicted):
+                        if a or p:
+                            self.guard_ticks[name] = self.guard_ticks.get(name, 0) + 1
             if before is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED and self.cfg.bias_after_preposition:
                 self._request_bias()
             msg = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], dq.tolist(), [])
@@ -204,5 +210,6 @@ class ControllerLoop:
                 jit = np.asarray(self.jitter_us[-5000:])
                 doc["loop"] = {"ticks": self.ticks, "late": self.late, "missed": self.missed,
                                "active_ticks": dict(self.active_ticks),
+                               "guard_active_s": {k: n * ts for k, n in self.guard_ticks.items()},
                                "bad_inputs": self.bad_inputs, "jitter_p99_us": float(np.percentile(jit, 99)) if jit.size else None}
                 status_pub.put(json.dumps(doc))

@@ -120,13 +120,17 @@ class PrioritySolver:
         self.tolerance = tolerance
         self._eye = np.eye(n)
 
-    def solve(self, levels: Sequence[tuple[np.ndarray | None, np.ndarray]]) -> PrioritySolution:
+    def solve(self, levels: Sequence[tuple[np.ndarray | None, np.ndarray]],
+              tolerances: Sequence[float | None] | None = None) -> PrioritySolution:
         """Solve the stack.
 
         Args:
             levels: (Aᵢ, bᵢ) from highest to lowest priority. Aᵢ has shape (mᵢ, n) and holds only the
                 active rows (mᵢ may be 0: the level then uses no degree of freedom); ``IDENTITY`` means
                 Aᵢ = I. bᵢ has shape (mᵢ,).
+            tolerances: per level, a relative truncation tolerance replacing the solver's own (None
+                keeps it). A larger one lets a level act only along directions the levels above
+                leave mostly free, instead of amplifying what little is left of them.
         """
         n = self.n
         eye = self._eye
@@ -136,7 +140,10 @@ class PrioritySolver:
         contributions: list[np.ndarray] = []
         ranks: list[int] = []
         projectors: list[np.ndarray] = []
-        for A, b in levels:
+        for index, (A, b) in enumerate(levels):
+            tol = self.tolerance
+            if tolerances is not None and tolerances[index] is not None:
+                tol = tolerances[index]
             if A is IDENTITY:
                 delta = N @ (b - qdd)
                 rank = n - sum(ranks)
@@ -149,7 +156,7 @@ class PrioritySolver:
             else:
                 B = A if N is eye else A @ N
                 a = A.ravel()
-                threshold = self.tolerance * float(a @ a) ** 0.5
+                threshold = tol * float(a @ a) ** 0.5
                 residual = b if fresh else b - A @ qdd
                 if B.shape[0] == 1:  # closed form: B⁺ = Bᵀ/‖B‖², N ← N − BᵀB/‖B‖²
                     row = B[0]

@@ -44,6 +44,44 @@ class StopReason:
         return f"{self.code}: {self.detail}"
 
 
+class ViolationWatch:
+    """Times how long each constraint row stays beyond its bound by more than its allowance.
+
+    The one-side SMC lets σ touch 0 and chatter about it; a row that stays clearly positive means
+    the stack can no longer hold it (the guard outvoted, the robot out of reach), and carrying on
+    would be moving blind. :meth:`update` returns the first row that has been so for ``hold_s``.
+
+    Args:
+        names: row names (for the stop's detail).
+        allowance: how far past 0 each σ may be before its clock runs (the row's own unit).
+        units: each row's unit, for the message.
+        hold_s: how long a row may stay past its allowance (s).
+    """
+
+    def __init__(self, names: tuple[str, ...], allowance: np.ndarray, units: tuple[str, ...], hold_s: float) -> None:
+        self.names = names
+        self.allowance = np.asarray(allowance, dtype=float)
+        self.units = units
+        self.hold_s = hold_s
+        self.since = np.zeros(len(names))
+
+    def reset(self) -> None:
+        self.since[:] = 0.0
+
+    def update(self, sigma: np.ndarray, dt: float) -> str | None:
+        """Advance the clocks by ``dt`` (s) with this tick's σ; the message of a row held too long, or None."""
+        over = sigma > self.allowance
+        self.since = np.where(over, self.since + dt, 0.0)
+        worst = int(np.argmax(self.since))
+        if self.since[worst] < self.hold_s:
+            return None
+        unit = self.units[worst]
+        excess = float(sigma[worst] - self.allowance[worst])
+        scale, shown = (180.0 / np.pi, "°") if unit == "rad" else (1.0, f" {unit}")
+        return (f"{self.names[worst]} has been past its bound by more than {self.allowance[worst] * scale:.3g}{shown} "
+                f"for {self.since[worst]:.2f} s (now {excess * scale:.3g}{shown} more); the stack cannot hold it")
+
+
 class SafetyLayer:
     """Clamps and protective stops for the joint velocity command.
 

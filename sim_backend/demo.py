@@ -288,6 +288,7 @@ def _facts(truth: list[tuple[float, dict]], status: list[tuple[float, dict]], he
             seen_b = n
     band: dict[str, float] = {}
     loop: dict[str, Any] = {}
+    guard: dict[str, float] = {}
     missed = 0
     if status:
         last = status[-1][1]
@@ -296,10 +297,11 @@ def _facts(truth: list[tuple[float, dict]], status: list[tuple[float, dict]], he
         loop = {"tick_median_us": float(np.median(compute)), "tick_p99_us": float(np.percentile(compute, 99))}
         lp = last.get("loop", {})
         missed = int(lp.get("missed", 0))
+        guard = dict(lp.get("guard_active_s", {}))
         if lp.get("jitter_p99_us") is not None:
             loop["jitter_p99_us"] = float(lp["jitter_p99_us"])
     return RunFacts(constrained=constrained_angles(config), band_deg=band, counts=counts, safety_stops=stops,
-                    missed_ticks=missed, loop=loop)
+                    missed_ticks=missed, loop=loop, guard_active_s=guard)
 
 
 def _last_json(output: str) -> dict | None:

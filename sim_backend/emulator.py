@@ -248,12 +248,12 @@ class Emulator:
         """The true state now, JSON-ready (what …/emulator/truth carries)."""
         w, r = self.world, self.runner
         phase = "idle" if r is None else ("done" if r.done else r.scenario.steps[r.index].phase)
-        sample = TraceSample(w.time_s, tuple(w.position), tuple(w.rpy), w.tool_speed, w.hand.grasped, phase)
+        sample = TraceSample(w.time_s, tuple(w.position), tuple(w.rpy), w.tool_speed, w.hand.grasped, phase,
+                             tuple(w.q.tolist()))
         doc = sample.to_dict()
         doc.update(
             operator_wrench=w.operator_wrench.tolist(),
             sensor_wrench=w.wrench.tolist(),
-            q=w.q.tolist(),
             commanded=self.sawyer.commanded,
             done=bool(r is not None and r.done),
             settle_timeouts=0 if r is None else r.settle_timeouts,

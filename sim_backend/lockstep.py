@@ -85,6 +85,9 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
     done_at: float | None = None
     wall0 = time.perf_counter()
     compute: list[float] = []
+    guard_ticks: dict[str, int] = {}
+    v_allowed = ctrl.safety.v_max
+    max_ratio = 0.0
     try:
         while w.time_s < max_s:
             now_ns = int(round(w.time_s * 1e9))
@@ -100,6 +103,12 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
                 for snap in status.levels:
                     if snap.name in ("level1", "level2") and (np.any(snap.active) or np.any(snap.predicted)):
                         setattr(counts, snap.name, getattr(counts, snap.name) + 1)
+            for snap in status.levels:
+                if snap.name == "guard":
+                    for name, a, p in zip(snap.names, snap.active, snap.predicted):
+                        if a or p:
+                            guard_ticks[name] = guard_ticks.get(name, 0) + 1
+            max_ratio = max(max_ratio, float(np.max(np.abs(dq_cmd) / v_allowed)))
             w.set_command(dq_cmd)
             commanded = status.phase is Phase.ENGAGED
             for _ in range(steps_per_tick):
@@ -109,7 +118,7 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
                 h.turn_rad, h.turn_rate = hand.turn_rad, hand.turn_rate
                 w.step()
             trace.append(TraceSample(w.time_s, tuple(w.position), tuple(w.rpy), w.tool_speed, runner.grasped,
-                                     "done" if runner.done else scenario.steps[runner.index].phase))
+                                     "done" if runner.done else scenario.steps[runner.index].phase, tuple(w.q)))
             if runner.done:
                 done_at = w.time_s if done_at is None else done_at
                 if w.time_s - done_at >= after_done_s:
@@ -119,7 +128,8 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
         c = np.asarray(compute)
         facts = RunFacts(constrained=constrained_angles(config), band_deg=band, counts=counts, safety_stops=stops,
                          missed_ticks=0,
-                         loop={"tick_median_us": float(np.median(c)), "tick_p99_us": float(np.percentile(c, 99))})
+                         loop={"tick_median_us": float(np.median(c)), "tick_p99_us": float(np.percentile(c, 99))},
+                         guard_active_s={k: n * config.ts_s for k, n in guard_ticks.items()}, max_command_ratio=max_ratio)
         return LockstepResult(trace, facts, w.time_s, wall, runner.settle_timeouts)
     finally:
         w.close()

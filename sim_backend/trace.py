@@ -39,15 +39,18 @@ class TraceSample:
     """Tool origin speed (m/s)."""
     grasped: bool
     phase: str
+    q: tuple[float, ...] | None = None
+    """Joint positions (rad), where known."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"t": self.t, "position": list(self.position), "rpy": list(self.rpy), "tool_speed": self.tool_speed,
-                "grasped": self.grasped, "phase": self.phase}
+                "grasped": self.grasped, "phase": self.phase, "q": None if self.q is None else list(self.q)}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "TraceSample":
+        q = d.get("q")
         return cls(float(d["t"]), tuple(d["position"]), tuple(d["rpy"]), float(d["tool_speed"]), bool(d["grasped"]),
-                   str(d["phase"]))
+                   str(d["phase"]), None if q is None else tuple(q))
 
 
 @dataclass
@@ -73,6 +76,10 @@ class RunFacts:
     missed_ticks: int = 0
     loop: dict[str, Any] = field(default_factory=dict)
     """Loop timing (tick compute and jitter percentiles, µs) where known."""
+    guard_active_s: dict[str, float] = field(default_factory=dict)
+    """Guard constraint → how long it was active (s), over the whole run."""
+    max_command_ratio: float | None = None
+    """Largest |q̇_c| over the joint velocity limit the safety layer allows (≤ 1 means within), if known."""
 
 
 def _wrap_deg(x: np.ndarray) -> np.ndarray:
@@ -123,6 +130,8 @@ def summarize(trace: list[TraceSample], facts: RunFacts) -> dict[str, Any]:
         "safety_stops": list(facts.safety_stops),
         "missed_ticks": int(facts.missed_ticks),
         "duration_s": float(t[-1] - t[0]),
+        "guard_active_s": dict(facts.guard_active_s),
+        "max_command_ratio": facts.max_command_ratio,
         "loop": dict(facts.loop),
     }
 
@@ -151,6 +160,11 @@ def format_results(summary: dict[str, Any], scenario: str) -> str:
     rows.append(("time to stop after release", stop_text, "—"))
     stops = summary["safety_stops"]
     rows.append(("safety stops", f"{len(stops)}" + (f": {', '.join(stops)}" if stops else ""), "—"))
+    guard = summary.get("guard_active_s") or {}
+    rows.append(("guard active", ", ".join(f"{k} {v:.2f} s" for k, v in sorted(guard.items(), key=lambda kv: -kv[1]))
+                 or "never", "— (not in the paper)"))
+    if summary.get("max_command_ratio") is not None:
+        rows.append(("max |q̇c| / limit", f"{summary['max_command_ratio']:.2f}", "—"))
     rows.append(("missed ticks", str(summary["missed_ticks"]), "—"))
     loop = summary.get("loop") or {}
     if loop:

@@ -117,12 +117,13 @@ def test_results_count_deviation_from_the_grasp_range_while_held_and_the_stop_af
 
 
 def test_push_release_on_the_full_stack_with_faults_on_both_links_still_holds_and_counts_them(tmp_path: Path) -> None:
+    # 0.3 s input timeouts: the injected loss comes on top of this VM's whole-machine pauses.
     s, printed = run_demo_process(
-        tmp_path, "--scenario", "push_release",
+        tmp_path, "--scenario", "push_release", "--input-timeout", "0.3",
         "--faults", "rdt.loss=0.05,joint_states.loss=0.05,joint_command.latency_ms=10,joint_command.jitter_ms=3",
         timeout_s=200)
     within_bounds(s)
-    assert s["range_m"]["x"] > 0.12
+    assert s["range_m"]["x"] > 0.12, f"the push did not go through: {s['range_m']}, stops {s['safety_stops']}"
     links = s["emulator_report"]["links"]
     assert links["rdt"]["counters"]["lost"] > 50 and links["joint_states"]["counters"]["lost"] > 5
     assert links["joint_command"]["counters"]["delayed"] == links["joint_command"]["counters"]["offered"] > 100

@@ -1,5 +1,6 @@
-"""Workspace constraints of the guard level (issue 9, in progress): each σ and gradient against
-finite differences, rows that enter only when active, and the divergence they are there to prevent."""
+"""The workspace guard: each constraint's σ and gradient against finite differences, rows that enter
+only when active, and in closed loop (kinematic and PyBullet) the walls it makes — the edge of the
+reach, a joint limit, a table — against what the same pushes do without it."""
 
 from __future__ import annotations
 
@@ -117,15 +118,105 @@ def test_workspace_rows_join_the_guard_level_only_when_active() -> None:
     assert A.shape[0] == len(active) and np.all(b < 0)
 
 
-def test_without_the_workspace_guard_a_pull_to_the_edge_loses_the_orientation() -> None:
-    """Issue 9's finding, reproduced in the kinematic closed loop: the reason for the guard."""
+NO_WORKSPACE_GUARD = {"guard.reach": False, "guard.max_radius_m": 0.0}
+
+
+def play(name: str, plant: str, **overrides) -> tuple[dict, list]:
     from sim_backend.lockstep import run_lockstep
     from sim_backend.scenario import load_scenario
     from sim_backend.trace import summarize
 
-    sc = load_scenario("pull_to_edge")
-    result = run_lockstep(sc, load_config(None, dict(sc.controller)), plant="kinematic")
-    s = summarize(result.trace, result.facts)
-    assert max(s["max_dev_deg"].values()) > 3.0  # far outside the ±1° bound
-    yaw = np.degrees([x.rpy[2] for x in result.trace])
-    assert np.ptp(np.unwrap(np.radians(yaw))) > math.radians(45.0)  # and the tool spins about its axis
+    sc = load_scenario(name)
+    result = run_lockstep(sc, load_config(None, {**sc.controller, **overrides}), plant=plant)
+    assert result.settle_timeouts == 0
+    return summarize(result.trace, result.facts), result.trace
+
+
+def within_bounds(s: dict, slack_deg: float = 0.0) -> None:
+    for angle, dev in s["max_dev_deg"].items():
+        limit = s["bound_deg"][angle] + s["band_deg"][angle] + slack_deg
+        assert dev <= limit, f"{angle} deviated {dev:.3f}° > {limit:.3f}°"
+
+
+def shoulder_distance(trace: list) -> np.ndarray:
+    return np.array([np.linalg.norm(np.array(x.position) - MODEL.joint_origin("right_j1", np.array(x.q)))
+                     for x in trace])
+
+
+@pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
+def test_pulling_to_the_edge_stops_the_tool_at_the_guard_and_the_orientation_holds(plant: str) -> None:
+    s, trace = play("pull_to_edge", plant)
+    within_bounds(s)
+    assert shoulder_distance(trace).max() < 0.78 + 0.03  # the hand went on to 1.1 m from the base axis
+    assert s["range_m"]["x"] < 0.45
+    assert s["guard_active_s"].get("radius", 0.0) > 3.0  # held at the wall while the hand pulled
+    assert s["max_command_ratio"] <= 1.0 + 1e-9 and s["max_tool_speed"] < 0.2
+    assert s["safety_stops"] == [] and s["stop_time_s"] is not None and s["stop_time_s"] < 1.0
+
+
+@pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
+def test_without_the_workspace_guard_the_same_pull_loses_the_orientation(plant: str) -> None:
+    """Issue 9's finding, reproduced: the reason for the guard."""
+    s, trace = play("pull_to_edge", plant, **NO_WORKSPACE_GUARD)
+    assert max(s["max_dev_deg"].values()) > 2.0  # twice the bound and more
+    assert shoulder_distance(trace).max() > 0.8  # the elbow straightened
+
+
+def test_when_the_orientation_stays_lost_the_safety_layer_stops_instead_of_carrying_on() -> None:
+    s, _ = play("pull_to_edge", "kinematic", **NO_WORKSPACE_GUARD)
+    assert s["safety_stops"] == ["orientation_lost"]  # roll beyond 1° + 2° for 0.5 s
+    s, _ = play("pull_to_edge", "kinematic", **NO_WORKSPACE_GUARD, **{"safety.violation_time_s": 100.0})
+    assert s["safety_stops"] == [] and max(s["max_dev_deg"].values()) > 5.0  # left alone, it goes on
+
+
+@pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
+def test_twisting_to_the_wrist_limit_stops_right_j6_at_its_margin_and_without_the_guard_it_reaches_the_limit(
+        plant: str) -> None:
+    upper = MODEL.upper[6]
+    s, trace = play("pull_to_joint_limit", plant)
+    q6 = np.array([x.q[6] for x in trace])
+    assert q6.max() <= upper - math.radians(5.0) + math.radians(0.2)
+    assert s["guard_active_s"].get("j6_upper", 0.0) > 1.0
+    # Level 1 holds at its bound while the twist re-routes through the shoulder; over the 30 Hz lag it
+    # overshoots the ideal band of eq. (20) by a few hundredths of a degree (see the closing note).
+    within_bounds(s, slack_deg=0.05)
+    assert s["safety_stops"] == []
+    s, trace = play("pull_to_joint_limit", plant, **{"guard.enabled": False})
+    assert max(x.q[6] for x in trace) > upper - math.radians(0.5)  # at the hardware limit
+
+
+@pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
+def test_a_table_fence_is_never_crossed_by_a_downward_push(plant: str) -> None:
+    s, trace = play("push_down_on_table", plant)
+    assert min(x.position[2] for x in trace) >= 0.10 - 0.003
+    within_bounds(s)
+    assert s["guard_active_s"].get("plane0", 0.0) > 2.0
+    s, trace = play("push_down_on_table", "kinematic", **{"guard.fence_planes": []})
+    assert min(x.position[2] for x in trace) < 0.0  # the same push without the fence goes through the table
+
+
+def test_an_active_guard_row_is_met_exactly_before_the_transport_rows_get_what_is_left() -> None:
+    cfg = load_config(None, {"guard.max_radius_m": 0.7, "level1.max_dev_deg": [0.1, 0.1, 0.1]})
+    ctl = CooperativeController(cfg)
+    q = np.array([0.0, -0.45, 0.0, 0.8, 0.0, 1.2, 3.3161])  # 0.74 m from the shoulder: radius active
+    kin = MODEL.kinematics(q)
+    ctx = TickContext(kin, np.full(7, 0.05), np.array([30.0, 0, 0, 0, 0, 0]), np.zeros(6), kin.J @ np.full(7, 0.05),
+                      np.zeros(7), cfg.ts_s)
+    rows = [level.rows(ctx) for level in ctl.levels]
+    assert rows[0][0].shape[0] >= 1 and rows[1][0].shape[0] >= 1  # guard and level 1 both have rows
+    qdd = ctl.solver.solve(rows, ctl._tolerances).qdd
+    A, b = rows[0]
+    assert np.allclose(A @ qdd, b, atol=1e-9)  # the guard's equality holds whatever the levels below want
+
+
+def test_a_violation_watch_fires_only_after_a_row_stays_past_its_allowance_for_its_hold_time() -> None:
+    from controller.safety import ViolationWatch
+
+    watch = ViolationWatch(("roll", "radius"), np.array([math.radians(2.0), 0.03]), ("rad", "m"), 0.5)
+    for _ in range(20):  # chattering across the bound: never continuously past the allowance
+        assert watch.update(np.array([math.radians(2.5), 0.0]), 0.02) is None
+        assert watch.update(np.array([0.0, 0.0]), 0.02) is None
+    message = None
+    for _ in range(30):
+        message = message or watch.update(np.array([0.0, 0.05]), 0.02)
+    assert message is not None and message.startswith("radius has been past its bound by more than 0.03 m")
