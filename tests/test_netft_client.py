@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import time
 
+import numpy as np
 import pytest
 
 from drivers.ati_netft import rdt
@@ -79,7 +80,10 @@ def test_streams_from_the_emulator_without_loss(rate: int, buffered: bool, per: 
             assert good >= 0.8 * 3.0 * rate  # and the box kept its rate (both share this loop)
             assert (stats.lost, stats.out_of_order, stats.duplicate, stats.bad_datagrams) == (0, 0, 0, 0)
             assert got[-1].wrench == pytest.approx(WRENCH, abs=1e-6)
-            assert [s.rdt_sequence for s in got] == list(range(1, len(got) + 1))
+            seq = np.array([s.rdt_sequence for s in got])
+            # compared as arrays: pytest's diff of two 20 000-item lists takes minutes to print
+            breaks = np.flatnonzero(np.diff(seq) != 1)
+            assert seq[0] == 1 and breaks.size == 0, f"sequence breaks after records {breaks[:5].tolist()} of {seq.size}"
             if buffered:
                 assert box.datagrams_sent * per == box.records_sent
 
