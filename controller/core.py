@@ -133,6 +133,10 @@ class TickStatus:
             f"{s.name}.{n}" for s in self.levels for n, a, p in zip(s.names, s.active, s.predicted) if a or p
         ]
 
+    def active_in(self, name: str) -> list[str]:
+        """The constraints of level ``name`` in force this tick (predicted rows included); [] if it has none."""
+        return [n for s in self.levels if s.name == name for n, a, p in zip(s.names, s.active, s.predicted) if a or p]
+
     def chattering_bound(self) -> dict[str, np.ndarray]:
         """Eq. (20), Tₛ·u⁺·diag(W), per level and constraint (units of φ)."""
         return {s.name: chattering_bound(self.ts, s.u_plus, s.weights) for s in self.levels}

@@ -95,10 +95,20 @@ def smallest_singular_value_gradient(jac: np.ndarray, length_m: float) -> tuple[
     for the geometric Jacobian ∂J_k/∂q_i = z_i × J_k for i ≤ k (both halves), while for i > k only
     the linear half moves, ∂J_k,v/∂q_i = z_k × J_i,v. With z_k = J_k,ω this needs J alone.
     """
+    A, s, u = _scaled_smallest(jac, length_m)
+    return s, _smallest_singular_gradient(jac, length_m, A, s, u)
+
+
+def _scaled_smallest(jac: np.ndarray, length_m: float) -> tuple[np.ndarray, float, np.ndarray]:
+    """A = [J_v; L·J_ω], its smallest singular value and left singular vector."""
     A = np.vstack((jac[:3], length_m * jac[3:]))
     lam, U = np.linalg.eigh(A @ A.T)  # 6 × 6: cheaper than an SVD of A; ascending
-    s = math.sqrt(max(float(lam[0]), 0.0))
-    u = U[:, 0]
+    return A, math.sqrt(max(float(lam[0]), 0.0)), U[:, 0]
+
+
+def _smallest_singular_gradient(jac: np.ndarray, length_m: float, A: np.ndarray, s: float,
+                                u: np.ndarray) -> np.ndarray:
+    """∂s_min/∂q from the decomposition :func:`_scaled_smallest` gave (see the public function)."""
     v = (A.T @ u) / s if s > 0.0 else np.zeros(A.shape[1])
     up, uw = u[:3], u[3:]
     Jv, z = jac[:3].T, jac[3:].T  # (7, 3): rows are J_k,v and z_k
@@ -110,7 +120,7 @@ def smallest_singular_value_gradient(jac: np.ndarray, length_m: float) -> tuple[
     prefix = np.zeros_like(z)
     np.cumsum(v[:-1, None] * z[:-1], axis=0, out=prefix[1:])
     term2 = (Jv * _cross_rows(up, prefix)).sum(axis=1)
-    return s, term1 + term2
+    return term1 + term2
 
 
 class ReachConstraint(Constraint):
@@ -132,12 +142,10 @@ class ReachConstraint(Constraint):
 
     def evaluate(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         jac = world_jacobian(ctx.kin)
-        A = np.vstack((jac[:3], self.length_m * jac[3:]))
-        s_min = math.sqrt(max(float(np.linalg.eigvalsh(A @ A.T)[0]), 0.0))
+        A, s_min, u = _scaled_smallest(jac, self.length_m)
         if s_min > self.skip_above * self.floor:
             return np.array([self.floor - s_min]), np.zeros(1), self._zero
-        s_min, grad = smallest_singular_value_gradient(jac, self.length_m)
-        G = -grad[None, :]
+        G = -_smallest_singular_gradient(jac, self.length_m, A, s_min, u)[None, :]
         return np.array([self.floor - s_min]), G @ ctx.dq, G
 
 

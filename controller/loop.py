@@ -194,13 +194,10 @@ class ControllerLoop:
             before = self.core.phase
             dq, status = self.core.tick(inputs)
             self.ticks += 1
-            for snap in status.levels:
-                if snap.name in self.active_ticks and (snap.active.any() or snap.predicted.any()):
-                    self.active_ticks[snap.name] += 1
-                if snap.name == "guard":
-                    for name, a, p in zip(snap.names, snap.active, snap.predicted):
-                        if a or p:
-                            self.guard_ticks[name] = self.guard_ticks.get(name, 0) + 1
+            for level in self.active_ticks:
+                self.active_ticks[level] += bool(status.active_in(level))
+            for name in status.active_in("guard"):
+                self.guard_ticks[name] = self.guard_ticks.get(name, 0) + 1
             if before is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED and self.cfg.bias_after_preposition:
                 self._request_bias()
             msg = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], dq.tolist(), [])

@@ -24,7 +24,8 @@ import numpy as np
 from controller.config import ControllerConfig, load_config, profile_as_toml
 from controller.errors import ConfigError
 from sim_backend.scenario import Scenario, ScenarioError, load_scenario
-from sim_backend.trace import LevelCounts, RunFacts, TraceSample, constrained_angles, format_results, summarize
+from sim_backend.trace import (LevelCounts, RunFacts, TraceSample, constrained_angles, format_results, summarize,
+                               wrap_deg)
 
 INPUT_TIMEOUT_S = 0.2
 """Stale-input timeout of the controller and the bridge's watchdogs in the demo (s). A cell uses
@@ -238,7 +239,7 @@ def _follow(procs: dict, truth: _Collected, status: _Collected, config: Controll
                             f"{doc.get('phase') if doc else 'unknown'}); is the controller engaged?")
         if doc is not None and (tty or elapsed >= next_line):
             devs = " ".join(
-                f"{a} {_wrap(math.degrees(doc['rpy'][axes[a]]) - config.level1.ref_deg[axes[a]]):+.2f}°" for a in index)
+                f"{a} {wrap_deg(math.degrees(doc['rpy'][axes[a]]) - config.level1.ref_deg[axes[a]]):+.2f}°" for a in index)
             force = float(np.linalg.norm(doc.get("operator_wrench", [0.0] * 3)[:3]))
             st = status.last or {}
             line = (f"[{doc['t']:6.1f} s] {doc['phase']:<28} {devs}  |F| {force:4.1f} N  "
@@ -249,9 +250,6 @@ def _follow(procs: dict, truth: _Collected, status: _Collected, config: Controll
     if tty:
         print(file=say)
 
-
-def _wrap(deg: float) -> float:
-    return (deg + 180.0) % 360.0 - 180.0
 
 
 def _facts(truth: list[tuple[float, dict]], status: list[tuple[float, dict]], health: list[tuple[float, dict]],
@@ -339,7 +337,7 @@ def write_truth_figure(trace: list[TraceSample], facts: RunFacts, path: Path, ti
     ax[0].set_title("tool path (base frame)")
     axes = {"roll": 0, "pitch": 1, "yaw": 2}
     for name, (ref, bound) in facts.constrained.items():
-        ax[1].plot(t, _wrap_array(rpy[:, axes[name]] - ref), lw=0.9, label=f"{name} − {ref:g}°")
+        ax[1].plot(t, wrap_deg(rpy[:, axes[name]] - ref), lw=0.9, label=f"{name} − {ref:g}°")
         ax[1].axhline(bound, color="k", lw=0.6, ls="--")
         ax[1].axhline(-bound, color="k", lw=0.6, ls="--")
     ax[1].set_xlabel("time (s)")
@@ -359,6 +357,3 @@ def write_truth_figure(trace: list[TraceSample], facts: RunFacts, path: Path, ti
     plt.close(fig)
     return path
 
-
-def _wrap_array(x: np.ndarray) -> np.ndarray:
-    return (x + 180.0) % 360.0 - 180.0

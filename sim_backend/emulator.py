@@ -146,9 +146,7 @@ class PhysicsArm:
         for _ in range(n):
             if self.runner is not None:
                 hand = self.runner.update(w.time_s, w.handle_position, is_moving(w), commanded)
-                h = w.hand
-                h.grasped, h.target, h.velocity = hand.grasped, hand.target, hand.velocity
-                h.turn_rad, h.turn_rate = hand.turn_rad, hand.turn_rate
+                w.hand.follow(hand)
             w.step()
 
     @property

@@ -172,7 +172,6 @@ class KinematicWorld:
         self.command = np.zeros(7)
         self.wrench = np.zeros(6)
         self.operator_wrench = self.wrench
-        self._grasp_rotation: np.ndarray | None = None
         self._update()
 
     def close(self) -> None:
@@ -187,8 +186,9 @@ class KinematicWorld:
         return self.plant.dq
 
     def set_command(self, dq_cmd: np.ndarray) -> None:
-        cmd = np.asarray(dq_cmd, dtype=float)
-        self.command = np.clip(np.where(np.isfinite(cmd), cmd, 0.0), -self.v_max, self.v_max)
+        from sim_backend.physics import clip_command
+
+        self.command = clip_command(dq_cmd, self.v_max)
 
     def _update(self) -> None:
         kin = self.model.kinematics(self.plant.q)
@@ -204,23 +204,11 @@ class KinematicWorld:
         self.plant.step(self.command, self.dt)
         self.time_s += self.dt
         self._update()
-        h, op = self.hand, self.config.operator
-        if not h.grasped:
-            self._grasp_rotation = None
+        pull = self.hand.pull(self.config.operator, self.handle_position, self.handle_velocity, self.rotation,
+                              self.angular_velocity)
+        if pull is None:
             self.wrench = np.zeros(6)
         else:
-            if self._grasp_rotation is None:
-                self._grasp_rotation = self.rotation.copy()
-            force = op.stiffness_n_m * (h.target - self.handle_position) + op.damping_n_s_m * (
-                h.velocity - self.handle_velocity)
-            norm = float(np.linalg.norm(force))
-            if norm > op.max_force_n:
-                force *= op.max_force_n / norm
-            c, s = math.cos(h.turn_rad), math.sin(h.turn_rad)
-            rel = self.rotation.T @ self._grasp_rotation @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            twist = math.atan2(rel[1, 0], rel[0, 0])
-            tz = op.torsion_nm_rad * twist + op.torsion_damping_nm_s_rad * (
-                h.turn_rate - float(self.angular_velocity @ self.rotation[:, 2]))
-            tz = max(-op.max_torque_nm, min(op.max_torque_nm, tz))
+            force, tz = pull
             self.wrench = np.concatenate([self.rotation.T @ force, [0.0, 0.0, tz]])
         self.operator_wrench = self.wrench

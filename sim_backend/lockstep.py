@@ -100,22 +100,16 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
             last_phase = status.phase
             if runner.grasped:
                 counts.ticks += 1
-                for snap in status.levels:
-                    if snap.name in ("level1", "level2") and (np.any(snap.active) or np.any(snap.predicted)):
-                        setattr(counts, snap.name, getattr(counts, snap.name) + 1)
-            for snap in status.levels:
-                if snap.name == "guard":
-                    for name, a, p in zip(snap.names, snap.active, snap.predicted):
-                        if a or p:
-                            guard_ticks[name] = guard_ticks.get(name, 0) + 1
+                counts.level1 += bool(status.active_in("level1"))
+                counts.level2 += bool(status.active_in("level2"))
+            for name in status.active_in("guard"):
+                guard_ticks[name] = guard_ticks.get(name, 0) + 1
             max_ratio = max(max_ratio, float(np.max(np.abs(dq_cmd) / v_allowed)))
             w.set_command(dq_cmd)
             commanded = status.phase is Phase.ENGAGED
             for _ in range(steps_per_tick):
                 hand = runner.update(w.time_s, w.handle_position, is_moving(w), commanded)
-                h = w.hand
-                h.grasped, h.target, h.velocity = hand.grasped, hand.target, hand.velocity
-                h.turn_rad, h.turn_rate = hand.turn_rad, hand.turn_rate
+                w.hand.follow(hand)
                 w.step()
             trace.append(TraceSample(w.time_s, tuple(w.position), tuple(w.rpy), w.tool_speed, runner.grasped,
                                      "done" if runner.done else scenario.steps[runner.index].phase, tuple(w.q)))

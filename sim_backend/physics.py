@@ -132,6 +132,38 @@ class Hand:
     difference between it and the tool's own turn."""
     turn_rate: float = 0.0
     """Its rate (rad/s)."""
+    grasp_rotation: np.ndarray | None = None
+    """The tool's orientation when the hand took the handle: the grip's zero twist (set by :meth:`pull`)."""
+
+    def follow(self, command) -> None:
+        """Take position, velocity and wrist turn from a :class:`sim_backend.scenario.HandCommand`."""
+        self.grasped, self.target, self.velocity = command.grasped, command.target, command.velocity
+        self.turn_rad, self.turn_rate = command.turn_rad, command.turn_rate
+
+    def pull(self, op: OperatorConfig, handle_position: np.ndarray, handle_velocity: np.ndarray,
+             rotation: np.ndarray, angular_velocity: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """What the hand applies to the handle: (force in N, base frame; torque about the tool z axis in
+        N·m), from the spring-damper and the torsional grip, each capped; None when not holding it."""
+        if not self.grasped:
+            self.grasp_rotation = None
+            return None
+        if self.grasp_rotation is None:
+            self.grasp_rotation = rotation.copy()
+        force = op.stiffness_n_m * (self.target - handle_position) + op.damping_n_s_m * (self.velocity - handle_velocity)
+        norm = float(np.linalg.norm(force))
+        if norm > op.max_force_n:
+            force *= op.max_force_n / norm
+        c, s = math.cos(self.turn_rad), math.sin(self.turn_rad)
+        rel = rotation.T @ self.grasp_rotation @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        twist = math.atan2(rel[1, 0], rel[0, 0])  # hand vs tool about the tool z axis
+        tz = op.torsion_nm_rad * twist + op.torsion_damping_nm_s_rad * (self.turn_rate - float(angular_velocity @ rotation[:, 2]))
+        return force, max(-op.max_torque_nm, min(op.max_torque_nm, tz))
+
+
+def clip_command(dq_cmd: np.ndarray, v_max: np.ndarray) -> np.ndarray:
+    """A joint velocity command as the robot takes it: non-finite entries dropped, clipped to ±v_max (rad/s)."""
+    cmd = np.asarray(dq_cmd, dtype=float)
+    return np.clip(np.where(np.isfinite(cmd), cmd, 0.0), -v_max, v_max)
 
 
 def _inertial(mass: float, xyz: tuple[float, float, float], ixx: float, iyy: float, izz: float) -> str:
@@ -206,7 +238,6 @@ class SawyerWorld:
         self.plate_com = np.array([0.0, 0.0, cfg.tool.plate_offset_m])
         """Plate centre of mass = handle, in the sensor frame (m)."""
         self.hand = Hand()
-        self._grasp_rotation: np.ndarray | None = None
         self.command = np.zeros(7)
         self.reference = np.zeros(7)
         """The lagged velocity reference the motors hold (rad/s)."""
@@ -240,8 +271,7 @@ class SawyerWorld:
 
     def set_command(self, dq_cmd: np.ndarray) -> None:
         """The joint velocity command the robot's loop tracks from now on (rad/s, clipped to the URDF limits)."""
-        cmd = np.asarray(dq_cmd, dtype=float)
-        self.command = np.clip(np.where(np.isfinite(cmd), cmd, 0.0), -self.v_max, self.v_max)
+        self.command = clip_command(dq_cmd, self.v_max)
 
     def step(self) -> None:
         """Advance the world by one physics step (``dt`` seconds)."""
@@ -291,29 +321,17 @@ class SawyerWorld:
         return float(np.linalg.norm(v))
 
     def _apply_hand(self) -> None:
-        h, op = self.hand, self.config.operator
-        if not h.grasped:
+        pull = self.hand.pull(self.config.operator, self.handle_position, self.handle_velocity, self.rotation,
+                              self.angular_velocity)
+        if pull is None:
             self.operator_wrench = np.zeros(6)
-            self._grasp_rotation = None
             return
-        if self._grasp_rotation is None:
-            self._grasp_rotation = self.rotation.copy()
-        force = op.stiffness_n_m * (h.target - self.handle_position) + op.damping_n_s_m * (h.velocity - self.handle_velocity)
-        norm = float(np.linalg.norm(force))
-        if norm > op.max_force_n:
-            force *= op.max_force_n / norm
-        c, s = math.cos(h.turn_rad), math.sin(h.turn_rad)
-        hand_rotation = self._grasp_rotation @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        rel = self.rotation.T @ hand_rotation
-        twist = math.atan2(rel[1, 0], rel[0, 0])  # hand vs tool about the tool z axis
-        z = self.rotation[:, 2]
-        tz = op.torsion_nm_rad * twist + op.torsion_damping_nm_s_rad * (h.turn_rate - float(self.angular_velocity @ z))
-        tz = max(-op.max_torque_nm, min(op.max_torque_nm, tz))
-        torque = z * tz
+        force, tz = pull
         self._p.applyExternalForce(self.body, self.plate_link, force.tolist(), self.handle_position.tolist(),
                                    pybullet.WORLD_FRAME)
         if tz:
-            self._p.applyExternalTorque(self.body, self.plate_link, torque.tolist(), pybullet.WORLD_FRAME)
+            self._p.applyExternalTorque(self.body, self.plate_link, (self.rotation[:, 2] * tz).tolist(),
+                                        pybullet.WORLD_FRAME)
         f_tool = self.rotation.T @ force
         self.operator_wrench = np.concatenate([f_tool, _cross(self.plate_com, f_tool) + [0.0, 0.0, tz]])
 

@@ -82,7 +82,8 @@ class RunFacts:
     """Largest |q̇_c| over the joint velocity limit the safety layer allows (≤ 1 means within), if known."""
 
 
-def _wrap_deg(x: np.ndarray) -> np.ndarray:
+def wrap_deg(x: float | np.ndarray) -> float | np.ndarray:
+    """An angle or an array of angles (deg) wrapped to [−180, 180)."""
     return (x + 180.0) % 360.0 - 180.0
 
 
@@ -104,7 +105,7 @@ def summarize(trace: list[TraceSample], facts: RunFacts) -> dict[str, Any]:
     axes = {"roll": 0, "pitch": 1, "yaw": 2}
     max_dev = {}
     for name, (ref, _bound) in facts.constrained.items():
-        dev = np.abs(_wrap_deg(rpy[first:, axes[name]] - ref))
+        dev = np.abs(wrap_deg(rpy[first:, axes[name]] - ref))
         max_dev[name] = float(dev.max()) if dev.size else math.nan
     held = pos[grasped] if grasped.any() else pos[:0]
     range_m = [float(held[:, i].max() - held[:, i].min()) if len(held) else 0.0 for i in range(3)]

@@ -16,15 +16,7 @@ from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
 from sim_backend.launch import free_port
 from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig
 from sim_backend.ros_master import EmulatedRosMaster
-
-
-async def until(predicate, timeout_s: float, what: str) -> float:
-    t0 = time.monotonic()
-    while not predicate():
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.005)
-    return time.monotonic() - t0
+from waiting import until
 
 
 def command(dq) -> bytes:

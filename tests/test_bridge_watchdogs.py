@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from bridge.daemon import BridgeDaemon
-from cell_harness import Cell, until
+from cell_harness import Cell
+from waiting import until
 
 
 def ramp_ok(daemon: BridgeDaemon, trace: list[np.ndarray]) -> None:

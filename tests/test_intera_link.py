@@ -10,7 +10,6 @@ import shutil
 import socket
 import struct
 import subprocess
-import time
 
 import numpy as np
 import pytest
@@ -22,14 +21,7 @@ from drivers.intera_udp.sawyer import SawyerLink
 from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
 from sim_backend.launch import start_emulated_robot, stop_process
 from sim_backend.ros_master import EmulatedRosMaster
-
-
-async def until(predicate, timeout_s: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached in time")
-        await asyncio.sleep(0.01)
+from waiting import until
 
 
 def sawyer_test(body):

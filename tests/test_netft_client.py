@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import time
 
 import numpy as np
 import pytest
@@ -14,18 +13,10 @@ from drivers.ati_netft.client import NetFTClient
 from drivers.ati_netft.errors import NetFTTimeout
 from drivers.ati_netft.status import Severity, severity
 from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig, constant
+from waiting import until
 
 CAL = Calibration(1_000_000, 1_000_000)
 WRENCH = (1.0, -2.0, 3.0, 0.1, -0.2, 0.3)
-
-
-async def until(predicate, timeout_s: float = 3.0) -> None:
-    """Wait (bounded) until ``predicate()`` holds."""
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached in time")
-        await asyncio.sleep(0.005)
 
 
 class FakeSensor(asyncio.DatagramProtocol):

@@ -10,23 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from sim_backend.demo import scenario_config
-from sim_backend.lockstep import run_lockstep
-from sim_backend.scenario import load_scenario
+from scenario_runs import play, within_bounds
 from sim_backend.trace import summarize
 
 
 def lockstep(name: str) -> dict:
-    sc = load_scenario(name)
-    result = run_lockstep(sc, scenario_config(sc), max_s=sc.scripted_duration() + 60)
-    assert result.settle_timeouts == 0, "the robot never came to rest before the grasp"
-    return summarize(result.trace, result.facts)
-
-
-def within_bounds(summary: dict) -> None:
-    for angle, dev in summary["max_dev_deg"].items():
-        limit = summary["bound_deg"][angle] + summary["band_deg"][angle]
-        assert dev <= limit, f"{angle} deviated {dev:.3f}° > bound + band {limit:.3f}°"
+    return play(name)[0]
 
 
 def experiment1_accepted(s: dict) -> None:

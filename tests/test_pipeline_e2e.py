@@ -15,14 +15,7 @@ from bridge.zenoh_io import Keys, ZenohConfig, open_session
 from sim_backend.launch import cli_process as spawn
 from sim_backend.launch import free_port, start_emulated_ft, start_emulated_robot
 from sim_backend.launch import stop_process as end
-
-
-def wait_for(predicate, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
+from waiting import wait_for
 
 
 def check_recording(path: Path, keys: Keys) -> None:

@@ -17,6 +17,7 @@ from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import Float64, JointState, String
 from drivers.intera_udp.xmlrpc_http import call
 from sim_backend.launch import free_port, stop_process
+from waiting import until
 
 PEERS = Path(__file__).parent / "ros_peers"
 SYSTEM_PYTHON = "/usr/bin/python3"
@@ -72,14 +73,6 @@ def ros_env(master: str) -> dict[str, str]:
 def rospy_peer(master: str, *args: str) -> subprocess.Popen:
     return subprocess.Popen([SYSTEM_PYTHON, str(PEERS / "rospy_peer.py"), *args], env=ros_env(master),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-async def until(predicate, timeout_s: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached in time")
-        await asyncio.sleep(0.02)
 
 
 @needs_master

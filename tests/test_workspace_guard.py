@@ -21,6 +21,7 @@ from controller.levels import (
     world_jacobian,
 )
 from controller.robot_model import NEUTRAL_POSE, SawyerModel
+from scenario_runs import play, within_bounds
 
 MODEL = SawyerModel()
 
@@ -119,23 +120,6 @@ def test_workspace_rows_join_the_guard_level_only_when_active() -> None:
 
 
 NO_WORKSPACE_GUARD = {"guard.reach": False, "guard.max_radius_m": 0.0}
-
-
-def play(name: str, plant: str, **overrides) -> tuple[dict, list]:
-    from sim_backend.lockstep import run_lockstep
-    from sim_backend.scenario import load_scenario
-    from sim_backend.trace import summarize
-
-    sc = load_scenario(name)
-    result = run_lockstep(sc, load_config(None, {**sc.controller, **overrides}), plant=plant)
-    assert result.settle_timeouts == 0
-    return summarize(result.trace, result.facts), result.trace
-
-
-def within_bounds(s: dict, slack_deg: float = 0.0) -> None:
-    for angle, dev in s["max_dev_deg"].items():
-        limit = s["bound_deg"][angle] + s["band_deg"][angle] + slack_deg
-        assert dev <= limit, f"{angle} deviated {dev:.3f}° > {limit:.3f}°"
 
 
 def shoulder_distance(trace: list) -> np.ndarray:
