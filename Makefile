@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: install test demo dc-motor bench clean
+.PHONY: install test demo dc-motor bench faults fuzz soak clean
 
 install: $(STAMP)
 
@@ -33,6 +33,19 @@ bench: install
 	$(BIN)/python benchmarks/ft_ingest.py --json $(OUT)/bench/ft_ingest.json
 	$(BIN)/python benchmarks/intera_link.py --json $(OUT)/bench/intera_link.json
 	$(BIN)/python benchmarks/emulator_rtf.py --json $(OUT)/bench/emulator_rtf.json
+
+# The whole fault matrix (59 cells of push_release on the full stack, ~10 min); the report is kept in docs/faults.md.
+faults: install
+	$(BIN)/cotrans faults --out $(OUT)/faults --json $(OUT)/faults/faults.json --md docs/faults.md
+
+# Every decoder and parser under Hypothesis with 10^5 inputs each (the suite runs a few hundred).
+fuzz: install
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -q -p no:cacheprovider --hypothesis-show-statistics \
+	  tests/test_fuzz_decoders.py tests/test_fuzz_ros_wire.py
+
+# 10 minutes of guided motion with moderate faults: memory, sockets, threads and loop timing.
+soak: install
+	$(BIN)/cotrans soak --minutes 10 --out $(OUT)/soak --json $(OUT)/soak/soak.json
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis *.egg-info

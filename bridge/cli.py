@@ -282,6 +282,38 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_faults(args: argparse.Namespace) -> int:
+    from sim_backend.fault_matrix import matrix, quick_matrix, run_matrix, update_document
+
+    cells = quick_matrix() if args.quick else matrix()
+    if args.only:
+        cells = [c for c in cells if args.only.lower() in c.name.lower()]
+        if not cells:
+            print(f"cotrans faults: no cell matches {args.only!r}; names look like 'RDT loss 5%'", file=sys.stderr)
+            return 2
+    doc = run_matrix(cells, Path(args.out), input_timeout_s=args.input_timeout)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+    if args.md:
+        update_document(Path(args.md), doc)
+    return 0 if doc["passed"] == doc["total"] else 1
+
+
+def cmd_soak(args: argparse.Namespace) -> int:
+    from sim_backend.soak import MODERATE_FAULTS, SoakError, run_soak
+
+    try:
+        report = run_soak(args.minutes, Path(args.out), MODERATE_FAULTS if args.faults is None else args.faults)
+    except SoakError as exc:
+        print(f"cotrans soak: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    return 0 if report["memory_ok"] and report["resources_stable"] else 1
+
+
 def _load(cls, path, sets, what: str):
     from controller.config import load_toml, parse_override
     from controller.errors import ConfigError
@@ -465,6 +497,23 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--input-timeout", type=float, default=0.2,
                     help="stale-input timeout of controller and bridge in s (default 0.2; a cell uses 0.1)")
     dm.set_defaults(func=cmd_demo)
+
+    fm = sub.add_parser("faults", help="the fault matrix: push_release once per fault, with a report table")
+    fm.add_argument("--quick", action="store_true", help="a representative subset (CI)")
+    fm.add_argument("--out", default="out/faults", help="directory for faults.md, faults.json and the profile")
+    fm.add_argument("--json", help="also write the report as JSON here")
+    fm.add_argument("--md", help="also put the table into this Markdown file, between its fault-matrix markers")
+    fm.add_argument("--only", help="run only cells whose name contains this, e.g. 'RDT loss'")
+    fm.add_argument("--input-timeout", type=float, default=0.2,
+                    help="stale-input timeout of controller and bridge in s (default 0.2, as the demo)")
+    fm.set_defaults(func=cmd_faults)
+
+    sk = sub.add_parser("soak", help="minutes of guided motion with moderate faults: memory, sockets, threads, timing")
+    sk.add_argument("--minutes", type=float, default=10.0, help="length of the motion (default 10)")
+    sk.add_argument("--faults", help="fault spec (default: 2%% loss on every link, 5±1 ms on the robot's links; '' for none)")
+    sk.add_argument("--out", default="out/soak", help="directory for soak.json, the scenario and the profile")
+    sk.add_argument("--json", help="also write the report as JSON here")
+    sk.set_defaults(func=cmd_soak)
 
     rb = sub.add_parser("robot", help="talk to a Sawyer over ROS 1 and print its state and joint states")
     rb.add_argument("--master", required=True, help="the robot's ROS master URI, e.g. http://sawyer.local:11311")

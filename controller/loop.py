@@ -18,6 +18,7 @@ import logging
 import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -94,7 +95,8 @@ class ControllerLoop:
         self.core = CooperativeController(controller_config)
         self.keys = Keys(cfg.robot_name)
         self.ticks = self.late = self.missed = self.bad_inputs = 0
-        self.jitter_us: list[float] = []
+        self.jitter_us: deque[float] = deque(maxlen=5000)
+        """Lateness of the most recent ticks (µs): the status reports their p99, so a long run shows drift."""
         self.active_ticks = {"level1": 0, "level2": 0}
         """Ticks with a row of level 1 / level 2 active (reported in status, for the demo's fractions)."""
         self.guard_ticks: dict[str, int] = {}
@@ -185,8 +187,7 @@ class ControllerLoop:
                 next_ns += skipped * period_ns
             elif lateness > period_ns // 10:
                 self.late += 1
-            if len(self.jitter_us) < 100_000:
-                self.jitter_us.append(max(0, lateness) * 1e-3)
+            self.jitter_us.append(max(0, lateness) * 1e-3)
             next_ns += period_ns
             inputs = self._inputs(joints, wrench, now)
             if inputs is None:
@@ -204,9 +205,10 @@ class ControllerLoop:
             cmd_pub.put(msg.encode(), attachment=struct.pack("<q", time.monotonic_ns()))
             if self.ticks % status_every == 0:
                 doc = status.to_dict()
-                jit = np.asarray(self.jitter_us[-5000:])
+                jit = np.asarray(self.jitter_us)
                 doc["loop"] = {"ticks": self.ticks, "late": self.late, "missed": self.missed,
                                "active_ticks": dict(self.active_ticks),
                                "guard_active_s": {k: n * ts for k, n in self.guard_ticks.items()},
                                "bad_inputs": self.bad_inputs, "jitter_p99_us": float(np.percentile(jit, 99)) if jit.size else None}
+                doc["wall"] = time.time()
                 status_pub.put(json.dumps(doc))

@@ -17,7 +17,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from controller.errors import ConfigError
 from sim_backend.scenario import Scenario, ScenarioError, load_scenario
 from sim_backend.trace import (LevelCounts, RunFacts, TraceSample, constrained_angles, format_results, summarize,
                                wrap_deg)
+
+if TYPE_CHECKING:
+    from sim_backend.stack import Collected
 
 INPUT_TIMEOUT_S = 0.2
 """Stale-input timeout of the controller and the bridge's watchdogs in the demo (s). A cell uses
@@ -128,96 +131,40 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
 # --- the full stack ----------------------------------------------------------------------------------
 
 
-class _Collected:
-    """Samples of one key with their arrival time (monotonic s), appended from Zenoh's thread."""
-
-    def __init__(self) -> None:
-        self.items: list[tuple[float, dict]] = []
-
-    def __call__(self, sample: Any) -> None:
-        try:
-            doc = json.loads(sample.payload.to_string())
-        except (ValueError, UnicodeDecodeError):
-            return
-        self.items.append((time.monotonic(), doc))
-
-    @property
-    def last(self) -> dict | None:
-        return self.items[-1][1] if self.items else None
-
-
 def _full_stack(opts: DemoOptions, scenario: Scenario, profile_path: Path,
                 config: ControllerConfig) -> tuple[list[TraceSample], RunFacts, dict[str, Any]]:
-    from bridge.record import Recorder
-    from bridge.zenoh_io import Keys, ZenohConfig, open_session
-    from sim_backend.launch import cli_process, free_port, start_emulator, stop_process
+    from sim_backend.stack import FullStack, StackError, StackOptions
 
-    keys = Keys(opts.robot)
+    mcap = opts.out / "run.mcap"
     # The bridge is the Zenoh hub, as in a cell (the controller connects to it); the emulator and this
     # process connect to it too. Not this process: it records, and a stall here must not stall routing.
-    hub = f"tcp/127.0.0.1:{free_port()}"
-    loopback = '["tcp/127.0.0.1:0"]'
-    mcap = opts.out / "run.mcap"
-    truth, status, health = _Collected(), _Collected(), _Collected()
-    procs: dict[str, Any] = {}
-    outputs: dict[str, str] = {}
-    session = recorder = None
-    subs: list[Any] = []
+    stack = FullStack(StackOptions(scenario=opts.scenario, profile_path=profile_path,
+                                   input_timeout_s=opts.input_timeout_s, faults=opts.faults, robot=opts.robot,
+                                   hub="bridge", record=mcap))
     say = opts.stream
     try:
-        args = ["--scenario", opts.scenario, "--connect", hub, "--robot", opts.robot]
-        if opts.faults:
-            args += ["--faults", opts.faults]
-        try:
-            procs["emulator"], cell = start_emulator(*args)
-        except RuntimeError as exc:
-            raise DemoError(str(exc)) from None
-        sets = {
-            "robot_name": opts.robot, "sensor.host": "127.0.0.1", "sensor.rdt_port": cell.rdt_port,
-            "sensor.http_port": cell.http_port, "robot.master_uri": cell.master_uri,
-            "robot.advertise_host": "127.0.0.1", "zenoh.listen": f'["{hub}"]', "zenoh.connect": "[]",
-            "watchdog.wrench_timeout_s": opts.input_timeout_s, "watchdog.joint_state_timeout_s": opts.input_timeout_s,
-        }
-        procs["daemon"] = cli_process("daemon", *_set_args(sets), drain=True)
-        session = open_session(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(hub,)))
-        recorder = Recorder(session, keys.all, mcap)
-        subs = [session.declare_subscriber(k, c) for k, c in
-                ((keys.emulator_truth, truth), (keys.controller_status, status), (keys.health, health))]
-        procs["controller"] = cli_process("controller", *_set_args({
-            "robot_name": opts.robot, "profile": f'"{profile_path}"', "zenoh.listen": loopback,
-            "zenoh.connect": f'["{hub}"]'}), drain=True)
+        stack.start()
         print(f"cotrans demo: {scenario.name} on the full stack (emulator, bridge, controller as processes; "
-              f"Zenoh at {hub}); faults: {opts.faults or 'none'}; input timeouts {opts.input_timeout_s * 1e3:.0f} ms",
-              file=say, flush=True)
-        _follow(procs, truth, status, config, scenario.scripted_duration() + SETTLE_ALLOWANCE_S, say)
+              f"Zenoh at {stack.hub_endpoint}); faults: {opts.faults or 'none'}; input timeouts "
+              f"{opts.input_timeout_s * 1e3:.0f} ms", file=say, flush=True)
+        _follow(stack.procs, stack.truth, stack.status, config, scenario.scripted_duration() + SETTLE_ALLOWANCE_S, say)
+    except StackError as exc:
+        raise DemoError(str(exc)) from None
     finally:
-        for name in ("controller", "daemon", "emulator"):  # the controller first: its stop is what a cell sees
-            if name in procs:
-                outputs[name] = stop_process(procs[name])[1]
-        for sub in subs:
-            sub.undeclare()
-        if recorder is not None:
-            recorder.close()
-        if session is not None:
-            session.close()
+        stack.stop()
+    truth = stack.truth
     trace = [TraceSample.from_dict(d) for _, d in truth.items]
-    facts = _facts(truth.items, status.items, health.items, config)
+    facts = run_facts(truth.items, stack.status.items, stack.health.items, config)
+    recorder = stack.recorder
     extra: dict[str, Any] = {"mcap": str(mcap), "recorded_messages": recorder.messages if recorder else 0}
     last_truth = truth.last or {}
     extra["real_time_factor"] = last_truth.get("real_time_factor")
     extra["settle_timeouts"] = last_truth.get("settle_timeouts")
-    extra["emulator_report"] = _last_json(outputs.get("emulator", ""))
+    extra["emulator_report"] = last_json(stack.outputs.get("emulator", ""))
     return trace, facts, extra
 
 
-def _set_args(sets: dict[str, Any]) -> list[str]:
-    out = []
-    for k, v in sets.items():
-        out += ["--set", f"{k}={v}"]
-    return out
-
-
-def _follow(procs: dict, truth: _Collected, status: _Collected, config: ControllerConfig, limit_s: float,
+def _follow(procs: dict, truth: "Collected", status: "Collected", config: ControllerConfig, limit_s: float,
             say: TextIO) -> None:
     """Print progress until the scenario is done; fail if a process dies or time runs out."""
     tty = hasattr(say, "isatty") and say.isatty()
@@ -252,9 +199,10 @@ def _follow(procs: dict, truth: _Collected, status: _Collected, config: Controll
 
 
 
-def _facts(truth: list[tuple[float, dict]], status: list[tuple[float, dict]], health: list[tuple[float, dict]],
+def run_facts(truth: list[tuple[float, dict]], status: list[tuple[float, dict]], health: list[tuple[float, dict]],
            config: ControllerConfig) -> RunFacts:
-    """Level activity in the grasped window, stops, and loop timing from what the processes published."""
+    """Level activity in the grasped window, stops, and loop timing from what the processes published
+    (``(arrival time, document)`` lists of the truth, the controller's status and the bridge's health)."""
     grasped_at = [t for t, d in truth if d.get("grasped")]
     counts = LevelCounts()
     if grasped_at:
@@ -302,7 +250,7 @@ def _facts(truth: list[tuple[float, dict]], status: list[tuple[float, dict]], he
                     missed_ticks=missed, loop=loop, guard_active_s=guard)
 
 
-def _last_json(output: str) -> dict | None:
+def last_json(output: str) -> dict | None:
     for line in reversed(output.splitlines()):
         line = line.strip()
         if line.startswith("{"):

@@ -86,6 +86,17 @@ class EmulatedSawyer:
         self.commands_received = self.commands_ignored = self.timeouts = 0
         self.command_latencies_s: deque[float] = deque(maxlen=100_000)
         """Receipt time − header stamp of each command (wall clock; same host only)."""
+        self.peak_velocity = np.zeros(7)
+        """Largest |velocity| (rad/s) per joint in an obeyed VELOCITY_MODE command."""
+        self.peak_acceleration = np.zeros(7)
+        """Largest |Δvelocity| / |Δstamp| (rad/s²) per joint between obeyed velocity commands, by
+        their header stamps (what the sender meant; arrival gaps squeeze under jitter)."""
+        self._last_velocity: tuple[float, np.ndarray] | None = None
+        self.last_timeout_wall: float | None = None
+        """Wall-clock time the command timeout last fell back to holding (s)."""
+        self.node_down = False
+        """The Intera node is down (:meth:`take_node_down`): nothing published, nothing obeyed, the
+        joint controller holds the arm."""
         self._seq = 0
         self._task: asyncio.Task | None = None
         self.silent_until = 0.0
@@ -143,6 +154,22 @@ class EmulatedSawyer:
                 target[index[name]] = v
         self.mode, self.target, self.last_command = msg.mode, target, time.monotonic()
         self.commands_received += 1
+        if msg.mode == JointCommand.VELOCITY_MODE:
+            self._track_peaks(msg.header.stamp, target)
+
+    def _track_peaks(self, stamp: float, velocity: np.ndarray) -> None:
+        np.maximum(self.peak_velocity, np.abs(velocity), out=self.peak_velocity)
+        if self._last_velocity is not None and stamp:
+            t0, v0 = self._last_velocity
+            dt = max(abs(stamp - t0), 1e-3)  # duplicates share a stamp and a value
+            np.maximum(self.peak_acceleration, np.abs(velocity - v0) / dt, out=self.peak_acceleration)
+        self._last_velocity = (stamp, velocity)
+
+    async def take_node_down(self) -> None:
+        """The Intera node dies (fault injection): its sockets close, joint states stop, commands are
+        no longer heard, and the joint controller holds the arm where it is."""
+        self.node_down, self.mode = True, 0
+        await self.node.close()
 
     def _on_timeout(self, msg: Float64, t_ns: int) -> None:
         self.command_timeout_s = min(1.0, max(0.0, msg.data))
@@ -178,6 +205,7 @@ class EmulatedSawyer:
             if self.mode and now - self.last_command > self.command_timeout_s:
                 self.mode = 0  # the controller falls back to holding position
                 self.timeouts += 1
+                self.last_timeout_wall = time.time()
             if not self.enabled or self.mode == 0:
                 target_v = np.zeros(7)
             elif self.mode == JointCommand.VELOCITY_MODE:
@@ -185,6 +213,8 @@ class EmulatedSawyer:
             else:
                 target_v = self.arm.velocity_toward(self.target)
             self.arm.step(dt, target_v)
+            if self.node_down:
+                continue
             period = 1.0 / self.rate_hz
             if next_js < now - 10 * period:  # fell far behind (a stall, or a rate change): resynchronise
                 next_js = now

@@ -201,7 +201,8 @@ class SawyerLink:
         return {
             "joint_states": {
                 "received": js.received, "rate_hz": self.joint_state_rate_hz, "transport": js.transport,
-                "gaps": js.gaps, "reconnects": js.reconnects, "bad_frames": js.bad_frames,
+                "gaps": js.gaps, "duplicates": js.duplicates, "out_of_order": js.out_of_order,
+                "seq_restarts": js.seq_restarts, "reconnects": js.reconnects, "bad_frames": js.bad_frames,
                 "latency_s": js.last_latency_s, "max_latency_s": js.max_latency_s,
                 "incomplete": self.incomplete_joint_states,
             },

@@ -42,6 +42,13 @@ class SubscriptionStats:
     bytes_received: int = 0
     bad_frames: int = 0
     gaps: int = 0
+    """Messages missing by header.seq (a later one arrived first)."""
+    duplicates: int = 0
+    """Messages whose header.seq repeats the last one: dropped."""
+    out_of_order: int = 0
+    """Messages older than the last one by header.seq: dropped (a stale state or command)."""
+    seq_restarts: int = 0
+    """Large backward seq jumps, taken as the publisher starting over."""
     reconnects: int = 0
     refused: int = 0
     transport: str = ""
@@ -236,6 +243,31 @@ class Subscriber:
         else:
             self.tap(body, self._deliver)
 
+    SEQ_LATE_WINDOW = 1000
+    """A header.seq further back than this is a publisher that started over, not a late message."""
+    SEQ_GAP_LIMIT = 100_000
+    """A forward jump longer than this (100 s at 1 kHz) is a restart, not loss."""
+
+    def _in_sequence(self, seq: int) -> bool:
+        """Count gaps; drop (and count) repeats and late messages. seq 0 is unsequenced: always taken
+        (roscpp leaves it 0; rospy and a Sawyer count up)."""
+        stats, last = self.stats, self._last_seq
+        if seq == 0 or last is None:
+            self._last_seq = seq or last
+            return True
+        if seq == last:
+            stats.duplicates += 1
+            return False
+        if last - self.SEQ_LATE_WINDOW < seq < last:
+            stats.out_of_order += 1
+            return False
+        if seq < last or seq - last > self.SEQ_GAP_LIMIT:
+            stats.seq_restarts += 1  # a jump either way too far to be loss
+        else:
+            stats.gaps += seq - last - 1
+        self._last_seq = seq
+        return True
+
     def _deliver(self, body: bytes) -> None:
         t_ns = time.monotonic_ns()
         stats = self.stats
@@ -254,9 +286,8 @@ class Subscriber:
             return
         header = getattr(msg, "header", None)
         if header is not None:
-            if self._last_seq is not None and header.seq > self._last_seq + 1:
-                stats.gaps += header.seq - self._last_seq - 1
-            self._last_seq = header.seq
+            if not self._in_sequence(header.seq):
+                return
             if header.stamp_sec:
                 latency = time.time() - header.stamp
                 stats.last_latency_s = latency

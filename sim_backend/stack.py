@@ -1,0 +1,190 @@
+"""The full stack as processes on loopback: emulator, bridge daemon and controller over Zenoh.
+
+:class:`FullStack` starts ``cotrans emulate``, ``cotrans daemon`` and ``cotrans controller`` (and, when
+asked, ``cotrans router`` as the Zenoh hub), opens a Zenoh session of its own that collects the
+emulator's truth, the controller's status and the bridge's reports, and ends every process by PID.
+``cotrans demo``, ``cotrans faults`` and ``cotrans soak`` all run on it.
+
+Topologies:
+
+* ``hub="bridge"`` (the demo): the bridge listens and everyone connects to it, as in a cell;
+* ``hub="router"`` (faults, soak): a separate router process is the hub, so that killing the bridge
+  does not also cut this process off from the emulator's ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bridge.zenoh_io import Keys, ZenohConfig, open_session
+from sim_backend.launch import CellAddresses, cli_process, free_port, start_emulator, stop_process
+
+PROCESSES = ("controller", "daemon", "emulator", "router")
+"""The order processes are ended in: the controller first (its stop is what a cell sees)."""
+
+
+class StackError(RuntimeError):
+    """A process of the stack did not start or died; the message names it and shows its output."""
+
+
+class Collected:
+    """Samples of one key with their arrival time (monotonic s), appended from Zenoh's thread."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[float, dict]] = []
+
+    def __call__(self, sample: Any) -> None:
+        try:
+            doc = json.loads(sample.payload.to_string())
+        except (ValueError, UnicodeDecodeError):
+            return
+        self.items.append((time.monotonic(), doc))
+
+    @property
+    def last(self) -> dict | None:
+        return self.items[-1][1] if self.items else None
+
+
+def set_args(sets: dict[str, Any]) -> list[str]:
+    """``--set key=value`` arguments for a ``cotrans`` subcommand."""
+    out = []
+    for k, v in sets.items():
+        out += ["--set", f"{k}={v}"]
+    return out
+
+
+@dataclass
+class StackOptions:
+    """How to start the stack."""
+
+    scenario: str
+    """Scenario name or file for the emulator."""
+    profile_path: Path
+    """The controller's profile (TOML)."""
+    input_timeout_s: float
+    """Stale-input timeout of the controller's safety layer and the bridge's watchdogs (s)."""
+    faults: str = ""
+    """Fault spec applied by the emulator at start."""
+    robot: str = "sawyer"
+    """The <robot> of the key space."""
+    hub: str = "bridge"
+    """``bridge`` or ``router``: which process the others connect to (see the module's docstring)."""
+    record: Path | None = None
+    """MCAP file to record every key to (None: no recording)."""
+    emulator_args: tuple[str, ...] = ()
+    """More ``cotrans emulate`` arguments."""
+
+
+@dataclass
+class FullStack:
+    """``start()``, watch :attr:`truth`, :attr:`status`, :attr:`health`, then ``stop()``."""
+
+    opts: StackOptions
+    truth: Collected = field(default_factory=Collected)
+    status: Collected = field(default_factory=Collected)
+    health: Collected = field(default_factory=Collected)
+    robot_state: Collected = field(default_factory=Collected)
+    ft_status: Collected = field(default_factory=Collected)
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    outputs: dict[str, str] = field(default_factory=dict)
+    exit_codes: dict[str, int] = field(default_factory=dict)
+    cell: CellAddresses | None = None
+    recorder: Any = None
+
+    def __post_init__(self) -> None:
+        self.keys = Keys(self.opts.robot)
+        self.hub_endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.session: Any = None
+        self._subs: list[Any] = []
+
+    def start(self) -> None:
+        """Start every process and the collecting session; raises StackError if one fails to start."""
+        o, hub = self.opts, self.hub_endpoint
+        loopback = '["tcp/127.0.0.1:0"]'
+        if o.hub == "router":
+            self.procs["router"] = cli_process("router", "--listen", hub, drain=True)
+        args = ["--scenario", o.scenario, "--connect", hub, "--robot", o.robot, *o.emulator_args]
+        if o.faults:
+            args += ["--faults", o.faults]
+        try:
+            self.procs["emulator"], self.cell = start_emulator(*args)
+        except RuntimeError as exc:
+            raise StackError(str(exc)) from None
+        cell = self.cell
+        zenoh_sets = ({"zenoh.listen": f'["{hub}"]', "zenoh.connect": "[]"} if o.hub == "bridge"
+                      else {"zenoh.listen": loopback, "zenoh.connect": f'["{hub}"]'})
+        self.procs["daemon"] = cli_process("daemon", *set_args({
+            "robot_name": o.robot, "sensor.host": "127.0.0.1", "sensor.rdt_port": cell.rdt_port,
+            "sensor.http_port": cell.http_port, "robot.master_uri": cell.master_uri,
+            "robot.advertise_host": "127.0.0.1", **zenoh_sets,
+            "watchdog.wrench_timeout_s": o.input_timeout_s, "watchdog.joint_state_timeout_s": o.input_timeout_s,
+        }), drain=True)
+        self.session = open_session(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(hub,)))
+        if o.record is not None:
+            from bridge.record import Recorder
+
+            self.recorder = Recorder(self.session, self.keys.all, o.record)
+        k = self.keys
+        self._subs = [self.session.declare_subscriber(key, c) for key, c in (
+            (k.emulator_truth, self.truth), (k.controller_status, self.status), (k.health, self.health),
+            (k.robot_state, self.robot_state), (k.ft_status, self.ft_status))]
+        self.procs["controller"] = cli_process("controller", *set_args({
+            "robot_name": o.robot, "profile": f'"{o.profile_path}"', "zenoh.listen": loopback,
+            "zenoh.connect": f'["{hub}"]'}), drain=True)
+
+    def dead(self, expected: set[str] = frozenset()) -> list[str]:
+        """Processes that exited although they were not meant to."""
+        return [n for n, p in self.procs.items() if n not in expected and p.poll() is not None]
+
+    def output(self, name: str, tail: int = 3000) -> str:
+        proc = self.procs[name]
+        return "".join(getattr(proc, "output_lines", []))[-tail:]
+
+    def query_emulator(self, payload: str = "", timeout_s: float = 3.0) -> dict:
+        """Ask ``…/emulator/faults`` (empty: read; a spec; ``reset``; ``kill <endpoint>``); its JSON reply."""
+        replies = self.session.get(self.keys.emulator_faults, payload=payload, timeout=timeout_s)
+        for reply in replies:
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_string())
+        raise StackError(f"the emulator did not answer {payload or 'a read'!r} on {self.keys.emulator_faults}")
+
+    def kill(self, name: str) -> float:
+        """SIGKILL one process of the stack by PID (a crash, no clean-up); returns the wall-clock time."""
+        import os
+        import signal
+
+        proc = self.procs[name]
+        t = time.time()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+        return t
+
+    def stop(self) -> None:
+        """End every process by PID (SIGTERM, then SIGKILL), then the session; keeps their output."""
+        for name in PROCESSES:
+            if name in self.procs and name not in self.outputs:
+                self.exit_codes[name], self.outputs[name], _ = stop_process(self.procs[name])
+        for sub in self._subs:
+            sub.undeclare()
+        self._subs = []
+        if self.recorder is not None:
+            self.recorder.close()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+    def __enter__(self) -> "FullStack":
+        try:
+            self.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,46 @@
+"""The ROS 1 subscriber orders what it delivers by header.seq: gaps counted, repeats and late
+messages dropped and counted, a publisher that starts over taken as such."""
+
+from __future__ import annotations
+
+from drivers.intera_udp.node import RosNode
+from drivers.intera_udp.ros1_msgs import Header, JointCommand
+from drivers.intera_udp.subscriber import Subscriber
+
+
+def _subscriber(seen: list[int]) -> Subscriber:
+    node = RosNode("/seq_test", "http://127.0.0.1:1/")  # never started: nothing is sent
+    return Subscriber(node, "/cmd", JointCommand, lambda msg, t_ns: seen.append(msg.header.seq), False)
+
+
+def _body(seq: int) -> bytes:
+    return JointCommand(Header.at(1.0, seq), JointCommand.VELOCITY_MODE, ["right_j0"], velocity=[0.1]).encode()
+
+
+def test_repeats_and_late_messages_are_dropped_and_counted_and_gaps_are_counted_once() -> None:
+    seen: list[int] = []
+    sub = _subscriber(seen)
+    for seq in (1, 2, 2, 5, 4, 6, 6, 7):
+        sub._deliver(_body(seq))
+    assert seen == [1, 2, 5, 6, 7]
+    s = sub.stats
+    assert (s.gaps, s.duplicates, s.out_of_order, s.seq_restarts) == (2, 2, 1, 0)
+    assert s.received == 8  # every message arrived; five were delivered
+
+
+def test_unsequenced_messages_are_always_delivered() -> None:
+    seen: list[int] = []
+    sub = _subscriber(seen)
+    for seq in (0, 0, 0, 3, 0, 4):
+        sub._deliver(_body(seq))
+    assert seen == [0, 0, 0, 3, 0, 4]
+    assert (sub.stats.duplicates, sub.stats.out_of_order, sub.stats.gaps) == (0, 0, 0)
+
+
+def test_a_publisher_that_starts_over_is_followed_not_dropped() -> None:
+    seen: list[int] = []
+    sub = _subscriber(seen)
+    for seq in (5000, 5001, 1, 2, 500_000, 500_001):
+        sub._deliver(_body(seq))
+    assert seen == [5000, 5001, 1, 2, 500_000, 500_001]
+    assert sub.stats.seq_restarts == 2 and sub.stats.gaps == 0
