@@ -40,6 +40,7 @@ from controller.robot_model import ARM_JOINTS, SawyerModel
 from controller.safety import SafetyLayer
 from drivers.ati_netft.calibration import Calibration, resolve_calibration
 from drivers.ati_netft.client import NetFTClient, Sample
+from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.sawyer import ArmState, SawyerLink
 
 log = logging.getLogger(__name__)
@@ -153,7 +154,9 @@ class BridgeDaemon:
     def _forward(self, link: SawyerLink) -> None:
         """Send the latest command through the clamps, now."""
         now = time.monotonic()
-        self.safety.set_period(min(0.1, max(self.cfg.watchdog.period_s, now - self._last_sent_t)))
+        # The clamp uses the interval that really passed since the last send: commands that bunch up
+        # after a network hiccup must not each get a full period's worth of acceleration.
+        self.safety.set_period(min(0.1, max(1e-4, now - self._last_sent_t)))
         q = link.arm.position if link.arm is not None else np.zeros(7)
         J = self.model.kinematics(q).J[:3]
         self._send(link, self.safety.filter(self.sent, [(self.cmd - self.sent) / self.safety.ts], q, J))
@@ -210,12 +213,18 @@ class BridgeDaemon:
             override = Calibration(s.counts_per_force, s.counts_per_torque, s.force_unit, s.torque_unit) \
                 if s.counts_per_force > 0 else None
             cal = await asyncio.to_thread(resolve_calibration, s.host, s.http_port, override)
-            ft = NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self._on_wrench)
+            ft = NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self._on_wrench,
+                             bind_host=s.bind_host or None)
             # Declared before the wrench flows: a controller asks for a bias as soon as its inputs are fresh.
             bias_q = session.declare_queryable(
                 keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
             link = SawyerLink(cfg.robot.master_uri, cfg.robot.advertise_host, prefer_udp=cfg.robot.prefer_udp,
                               on_arm=self._on_arm)
+            if cfg.robot.bind_host:
+                # SawyerLink binds its advertise address and takes no other; before start (nothing is bound or
+                # registered yet) give it a node that listens on robot.bind_host.
+                link.node = RosNode(link.node.name, cfg.robot.master_uri, cfg.robot.advertise_host,
+                                    bind_host=cfg.robot.bind_host)
             await ft.start()
             await link.start()
             self.link = link

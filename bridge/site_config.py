@@ -2,10 +2,82 @@
 
 from __future__ import annotations
 
+import ipaddress
 from dataclasses import dataclass, field
 
 from bridge.zenoh_io import ZenohConfig
 from controller.errors import ConfigError
+
+
+def _ip(host: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:
+    """``host`` as an IP address, or None for a name (names are not resolved here)."""
+    try:
+        return ipaddress.ip_address(host.strip().strip("[]"))
+    except ValueError:
+        return None
+
+
+def is_wildcard(host: str) -> bool:
+    """Whether binding ``host`` listens on every interface (0.0.0.0, ::, ``*``, ``0``); no cotrans
+    listener may (issue 7: every listener binds configured interfaces only)."""
+    ip = _ip(host)
+    return host.strip() in ("*", "0") or (ip is not None and ip.is_unspecified)
+
+
+def check_bind_host(name: str, host: str, *, empty_means: str | None = None) -> None:
+    """Refuse a bind address that would listen on every interface, saying what to write instead.
+
+    Args:
+        name: the field, for the error (``bind_host``).
+        host: the configured address.
+        empty_means: what an empty value stands for in this field; None: empty is refused too
+            (asyncio binds every interface for an empty host).
+
+    Raises:
+        ConfigError: ``host`` is a wildcard, or empty where that is not allowed.
+    """
+    instead = "name this machine's address on the network that must reach it (127.0.0.1, or e.g. 192.168.1.10 " \
+              "on the robot network)"
+    if empty_means is not None:
+        instead += f", or leave it empty for {empty_means}"
+    if not host.strip():
+        if empty_means is None:
+            raise ConfigError(name, f"is empty, which binds every interface; {instead}")
+        return
+    if is_wildcard(host):
+        raise ConfigError(name, f"{host!r} binds every interface; {instead}")
+
+
+def _endpoint_host(endpoint: str) -> str | None:
+    """The host of a Zenoh endpoint ``proto/host:port[#…]`` (IPv6 in brackets), None when it has no port."""
+    locator = endpoint.split("#", 1)[0].split("?", 1)[0]
+    if "/" not in locator:
+        return None
+    address = locator.split("/", 1)[1]
+    if ":" not in address:
+        return None
+    return address.rsplit(":", 1)[0]
+
+
+def check_zenoh_listeners(zenoh: ZenohConfig) -> None:
+    """Refuse Zenoh listen settings that bind every interface.
+
+    A peer or router with no listen endpoint (and no json5 file to supply one) gets zenoh's default,
+    ``tcp/[::]:0`` or ``tcp/[::]:7447``: every interface. A client never listens.
+
+    Raises:
+        ConfigError: on field ``listen`` (relative to the zenoh section).
+    """
+    if zenoh.mode == "client":
+        return
+    if not zenoh.listen and not zenoh.config_file:
+        raise ConfigError("listen", f"a {zenoh.mode} with no listen endpoint listens on every interface (zenoh's default "
+                                    "tcp/[::]); list one, e.g. [\"tcp/127.0.0.1:7447\"], or use mode = \"client\"")
+    for endpoint in zenoh.listen:
+        host = _endpoint_host(endpoint)
+        if host is not None and is_wildcard(host):
+            raise ConfigError("listen", f"{endpoint!r} listens on every interface; name the interface's address, "
+                                        "e.g. tcp/127.0.0.1:7447 (use a router to reach other hosts)")
 
 
 @dataclass(frozen=True)
@@ -14,6 +86,11 @@ class SensorConfig:
 
     host: str = "192.168.1.1"
     """The sensor's IP address."""
+    bind_host: str = ""
+    """This machine's address the RDT socket sends from and receives on. On a real cell: this machine's
+    address on the sensor's (robot) network, e.g. 192.168.1.10. Empty: the address the kernel routes to
+    ``host`` from — the socket is connected to the sensor, so it is bound to that one address (loopback for
+    a sensor on 127.0.0.1) and takes datagrams from the sensor only; never every interface."""
     rdt_port: int = 49152
     """Its RDT UDP port."""
     http_port: int = 80
@@ -34,6 +111,11 @@ class SensorConfig:
     """frame_id of the published WrenchStamped."""
 
     def validate(self) -> None:
+        check_bind_host("bind_host", self.bind_host, empty_means="the address the kernel routes to host from")
+        bind, sensor = _ip(self.bind_host), _ip(self.host)
+        if bind is not None and sensor is not None and bind.is_loopback and not sensor.is_loopback:
+            raise ConfigError("bind_host", f"{self.bind_host} is loopback and cannot reach the sensor at {self.host}; "
+                                           "set bind_host to this machine's address on the sensor's network, or leave it empty")
         if self.publish_rate_hz < 0:
             raise ConfigError("publish_rate_hz", f"must be ≥ 0, got {self.publish_rate_hz}")
         if (self.counts_per_force > 0) != (self.counts_per_torque > 0):
@@ -48,6 +130,10 @@ class RobotConfig:
     """The robot's ROS master."""
     advertise_host: str = "127.0.0.1"
     """This machine's IP as the robot must reach it (ROS_IP)."""
+    bind_host: str = ""
+    """The address this node's XML-RPC, TCPROS and UDPROS sockets listen on. On a real cell: this machine's
+    address on the robot network (normally the same as ``advertise_host``); differ only behind NAT or port
+    forwarding. Empty: ``advertise_host`` (loopback by default). Never a wildcard (0.0.0.0, ::)."""
     prefer_udp: bool = True
     """Joint states over UDPROS when the robot grants it."""
     command_timeout_s: float = 0.2
@@ -57,7 +143,20 @@ class RobotConfig:
     enable_on_start: bool = True
     """Enable the arm when the daemon starts (resetting a software stop first)."""
 
+    @property
+    def listen_host(self) -> str:
+        """The address the node's sockets bind: ``bind_host``, else ``advertise_host``."""
+        return self.bind_host or self.advertise_host
+
     def validate(self) -> None:
+        if self.bind_host:
+            check_bind_host("bind_host", self.bind_host, empty_means="advertise_host")
+        else:
+            check_bind_host("advertise_host", self.advertise_host)  # it is also what the node binds
+        bind, advertised = _ip(self.listen_host), _ip(self.advertise_host)
+        if bind is not None and advertised is not None and bind.is_loopback and not advertised.is_loopback:
+            raise ConfigError("bind_host", f"{self.bind_host} is loopback but the robot is told to reach this machine "
+                                           f"at {self.advertise_host}; set bind_host to that address, or leave it empty")
         if not 0 < self.command_timeout_s <= 1.0:
             raise ConfigError("command_timeout_s", f"must be in (0, 1] s (the robot clamps it), got {self.command_timeout_s}")
 
@@ -109,3 +208,7 @@ class SiteConfig:
                 getattr(self, name).validate()
             except ConfigError as exc:
                 raise ConfigError(f"{name}.{exc.field}", exc.problem) from None
+        try:
+            check_zenoh_listeners(self.zenoh)
+        except ConfigError as exc:
+            raise ConfigError(f"zenoh.{exc.field}", exc.problem) from None

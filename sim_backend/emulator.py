@@ -47,7 +47,9 @@ class EmulatorSettings:
     """``cotrans emulate`` settings."""
 
     host: str = "127.0.0.1"
-    """Address every endpoint binds (loopback by default)."""
+    """Address every endpoint binds — RDT, HTTP, the ROS master and the robot node, which also advertises
+    it to ROS peers (loopback by default). Another host's bridge needs this machine's address on the
+    network between them; a wildcard (0.0.0.0, ::) is refused."""
     rdt_port: int = 49152
     """Net F/T RDT UDP port (0: a free one)."""
     http_port: int = 8080
@@ -86,8 +88,12 @@ class EmulatorSettings:
                 parse_spec(self.faults)
             except FaultSpecError as exc:
                 raise ConfigError("faults", str(exc)) from None
+        from bridge.site_config import check_bind_host, check_zenoh_listeners
+
+        check_bind_host("host", self.host)
         try:
             self.zenoh.validate()
+            check_zenoh_listeners(self.zenoh)
         except ConfigError as exc:
             raise ConfigError(f"zenoh.{exc.field}", exc.problem) from None
 

@@ -131,6 +131,10 @@ class NetFTClient:
         auto_restart: re-send START when stale.
         on_sample: called with every good :class:`Sample`, in the event loop.
         queue_size: per-iterator buffer; when a consumer falls behind the oldest samples go (counted).
+        bind_host: the local address to send from and receive on — on a real cell this machine's address
+            on the sensor's network. None: the kernel's choice for reaching ``host``; the socket is connected
+            to the sensor either way, so it is bound to one address (never every interface) and the kernel
+            passes it datagrams from the sensor only.
     """
 
     def __init__(
@@ -146,10 +150,12 @@ class NetFTClient:
         auto_restart: bool = True,
         on_sample: Callable[[Sample], None] | None = None,
         queue_size: int = 20_000,
+        bind_host: str | None = None,
     ) -> None:
         if calibration is None:
             raise NetFTError("a calibration is required: read it with fetch_calibration() or configure it")
         self.host, self.port = host, port
+        self.bind_host = bind_host
         self.calibration = calibration
         self.buffered = buffered
         self.start_retries = start_retries
@@ -182,7 +188,8 @@ class NetFTClient:
         """Open the socket, start streaming (with retries) and the stale watchdog."""
         loop = asyncio.get_running_loop()
         self._transport, _ = await loop.create_datagram_endpoint(
-            lambda: _Protocol(self), remote_addr=(self.host, self.port)
+            lambda: _Protocol(self), remote_addr=(self.host, self.port),
+            local_addr=(self.bind_host, 0) if self.bind_host else None,
         )
         self.receive_buffer_bytes = _enlarge_receive_buffer(self._transport.get_extra_info("socket"))
         try:
