@@ -40,7 +40,6 @@ from controller.robot_model import ARM_JOINTS, SawyerModel
 from controller.safety import SafetyLayer
 from drivers.ati_netft.calibration import Calibration, resolve_calibration
 from drivers.ati_netft.client import NetFTClient, Sample
-from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.sawyer import ArmState, SawyerLink
 
 log = logging.getLogger(__name__)
@@ -219,12 +218,7 @@ class BridgeDaemon:
             bias_q = session.declare_queryable(
                 keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
             link = SawyerLink(cfg.robot.master_uri, cfg.robot.advertise_host, prefer_udp=cfg.robot.prefer_udp,
-                              on_arm=self._on_arm)
-            if cfg.robot.bind_host:
-                # SawyerLink binds its advertise address and takes no other; before start (nothing is bound or
-                # registered yet) give it a node that listens on robot.bind_host.
-                link.node = RosNode(link.node.name, cfg.robot.master_uri, cfg.robot.advertise_host,
-                                    bind_host=cfg.robot.bind_host)
+                              on_arm=self._on_arm, bind_host=cfg.robot.bind_host or None)
             await ft.start()
             await link.start()
             self.link = link

@@ -11,6 +11,9 @@ from dataclasses import dataclass
 
 import zenoh
 
+LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
+"""What a peer or router listens on when nothing else is named."""
+
 CDR = zenoh.Encoding.APPLICATION_CDR
 JSON = zenoh.Encoding.APPLICATION_JSON
 
@@ -22,7 +25,8 @@ class ZenohConfig:
     mode: str = "peer"
     """peer, client or router."""
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
-    """Endpoints to listen on; loopback by default (a peer without one binds every interface)."""
+    """Endpoints to listen on; loopback by default. Empty, with no json5 file that names some, is
+    loopback too (zenoh's own default, tcp/[::], would bind every interface)."""
     connect: tuple[str, ...] = ()
     """Endpoints to connect to (the bridge's listen endpoint, or a router)."""
     config_file: str = ""
@@ -41,8 +45,12 @@ def open_session(cfg: ZenohConfig) -> zenoh.Session:
     c.insert_json5("mode", json.dumps(cfg.mode))
     if not cfg.config_file:
         c.insert_json5("scouting/multicast/enabled", "false")
-    if cfg.listen and cfg.mode != "client":  # a client never listens
-        c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    if cfg.mode != "client":  # a client never listens
+        listen = list(cfg.listen)
+        if not listen and (not cfg.config_file or c.get_json("listen/endpoints").lstrip().startswith("{")):
+            listen = [LOOPBACK_LISTEN]  # nothing named (a mode-keyed dict is zenoh's wildcard default)
+        if listen:
+            c.insert_json5("listen/endpoints", json.dumps(listen))
     if cfg.connect:
         c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     return zenoh.open(c)

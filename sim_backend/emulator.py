@@ -12,7 +12,9 @@ world runs in real time; ``real_time_factor`` says whether it keeps up. On Zenoh
 
 * ``cotrans/<robot>/emulator/truth`` (JSON, 50 Hz): the true tool pose and speed, the hand, the phase;
 * ``cotrans/<robot>/emulator/faults`` (queryable): an empty query returns the faults and their counters;
-  a payload is a fault spec to apply (``rdt.loss=0.1``), or ``reset`` for perfect links;
+  a payload is a fault spec to apply (``rdt.loss=0.1``), ``reset`` for perfect links, or
+  ``kill <endpoint>`` to take one endpoint down for good (``netft``, ``robot`` — the Intera node; the
+  joint controller then holds the arm — or ``master``);
 * liveliness ``cotrans/<robot>/alive/emulator``.
 """
 
@@ -98,6 +100,10 @@ class EmulatorSettings:
             raise ConfigError(f"zenoh.{exc.field}", exc.problem) from None
 
 
+ENDPOINTS = ("netft", "robot", "master")
+"""What ``kill <endpoint>`` can take down."""
+
+
 class PhysicsArm:
     """The robot node's motion backend: PyBullet joints, stepped by the time that passed.
 
@@ -180,6 +186,8 @@ class Emulator:
         self._tasks: list[asyncio.Task] = []
         self._zenoh: list[Any] = []
         self._ready = False
+        self.killed: dict[str, float] = {}
+        """Endpoints taken down, with the wall-clock time (s)."""
 
     async def start(self) -> None:
         s = self.settings
@@ -225,9 +233,11 @@ class Emulator:
             z.undeclare()
         if self._zenoh:
             self.session.close()
-        await self.box.close()
+        if "netft" not in self.killed:
+            await self.box.close()
         await self.sawyer.close()
-        await self.master.close()
+        if "master" not in self.killed:
+            await self.master.close()
         if self.world is not None:
             self.world.close()
 
@@ -261,6 +271,9 @@ class Emulator:
             commanded=self.sawyer.commanded,
             done=bool(r is not None and r.done),
             settle_timeouts=0 if r is None else r.settle_timeouts,
+            wall=time.time(),
+            command_timeouts=self.sawyer.timeouts,
+            last_command_timeout_wall=self.sawyer.last_timeout_wall,
             real_time_factor=self.arm.real_time_factor,
             dropped_s=self.arm.dropped_s,
         )
@@ -269,17 +282,35 @@ class Emulator:
     def report(self) -> dict[str, Any]:
         """Faults, their counters, and what the endpoints counted."""
         doc = self.faults.report()
+        sub = self.sawyer.command_sub.stats
         doc["endpoints"] = {
             "robot": {"commands_received": self.sawyer.commands_received, "commands_ignored": self.sawyer.commands_ignored,
                       "command_timeouts": self.sawyer.timeouts,
-                      "command_bad_frames": self.sawyer.command_sub.stats.bad_frames},
+                      "command_bad_frames": sub.bad_frames, "command_gaps": sub.gaps,
+                      "command_duplicates": sub.duplicates, "command_out_of_order": sub.out_of_order,
+                      "peak_velocity": self.sawyer.peak_velocity.tolist(),
+                      "peak_acceleration": self.sawyer.peak_acceleration.tolist()},
             "netft": {"requests": self.box.requests, "bad_requests": self.box.bad_requests,
                       "datagrams_sent": self.box.datagrams_sent},
         }
+        doc["killed"] = dict(self.killed)
         doc["real_time_factor"] = self.arm.real_time_factor
         doc["max_physics_gap_s"] = self.arm.max_gap_s
         doc["sim_s"] = self.world.time_s
         return doc
+
+    async def kill(self, endpoint: str) -> None:
+        """Take one endpoint down for good, as a crash or a pulled cable would (sockets close)."""
+        if endpoint in self.killed:
+            return
+        self.killed[endpoint] = time.time()
+        log.warning("emulator: %s taken down", endpoint)
+        if endpoint == "netft":
+            await self.box.close()
+        elif endpoint == "robot":
+            await self.sawyer.take_node_down()
+        else:
+            await self.master.close()
 
     async def _publish_truth(self) -> None:
         period = 1.0 / self.settings.truth_rate_hz
@@ -305,6 +336,11 @@ class Emulator:
             return False, {"error": "the emulator is still starting; ask again in a moment"}
         if payload == "reset":
             self.faults.reset()
+        elif payload.startswith("kill"):
+            name = payload[4:].strip()
+            if name not in ENDPOINTS:
+                return False, {"error": f"kill what? {name!r} is not one of {', '.join(ENDPOINTS)}", **self.report()}
+            await self.kill(name)
         elif payload:
             try:
                 self.faults.apply(payload)

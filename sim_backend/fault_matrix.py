@@ -181,15 +181,9 @@ def run_cell(cell: Cell, config: ControllerConfig, profile_path: Path, input_tim
         limit = time.monotonic() + scenario.scripted_duration() + SETTLE_ALLOWANCE_S
         push_at = None
         while True:
-            dead = stack.dead(killed)
-            if dead:
-                raise StackError(f"the {dead[0]} exited unasked with code {stack.procs[dead[0]].returncode}:\n"
-                                 + stack.output(dead[0], 1500))
-            doc = stack.truth.last
+            doc = stack.check(limit, killed)
             if doc is not None and doc.get("done"):
                 break
-            if time.monotonic() > limit:
-                raise StackError(f"the scenario did not finish (phase {doc.get('phase') if doc else 'unknown'})")
             if doc is not None and doc.get("phase") == "push" and math.isnan(onset_wall):
                 if cell.kill:
                     push_at = push_at or time.monotonic()

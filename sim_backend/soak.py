@@ -107,16 +107,10 @@ def run_soak(minutes: float, out: Path, faults: str = MODERATE_FAULTS, stream: T
         limit = time.monotonic() + scenario.scripted_duration() + 90.0
         next_sample = next_line = 0.0
         while True:
-            dead = stack.dead()
-            if dead:
-                raise SoakError(f"the {dead[0]} exited with code {stack.procs[dead[0]].returncode}:\n"
-                                + stack.output(dead[0], 1500))
-            doc = stack.truth.last
+            doc = stack.check(limit)
             if doc is not None and doc.get("done"):
                 break
             now = time.monotonic()
-            if now > limit:
-                raise SoakError(f"the soak did not finish in time (phase {doc.get('phase') if doc else 'unknown'})")
             if t_motion is None and doc is not None and doc.get("grasped"):
                 t_motion = now
             if t_motion is not None and now >= next_sample:

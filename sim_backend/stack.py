@@ -141,6 +141,19 @@ class FullStack:
         """Processes that exited although they were not meant to."""
         return [n for n, p in self.procs.items() if n not in expected and p.poll() is not None]
 
+    def check(self, deadline: float, expected_dead: set[str] = frozenset()) -> dict | None:
+        """The latest truth; raises StackError if a process died unasked or ``deadline`` (monotonic s)
+        passed before the scenario was done."""
+        dead = self.dead(expected_dead)
+        if dead:
+            raise StackError(f"the {dead[0]} exited unasked with code {self.procs[dead[0]].returncode}:\n"
+                             + self.output(dead[0], 1500))
+        doc = self.truth.last
+        if time.monotonic() > deadline and not (doc and doc.get("done")):
+            raise StackError(f"the scenario did not finish in time (phase {doc.get('phase') if doc else 'unknown'}); "
+                             "is the controller engaged?")
+        return doc
+
     def output(self, name: str, tail: int = 3000) -> str:
         proc = self.procs[name]
         return "".join(getattr(proc, "output_lines", []))[-tail:]

@@ -228,10 +228,6 @@ def test_every_daemon_socket_binds_loopback_only(cell: RunningCell) -> None:
     assert_loopback_only("the bridge daemon", sockets)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "controller.loop.LoopConfig (and deploy/controller.toml) default to a Zenoh peer with listen = [], "
-    "and zenoh then listens on tcp/[::]:0, every interface; default listen to tcp/127.0.0.1:0 (or have "
-    "bridge.zenoh_io.open_session refuse an empty peer listen, as bridge.site_config.check_zenoh_listeners does)"))
 def test_the_controller_listens_on_loopback_only(cell: RunningCell) -> None:
     assert_loopback_only("the controller", bound_sockets(cell.controller.pid))
 

@@ -57,11 +57,16 @@ class ArmState:
 
 
 class SawyerLink:
-    """A ROS 1 node speaking Intera to one Sawyer."""
+    """A ROS 1 node speaking Intera to one Sawyer.
+
+    ``advertise_host`` is the address the robot reaches this machine at (ROS_IP); ``bind_host`` the
+    address its servers listen on (None: the advertised one).
+    """
 
     def __init__(self, master_uri: str, advertise_host: str = "127.0.0.1", node_name: str = "/cotrans_intera",
-                 prefer_udp: bool = True, on_arm: Callable[[ArmState], None] | None = None) -> None:
-        self.node = RosNode(node_name, master_uri, advertise_host=advertise_host)
+                 prefer_udp: bool = True, on_arm: Callable[[ArmState], None] | None = None,
+                 bind_host: str | None = None) -> None:
+        self.node = RosNode(node_name, master_uri, advertise_host=advertise_host, bind_host=bind_host)
         self.prefer_udp = prefer_udp
         self.on_arm = on_arm
         self.arm: ArmState | None = None
