@@ -21,17 +21,46 @@ import asyncio
 import logging
 import os
 import socket
+from dataclasses import dataclass
 from typing import Any
 
-from drivers.intera_udp.errors import InteraError, RosDecodeError
-from drivers.intera_udp.master import MasterClient
+from drivers.intera_udp.errors import InteraError, RosDecodeError, short_repr
+from drivers.intera_udp.master import MasterClient, MasterError
 from drivers.intera_udp.publisher import Publisher
 from drivers.intera_udp.ros1_msgs import Message
 from drivers.intera_udp.subscriber import MessageCallback, Subscriber
-from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, FrameReader, decode_header_fields, encode_header
+from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, decode_header_fields, encode_header, header_length
 from drivers.intera_udp.xmlrpc_http import XmlRpcServer
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ServerLimits:
+    """What a peer may cost this node's two servers, the slave API (XML-RPC) and TCPROS accept.
+
+    Attributes:
+        xmlrpc_max_connections: slave API connections at once; more are refused at once.
+        xmlrpc_request_timeout_s: deadline from a request's first byte to its last body byte, seconds.
+        xmlrpc_idle_timeout_s: how long a slave API connection may wait for a request, seconds.
+        tcpros_max_connections: incoming TCPROS connections at once (handshaking or subscribed);
+            more are closed at once.
+        tcpros_handshake_timeout_s: deadline for a subscriber's whole connection header and for
+            writing our answer (and a latched message) to it, seconds.
+    """
+
+    xmlrpc_max_connections: int = 64
+    xmlrpc_request_timeout_s: float = 10.0
+    xmlrpc_idle_timeout_s: float = 10.0
+    tcpros_max_connections: int = 128
+    tcpros_handshake_timeout_s: float = 5.0
+
+
+def _uri_list(value: object) -> list[str] | None:
+    """``value`` if it is a list of strings (publisher URIs), else None."""
+    if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+        return list(value)
+    return None
 
 
 class RosNode:
@@ -42,9 +71,16 @@ class RosNode:
         master_uri: the master's XML-RPC URI.
         advertise_host: the address peers use to reach this node (XML-RPC, TCPROS, UDPROS).
         bind_host: the address to listen on (default: ``advertise_host``).
+        limits: bounds on connections and timeouts of the node's servers (:class:`ServerLimits`).
+
+    Counters of incoming TCPROS connections: ``bad_connections`` (handshakes that failed: garbage,
+    an absurd length, the peer left, or the deadline passed), ``handshake_timeouts`` (of those, the
+    deadline), ``refused_connections`` (over the cap). The slave API server counts its own; see
+    :meth:`stats`.
     """
 
-    def __init__(self, name: str, master_uri: str, advertise_host: str = "127.0.0.1", bind_host: str | None = None) -> None:
+    def __init__(self, name: str, master_uri: str, advertise_host: str = "127.0.0.1", bind_host: str | None = None,
+                 limits: ServerLimits | None = None) -> None:
         self.name = name if name.startswith("/") else "/" + name
         self.master_uri = master_uri
         self.advertise_host = advertise_host
@@ -52,9 +88,16 @@ class RosNode:
         self.master = MasterClient(master_uri, self.name)
         self.publishers: dict[str, Publisher] = {}
         self.subscribers: dict[str, Subscriber] = {}
+        self.limits = limits or ServerLimits()
         self.bad_connections = 0
+        self.handshake_timeouts = 0
+        self.refused_connections = 0
         self.shutdown_requested: str | None = None
-        self._xmlrpc = XmlRpcServer(self._slave_api(), self.bind_host)
+        self._xmlrpc = XmlRpcServer(
+            self._slave_api(), self.bind_host, timeout_s=self.limits.xmlrpc_request_timeout_s,
+            idle_timeout_s=self.limits.xmlrpc_idle_timeout_s, max_connections=self.limits.xmlrpc_max_connections,
+        )
+        self._tcp_open: set[asyncio.StreamWriter] = set()
         self._tcp: asyncio.base_events.Server | None = None
         self.tcp_port = 0
         self._udp: asyncio.DatagramTransport | None = None
@@ -64,6 +107,23 @@ class RosNode:
     def uri(self) -> str:
         """This node's slave API URI, as advertised."""
         return f"http://{self.advertise_host}:{self._xmlrpc.port}/"
+
+    @property
+    def xmlrpc(self) -> XmlRpcServer:
+        """The slave API server (its counters: :meth:`XmlRpcServer.stats`)."""
+        return self._xmlrpc
+
+    def stats(self) -> dict[str, Any]:
+        """The node's server counters: TCPROS accept and the slave API."""
+        return {
+            "tcpros": {
+                "bad_connections": self.bad_connections,
+                "handshake_timeouts": self.handshake_timeouts,
+                "refused_connections": self.refused_connections,
+                "active_connections": len(self._tcp_open),
+            },
+            "xmlrpc": self._xmlrpc.stats(),
+        }
 
     async def start(self) -> None:
         await self._xmlrpc.start()
@@ -91,6 +151,8 @@ class RosNode:
         self.publishers.clear()
         if self._tcp is not None:
             self._tcp.close()
+            for writer in list(self._tcp_open):
+                writer.close()
         if self._udp is not None:
             self._udp.close()
         await self._xmlrpc.close()
@@ -128,39 +190,58 @@ class RosNode:
         sub = Subscriber(self, topic, msg_type, callback, prefer_udp)
         self.subscribers[topic] = sub
         type_name = msg_type.TYPE if msg_type is not None else "*"
-        publishers = await self.master.register_subscriber(topic, type_name, self.uri)
+        reply = await self.master.register_subscriber(topic, type_name, self.uri)
+        publishers = _uri_list(reply)
+        if publishers is None:
+            raise MasterError(f"master {self.master.uri} registerSubscriber {topic}: answered {short_repr(reply)} "
+                              "where a list of publisher URIs belongs")
         await sub.update_publishers(publishers)
         return sub
 
     # --- TCPROS accept (publisher side) -----------------------------------------------------
 
     async def _accept_tcpros(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        if len(self._tcp_open) >= self.limits.tcpros_max_connections:
+            self.refused_connections += 1
+            if self.refused_connections == 1:
+                log.warning("TCPROS: more than %d incoming connections, refusing (further ones are only counted)",
+                            self.limits.tcpros_max_connections)
+            writer.close()
+            return
+        self._tcp_open.add(writer)
         sock = writer.get_extra_info("socket")
         if sock is not None:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        frames = FrameReader(limit=MAX_HEADER_BYTES)
+        deadline_s = self.limits.tcpros_handshake_timeout_s
         try:
-            header = None
-            while header is None:
-                chunk = await asyncio.wait_for(reader.read(4096), 5.0)
-                if not chunk:
-                    raise ConnectionError("closed before sending its header")
-                got = frames.feed(chunk)
-                if got:
-                    header = decode_header_fields(got[0])
+            header = await asyncio.wait_for(self._read_connection_header(reader), deadline_s)
             topic = header.get("topic", "")
             pub = self.publishers.get(topic)
             if pub is None:
-                writer.write(encode_header({"error": f"node {self.name} does not publish [{topic}]"}))
-                await writer.drain()
-                writer.close()
+                writer.write(encode_header({"error": f"node {self.name} does not publish [{topic[:200]}]"}))
+                await asyncio.wait_for(writer.drain(), deadline_s)
                 return
-            await pub.add_tcp(header, reader, writer)
-        except (RosDecodeError, asyncio.TimeoutError, ConnectionError) as exc:
+            await pub.add_tcp(header, reader, writer, drain_timeout_s=deadline_s)
+        except (RosDecodeError, asyncio.TimeoutError, asyncio.IncompleteReadError, ConnectionError) as exc:
             self.bad_connections += 1
+            why = str(exc)
+            if isinstance(exc, asyncio.TimeoutError):
+                self.handshake_timeouts += 1
+                why = f"no complete handshake within {deadline_s:g} s"
+            elif isinstance(exc, asyncio.IncompleteReadError):
+                why = f"closed after {len(exc.partial)} of {exc.expected} bytes of its header"
             if self.bad_connections == 1:
-                log.warning("TCPROS: dropped a bad incoming connection (%s); further ones are only counted", exc)
+                log.warning("TCPROS: dropped a bad incoming connection (%s); further ones are only counted", why)
+        finally:
+            self._tcp_open.discard(writer)
             writer.close()
+
+    @staticmethod
+    async def _read_connection_header(reader: asyncio.StreamReader) -> dict[str, str]:
+        """A subscriber's connection header; the length is checked before its bytes are read, and
+        nothing after the header is read."""
+        n = header_length(await reader.readexactly(4), MAX_HEADER_BYTES)
+        return decode_header_fields(await reader.readexactly(n))
 
     # --- slave API ------------------------------------------------------------------------------
 
@@ -200,17 +281,22 @@ class RosNode:
         return [1, "", 0]
 
     async def _publisher_update(self, caller_id: str, topic: str, publishers: list[str]) -> list:
+        uris = _uri_list(publishers)
+        if not isinstance(topic, str) or uris is None:
+            return [-1, "publisherUpdate wants a topic name and a list of publisher URIs", 0]
         sub = self.subscribers.get(topic)
         if sub is not None:
-            await sub.update_publishers(publishers)
+            await sub.update_publishers(uris)
         return [1, "", 0]
 
     def _request_topic(self, caller_id: str, topic: str, protocols: list) -> list:
+        if not isinstance(topic, str) or not isinstance(protocols, (list, tuple)):
+            return [-1, "requestTopic wants a topic name and a list of protocols", []]
         pub = self.publishers.get(topic)
         if pub is None:
-            return [-1, f"Not a publisher of [{topic}]", []]
+            return [-1, f"Not a publisher of [{topic[:200]}]", []]
         for proto in protocols:
-            if not proto:
+            if not isinstance(proto, (list, tuple)) or not proto:
                 continue
             if proto[0] == "TCPROS":
                 return [1, "", ["TCPROS", self.advertise_host, self.tcp_port]]

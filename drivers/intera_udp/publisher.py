@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from drivers.intera_udp import udpros
-from drivers.intera_udp.errors import RosDecodeError
+from drivers.intera_udp.errors import RosDecodeError, short_repr
 from drivers.intera_udp.ros1_msgs import Message
 from drivers.intera_udp.tcpros import decode_header_fields, encode_header, encode_header_fields, frame
 
@@ -51,6 +51,38 @@ class _TcpLink:
     peer: str = field(default="")
 
 
+MAX_UDP_PAYLOAD = 65507
+"""The largest UDP payload over IPv4, bytes."""
+MIN_DATAGRAM = 64
+"""The smallest max_datagram_size accepted, bytes (smaller would cut a message into hundreds of
+datagrams)."""
+
+
+def _udp_port(value: object) -> int:
+    """A UDP port 1…65535 from a requestTopic entry (an int, or its decimal string)."""
+    if isinstance(value, bool) or not isinstance(value, (int, str)):
+        raise RosDecodeError(f"UDPROS port {short_repr(value)} is not a number")
+    if isinstance(value, str):
+        port = int(value) if value.isascii() and value.isdigit() and len(value) <= 5 else -1
+    else:
+        port = value
+    if not 1 <= port <= 65535:
+        raise RosDecodeError(f"UDPROS port {short_repr(value)} is not in 1…65535")
+    return port
+
+
+def _max_datagram(value: object) -> int:
+    """A subscriber's max_datagram_size, bytes: 0 means the default (as in roscpp); else it must lie in
+    :data:`MIN_DATAGRAM` … :data:`MAX_UDP_PAYLOAD`."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise RosDecodeError(f"UDPROS max_datagram_size {short_repr(value)} is not an integer")
+    if value == 0:
+        return udpros.DEFAULT_MAX_DATAGRAM
+    if not MIN_DATAGRAM <= value <= MAX_UDP_PAYLOAD:
+        raise RosDecodeError(f"UDPROS max_datagram_size {value} is not in {MIN_DATAGRAM}…{MAX_UDP_PAYLOAD}")
+    return value
+
+
 def md5_matches(ours: str, theirs: str) -> bool:
     return ours == theirs or "*" in (ours, theirs)
 
@@ -66,6 +98,8 @@ class Publisher:
         self.messages_sent = 0
         self.dropped = 0
         self.refused = 0
+        self.ignored_bytes = 0
+        """Bytes TCPROS subscribers sent after their connection header (read and dropped)."""
         self._tcp: list[_TcpLink] = []
         self._udp: list[_UdpLink] = []
         self._last: bytes | None = None
@@ -110,24 +144,31 @@ class Publisher:
             )
         return None
 
-    async def add_tcp(self, header: dict[str, str], reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    async def add_tcp(self, header: dict[str, str], reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
+                      drain_timeout_s: float = 5.0) -> None:
+        """Serve one TCPROS subscriber whose connection ``header`` has been read, until it leaves.
+
+        Our answer (and a latched message) must be taken by the peer within ``drain_timeout_s``
+        seconds, else :class:`asyncio.TimeoutError` is raised. Whatever the subscriber sends after
+        its header is read and thrown away (counted in :attr:`ignored_bytes`), never kept.
+        """
         error = self._check(header)
         if error is not None:
             self.refused += 1
             writer.write(encode_header({"error": error}))
-            await writer.drain()
+            await asyncio.wait_for(writer.drain(), drain_timeout_s)
             writer.close()
             return
         writer.write(encode_header(self._reply_fields()))
         if self.latch and self._last is not None:
             writer.write(self._last)
-        await writer.drain()
+        await asyncio.wait_for(writer.drain(), drain_timeout_s)
         link = _TcpLink(header.get("callerid", "?"), writer, peer=str(writer.get_extra_info("peername")))
         self._tcp.append(link)
         self._connected.set()
         try:  # a subscriber sends nothing after its header; EOF means it left
-            while await reader.read(4096):
-                pass
+            while chunk := await reader.read(65536):
+                self.ignored_bytes += len(chunk)
         except ConnectionError:
             pass
         finally:
@@ -141,6 +182,9 @@ class Publisher:
             _, raw_header, host, port, max_datagram = proto
             raw = raw_header if isinstance(raw_header, (bytes, bytearray)) else base64.b64decode(raw_header)
             header = decode_header_fields(raw)
+            port, max_datagram = _udp_port(port), _max_datagram(max_datagram)
+            if not isinstance(host, str) or not host:
+                raise RosDecodeError(f"UDPROS host {short_repr(host)} is not a host name or address")
         except (ValueError, TypeError, RosDecodeError) as exc:
             self.refused += 1
             log.warning("UDPROS request from %s for %s refused: %s", caller_id, self.topic, exc)
@@ -148,7 +192,7 @@ class Publisher:
         if self._check(header) is not None:
             self.refused += 1
             return None
-        link = _UdpLink(caller_id, (str(host), int(port)), next(_connection_ids), int(max_datagram) or udpros.DEFAULT_MAX_DATAGRAM)
+        link = _UdpLink(caller_id, (host, port), next(_connection_ids), max_datagram)
         self._udp.append(link)
         self._connected.set()
         reply_header = encode_header_fields(
@@ -178,7 +222,12 @@ class Publisher:
             link.writer.write(data)
         for link in self._udp:
             link.message_id = udpros.next_message_id(link.message_id)
-            self.node.send_udp(udpros.split_message(body, link.connection_id, link.message_id, link.max_datagram), link.addr)
+            try:
+                datagrams = udpros.split_message(body, link.connection_id, link.message_id, link.max_datagram)
+            except RosDecodeError:  # too many datagrams at this subscriber's size: its loss alone
+                self.dropped += 1
+                continue
+            self.node.send_udp(datagrams, link.addr)
         self.messages_sent += 1
 
     async def close(self) -> None:

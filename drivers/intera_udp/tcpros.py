@@ -73,6 +73,17 @@ def decode_header(data: bytes | memoryview) -> dict[str, str]:
     return decode_header_fields(memoryview(data)[4:])
 
 
+def header_length(prefix: bytes | memoryview, limit: int = MAX_HEADER_BYTES) -> int:
+    """The length a connection header announces in its 4-byte ``prefix``, checked against ``limit``
+    (bytes) before anything is read for it."""
+    if len(prefix) != 4:
+        raise RosDecodeError(f"a connection header starts with a 4-byte length, got {len(prefix)} bytes")
+    (n,) = _U32.unpack_from(prefix, 0)
+    if n > limit:
+        raise RosDecodeError(f"connection header of {n} bytes exceeds the limit of {limit}")
+    return n
+
+
 def frame(body: bytes) -> bytes:
     """One TCPROS frame: uint32 length + body."""
     return _U32.pack(len(body)) + body
