@@ -111,6 +111,9 @@ class SensorConfig:
     """frame_id of the published WrenchStamped."""
 
     def validate(self) -> None:
+        for name in ("rdt_port", "http_port"):
+            if not 1 <= getattr(self, name) <= 65535:
+                raise ConfigError(name, f"must be a port number 1–65535, got {getattr(self, name)}")
         check_bind_host("bind_host", self.bind_host, empty_means="the address the kernel routes to host from")
         bind, sensor = _ip(self.bind_host), _ip(self.host)
         if bind is not None and sensor is not None and bind.is_loopback and not sensor.is_loopback:

@@ -401,7 +401,13 @@ def _coerce(value: Any, tp: Any, path: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(path, f"must be a number, got {value!r}")
-        return float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond the float range
+            raise ConfigError(path, "must be a finite number, got an integer too large for a float") from None
+        if not math.isfinite(number):
+            raise ConfigError(path, f"must be a finite number, got {value!r}")
+        return number
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(path, f"must be a string, got {value!r}")
@@ -446,7 +452,7 @@ def parse_override(text: str) -> tuple[str, Any]:
     name, raw = text.split("=", 1)
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+    except ValueError:  # TOMLDecodeError, or tomllib's own ValueError for an integer over 4300 digits
         value = raw  # a bare word, e.g. an unquoted string
     return name.strip(), value
 
@@ -461,10 +467,12 @@ def load_toml(cls: type, path: Path | str | None = None, overrides: Mapping[str,
     if path is not None:
         p = Path(path)
         try:
-            loaded = tomllib.loads(p.read_text())
+            loaded = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ConfigError("file", f"not found: {p}") from None
-        except tomllib.TOMLDecodeError as exc:
+        except UnicodeDecodeError as exc:
+            raise ConfigError("file", f"{p} is not UTF-8 text: {exc}") from None
+        except ValueError as exc:  # TOMLDecodeError, or tomllib's own ValueError for an integer over 4300 digits
             raise ConfigError("file", f"{p} is not valid TOML: {exc}") from None
         _merge(table, loaded, "")
     for dotted, value in (overrides or {}).items():

@@ -72,8 +72,8 @@ class LinkFaults:
                 raise FaultSpecError(f"{link}.{f} is a probability, 0–1; got {v}")
         if not 0.0 <= self.burst_loss < 1.0:
             raise FaultSpecError(f"{link}.burst_loss must be below 1; got {self.burst_loss}")
-        if self.burst_len < 1.0:
-            raise FaultSpecError(f"{link}.burst_len is a mean length in messages, ≥ 1; got {self.burst_len}")
+        if not (math.isfinite(self.burst_len) and self.burst_len >= 1.0):  # nan would pass "< 1" unnoticed
+            raise FaultSpecError(f"{link}.burst_len is a mean length in messages, finite and ≥ 1; got {self.burst_len}")
         for f in ("latency_ms", "jitter_ms", "blackout_s", "blackout_at_s"):
             v = getattr(self, f)
             if not (math.isfinite(v) and v >= 0.0):
@@ -125,9 +125,15 @@ def _parse(spec: str, base: dict[str, LinkFaults] | None) -> tuple[dict[str, Lin
 def describe(faults: dict[str, LinkFaults]) -> str:
     """The spec that gives ``faults`` (only the fields that differ from a perfect link)."""
     default = LinkFaults()
-    items = [f"{ln}.{f}={getattr(lf, f):g}" for ln, lf in faults.items() for f in FIELDS
+    items = [f"{ln}.{f}={_exact(getattr(lf, f))}" for ln, lf in faults.items() for f in FIELDS
              if getattr(lf, f) != getattr(default, f)]
     return ",".join(items) or "none"
+
+
+def _exact(value: float) -> str:
+    """``value`` short (``5``, ``0.05``) where that is exact, else every digit it needs to parse back."""
+    short = f"{value:g}"
+    return short if float(short) == value else repr(value)
 
 
 @dataclass

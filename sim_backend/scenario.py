@@ -113,10 +113,12 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         if not path.is_file():
             raise ScenarioError(f"no scenario named {name_or_path!r}; shipped: {', '.join(scenario_names())}")
     try:
-        doc = tomllib.loads(path.read_text())
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ScenarioError(f"scenario file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text ({exc})") from None
+    except ValueError as exc:  # TOMLDecodeError, or tomllib's own ValueError for an integer over 4300 digits
         raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
     return parse_scenario(doc, str(path))
 
@@ -135,6 +137,8 @@ def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
     steps = []
     for i, raw in enumerate(raw_steps):
         at = f"{where}: steps[{i}]"
+        if not isinstance(raw, dict):
+            raise ScenarioError(f"{at}: a step is a table with an action, got {raw!r}")
         unknown = set(raw) - step_fields
         if unknown:
             raise ScenarioError(f"{at}: unknown field(s) {sorted(unknown)}")
@@ -144,14 +148,14 @@ def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
         values = dict(raw)
         if "by_m" in values:
             by = values["by_m"]
-            if not (isinstance(by, list) and len(by) == 3 and all(isinstance(x, (int, float)) for x in by)):
+            if not (isinstance(by, list) and len(by) == 3):
                 raise ScenarioError(f"{at}: by_m must be three numbers [dx, dy, dz] in m, got {by!r}")
-            values["by_m"] = tuple(float(x) for x in by)
+            values["by_m"] = tuple(_number(x, f"{at}: by_m[{j}]") for j, x in enumerate(by))
         for name in ("speed_mps", "accel_mps2", "turn_deg", "seconds", "still_s"):
             if name in values:
-                if not isinstance(values[name], (int, float)) or not math.isfinite(values[name]):
-                    raise ScenarioError(f"{at}: {name} must be a finite number, got {values[name]!r}")
-                values[name] = float(values[name])
+                values[name] = _number(values[name], f"{at}: {name}")
+        if not isinstance(values.get("label", ""), str):
+            raise ScenarioError(f"{at}: label must be a string, got {values['label']!r}")
         step = Step(**values)
         if step.speed_mps <= 0 or step.accel_mps2 <= 0:
             raise ScenarioError(f"{at}: speed_mps and accel_mps2 must be positive")
@@ -159,8 +163,13 @@ def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
             raise ScenarioError(f"{at}: seconds and still_s cannot be negative")
         steps.append(step)
     start_q = doc.get("start_q")
-    if start_q is not None and not (isinstance(start_q, list) and len(start_q) == 7):
-        raise ScenarioError(f"{where}: start_q must list the 7 joint positions (rad)")
+    if start_q is not None:
+        if not (isinstance(start_q, list) and len(start_q) == 7):
+            raise ScenarioError(f"{where}: start_q must list the 7 joint positions (rad)")
+        start_q = tuple(_number(x, f"{where}: start_q[{j}]") for j, x in enumerate(start_q))
+    payload = doc.get("payload", False)
+    if not isinstance(payload, bool):
+        raise ScenarioError(f"{where}: payload must be true or false, got {payload!r}")
     controller = doc.get("controller", {})
     if not isinstance(controller, dict):
         raise ScenarioError(f"{where}: [controller] must be a table of profile overrides")
@@ -171,17 +180,25 @@ def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
     bias = disturbances.get("bias_rad_s")
     if bias is not None and not (isinstance(bias, list) and len(bias) == 7):
         raise ScenarioError(f"{where}: disturbances.bias_rad_s must list 7 joint velocity biases (rad/s)")
+    world: dict[str, Any] = {}
+    for k, v in disturbances.items():
+        at = f"{where}: disturbances.{k}"
+        if k == "bias_rad_s":
+            world[k] = tuple(_number(x, f"{at}[{j}]") for j, x in enumerate(v))
+            continue
+        world[k] = _number(v, at)  # the other three are one number each
+        if world[k] < 0 or (k == "bandwidth_hz" and world[k] == 0):
+            raise ScenarioError(f"{at} must be {'positive' if k == 'bandwidth_hz' else '≥ 0'}, got {v!r}")
     return Scenario(
         name=str(doc.get("name", Path(where).stem)),
         description=str(doc.get("description", "")),
         steps=tuple(steps),
-        payload=bool(doc.get("payload", False)),
-        start_q=None if start_q is None else tuple(float(x) for x in start_q),
+        payload=payload,
+        start_q=start_q,
         operator_stiffness_n_m=_positive_or_none(doc, "operator_stiffness_n_m", where),
         operator_damping_n_s_m=_positive_or_none(doc, "operator_damping_n_s_m", where),
         controller=dict(controller),
-        disturbances={k: tuple(float(x) for x in v) if isinstance(v, list) else float(v)
-                      for k, v in disturbances.items()},
+        disturbances=world,
     )
 
 
@@ -189,9 +206,23 @@ def _positive_or_none(doc: dict[str, Any], name: str, where: str) -> float | Non
     value = doc.get(name)
     if value is None:
         return None
-    if not isinstance(value, (int, float)) or not value >= 0:
+    number = _number(value, f"{where}: {name}")
+    if number < 0:
         raise ScenarioError(f"{where}: {name} must be a number ≥ 0, got {value!r}")
-    return float(value)
+    return number
+
+
+def _number(value: Any, what: str) -> float:
+    """A TOML number as a finite float; bools, text, overflowing integers, nan and inf are refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{what} must be a number, got {value!r}")
+    try:
+        number = float(value)
+    except OverflowError:
+        raise ScenarioError(f"{what} must be a finite number, got an integer too large for a float") from None
+    if not math.isfinite(number):
+        raise ScenarioError(f"{what} must be a finite number, got {value!r}")
+    return number
 
 
 @dataclass

@@ -11,6 +11,7 @@ blocking HTTP with a timeout (call them from a thread in async code).
 
 from __future__ import annotations
 
+import math
 import urllib.error
 import urllib.request
 import xml.etree.ElementTree as ET
@@ -70,14 +71,20 @@ class Calibration:
     source: str = "config"
 
     def __post_init__(self) -> None:
-        if not self.counts_per_force > 0 or not self.counts_per_torque > 0:
+        # inf would pass "> 0" and turn every reading into 0 N
+        if not all(math.isfinite(c) and c > 0 for c in (self.counts_per_force, self.counts_per_torque)):
             raise CalibrationError(
-                f"counts per force/torque must be positive, got {self.counts_per_force}/{self.counts_per_torque}"
+                f"counts per force/torque must be positive and finite, got {self.counts_per_force}/{self.counts_per_torque}"
             )
         if self.force_unit not in FORCE_UNITS_N:
             raise CalibrationError(f"unknown force unit {self.force_unit!r}; known: {sorted(FORCE_UNITS_N)}")
         if self.torque_unit not in TORQUE_UNITS_NM:
             raise CalibrationError(f"unknown torque unit {self.torque_unit!r}; known: {sorted(TORQUE_UNITS_NM)}")
+        if not all(math.isfinite(s) for s in (self.force_scale, self.torque_scale)):  # e.g. cpf 1e-320
+            raise CalibrationError(
+                f"counts per force/torque {self.counts_per_force}/{self.counts_per_torque} are too small: "
+                "the N (N·m) per count would not be a finite number"
+            )
 
     @property
     def force_scale(self) -> float:
@@ -110,6 +117,10 @@ def parse_netftapi2(xml: bytes | str, source: str = "netftapi2.xml") -> Calibrat
         root = ET.fromstring(xml)
     except ET.ParseError as exc:
         raise CalibrationError(f"{source} is not valid XML: {exc}") from None
+    except LookupError as exc:  # an unknown encoding in the XML declaration
+        raise CalibrationError(f"{source} declares an unknown encoding: {exc}") from None
+    except UnicodeError as exc:  # a str that cannot be encoded (lone surrogates)
+        raise CalibrationError(f"{source} is not encodable text: {exc}") from None
     values = {tag: _text(root, tag) for tag in ("cfgcpf", "cfgcpt", "scfgfu", "scfgtu", "comrdtrate", "comrdtbsiz")}
     for tag in ("cfgcpf", "cfgcpt", "scfgfu", "scfgtu"):
         if not values[tag]:
