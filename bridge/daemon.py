@@ -150,12 +150,15 @@ class BridgeDaemon:
             self.forwarded += 1
             self._last_sent_t = time.monotonic()
 
+    def _clamp_over_elapsed(self) -> None:
+        """Let the acceleration clamp use the time that really passed since the last send: commands
+        that bunch up after a network hiccup, or a stop's first step right after a forwarded command,
+        must not each get a full period's worth of acceleration."""
+        self.safety.set_period(min(0.1, max(1e-4, time.monotonic() - self._last_sent_t)))
+
     def _forward(self, link: SawyerLink) -> None:
         """Send the latest command through the clamps, now."""
-        now = time.monotonic()
-        # The clamp uses the interval that really passed since the last send: commands that bunch up
-        # after a network hiccup must not each get a full period's worth of acceleration.
-        self.safety.set_period(min(0.1, max(1e-4, now - self._last_sent_t)))
+        self._clamp_over_elapsed()
         q = link.arm.position if link.arm is not None else np.zeros(7)
         J = self.model.kinematics(q).J[:3]
         self._send(link, self.safety.filter(self.sent, [(self.cmd - self.sent) / self.safety.ts], q, J))
@@ -172,7 +175,7 @@ class BridgeDaemon:
             self.stop_reason = None
         stale_cmd = self.cmd is None or now - self.cmd_t > self.cfg.watchdog.command_timeout_s
         if (self.stop_reason is not None or stale_cmd) and self.sent.any():
-            self.safety.set_period(self.cfg.watchdog.period_s)
+            self._clamp_over_elapsed()
             self._send(link, self.safety.stop_step(self.sent))
         # At rest nothing is sent: the robot's own timeout holds the arm.
 

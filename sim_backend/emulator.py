@@ -289,7 +289,8 @@ class Emulator:
                       "command_bad_frames": sub.bad_frames, "command_gaps": sub.gaps,
                       "command_duplicates": sub.duplicates, "command_out_of_order": sub.out_of_order,
                       "peak_velocity": self.sawyer.peak_velocity.tolist(),
-                      "peak_acceleration": self.sawyer.peak_acceleration.tolist()},
+                      "peak_acceleration": self.sawyer.peak_acceleration.tolist(),
+                      "peak_acceleration_stamp": self.sawyer.peak_acceleration_stamp},
             "netft": {"requests": self.box.requests, "bad_requests": self.box.bad_requests,
                       "datagrams_sent": self.box.datagrams_sent},
         }

@@ -129,6 +129,8 @@ class CellResult:
     stopped: bool = False
     stop_time_s: float | None = None
     declared_by: str = ""
+    recovered: bool = False
+    """The link came back before the stop was due (only the robot's timeout lets that happen)."""
     stops: list[str] = field(default_factory=list)
     peak_velocity_ratio: float = 0.0
     peak_acceleration_ratio: float = 0.0
@@ -144,7 +146,7 @@ class CellResult:
         c = self.cell
         if self.error or self.crashed or not self.limits_ok or not self.counts_match:
             return False
-        if self.declared_by and (self.stop_time_s is None or self.stop_time_s > STOP_WITHIN_S):
+        if self.declared_by and not self.recovered and (self.stop_time_s is None or self.stop_time_s > STOP_WITHIN_S):
             return False
         if c.ride_through:
             return self.within_bounds
@@ -156,7 +158,7 @@ class CellResult:
             "max_dev_deg": {k: round(v, 3) for k, v in self.max_dev_deg.items()},
             "within_bounds": self.within_bounds, "ride_through": self.cell.ride_through,
             "stopped": self.stopped, "stop_time_s": None if self.stop_time_s is None else round(self.stop_time_s, 3),
-            "declared_by": self.declared_by or None, "safety_stops": self.stops,
+            "declared_by": self.declared_by or None, "recovered": self.recovered, "safety_stops": self.stops,
             "peak_velocity_ratio": round(self.peak_velocity_ratio, 3),
             "peak_acceleration_ratio": round(self.peak_acceleration_ratio, 3), "limits_ok": self.limits_ok,
             "counts": self.counts, "counts_match": self.counts_match, "crashed": bool(self.crashed),
@@ -277,9 +279,16 @@ def _stop(result: CellResult, stack: FullStack, onset_wall: float, input_timeout
     t_declared, who = min(declared)
     result.declared_by = who
     for _, d in stack.truth.items:
-        if d.get("wall", 0.0) >= t_declared and d["tool_speed"] < STOP_SPEED_MPS:
+        if d.get("wall", 0.0) < t_declared:
+            continue
+        if d["tool_speed"] < STOP_SPEED_MPS:
             result.stopped = True
             result.stop_time_s = max(0.0, d["wall"] - t_declared)
+            return
+        # The robot's command timeout does not latch: a command arriving before it has brought the arm
+        # to rest ends the stale episode, and following it again is right.
+        if who.startswith("robot:") and d.get("commanded") and d["wall"] - t_declared <= STOP_WITHIN_S:
+            result.recovered = True
             return
 
 
@@ -316,7 +325,8 @@ def _receiver_counts(stack: FullStack) -> dict[str, dict]:
     return {
         "receivers": {
             "rdt": {"lost": ft.get("lost", 0), "duplicate": ft.get("duplicate", 0),
-                    "out_of_order": ft.get("out_of_order", 0), "bad": ft.get("bad_datagrams", 0)},
+                    "out_of_order": ft.get("out_of_order", 0), "bad": ft.get("bad_datagrams", 0),
+                    "outage_s": ft.get("outage_s", 0.0), "rate_hz": ft.get("rate_hz", 0.0)},
             "joint_states": {"lost": js.get("gaps", 0), "duplicate": js.get("duplicates", 0),
                              "out_of_order": js.get("out_of_order", 0), "bad": js.get("bad_frames", 0)},
             "joint_command": {"lost": robot.get("command_gaps", 0), "duplicate": robot.get("command_duplicates", 0),
@@ -343,15 +353,21 @@ def account(result: CellResult, before: dict, after: dict) -> None:
     flips, cut = inj["corrupted"], inj["truncated"]
     # A late message first shows as a gap, then arrives and is dropped as out of order.
     missing = det["lost"] - det["out_of_order"]
+    # An RDT outage longer than the client's stale timeout ends in a restarted, renumbered stream: what
+    # it lost is known by its duration at the stream's rate, to within a few records.
+    rate = after["receivers"][link].get("rate_hz", 0.0) or before["receivers"][link].get("rate_hz", 0.0)
+    in_outages = round(det.get("outage_s", 0.0) * rate)  # the rate of the last second, after the reset
+    slack = 0 if not in_outages else 5 + 0.03 * dropped
     if flips:
-        # Flips in a sequence field show as gaps, repeats or late messages; flips in a value are
-        # delivered as data: nothing on these wires (RDT, TCPROS, UDPROS) carries a checksum above UDP/TCP's.
-        anomalies = det["lost"] + det["duplicate"] + det["out_of_order"]
+        # A flip is rejected or delivered: in a value it is data, in a sequence number it also shows as a
+        # gap, a repeat or a late message (reported, not matched: one flip can count as many lost).
+        # Nothing on these wires (RDT, TCPROS, UDPROS) carries a checksum above UDP's and TCP's.
         rejected = det["bad"] - cut
-        match = 0 <= rejected <= flips and anomalies <= flips and det["bad"] >= cut
-        undetected = flips - rejected - anomalies
+        match = 0 <= rejected <= flips and det["bad"] >= cut
+        undetected = flips - rejected
     else:
-        match = (missing == dropped and det["duplicate"] == inj["duplicated"]
+        # A rejected message leaves a gap in the sequence too: it is missing as well as counted bad.
+        match = (abs(missing - det["bad"] + in_outages - dropped) <= slack and det["duplicate"] == inj["duplicated"]
                  and det["out_of_order"] == inj["reordered"] and det["bad"] == cut)
         undetected = 0
     result.counts = {
@@ -360,6 +376,8 @@ def account(result: CellResult, before: dict, after: dict) -> None:
         "detected": {"missing": missing, "duplicates": det["duplicate"], "out_of_order": det["out_of_order"],
                      "rejected": det["bad"]},
     }
+    if in_outages:
+        result.counts["detected"]["missing_in_outages"] = in_outages
     if flips:
         result.counts["flips_delivered_as_data"] = max(0, undetected)
     result.counts_match = bool(match)
@@ -403,6 +421,7 @@ def run_matrix(cells: list[Cell], out: Path, stream: TextIO = sys.stdout,
 def _one_line(row: dict[str, Any]) -> str:
     dev = ", ".join(f"{k} {v:.2f}°" for k, v in row["max_dev_deg"].items())
     stop = (f"stopped {row['stop_time_s'] * 1e3:.0f} ms after {row['declared_by']}" if row["stopped"]
+            else f"{row['declared_by']}, recovered before the stop was due" if row["recovered"]
             else f"declared by {row['declared_by']}, not stopped" if row["declared_by"] else "no stop")
     parts = [dev or "no deviation measured", stop, f"v {row['peak_velocity_ratio']:.2f}, a {row['peak_acceleration_ratio']:.2f} of the clamps"]
     if not row["counts_match"]:
@@ -423,7 +442,8 @@ def markdown(doc: dict[str, Any]) -> str:
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in doc["cells"]:
         dev = " ".join(f"{k} {v:.2f}" for k, v in r["max_dev_deg"].items()) or "—"
-        stop = f"{r['stop_time_s'] * 1e3:.0f}" if r["stopped"] else ("**no**" if r["declared_by"] else "—")
+        stop = (f"{r['stop_time_s'] * 1e3:.0f}" if r["stopped"] else "recovered" if r["recovered"]
+                else "**no**" if r["declared_by"] else "—")
         lines.append(f"| {LINK_LABELS[r['link']]} | {r['fault']} | {'yes' if r['pass'] else '**NO**'} | {dev} | {stop} | "
                      f"{r['declared_by'] or '—'} | {r['peak_velocity_ratio']:.2f} | {r['peak_acceleration_ratio']:.2f} | "
                      f"{_counts_cell(r)} | {'**yes**' if r['crashed'] else 'no'} |")

@@ -254,10 +254,14 @@ class FaultyLink:
 
     def _schedule(self, data: bytes, deliver: Deliver) -> None:
         f = self.faults
-        if not f.latency_ms:
-            self._out(data, deliver)
-            return
         loop = asyncio.get_running_loop()
+        if not f.latency_ms:
+            if self._last_due > loop.time():  # messages delayed before a reconfiguration go first
+                self._last_due += 1e-6
+                loop.call_at(self._last_due, self._out, data, deliver)
+            else:
+                self._out(data, deliver)
+            return
         delay = (f.latency_ms + self._rng.uniform(-f.jitter_ms, f.jitter_ms)) * 1e-3
         # Strictly after the previous one: never overtake it, and timers due at the same instant
         # have no defined order.

@@ -91,6 +91,8 @@ class EmulatedSawyer:
         self.peak_acceleration = np.zeros(7)
         """Largest |Δvelocity| / |Δstamp| (rad/s²) per joint between obeyed velocity commands, by
         their header stamps (what the sender meant; arrival gaps squeeze under jitter)."""
+        self.peak_acceleration_stamp = 0.0
+        """Header stamp of the command that last raised a joint's peak acceleration (wall clock, s)."""
         self._last_velocity: tuple[float, np.ndarray] | None = None
         self.last_timeout_wall: float | None = None
         """Wall-clock time the command timeout last fell back to holding (s)."""
@@ -162,7 +164,10 @@ class EmulatedSawyer:
         if self._last_velocity is not None and stamp:
             t0, v0 = self._last_velocity
             dt = max(abs(stamp - t0), 1e-3)  # duplicates share a stamp and a value
-            np.maximum(self.peak_acceleration, np.abs(velocity - v0) / dt, out=self.peak_acceleration)
+            a = np.abs(velocity - v0) / dt
+            if (a > self.peak_acceleration).any():
+                self.peak_acceleration_stamp = stamp
+            np.maximum(self.peak_acceleration, a, out=self.peak_acceleration)
         self._last_velocity = (stamp, velocity)
 
     async def take_node_down(self) -> None:

@@ -39,6 +39,7 @@ def test_ride_through_is_required_up_to_ten_percent_loss_and_twenty_ms() -> None
 def _snapshot(link: str, injected: dict[str, int], detected: dict[str, int]) -> dict:
     counters = {**FaultCounters().as_dict(), **injected}
     receivers = {ln: {"lost": 0, "duplicate": 0, "out_of_order": 0, "bad": 0} for ln in ("rdt", "joint_states", "joint_command")}
+    receivers["rdt"].update(outage_s=0.0, rate_hz=0.0)
     receivers[link].update(detected)
     return {"receivers": receivers, "links": {ln: (counters if ln == link else FaultCounters().as_dict()) for ln in LINKS}}
 
@@ -56,13 +57,24 @@ def test_losses_reorders_and_duplicates_must_all_show_at_the_receiver() -> None:
     assert ok.counts_match and ok.counts["detected"]["missing"] == 10
     assert not _accounted(cell, {"lost": 7}, {"lost": 6}).counts_match
     assert not _accounted(cell, {"duplicated": 3}, {"duplicate": 2}).counts_match
-    assert not _accounted(cell, {"truncated": 3}, {"bad": 2}).counts_match
+    assert not _accounted(cell, {"truncated": 3}, {"bad": 2, "lost": 2}).counts_match
+    assert _accounted(cell, {"truncated": 3}, {"bad": 3, "lost": 3}).counts_match  # each cut one leaves a gap
+
+
+def test_an_rdt_outage_is_accounted_for_by_its_duration_at_the_stream_rate() -> None:
+    cell = Cell("rdt", "blackout 2 s", "rdt.blackout_s=2")
+    before = _snapshot("rdt", {}, {"rate_hz": 0.0, "outage_s": 0.0})  # no rate measured yet
+    r = CellResult(cell)
+    account(r, before, _snapshot("rdt", {"blacked_out": 2000}, {"lost": 4, "outage_s": 1.994, "rate_hz": 1000.0}))
+    assert r.counts_match and r.counts["detected"]["missing_in_outages"] == 1994
+    account(r, before, _snapshot("rdt", {"blacked_out": 2000}, {"lost": 4, "outage_s": 0.5, "rate_hz": 1000.0}))
+    assert not r.counts_match  # an outage a quarter as long as the blackout does not explain it
 
 
 def test_bit_flips_are_rejected_or_delivered_as_data_but_truncations_are_all_rejected() -> None:
     cell = Cell("rdt", "corruption 1%", "rdt.corrupt=0.005,rdt.truncate=0.005")
     r = _accounted(cell, {"corrupted": 10, "truncated": 6}, {"bad": 8, "lost": 1})
-    assert r.counts_match and r.counts["flips_delivered_as_data"] == 7
+    assert r.counts_match and r.counts["flips_delivered_as_data"] == 8
     assert not _accounted(cell, {"corrupted": 10, "truncated": 6}, {"bad": 5}).counts_match  # a cut one got through
     assert not _accounted(cell, {"corrupted": 2, "truncated": 1}, {"bad": 4}).counts_match  # more rejected than hurt
 
@@ -85,6 +97,7 @@ def test_a_cell_passes_only_when_it_is_safe_and_accounted() -> None:
     assert not result(beyond, within_bounds=False).passed  # out of bounds with no stop: moving blind
     assert not result(beyond, declared_by="controller:stale_wrench", stopped=True, stop_time_s=0.45).passed
     assert not result(beyond, declared_by="robot:command_timeout", stopped=False).passed
+    assert result(ride, declared_by="robot:command_timeout", recovered=True).passed  # the next command came in time
     assert not result(ride, limits_ok=False).passed
     assert not result(ride, counts_match=False).passed
     assert not result(ride, crashed=["daemon: Traceback"]).passed

@@ -137,6 +137,34 @@ def test_a_new_start_and_a_box_side_restart_reset_the_sequence_tracking() -> Non
     asyncio.run(run())
 
 
+def test_one_corrupted_sequence_number_does_not_make_every_later_record_look_old() -> None:
+    async def run() -> None:
+        sensor, port = await fake_sensor()
+        got = []
+        async with scripted_client(port, on_sample=got.append) as ft:
+            sensor.records(2, 3, 3 | 1 << 25, 4, 5)  # a flipped bit 25 in record 4's predecessor
+            sensor.records(6, 7 | 1 << 30, 8)  # and one far backwards once the tracking followed it
+            await until(lambda: ft.stats.good >= 9)
+            await asyncio.sleep(0.05)
+            assert [s.rdt_sequence & 0xFFFF for s in got] == [1, 2, 3, 3, 4, 5, 6, 7, 8]
+            assert (ft.stats.out_of_order, ft.stats.lost, ft.stats.sequence_restarts) == (0, 0, 4)
+
+    asyncio.run(run())
+
+
+def test_an_outage_is_counted_with_its_length() -> None:
+    async def run() -> None:
+        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stale_timeout_s=0.1) as ft:
+                await until(lambda: ft.stats.good > 50)
+                box.pause(0.5)
+                await until(lambda: ft.stale, 2.0)
+                await until(lambda: not ft.stale, 3.0)
+                assert ft.stats.outages == 1 and 0.45 <= ft.stats.outage_s <= 1.5
+
+    asyncio.run(run())
+
+
 def test_bad_datagrams_are_counted_and_never_stop_the_client() -> None:
     async def run() -> None:
         sensor, port = await fake_sensor()

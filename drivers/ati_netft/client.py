@@ -13,7 +13,8 @@ What it does about the ways RDT goes wrong:
   first record arrives, else :class:`NetFTTimeout`.
 * Every record's rdt_sequence is checked with a wrap-safe signed 32-bit difference: gaps count as
   lost, a repeat as duplicate, an older one as out of order (both dropped); the tracking restarts on
-  every START and when the box's sequence restarts at 1.
+  every START, when the box's sequence restarts at 1, and on a jump too far to be loss or lateness
+  (one corrupted sequence number must not make every later record look old).
 * A datagram of the wrong length or with garbage is counted (``bad_datagrams``) and skipped; the
   client never stops on a packet. A non-zero status word is counted (``error_status``) and kept.
 * No record for ``stale_timeout_s``: the link is stale; with ``auto_restart`` START is sent again.
@@ -39,6 +40,10 @@ from drivers.ati_netft.errors import NetFTError, NetFTTimeout, RDTDecodeError
 log = logging.getLogger(__name__)
 
 STREAM_FIRST_SEQUENCE = 1
+LATE_WINDOW = 1000
+"""A record further back than this (records) is not late: the sequence was renumbered or corrupted."""
+GAP_LIMIT = 100_000
+"""A forward jump longer than this (14 s at 7 kHz) is not loss: the sequence was renumbered or corrupted."""
 """Every stream starts at rdt_sequence 1: a backward jump to it is the box restarting, not reordering."""
 
 
@@ -74,6 +79,13 @@ class LinkStats:
     restarts: int = 0
     takeovers: int = 0
     sequence_restarts: int = 0
+    """Sequence jumps too far either way to be loss or lateness (the box restarted, or a corrupted
+    sequence number): tracking resynchronises on the new value, nothing is dropped."""
+    outages: int = 0
+    """Times the stream went stale and came back (the box renumbers a restarted stream)."""
+    outage_s: float = 0.0
+    """Total time between the last record before each outage and the first one after it (s):
+    what was lost inside an outage is known by its duration, not by sequence."""
     queue_overflow: int = 0
     callback_errors: int = 0
     last_status: int = 0
@@ -306,11 +318,13 @@ class NetFTClient:
                     stats.duplicate += 1
                     continue
                 if d < 0:
-                    if seq == STREAM_FIRST_SEQUENCE:
-                        stats.sequence_restarts += 1  # the box began a new stream
+                    if seq == STREAM_FIRST_SEQUENCE or d < -LATE_WINDOW:
+                        stats.sequence_restarts += 1  # a new stream, or a corrupted number: follow it
                     else:
                         stats.out_of_order += 1
                         continue
+                elif d > GAP_LIMIT:
+                    stats.sequence_restarts += 1  # no link loses that many between two records
                 elif d > 1:
                     stats.lost += d - 1
             self._last_seq = seq
@@ -326,6 +340,9 @@ class NetFTClient:
             )
             stats.good += 1
             self._deliver(sample)
+        if self.stale and self._last_rx_ns:
+            stats.outages += 1
+            stats.outage_s += (t_ns - self._last_rx_ns) * 1e-9
         self._last_rx_ns = t_ns
         self._rate_count += len(records)
         if not self._first.is_set():
