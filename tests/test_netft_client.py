@@ -99,7 +99,8 @@ def test_sequence_wrap_from_2_32_minus_2_is_not_a_loss() -> None:
     async def run() -> None:
         sensor, port = await fake_sensor()
         async with scripted_client(port) as ft:
-            ft._last_seq = 0xFFFFFFFD  # as if the stream had run that long
+            ft._sequence.reset()
+            ft._sequence.accept(0xFFFFFFFD)  # as if the stream had run that long
             sensor.records(0xFFFFFFFE, 0xFFFFFFFF, 0, 1, 2)
             await until(lambda: ft.stats.good >= 6)
             assert (ft.stats.lost, ft.stats.out_of_order, ft.stats.sequence_restarts) == (0, 0, 0)
@@ -112,7 +113,8 @@ def test_wrap_with_a_gap_counts_exactly_the_missing_records() -> None:
     async def run() -> None:
         sensor, port = await fake_sensor()
         async with scripted_client(port) as ft:
-            ft._last_seq = 0xFFFFFFFD  # as if the stream had run that long
+            ft._sequence.reset()
+            ft._sequence.accept(0xFFFFFFFD)  # as if the stream had run that long
             sensor.records(0xFFFFFFFE, 2)
             await until(lambda: ft.stats.good >= 3)
             assert ft.stats.lost == 3  # 0xFFFFFFFF, 0 and 1

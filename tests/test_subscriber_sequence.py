@@ -44,3 +44,15 @@ def test_a_publisher_that_starts_over_is_followed_not_dropped() -> None:
         sub._deliver(_body(seq))
     assert seen == [5000, 5001, 1, 2, 500_000, 500_001]
     assert sub.stats.seq_restarts == 2 and sub.stats.gaps == 0
+
+
+def test_a_corrupted_jump_ahead_is_taken_back_when_the_stream_goes_on_behind_it() -> None:
+    seen: list[int] = []
+    sub = _subscriber(seen)
+    for seq in (10, 11, 11 + 512, 12, 13, 14):  # bit 9 flipped in the third message's seq
+        sub._deliver(_body(seq))
+    assert seen == [10, 11, 523, 12, 13, 14]  # nothing good dropped as "late"
+    assert (sub.stats.gaps, sub.stats.out_of_order, sub.stats.seq_restarts) == (0, 0, 1)
+    for seq in (15, 40, 41):  # a real loss of 24 is still a loss
+        sub._deliver(_body(seq))
+    assert sub.stats.gaps == 24 and seen[-2:] == [40, 41]

@@ -36,14 +36,11 @@ from typing import AsyncIterator, Callable, NamedTuple
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
 from drivers.ati_netft.errors import NetFTError, NetFTTimeout, RDTDecodeError
+from drivers.sequence import SequenceTracker
 
 log = logging.getLogger(__name__)
 
 STREAM_FIRST_SEQUENCE = 1
-LATE_WINDOW = 1000
-"""A record further back than this (records) is not late: the sequence was renumbered or corrupted."""
-GAP_LIMIT = 100_000
-"""A forward jump longer than this (14 s at 7 kHz) is not loss: the sequence was renumbered or corrupted."""
 """Every stream starts at rdt_sequence 1: a backward jump to it is the box restarting, not reordering."""
 
 
@@ -181,7 +178,7 @@ class NetFTClient:
         self.stale = True
         self._scales = calibration.scales()
         self._tare = (0.0,) * 6
-        self._last_seq: int | None = None
+        self._sequence = SequenceTracker(restart_at=STREAM_FIRST_SEQUENCE)
         self._first = asyncio.Event()
         self._queues: list[deque[Sample]] = []
         self._wakeups: list[asyncio.Event] = []
@@ -246,7 +243,7 @@ class NetFTClient:
     async def _start_stream(self) -> int:
         """START until the first record arrives; returns the number of attempts it took."""
         command = rdt.Command.START_BUFFERED if self.buffered else rdt.Command.START_REALTIME
-        self._last_seq = None  # the box restarts rdt_sequence at 1
+        self._sequence.reset()  # the box restarts rdt_sequence at 1
         for attempt in range(1, self.start_retries + 1):
             self._first.clear()
             self._send(command)
@@ -310,24 +307,10 @@ class NetFTClient:
             return
         sx, sy, sz, tx, ty, tz = self._scales
         o = self._tare
+        track = self._sequence
         for seq, ft_seq, status, fx, fy, fz, mx, my, mz in records:
-            last = self._last_seq
-            if last is not None:
-                d = rdt.sequence_delta(seq, last)
-                if d == 0:
-                    stats.duplicate += 1
-                    continue
-                if d < 0:
-                    if seq == STREAM_FIRST_SEQUENCE or d < -LATE_WINDOW:
-                        stats.sequence_restarts += 1  # a new stream, or a corrupted number: follow it
-                    else:
-                        stats.out_of_order += 1
-                        continue
-                elif d > GAP_LIMIT:
-                    stats.sequence_restarts += 1  # no link loses that many between two records
-                elif d > 1:
-                    stats.lost += d - 1
-            self._last_seq = seq
+            if not track.accept(seq):
+                continue
             if status:
                 stats.error_status += 1
                 stats.last_status = status
@@ -340,6 +323,8 @@ class NetFTClient:
             )
             stats.good += 1
             self._deliver(sample)
+        stats.lost, stats.duplicate = track.lost, track.duplicates
+        stats.out_of_order, stats.sequence_restarts = track.late, track.resyncs
         if self.stale and self._last_rx_ns:
             stats.outages += 1
             stats.outage_s += (t_ns - self._last_rx_ns) * 1e-9

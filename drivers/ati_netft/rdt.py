@@ -21,6 +21,7 @@ from enum import IntEnum
 import numpy as np
 
 from drivers.ati_netft.errors import RDTDecodeError
+from drivers.sequence import delta
 
 RDT_PORT = 49152
 """UDP port of RDT on the Net F/T (configurable on the Axia)."""
@@ -163,7 +164,5 @@ def encode_batch(rdt_sequence: np.ndarray, ft_sequence: np.ndarray, status: np.n
     return out.tobytes()
 
 
-def sequence_delta(new: int, old: int) -> int:
-    """Wrap-safe signed 32-bit difference new − old of two rdt_sequence values."""
-    d = (new - old) & 0xFFFFFFFF
-    return d - 0x1_0000_0000 if d >= 0x8000_0000 else d
+sequence_delta = delta
+"""Wrap-safe signed 32-bit difference new − old of two rdt_sequence values (:func:`drivers.sequence.delta`)."""

@@ -24,6 +24,7 @@ from drivers.intera_udp.errors import InteraError, RosDecodeError
 from drivers.intera_udp.ros1_msgs import BY_MD5, MESSAGE_TYPES, Message
 from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, FrameReader, decode_header_fields, encode_header, encode_header_fields
 from drivers.intera_udp.xmlrpc_http import call
+from drivers.sequence import SequenceTracker
 
 if TYPE_CHECKING:
     from drivers.intera_udp.node import RosNode
@@ -48,7 +49,7 @@ class SubscriptionStats:
     out_of_order: int = 0
     """Messages older than the last one by header.seq: dropped (a stale state or command)."""
     seq_restarts: int = 0
-    """Large backward seq jumps, taken as the publisher starting over."""
+    """seq jumps too far to be loss or lateness (the publisher started over, or a corrupted number)."""
     reconnects: int = 0
     refused: int = 0
     transport: str = ""
@@ -88,7 +89,7 @@ class Subscriber:
         self._decode_as = msg_type
         self._tasks: dict[str, asyncio.Task] = {}
         self._connected: set[str] = set()
-        self._last_seq: int | None = None
+        self._sequence = SequenceTracker()
         self._closed = False
         self.tap: Callable[[bytes, Callable[[bytes], None]], None] | None = None
         """An emulator hook: sees each message body before it is decoded and calls the function it
@@ -243,30 +244,16 @@ class Subscriber:
         else:
             self.tap(body, self._deliver)
 
-    SEQ_LATE_WINDOW = 1000
-    """A header.seq further back than this is a publisher that started over, not a late message."""
-    SEQ_GAP_LIMIT = 100_000
-    """A forward jump longer than this (100 s at 1 kHz) is a restart, not loss."""
-
     def _in_sequence(self, seq: int) -> bool:
-        """Count gaps; drop (and count) repeats and late messages. seq 0 is unsequenced: always taken
-        (roscpp leaves it 0; rospy and a Sawyer count up)."""
-        stats, last = self.stats, self._last_seq
-        if seq == 0 or last is None:
-            self._last_seq = seq or last
+        """Count gaps; drop (and count) repeats and late messages (:mod:`drivers.sequence`). seq 0 is
+        unsequenced: always taken (roscpp leaves it 0; rospy and a Sawyer count up)."""
+        if seq == 0:
             return True
-        if seq == last:
-            stats.duplicates += 1
-            return False
-        if last - self.SEQ_LATE_WINDOW < seq < last:
-            stats.out_of_order += 1
-            return False
-        if seq < last or seq - last > self.SEQ_GAP_LIMIT:
-            stats.seq_restarts += 1  # a jump either way too far to be loss
-        else:
-            stats.gaps += seq - last - 1
-        self._last_seq = seq
-        return True
+        track, stats = self._sequence, self.stats
+        ok = track.accept(seq)
+        stats.gaps, stats.duplicates, stats.out_of_order, stats.seq_restarts = \
+            track.lost, track.duplicates, track.late, track.resyncs
+        return ok
 
     def _deliver(self, body: bytes) -> None:
         t_ns = time.monotonic_ns()
