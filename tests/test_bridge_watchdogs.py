@@ -13,12 +13,16 @@ import pytest
 
 from bridge.daemon import BridgeDaemon
 from cell_harness import Cell
+from sim_backend.intera_robot import EmulatedSawyer
 from waiting import until
 
 
-def ramp_ok(daemon: BridgeDaemon, trace: list[np.ndarray]) -> None:
-    steps = np.abs(np.diff(np.array(trace), axis=0))
-    assert (steps <= daemon.safety.dv_max + 1e-9).all()
+def ramp_ok(daemon: BridgeDaemon, robot: EmulatedSawyer, trace: list[np.ndarray]) -> None:
+    """The ramp went monotonically to zero, and no command the robot obeyed, ramp-up included, changed
+    faster than the acceleration clamp (by the commands' own stamps; 10 % for stamp-vs-clamp timing)."""
+    mags = np.abs(np.array(trace))
+    assert (np.diff(mags, axis=0) <= 1e-12).all()
+    assert (robot.peak_acceleration <= daemon.safety.a_max * 1.1).all(), robot.peak_acceleration / daemon.safety.a_max
 
 
 @pytest.mark.parametrize("fault", ["stale_command", "stale_wrench", "stale_joint_state", "controller_lost", "force_limit"])
@@ -54,7 +58,7 @@ def test_each_watchdog_fires_within_its_timeout_and_ramps_to_zero(fault: str) ->
             # Slack: the health period, the event loop, and this VM's whole-machine pauses (measured
             # up to ≈ 130 ms, every process at once; see the README's demo notes).
             assert elapsed <= timeout + ramp + 0.5, f"{fault}: zero after {elapsed:.3f} s"
-            ramp_ok(d, trace)
+            ramp_ok(d, cell.robot, trace)
             if fault != "stale_command":
                 assert d.stop_reason is not None and d.stop_reason["code"] == fault
                 await until(lambda: cell.health and cell.health[-1]["stop"] is not None, 1, "health to report it")
