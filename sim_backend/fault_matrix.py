@@ -37,7 +37,7 @@ import numpy as np
 
 from controller.config import ControllerConfig, profile_as_toml
 from controller.robot_model import ACCELERATION_LIMITS, SawyerModel
-from sim_backend.demo import INPUT_TIMEOUT_S, SETTLE_ALLOWANCE_S, run_facts, scenario_config
+from sim_backend.demo import INPUT_TIMEOUT_S, SETTLE_ALLOWANCE_S, last_json, run_facts, scenario_config
 from sim_backend.scenario import load_scenario
 from sim_backend.stack import FullStack, StackError, StackOptions
 from sim_backend.trace import TraceSample, summarize
@@ -210,9 +210,9 @@ def run_cell(cell: Cell, config: ControllerConfig, profile_path: Path, input_tim
     _crashes(result, stack, killed)
     if result.error:
         return result
-    report = _last_json(stack.outputs.get("emulator", "")) or {}
+    report = last_json(stack.outputs.get("emulator", "")) or {}
     _deviation(result, stack, config)
-    _stop(result, stack, onset_wall, input_timeout_s)
+    _stop(result, stack, onset_wall)
     _limits(result, report)
     account(result, before, after)
     return result
@@ -249,7 +249,7 @@ def _deviation(result: CellResult, stack: FullStack, config: ControllerConfig) -
     result.within_bounds = all(dev <= s["bound_deg"][a] + band.get(a, 0.0) for a, dev in result.max_dev_deg.items())
 
 
-def _stop(result: CellResult, stack: FullStack, onset_wall: float, input_timeout_s: float) -> None:
+def _stop(result: CellResult, stack: FullStack, onset_wall: float) -> None:
     """The first stale declaration after the onset and the time from there to a stopped tool."""
     if math.isnan(onset_wall):
         result.error = "the fault never went on (the push phase was not seen)"
@@ -297,15 +297,15 @@ def _limits(result: CellResult, report: dict) -> None:
     if "peak_velocity" not in robot:
         result.error = result.error or "the emulator's report has no command peaks"
         return
-    ratio = SawyerModel().velocity_limit * result_speed_ratio()
+    ratio = SawyerModel().velocity_limit * clamp_ratio()
     result.peak_velocity_ratio = float(np.max(np.asarray(robot["peak_velocity"]) / ratio))
     result.peak_acceleration_ratio = float(np.max(np.asarray(robot["peak_acceleration"])
-                                                  / (np.asarray(ACCELERATION_LIMITS) * result_speed_ratio())))
+                                                  / (np.asarray(ACCELERATION_LIMITS) * clamp_ratio())))
     result.limits_ok = (result.peak_velocity_ratio <= 1.0 + VELOCITY_TOLERANCE
                         and result.peak_acceleration_ratio <= 1.0 + ACCELERATION_TOLERANCE)
 
 
-def result_speed_ratio() -> float:
+def clamp_ratio() -> float:
     """The bridge's clamp: URDF limits × this (its default watchdog config)."""
     from bridge.site_config import WatchdogConfig
 
@@ -381,12 +381,6 @@ def account(result: CellResult, before: dict, after: dict) -> None:
     if flips:
         result.counts["flips_delivered_as_data"] = max(0, undetected)
     result.counts_match = bool(match)
-
-
-def _last_json(output: str) -> dict | None:
-    from sim_backend.demo import last_json
-
-    return last_json(output)
 
 
 # --- the whole matrix -------------------------------------------------------------------------------------

@@ -189,6 +189,8 @@ class FaultyLink:
         self._clock = clock
         self._bad = False  # Gilbert–Elliott state
         self._last_due = 0.0
+        self._in_flight = 0
+        """Messages scheduled for later and not yet delivered."""
         self._held: _Held | None = None
         self.configure(faults or LinkFaults())
 
@@ -256,9 +258,10 @@ class FaultyLink:
         f = self.faults
         loop = asyncio.get_running_loop()
         if not f.latency_ms:
-            if self._last_due > loop.time():  # messages delayed before a reconfiguration go first
+            if self._in_flight:  # messages delayed before a reconfiguration go first, due or not
                 self._last_due += 1e-6
-                loop.call_at(self._last_due, self._out, data, deliver)
+                self._in_flight += 1
+                loop.call_at(self._last_due, self._out_later, data, deliver)
             else:
                 self._out(data, deliver)
             return
@@ -268,7 +271,12 @@ class FaultyLink:
         due = max(loop.time() + delay, self._last_due + 1e-6)
         self._last_due = due
         self.counters.delayed += 1
-        loop.call_at(due, self._out, data, deliver)
+        self._in_flight += 1
+        loop.call_at(due, self._out_later, data, deliver)
+
+    def _out_later(self, data: bytes, deliver: Deliver) -> None:
+        self._in_flight -= 1
+        self._out(data, deliver)
 
     def _out(self, data: bytes, deliver: Deliver) -> None:
         self.counters.delivered += 1

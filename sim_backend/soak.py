@@ -21,7 +21,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from controller.config import profile_as_toml
-from sim_backend.demo import INPUT_TIMEOUT_S, run_facts, scenario_config
+from sim_backend.demo import INPUT_TIMEOUT_S, last_json, run_facts, scenario_config
 from sim_backend.scenario import load_scenario
 from sim_backend.stack import FullStack, StackError, StackOptions
 from sim_backend.trace import TraceSample, summarize
@@ -161,14 +161,8 @@ def _report(stack: FullStack, samples: dict[str, list[ProcessSample]], timing: l
         "processes": procs, "loop": drift, "memory_ok": growth_ok, "resources_stable": stable,
         "max_dev_deg": summary["max_dev_deg"], "bound_deg": summary["bound_deg"], "range_m": summary["range_m"],
         "safety_stops": summary["safety_stops"], "missed_ticks": summary["missed_ticks"],
-        "emulator_links": {k: v["counters"] for k, v in ((_emulator_report(stack) or {}).get("links") or {}).items()},
+        "emulator_links": {k: v["counters"] for k, v in ((last_json(stack.outputs.get("emulator", "")) or {}).get("links") or {}).items()},
     }
-
-
-def _emulator_report(stack: FullStack) -> dict | None:
-    from sim_backend.demo import last_json
-
-    return last_json(stack.outputs.get("emulator", ""))
 
 
 def _timing_drift(timing: list[tuple[float, dict]]) -> dict[str, Any]:

@@ -2,7 +2,7 @@
 
 * ``ci`` (the default): a few hundred examples per target, no deadline; the fuzz file runs in well
   under a minute on two cores.
-* ``fuzz``: 100 000 examples per target, for a long run now and then::
+* ``fuzz``: 100 000 examples per target (``FUZZ_EXAMPLES`` changes that), for a long run now and then::
 
       HYPOTHESIS_PROFILE=fuzz nice -n 19 .venv/bin/python -m pytest -q tests/test_fuzz_decoders.py \\
           -p no:cacheprovider --hypothesis-show-statistics
@@ -14,7 +14,9 @@ without ``@settings``, and a session-wide profile would change how many examples
 
 from __future__ import annotations
 
+import os
+
 from hypothesis import settings
 
 settings.register_profile("ci", max_examples=300, deadline=None)
-settings.register_profile("fuzz", max_examples=100_000, deadline=None)
+settings.register_profile("fuzz", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "100000")), deadline=None)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import pytest
 
@@ -141,3 +142,22 @@ def test_a_plan_applies_a_spec_on_top_and_only_to_the_links_it_names() -> None:
     assert set(report["links"]) == {"rdt", "rdt_requests", "joint_states", "joint_command"}
     plan.reset()
     assert plan.report()["spec"] == "none"
+
+
+def test_dropping_a_links_latency_never_lets_new_messages_overtake_the_delayed_ones() -> None:
+    async def run() -> list[int]:
+        link = FaultyLink("rdt", LinkFaults(latency_ms=5, jitter_ms=1))
+        out: list[int] = []
+
+        def send(i: int) -> None:
+            link.send(i.to_bytes(2, "little"), lambda d: out.append(int.from_bytes(d, "little")))
+
+        for i in range(10):
+            send(i)
+        time.sleep(0.02)  # the loop is busy: the delayed ones fall due but have not gone out yet
+        link.configure(LinkFaults())
+        send(10)
+        await asyncio.sleep(0.05)
+        return out
+
+    assert asyncio.run(run()) == list(range(11))

@@ -154,19 +154,6 @@ def test_one_corrupted_sequence_number_does_not_make_every_later_record_look_old
     asyncio.run(run())
 
 
-def test_an_outage_is_counted_with_its_length() -> None:
-    async def run() -> None:
-        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
-            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stale_timeout_s=0.1) as ft:
-                await until(lambda: ft.stats.good > 50)
-                box.pause(0.5)
-                await until(lambda: ft.stale, 2.0)
-                await until(lambda: not ft.stale, 3.0)
-                assert ft.stats.outages == 1 and 0.45 <= ft.stats.outage_s <= 1.5
-
-    asyncio.run(run())
-
-
 def test_bad_datagrams_are_counted_and_never_stop_the_client() -> None:
     async def run() -> None:
         sensor, port = await fake_sensor()
@@ -195,7 +182,7 @@ def test_start_is_retried_then_refused_with_a_clear_error() -> None:
     asyncio.run(run())
 
 
-def test_stale_link_is_detected_and_restarted() -> None:
+def test_stale_link_is_detected_and_restarted_and_the_outage_counted_with_its_length() -> None:
     async def run() -> None:
         async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
             async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stale_timeout_s=0.1) as ft:
@@ -204,6 +191,7 @@ def test_stale_link_is_detected_and_restarted() -> None:
                 await until(lambda: ft.stale, 2.0)
                 await until(lambda: not ft.stale and ft.stats.restarts >= 1, 3.0)
                 assert ft.stats.takeovers == 0  # it took several STARTs: the link was down, not stolen
+                assert ft.stats.outages == 1 and 0.45 <= ft.stats.outage_s <= 1.5
                 good = ft.stats.good
                 await until(lambda: ft.stats.good > good + 50)
 
