@@ -142,7 +142,7 @@ class RobotConfig:
     command_timeout_s: float = 0.2
     """The robot's own command timeout (latched on the robot): it holds position when commands stop."""
     joint_state_rate_hz: int = 100
-    """/robot/joint_state_publish_rate to ask for."""
+    """/robot/joint_state_publish_rate to ask for (Hz, 1–1000)."""
     enable_on_start: bool = True
     """Enable the arm when the daemon starts (resetting a software stop first)."""
 
@@ -162,6 +162,8 @@ class RobotConfig:
                                            f"at {self.advertise_host}; set bind_host to that address, or leave it empty")
         if not 0 < self.command_timeout_s <= 1.0:
             raise ConfigError("command_timeout_s", f"must be in (0, 1] s (the robot clamps it), got {self.command_timeout_s}")
+        if not 1 <= self.joint_state_rate_hz <= 1000:
+            raise ConfigError("joint_state_rate_hz", f"must be 1–1000 Hz (what the robot accepts), got {self.joint_state_rate_hz}")
 
 
 @dataclass(frozen=True)

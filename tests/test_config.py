@@ -100,3 +100,12 @@ def test_cli_style_override_parses_toml_values() -> None:
     assert parse_override("level1.u_plus=0.01") == ("level1.u_plus", 0.01)
     with pytest.raises(ConfigError):
         parse_override("level1.u_plus")
+
+
+def test_a_joint_state_rate_the_robot_would_ignore_is_refused_naming_the_field() -> None:
+    from bridge.site_config import SiteConfig
+    from controller.config import load_toml
+
+    for bad in (0, -5, 5000):
+        with pytest.raises(ConfigError, match="joint_state_rate_hz"):
+            load_toml(SiteConfig, None, {"robot.joint_state_rate_hz": bad})
