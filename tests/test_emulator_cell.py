@@ -54,22 +54,25 @@ def query_faults(session, payload: str | None = None) -> dict:
 def test_the_rdt_stream_carries_the_simulated_sensor_and_every_injected_loss_shows_as_a_gap(cell) -> None:
     proc, addr, session = cell("--faults", "rdt.loss=0.1")
 
-    async def stream() -> tuple[dict, list[float]]:
+    async def stream() -> tuple[dict, list[float], dict]:
         cal = await asyncio.to_thread(fetch_calibration, "127.0.0.1", addr.http_port)
         async with NetFTClient("127.0.0.1", addr.rdt_port, calibration=cal) as ft:
             await asyncio.sleep(2.0)
-            await ft.stop()
-            await asyncio.sleep(0.2)  # what is in flight arrives
-            return ft.stats.as_dict(), list(ft.latest.wrench)
+            # Freeze the emulator's count before comparing: a long blackout stops deliveries, and
+            # what was already sent arrives meanwhile. (Comparing after STOP raced the emulator's
+            # 1 kHz stream against the STOP reaching it; a loaded machine let 3 records through.)
+            await asyncio.to_thread(query_faults, session, "rdt.blackout_s=60")
+            await asyncio.sleep(0.3)
+            report = await asyncio.to_thread(query_faults, session)
+            return ft.stats.as_dict(), list(ft.latest.wrench), report
 
-    stats, wrench = asyncio.run(stream())
-    report = query_faults(session)
+    stats, wrench, report = asyncio.run(stream())
     rdt = report["links"]["rdt"]["counters"]
-    assert rdt["lost"] > 100
-    # Each RDT datagram carries one numbered record: the client's gaps are the drops, except drops
-    # after the last record it took (no gap shows yet) and records still in flight when it stopped.
-    assert 0 <= rdt["lost"] - stats["lost"] <= 2
-    assert 0 <= rdt["delivered"] - stats["good"] <= 2
+    assert rdt["lost"] > 100 and rdt["blacked_out"] > 0
+    assert rdt["delivered"] == stats["good"]
+    # Each RDT datagram carries one numbered record, so the client's gaps are the drops, except drops
+    # just before the blackout: no later record shows their gap (more than 5 in a row: p = 1e-6).
+    assert 0 <= rdt["lost"] - stats["lost"] <= 5
     # The plate hangs below the sensor (roll 180°): its weight pulls along +z of the sensor frame.
     assert 1.2 < wrench[2] < 1.8
 
