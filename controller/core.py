@@ -23,6 +23,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from controller import kernel, kernel_state
 from controller.config import AXES, ControllerConfig, GuardConfig, default_config
 from controller.errors import InputError
 from controller.levels import (
@@ -92,7 +93,6 @@ class LevelSnapshot(NamedTuple):
     u_plus: float
 
 
-@dataclass(slots=True)
 class TickStatus:
     """What a tick did, for ``…/controller/status`` and for tests.
 
@@ -109,16 +109,15 @@ class TickStatus:
         ts: control period (s), for the chattering bound.
     """
 
-    phase: Phase
-    levels: tuple[LevelSnapshot, ...]
-    qdd_levels: dict[str, np.ndarray]
-    qdd: np.ndarray
-    rpy: np.ndarray
-    tool_speed_mps: float
-    stop: StopReason | None
-    stop_count: int
-    compute_us: float
-    ts: float
+    __slots__ = ("phase", "levels", "qdd_levels", "qdd", "rpy", "tool_speed_mps", "stop", "stop_count",
+                 "compute_us", "ts")
+
+    def __init__(self, phase: Phase, levels: tuple[LevelSnapshot, ...], qdd_levels: dict[str, np.ndarray],
+                 qdd: np.ndarray, rpy: np.ndarray, tool_speed_mps: float, stop: StopReason | None,
+                 stop_count: int, compute_us: float, ts: float) -> None:
+        self.phase, self.levels, self.qdd_levels, self.qdd, self.rpy = phase, levels, qdd_levels, qdd, rpy
+        self.tool_speed_mps, self.stop, self.stop_count = tool_speed_mps, stop, stop_count
+        self.compute_us, self.ts = compute_us, ts
 
     def level(self, name: str) -> LevelSnapshot:
         for snap in self.levels:
@@ -163,6 +162,51 @@ class TickStatus:
             "stop_count": self.stop_count,
             "compute_us": self.compute_us,
         }
+
+
+class _KernelTickStatus(TickStatus):
+    """A :class:`TickStatus` of a compiled tick: it holds a copy of the tick's status record (as raw
+    bytes of :data:`controller.kernel.STATUS`) and builds the per-level arrays only when they are
+    read (most ticks' statuses are never looked at)."""
+
+    __slots__ = ("_raw", "_meta")
+
+    def __init__(self, raw: np.ndarray, meta: "_StatusMeta", phase: Phase, tool_speed_mps: float,
+                 stop: StopReason | None, stop_count: int, compute_us: float, ts: float) -> None:
+        self._raw, self._meta = raw, meta
+        self.phase, self.tool_speed_mps, self.stop, self.stop_count = phase, tool_speed_mps, stop, stop_count
+        self.compute_us, self.ts = compute_us, ts
+
+    @property
+    def levels(self) -> tuple[LevelSnapshot, ...]:  # type: ignore[override]
+        t = self._raw.view(kernel.STATUS)[0]
+        return tuple(
+            LevelSnapshot(name, names, t["phi"][slot, :m].copy(), t["sigma"][slot, :m].copy(),
+                          t["active"][slot, :m].astype(bool), t["predicted"][slot, :m].astype(bool),
+                          t["gain"][slot, :m].copy(), u_plus)
+            for name, names, slot, m, u_plus in self._meta.one_side
+        )
+
+    @property
+    def qdd_levels(self) -> dict[str, np.ndarray]:  # type: ignore[override]
+        contrib = self._raw.view(kernel.STATUS)[0]["contrib"]
+        return {name: contrib[i].copy() for i, name in enumerate(self._meta.stack)}
+
+    @property
+    def qdd(self) -> np.ndarray:  # type: ignore[override]
+        return self._raw.view(kernel.STATUS)[0]["qdd"].copy()
+
+    @property
+    def rpy(self) -> np.ndarray:  # type: ignore[override]
+        return self._raw.view(kernel.STATUS)[0]["rpy"].copy()
+
+
+class _StatusMeta(NamedTuple):
+    """What a kernel status needs besides its record: the stack's level names, and per one-side
+    level (name, row names, kernel slot, rows, u⁺)."""
+
+    stack: tuple[str, ...]
+    one_side: tuple[tuple[str, tuple[str, ...], int, int, float], ...]
 
 
 def _deg(values: tuple[float, ...]) -> np.ndarray:
@@ -249,26 +293,34 @@ def build_levels(config: ControllerConfig, model: SawyerModel) -> list[Level]:
 class CooperativeController:
     """The four-level adaptive one-side SMC with pre-positioning and the safety layer.
 
+    Engaged ticks run compiled (:mod:`controller.kernel`): the same algorithm as the numpy code in
+    this module and :mod:`controller.levels`, which runs the rest (the first tick, pre-positioning,
+    protective stops, inputs that fail the checks) and is the reference the kernel is tested
+    against. The objects (``levels``, ``safety``, the watches) stay the readable state: reading
+    ``levels`` or ``one_side`` brings them up to date with the kernel.
+
     Args:
         config: the controller configuration (default: the paper profile).
         model: a kinematic model; built from ``config.tool`` when omitted.
+        compiled: run engaged ticks in the kernel; False runs every tick in numpy.
     """
 
-    def __init__(self, config: ControllerConfig | None = None, model: SawyerModel | None = None) -> None:
+    def __init__(self, config: ControllerConfig | None = None, model: SawyerModel | None = None,
+                 compiled: bool = True) -> None:
         self.config = config if config is not None else default_config()
         self.config.validate()
         self.model = model if model is not None else build_model(self.config)
         self.ts = self.config.ts_s
         self.n = self.model.nq
         self.solver = PrioritySolver(self.n, self.config.rank_tolerance)
-        self.levels = build_levels(self.config, self.model)
-        self.one_side = [lv for lv in self.levels if isinstance(lv, OneSideLevel)]
+        self._levels = build_levels(self.config, self.model)
+        self._one_side = [lv for lv in self._levels if isinstance(lv, OneSideLevel)]
         # The guard and level 1 lead the stack; the safety layer never trades them for speed.
-        self._protected = sum(1 for lv in self.levels if lv.name in ("guard", "level1"))
+        self._protected = sum(1 for lv in self._levels if lv.name in ("guard", "level1"))
         free = {"level2": self.config.level2.min_free_fraction, "speed": self.config.level3.min_free_fraction}
-        self._tolerances = [free.get(lv.name) for lv in self.levels]
+        self._tolerances = [free.get(lv.name) for lv in self._levels]
         self.predictive_levels = [
-            (i, lv) for i, lv in enumerate(self.levels) if isinstance(lv, OneSideLevel) and lv.predictive
+            (i, lv) for i, lv in enumerate(self._levels) if isinstance(lv, OneSideLevel) and lv.predictive
         ]
         m = self.model
         self.safety = SafetyLayer(self.config.safety, m.velocity_limit, m.acceleration_limit, m.lower, m.upper, self.ts)
@@ -285,18 +337,65 @@ class CooperativeController:
         self.watches = self._violation_watches()
         fc = self.config.wrench_filter_hz
         self._filter_alpha = 1.0 if fc == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * self.ts)
+        self.kernel_unavailable = kernel_state.unsupported(self) if compiled else "compiled=False"
+        """Why engaged ticks run in numpy (None: they run in the kernel)."""
+        self._stale_objects = False  # the kernel's record is ahead of the objects
+        if self.kernel_unavailable is None:
+            self._P = kernel_state.pack_params(self)
+            self._S = kernel.new_record(kernel.STATE)
+            self._T = kernel.new_record(kernel.STATUS)
+            self._T_bytes = self._T.view(np.uint8)  # copying raw bytes is ~30× faster than the record
+            self._out = self._S["out"][0]  # views into the records
+            self._tool_speed = self._S["tool_speed"]
+            self._meta = _StatusMeta(
+                tuple(lv.name for lv in self._levels),
+                tuple((lv.name, lv.names, kernel_state.SLOTS[lv.name], len(lv.names), lv.u_plus)
+                      for lv in self._one_side),
+            )
+            self._warm_up()
         self.reset()
+
+    def _warm_up(self) -> None:
+        """Compile the kernel now (or load it from Numba's cache), on scratch records: the first
+        engaged tick must not stall the loop. Further signatures are then refused rather than
+        compiled mid-run (see :meth:`_compiled_tick`)."""
+        home = np.asarray(self._levels[-1].q0, dtype=float) if isinstance(self._levels[-1], HomePostureLevel) \
+            else np.zeros(self.n)
+        kernel.engaged_tick(self._P.copy(), kernel.new_record(kernel.STATE), kernel.new_record(kernel.STATUS),
+                            home, np.zeros(self.n), np.zeros(6), 0.0, 0.0)
+        kernel.engaged_tick.disable_compile()
+
+    @property
+    def levels(self) -> list[Level]:
+        """The priority stack, highest first (guard, 1, 2, 3, 4), with its state as of the last tick."""
+        self._sync_objects()
+        return self._levels
+
+    @property
+    def one_side(self) -> list[OneSideLevel]:
+        """The one-side levels of the stack, highest first, as of the last tick."""
+        self._sync_objects()
+        return self._one_side
+
+    def _sync_objects(self) -> None:
+        """Bring the objects up to date with the kernel's record after compiled ticks."""
+        if self._stale_objects:
+            kernel_state.pull_state(self, self._S)
+            self._stale_objects = False
 
     def reset(self) -> None:
         """Forget all history: zero command, no wrench history, ASG gains back to their initial values."""
+        self._stale_objects = False
         self.dq_cmd = np.zeros(self.n)
         self.wrench_prev: np.ndarray | None = None
         self.phase: Phase | None = None
-        for level in self.levels:
+        for level in self._levels:
             level.reset()
         for _, watch, _ in self.watches:
             watch.reset()
         self.safety.reset()
+        if self.kernel_unavailable is None:
+            kernel_state.push_state(self, self._S)
 
     def tick(self, inputs: TickInputs) -> tuple[np.ndarray, TickStatus]:
         """Run one control period and return (q̇_c to send in rad/s, status)."""
@@ -307,6 +406,50 @@ class CooperativeController:
                 f"tick needs q and dq of shape ({self.n},) and a wrench of shape (6,), "
                 f"got {q.shape}, {dq.shape}, {wrench.shape}"
             )
+        if self.phase is Phase.ENGAGED and self.kernel_unavailable is None and self.safety.stop_reason is None:
+            code = self._compiled_tick(q, dq, wrench, (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9,
+                                       (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9)
+            if code != kernel.FALLBACK:
+                self._stale_objects = True
+                if code != kernel.OK:
+                    self._kernel_stop(code)
+                out = self._out.copy()
+                safety = self.safety
+                return out, _KernelTickStatus(
+                    self._T_bytes.copy(), self._meta, self.phase, float(self._tool_speed[0]), safety.stop_reason,
+                    safety.stop_count, (time.perf_counter_ns() - t0) * 1e-3, self.ts,
+                )
+        self._sync_objects()
+        out, status = self._numpy_tick(inputs, t0)
+        if self.kernel_unavailable is None:
+            kernel_state.push_state(self, self._S)
+        return out, status
+
+    def _compiled_tick(self, q: np.ndarray, dq: np.ndarray, wrench: np.ndarray, joint_age_s: float,
+                       wrench_age_s: float) -> int:
+        """The kernel on this tick's inputs; inputs of another dtype or layout (the kernel is compiled
+        for contiguous float64 only) are converted first."""
+        try:
+            return kernel.engaged_tick(self._P, self._S, self._T, q, dq, wrench, joint_age_s, wrench_age_s)
+        except TypeError:
+            q, dq, wrench = (np.ascontiguousarray(x, dtype=float) for x in (q, dq, wrench))
+            return kernel.engaged_tick(self._P, self._S, self._T, q, dq, wrench, float(joint_age_s),
+                                       float(wrench_age_s))
+
+    def _kernel_stop(self, code: int) -> None:
+        """A compiled tick ended in a protective stop: latch it with its reason."""
+        self._sync_objects()
+        if code == kernel.NON_FINITE_COMMAND:
+            self.safety.trigger("non_finite_command", "the control law produced NaN or inf; check the inputs and gains")
+        else:
+            for level, watch, stop_code in self.watches:
+                if stop_code == ("guard_violated" if code == kernel.GUARD_VIOLATED else "orientation_lost"):
+                    self.safety.trigger(stop_code, f"{level.name}: {watch.message(level.sigma)}")
+        self.phase = Phase.STOPPED
+
+    def _numpy_tick(self, inputs: TickInputs, t0: int) -> tuple[np.ndarray, TickStatus]:
+        """The tick in numpy: every phase, with the input checks' full diagnostics."""
+        q, dq, wrench = inputs.q, inputs.dq, inputs.wrench
         safety = self.safety
         safety.check_inputs(
             q, dq, wrench,
@@ -349,7 +492,7 @@ class CooperativeController:
                 self._watch_violations()
                 if self.safety.stopped:  # held too long past a bound: brake instead of carrying on
                     out = self.safety.stop_step(self.dq_cmd)
-                qdd_levels = {lv.name: c for lv, c in zip(self.levels, solution.contributions)}
+                qdd_levels = {lv.name: c for lv, c in zip(self._levels, solution.contributions)}
             else:  # refused to engage this very tick (outside the bounds, pre-positioning disabled)
                 out = safety.stop_step(self.dq_cmd)
             if safety.stopped:
@@ -360,7 +503,7 @@ class CooperativeController:
             phase=self.phase,
             levels=tuple(
                 LevelSnapshot(lv.name, lv.names, lv.phi, lv.sigma, lv.active, lv.predicted, lv.gains.gain, lv.u_plus)
-                for lv in self.one_side
+                for lv in self._one_side
             ),
             qdd_levels=qdd_levels,
             qdd=qdd,
@@ -377,7 +520,7 @@ class CooperativeController:
         """One watch per protected level: (level, watch, stop code)."""
         sc = self.config.safety
         out = []
-        for lv in self.one_side:
+        for lv in self._one_side:
             if lv.name == "guard":
                 units = tuple("rad" if n.startswith("j") else ("m/rad" if n == "reach" else "m") for n in lv.names)
                 per = {"rad": math.radians(sc.guard_excess_deg), "m/rad": sc.guard_excess_reach, "m": sc.guard_excess_m}
@@ -401,7 +544,7 @@ class CooperativeController:
         *limited* command would push a constraint out within the tick, add its rows and do it again
         (at most ``MAX_PREDICTIVE_PASSES`` times). The check runs on the limited command because the
         limits scale lower levels, which can change what reaches a higher level's constraint."""
-        rows = [level.rows(ctx) for level in self.levels]
+        rows = [level.rows(ctx) for level in self._levels]
         prev, kin = self.dq_cmd, ctx.kin
         for attempt in range(MAX_PREDICTIVE_PASSES + 1):
             solution = self.solver.solve(rows, self._tolerances)
@@ -441,8 +584,11 @@ class CooperativeController:
 
     def reset_stop(self) -> None:
         """Clear a latched protective stop; the next tick re-decides between pre-positioning and engaging."""
+        self._sync_objects()
         self.safety.reset()
         for _, watch, _ in self.watches:
             watch.reset()
         self.phase = None
         self.wrench_prev = None
+        if self.kernel_unavailable is None:
+            kernel_state.push_state(self, self._S)

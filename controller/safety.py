@@ -72,9 +72,13 @@ class ViolationWatch:
         """Advance the clocks by ``dt`` (s) with this tick's σ; the message of a row held too long, or None."""
         over = sigma > self.allowance
         self.since = np.where(over, self.since + dt, 0.0)
-        worst = int(np.argmax(self.since))
-        if self.since[worst] < self.hold_s:
+        if self.since[int(np.argmax(self.since))] < self.hold_s:
             return None
+        return self.message(sigma)
+
+    def message(self, sigma: np.ndarray) -> str:
+        """What the longest-held row's clock says, for a stop's detail (σ of the tick that stopped)."""
+        worst = int(np.argmax(self.since))
         unit = self.units[worst]
         excess = float(sigma[worst] - self.allowance[worst])
         scale, shown = (180.0 / np.pi, "°") if unit == "rad" else (1.0, f" {unit}")
