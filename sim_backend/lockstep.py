@@ -62,10 +62,12 @@ class LockstepResult:
 
 
 def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfig | None = None,
-                 max_s: float = 600.0, after_done_s: float = 0.0, plant: str = "pybullet") -> LockstepResult:
+                 max_s: float = 600.0, after_done_s: float = 0.0, plant: str = "pybullet",
+                 record_inputs: list[TickInputs] | None = None) -> LockstepResult:
     """Play ``scenario`` with an in-process controller; stop when it is done (plus ``after_done_s``)
     or after ``max_s`` simulated seconds. ``plant`` is ``pybullet`` (the emulator's physics) or
-    ``kinematic`` (:class:`sim_backend.kinematic.KinematicWorld`: no dynamics, an exact sensor)."""
+    ``kinematic`` (:class:`sim_backend.kinematic.KinematicWorld`: no dynamics, an exact sensor).
+    ``record_inputs``, if given, receives every tick's inputs (to replay them into other controllers)."""
     if plant == "pybullet":
         w = SawyerWorld(world_config_for(scenario, world))
     elif plant == "kinematic":
@@ -91,7 +93,10 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
     try:
         while w.time_s < max_s:
             now_ns = int(round(w.time_s * 1e9))
-            dq_cmd, status = ctrl.tick(TickInputs(w.q.copy(), w.dq.copy(), w.wrench - bias, now_ns, now_ns, now_ns))
+            inputs = TickInputs(w.q.copy(), w.dq.copy(), w.wrench - bias, now_ns, now_ns, now_ns)
+            if record_inputs is not None:
+                record_inputs.append(inputs)
+            dq_cmd, status = ctrl.tick(inputs)
             compute.append(status.compute_us)
             if last_phase is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED:
                 bias = w.wrench.copy()  # the load hangs differently after pre-positioning: bias again

@@ -1,4 +1,11 @@
-"""Hypothesis profiles for the fuzz tests (tests/test_fuzz_decoders.py).
+"""Session set-up: the compiled controller kernel, and Hypothesis profiles for the fuzz tests.
+
+The controller's engaged tick is compiled by Numba on first use and cached beside its source; a
+fresh clone compiles it once (about 20 CPU-seconds). :func:`compiled_kernel` does that before any
+test starts a controller process, which would otherwise spend its start-up compiling while the
+test's clock runs.
+
+Hypothesis profiles (tests/test_fuzz_decoders.py):
 
 * ``ci`` (the default): a few hundred examples per target, no deadline; the fuzz file runs in well
   under a minute on two cores.
@@ -16,7 +23,16 @@ from __future__ import annotations
 
 import os
 
+import pytest
 from hypothesis import settings
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernel() -> None:
+    """Compile (or load from the cache) the controller's kernel once, before the tests."""
+    from controller.core import CooperativeController
+
+    assert CooperativeController().kernel_unavailable is None
 
 settings.register_profile("ci", max_examples=300, deadline=None)
 settings.register_profile("fuzz", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "100000")), deadline=None)

@@ -1,0 +1,243 @@
+"""The compiled engaged tick (controller.kernel) against the numpy core it mirrors.
+
+Inputs are recorded from closed-loop scenario runs, chosen so that every kind of row takes part:
+level 2 pushing and level 1 holding (push_release), the radius and reach rows (pull_to_edge), a
+joint-limit row with predictive activation (pull_to_joint_limit), a fence (push_down_on_table),
+three constrained axes reached by pre-positioning (experiment2). Each recording is replayed into a
+compiled controller and a numpy one; every tick's command and status must agree to round-off.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from controller import kernel
+from controller.config import load_config
+from controller.core import CooperativeController, Phase, TickInputs
+from controller.robot_model import NEUTRAL_POSE
+from sim_backend.lockstep import run_lockstep
+from sim_backend.scenario import load_scenario
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+COMMAND_TOL = 1e-9  # rad/s: round-off through the solver, far below any limit's scale
+
+
+@lru_cache(maxsize=None)
+def recorded(name: str, overrides: tuple = (), plant: str = "kinematic",
+             max_s: float | None = None) -> tuple[dict, list[TickInputs]]:
+    """(the scenario's controller overrides plus ``overrides``, every tick's inputs) of a lockstep run
+    (to its end, or ``max_s`` simulated seconds)."""
+    sc = load_scenario(name)
+    settings = {**sc.controller, **dict(overrides)}
+    inputs: list[TickInputs] = []
+    run_lockstep(sc, load_config(None, settings), max_s=max_s or sc.scripted_duration() + 10, plant=plant,
+                 record_inputs=inputs)
+    return settings, inputs
+
+
+def replay(settings: dict, inputs: list[TickInputs]) -> dict[str, int]:
+    """Feed the same inputs to a compiled and a numpy controller; assert they agree at every tick.
+    Returns how many ticks each kind of row was in force, so a test can show what it covered."""
+    fast = CooperativeController(load_config(None, settings))
+    slow = CooperativeController(load_config(None, settings), compiled=False)
+    assert fast.kernel_unavailable is None and slow.kernel_unavailable == "compiled=False"
+    seen: dict[str, int] = {}
+    for i, x in enumerate(inputs):
+        out_f, st_f = fast.tick(x)
+        out_s, st_s = slow.tick(x)
+        assert st_f.phase is st_s.phase, f"tick {i}: phase {st_f.phase} against numpy's {st_s.phase}"
+        err = float(np.max(np.abs(out_f - out_s)))
+        assert err < COMMAND_TOL, f"tick {i} ({st_f.phase.value}): commands differ by {err:.3g} rad/s"
+        assert st_f.active == st_s.active, f"tick {i}: rows in force {st_f.active} against {st_s.active}"
+        for a, b in zip(st_f.levels, st_s.levels):
+            assert a.name == b.name and a.names == b.names
+            np.testing.assert_allclose(a.phi, b.phi, rtol=0, atol=1e-9, err_msg=f"tick {i} {a.name} φ")
+            np.testing.assert_allclose(a.weights, b.weights, rtol=0, atol=1e-12, err_msg=f"tick {i} {a.name} W")
+        np.testing.assert_allclose(st_f.qdd, st_s.qdd, rtol=1e-9, atol=1e-7, err_msg=f"tick {i} q̈")
+        assert st_f.qdd_levels.keys() == st_s.qdd_levels.keys()
+        assert st_f.stop == st_s.stop and st_f.stop_count == st_s.stop_count
+        assert abs(st_f.tool_speed_mps - st_s.tool_speed_mps) < 1e-9
+        for row in st_f.active:
+            seen[row] = seen.get(row, 0) + 1
+    return seen
+
+
+def test_a_push_and_release_on_the_physics_gives_the_numpy_core_s_commands_at_every_tick() -> None:
+    seen = replay(*recorded("push_release", plant="pybullet"))
+    assert seen.get("level2.force", 0) > 10
+
+
+def test_the_reach_and_radius_rows_at_the_edge_of_the_workspace_agree_with_numpy() -> None:
+    seen = replay(*recorded("pull_to_edge"))
+    assert seen.get("guard.radius", 0) > 100 and seen.get("level2.force", 0) > 100
+
+
+def test_the_reach_row_s_analytic_gradient_agrees_with_numpy_once_it_is_near_its_floor() -> None:
+    # Without the radius row the pull stretches the arm until the reach row takes over.
+    seen = replay(*recorded("pull_to_edge", (("guard.max_radius_m", 0.0),)))
+    assert seen.get("guard.reach", 0) > 50
+    assert seen.get("level1.roll", 0) > 50 and seen.get("level1.pitch", 0) > 50  # level 1 holds beneath it
+
+
+def test_a_joint_limit_row_with_predictive_activation_agrees_with_numpy() -> None:
+    seen = replay(*recorded("pull_to_joint_limit"))
+    assert seen.get("guard.j6_upper", 0) > 100 and seen.get("level2.torque", 0) > 50
+
+
+def test_a_fence_row_agrees_with_numpy() -> None:
+    seen = replay(*recorded("push_down_on_table"))
+    assert seen.get("guard.plane0", 0) > 100
+
+
+def test_three_constrained_axes_after_pre_positioning_agree_with_numpy() -> None:
+    settings, inputs = recorded("experiment2")
+    fast = CooperativeController(load_config(None, settings))
+    phases = [fast.tick(x)[1].phase for x in inputs[:400]]
+    assert Phase.PREPOSITIONING in phases and Phase.ENGAGED in phases  # both paths, and the hand-over
+    replay(settings, inputs)
+
+
+def test_the_paper_profile_without_guard_or_prediction_and_with_a_wrench_filter_agrees_with_numpy() -> None:
+    settings, inputs = recorded("push_release", plant="pybullet")
+    replay({**settings, "guard.enabled": False, "level1.predictive": False, "wrench_filter_hz": 20.0,
+            "level2.guide_yaw": False}, inputs)
+
+
+def engaged_at_neutral(**overrides) -> tuple[CooperativeController, CooperativeController, TickInputs]:
+    cfg = load_config(None, overrides) if overrides else None
+    still = TickInputs(np.array(NEUTRAL_POSE), np.zeros(7), np.zeros(6), 0, 0, 0)
+    pair = CooperativeController(cfg), CooperativeController(cfg, compiled=False)
+    for ctl in pair:
+        ctl.tick(still)  # the first tick decides the phase in numpy; engaged from here on
+        assert ctl.phase is Phase.ENGAGED
+    return pair[0], pair[1], still
+
+
+def test_a_level1_row_held_past_its_allowance_stops_the_compiled_tick_with_numpy_s_reason() -> None:
+    fast, slow, _ = engaged_at_neutral()
+    tilted = np.array(NEUTRAL_POSE)
+    tilted[5] += math.radians(4.0)  # the wrist tilts the tool 4° away: 3° past the 1° bound
+    statuses = []
+    for ctl in (fast, slow):
+        for k in range(60):  # 1.2 s at 50 Hz; the watch holds 0.5 s
+            out, st = ctl.tick(TickInputs(tilted, np.zeros(7), np.zeros(6), 0, 0, 0))
+            if st.stop is not None:
+                break
+        statuses.append((k, st.stop, st.phase))
+    assert statuses[0] == statuses[1]
+    assert statuses[0][1].code == "orientation_lost" and statuses[0][1].detail.startswith("level1: roll")
+    assert statuses[0][2] is Phase.STOPPED
+
+
+def test_stale_or_non_finite_inputs_leave_the_kernel_and_stop_with_the_numpy_diagnostics() -> None:
+    for bad in (
+        TickInputs(np.array(NEUTRAL_POSE), np.zeros(7), np.zeros(6), 300_000_000, 0, 300_000_000),  # joints 300 ms old
+        TickInputs(np.array(NEUTRAL_POSE), np.zeros(7), np.array([np.nan, 0, 0, 0, 0, 0]), 0, 0, 0),
+        TickInputs(np.array(NEUTRAL_POSE), np.zeros(7), np.array([50.0, 0, 0, 0, 0, 0]), 0, 0, 0),
+    ):
+        fast, slow, _ = engaged_at_neutral()
+        (out_f, st_f), (out_s, st_s) = fast.tick(bad), slow.tick(bad)
+        assert st_f.stop is not None and st_f.stop == st_s.stop and np.array_equal(out_f, out_s)
+
+
+def test_the_objects_show_the_kernel_s_state_when_read() -> None:
+    settings, inputs = recorded("push_release")
+    fast = CooperativeController(load_config(None, settings))
+    slow = CooperativeController(load_config(None, settings), compiled=False)
+    for x in inputs[:150]:
+        fast.tick(x)
+        slow.tick(x)
+    for a, b in zip(fast.one_side, slow.one_side):
+        np.testing.assert_allclose(a.gains.gain, b.gains.gain, atol=1e-12)
+        assert a.gains.violated_run == b.gains.violated_run
+        np.testing.assert_allclose(a.sigma, b.sigma, atol=1e-9)
+    np.testing.assert_allclose(fast.dq_cmd, slow.dq_cmd, atol=COMMAND_TOL)
+    # ... and a reset in the middle of a run is seen by the kernel too
+    fast.reset()
+    slow.reset()
+    for x in inputs[150:]:
+        assert np.max(np.abs(fast.tick(x)[0] - slow.tick(x)[0])) < COMMAND_TOL
+
+
+def test_inputs_of_another_dtype_or_layout_are_converted_rather_than_compiled_mid_run() -> None:
+    fast, slow, still = engaged_at_neutral()
+    odd = TickInputs(np.array(NEUTRAL_POSE, dtype=np.float32), np.zeros(14)[::2], np.zeros(6, dtype=int), 0, 0, 0)
+    out_f, _ = fast.tick(odd)
+    out_s, _ = slow.tick(odd)
+    assert np.max(np.abs(out_f - out_s)) < COMMAND_TOL
+
+
+def test_a_configuration_the_kernel_cannot_hold_runs_in_numpy_and_says_why() -> None:
+    planes = [[0.0, 0.0, 1.0, -2.0 - i] for i in range(20)]  # 14 + reach + radius + 20 rows > 32
+    ctl = CooperativeController(load_config(None, {"guard.fence_planes": planes}))
+    assert ctl.kernel_unavailable is not None and "rows" in ctl.kernel_unavailable
+    out, st = ctl.tick(TickInputs(np.array(NEUTRAL_POSE), np.zeros(7), np.zeros(6), 0, 0, 0))
+    out, st = ctl.tick(TickInputs(np.array(NEUTRAL_POSE), np.zeros(7), np.zeros(6), 0, 0, 0))
+    assert st.phase is Phase.ENGAGED and np.isfinite(out).all()
+
+
+def test_the_kernel_allocates_nothing_in_steady_state() -> None:
+    """Numba's runtime counts its allocations (NUMBA_NRT_STATS=1, set before Numba loads: hence a
+    subprocess). Calling a compiled function wraps each array argument once; a do-nothing function
+    with the same arguments costs exactly that, so any allocation inside the tick shows as excess."""
+    script = textwrap.dedent("""
+        import numpy as np, numba
+        from numba.core.runtime import rtsys
+        from controller import kernel
+        from controller.core import CooperativeController, TickInputs
+        from controller.robot_model import NEUTRAL_POSE
+        from tests_kernel_inputs import inputs
+        @numba.njit
+        def nothing(P, S, T, q, dq, w, a, b):
+            return 0
+        ctl = CooperativeController()
+        xs = inputs()
+        for x in xs[:5]:
+            ctl.tick(x)
+        nothing(ctl._P, ctl._S, ctl._T, xs[0].q, xs[0].dq, xs[0].wrench, 0.0, 0.0)
+        a0 = rtsys.get_allocation_stats().alloc
+        for x in xs[5:]:
+            kernel.engaged_tick(ctl._P, ctl._S, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
+        a1 = rtsys.get_allocation_stats().alloc
+        for x in xs[5:]:
+            nothing(ctl._P, ctl._S, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
+        a2 = rtsys.get_allocation_stats().alloc
+        print(a1 - a0, a2 - a1, len(xs) - 5)
+    """)
+    helper = textwrap.dedent("""
+        import numpy as np
+        from controller.core import CooperativeController, TickInputs
+        from controller.robot_model import NEUTRAL_POSE
+        from sim_backend.kinematic import run_push_release
+        def inputs():
+            log = run_push_release(CooperativeController(compiled=False), np.array(NEUTRAL_POSE),
+                                   np.array([1.0, 0.0, 0.0]), push_s=1.0, after_s=1.0)
+            return [TickInputs(np.asarray(q), np.asarray(dq), np.asarray(w), 0, 0, 0)
+                    for q, dq, w in zip(log["q"], log["dq"], log["force"])]
+    """)
+    with tempfile.TemporaryDirectory() as tmp:
+        with open(os.path.join(tmp, "tests_kernel_inputs.py"), "w") as fh:
+            fh.write(helper)
+        env = {**os.environ, "NUMBA_NRT_STATS": "1",
+               "PYTHONPATH": os.pathsep.join([tmp, REPO, os.environ.get("PYTHONPATH", "")])}
+        done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    in_tick, wrapping, ticks = (int(v) for v in done.stdout.split()[-3:])
+    assert ticks > 50 and wrapping > 0  # the counter works: argument wrapping shows
+    assert in_tick == wrapping
+
+
+def test_the_engaged_kernel_is_the_path_engaged_ticks_take() -> None:
+    fast, _, still = engaged_at_neutral()
+    fast._S["out"][0] = 123.0  # a marker the kernel overwrites and the numpy path never touches
+    out, _ = fast.tick(still)
+    assert not np.any(out == 123.0) and np.array_equal(out, fast._S["out"][0])
