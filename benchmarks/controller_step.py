@@ -2,22 +2,31 @@
 
 Inputs are recorded once from a closed-loop push-and-release run (kinematic plant, spring operator),
 so the ticks have the realistic mix of active and inactive constraints. Each controller then replays
-the same inputs; every tick is timed with ``perf_counter_ns``. Four controllers are measured in the
-same run:
+the same inputs; every tick of ``CooperativeController.tick`` is timed whole (inputs in, command and
+status out) with ``perf_counter_ns``. Measured in the same run, taking turns pass by pass:
 
-* ``tick``: the cotrans core with the default (paper) profile — guard level (joint limits, reach,
-  radius) and predictive activation on;
-* ``tick_joint_guard_only``: the same with the guard's workspace rows off (joint limits only), so the
-  difference is what reach and radius cost;
-* ``tick_paper_equiv``: the core with the guard and predictive activation off (the same algorithm as
-  the reference; both produce the same command to ~1e-14);
+* ``tick``: the cotrans core as it runs, engaged ticks compiled (:mod:`controller.kernel`), with
+  the default (paper) profile — guard level (joint limits, reach, radius) and predictive activation on;
+* ``tick_numpy``: the same controller with every tick in numpy (``compiled=False``), the readable
+  statement of the math the kernel is tested against;
+* ``tick_joint_guard_only`` / ``tick_numpy_joint_guard_only``: both with the guard's workspace rows
+  off (joint limits only), so the difference is what reach and radius cost;
+* ``tick_paper_equiv``: compiled, with the guard and predictive activation off (the reference's algorithm);
 * ``naive``: :class:`controller.reference.PseudoCodeController`, the pseudo-code with ``np.linalg.pinv``.
+
+Allocation in steady state: Numba's runtime counts its allocations (``NUMBA_NRT_STATS``, set below
+before Numba loads); the kernel's per-tick count beyond the wrapping of its array arguments is
+reported, and ``tracemalloc`` gives the Python objects a tick leaves (the command and the status).
 
 Prints a table and, with ``--json FILE``, writes ``tick_median_us``, ``tick_p99_us``,
 ``naive_median_us``, ``speedup`` (naive median / tick median) and the other figures.
 """
 
 from __future__ import annotations
+
+import os
+
+os.environ.setdefault("NUMBA_NRT_STATS", "1")  # before Numba is imported
 
 import argparse
 import gc
@@ -69,13 +78,52 @@ def time_interleaved(steps: dict, inputs, repeats: int) -> dict[str, np.ndarray]
     return {name: np.asarray(v, dtype=float) * 1e-3 for name, v in samples.items()}
 
 
-def core_step(config):
-    ctl = CooperativeController(config)
+def core_step(config, compiled: bool = True):
+    ctl = CooperativeController(config, compiled=compiled)
 
     def step(q, dq, w):
         ctl.tick(TickInputs(q, dq, w, 0, 0, 0))
 
     return step
+
+
+def allocations(config, inputs) -> dict[str, float]:
+    """Per engaged tick: Numba runtime allocations beyond argument wrapping, and the Python memory
+    (bytes) a tick allocates and still holds after its command and status are dropped."""
+    import tracemalloc
+
+    import numba
+    from numba.core.runtime import rtsys
+
+    from controller import kernel
+
+    @numba.njit
+    def nothing(P, S, T, q, dq, w, a, b):
+        return 0
+
+    ctl = CooperativeController(config)
+    ticks = [TickInputs(q, dq, w, 0, 0, 0) for q, dq, w in inputs]
+    for x in ticks[:5]:
+        ctl.tick(x)
+    nothing(ctl._P, ctl._S, ctl._T, ticks[0].q, ticks[0].dq, ticks[0].wrench, 0.0, 0.0)
+    a0 = rtsys.get_allocation_stats().alloc
+    for x in ticks[5:]:
+        kernel.engaged_tick(ctl._P, ctl._S, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
+    a1 = rtsys.get_allocation_stats().alloc
+    for x in ticks[5:]:
+        nothing(ctl._P, ctl._S, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
+    a2 = rtsys.get_allocation_stats().alloc
+    n = len(ticks) - 5
+    tracemalloc.start()
+    for x in ticks[5:]:
+        ctl.tick(x)
+    held0, _ = tracemalloc.get_traced_memory()
+    for x in ticks[5:]:
+        ctl.tick(x)
+    held1, _ = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {"kernel_allocations_per_tick": ((a1 - a0) - (a2 - a1)) / n,
+            "argument_wrappers_per_call": (a2 - a1) / n, "python_bytes_held_growth_per_tick": (held1 - held0) / n}
 
 
 def naive_step(config):
@@ -94,7 +142,9 @@ def main(argv: list[str] | None = None) -> int:
     default = load_config()
     equiv = load_config(overrides={"guard.enabled": False, "level1.predictive": False})
     joints_only = load_config(overrides={"guard.reach": False, "guard.max_radius_m": 0.0})
-    steps = {"tick": core_step(default), "tick_joint_guard_only": core_step(joints_only),
+    steps = {"tick": core_step(default), "tick_numpy": core_step(default, compiled=False),
+             "tick_joint_guard_only": core_step(joints_only),
+             "tick_numpy_joint_guard_only": core_step(joints_only, compiled=False),
              "tick_paper_equiv": core_step(equiv), "naive": naive_step(equiv)}
     results = {
         name: {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)), "n": int(t.size)}
@@ -106,20 +156,29 @@ def main(argv: list[str] | None = None) -> int:
         "tick_p99_us": results["tick"]["p99_us"],
         "naive_median_us": results["naive"]["median_us"],
         "speedup": results["naive"]["median_us"] / results["tick"]["median_us"],
+        "numpy_median_us": results["tick_numpy"]["median_us"],
+        "compiled_over_numpy": results["tick_numpy"]["median_us"] / results["tick"]["median_us"],
         "paper_equiv_median_us": results["tick_paper_equiv"]["median_us"],
         "paper_equiv_speedup": results["naive"]["median_us"] / results["tick_paper_equiv"]["median_us"],
         "workspace_guard_cost_us": results["tick"]["median_us"] - results["tick_joint_guard_only"]["median_us"],
+        "workspace_guard_cost_numpy_us": (results["tick_numpy"]["median_us"]
+                                          - results["tick_numpy_joint_guard_only"]["median_us"]),
+        **allocations(default, inputs),
         "details": results,
         "ticks_per_pass": len(inputs),
         "python": sys.version.split()[0],
         "numpy": np.__version__,
         "machine": platform.machine(),
     }
-    print(f"{'controller':<18}{'median µs':>12}{'p99 µs':>12}{'ticks':>8}")
+    print(f"{'controller':<30}{'median µs':>12}{'p99 µs':>12}{'ticks':>8}")
     for name, r in results.items():
-        print(f"{name:<18}{r['median_us']:>12.1f}{r['p99_us']:>12.1f}{r['n']:>8}")
-    print(f"speed-up (naive / tick): {summary['speedup']:.2f}×; paper-equivalent: {summary['paper_equiv_speedup']:.2f}×; "
-          f"workspace guard (reach + radius) costs {summary['workspace_guard_cost_us']:.1f} µs a tick")
+        print(f"{name:<30}{r['median_us']:>12.1f}{r['p99_us']:>12.1f}{r['n']:>8}")
+    print(f"speed-up (naive / tick): {summary['speedup']:.1f}×; compiled over numpy: {summary['compiled_over_numpy']:.1f}×; "
+          f"paper-equivalent: {summary['paper_equiv_speedup']:.1f}×; workspace guard (reach + radius) costs "
+          f"{summary['workspace_guard_cost_us']:.1f} µs a tick compiled, {summary['workspace_guard_cost_numpy_us']:.1f} in numpy")
+    print(f"allocations per engaged tick: {summary['kernel_allocations_per_tick']:g} inside the kernel "
+          f"({summary['argument_wrappers_per_call']:g} argument wrappers per call); Python memory held grows "
+          f"{summary['python_bytes_held_growth_per_tick']:.1f} B a tick")
     if args.json:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -167,25 +167,40 @@ class TickStatus:
 class _KernelTickStatus(TickStatus):
     """A :class:`TickStatus` of a compiled tick: it holds a copy of the tick's status record (as raw
     bytes of :data:`controller.kernel.STATUS`) and builds the per-level arrays only when they are
-    read (most ticks' statuses are never looked at)."""
+    read (most ticks' statuses are never looked at). Which rows are in force comes as one bit mask
+    per one-side level, so the loop's per-tick ``active_in`` costs next to nothing."""
 
-    __slots__ = ("_raw", "_meta")
+    __slots__ = ("_raw", "_meta", "_in_force", "_levels")
 
-    def __init__(self, raw: np.ndarray, meta: "_StatusMeta", phase: Phase, tool_speed_mps: float,
-                 stop: StopReason | None, stop_count: int, compute_us: float, ts: float) -> None:
-        self._raw, self._meta = raw, meta
+    def __init__(self, raw: np.ndarray, meta: "_StatusMeta", in_force: list[int], phase: Phase,
+                 tool_speed_mps: float, stop: StopReason | None, stop_count: int, compute_us: float,
+                 ts: float) -> None:
+        self._raw, self._meta, self._in_force, self._levels = raw, meta, in_force, None
         self.phase, self.tool_speed_mps, self.stop, self.stop_count = phase, tool_speed_mps, stop, stop_count
         self.compute_us, self.ts = compute_us, ts
 
     @property
     def levels(self) -> tuple[LevelSnapshot, ...]:  # type: ignore[override]
-        t = self._raw.view(kernel.STATUS)[0]
-        return tuple(
-            LevelSnapshot(name, names, t["phi"][slot, :m].copy(), t["sigma"][slot, :m].copy(),
-                          t["active"][slot, :m].astype(bool), t["predicted"][slot, :m].astype(bool),
-                          t["gain"][slot, :m].copy(), u_plus)
-            for name, names, slot, m, u_plus in self._meta.one_side
-        )
+        if self._levels is None:
+            t = self._raw.view(kernel.STATUS)[0]
+            self._levels = tuple(
+                LevelSnapshot(name, names, t["phi"][slot, :m].copy(), t["sigma"][slot, :m].copy(),
+                              t["active"][slot, :m].astype(bool), t["predicted"][slot, :m].astype(bool),
+                              t["gain"][slot, :m].copy(), u_plus)
+                for name, names, slot, m, u_plus in self._meta.one_side
+            )
+        return self._levels
+
+    def active_in(self, name: str) -> list[str]:
+        for lv_name, names, slot, m, _ in self._meta.one_side:
+            if lv_name == name:
+                mask = self._in_force[slot]
+                return [names[i] for i in range(m) if mask >> i & 1] if mask else []
+        return []
+
+    @property
+    def active(self) -> list[str]:
+        return [f"{name}.{row}" for name, *_ in self._meta.one_side for row in self.active_in(name)]
 
     @property
     def qdd_levels(self) -> dict[str, np.ndarray]:  # type: ignore[override]
@@ -347,6 +362,7 @@ class CooperativeController:
             self._T_bytes = self._T.view(np.uint8)  # copying raw bytes is ~30× faster than the record
             self._out = self._S["out"][0]  # views into the records
             self._tool_speed = self._S["tool_speed"]
+            self._in_force = self._T["in_force"][0]
             self._meta = _StatusMeta(
                 tuple(lv.name for lv in self._levels),
                 tuple((lv.name, lv.names, kernel_state.SLOTS[lv.name], len(lv.names), lv.u_plus)
@@ -416,7 +432,7 @@ class CooperativeController:
                 out = self._out.copy()
                 safety = self.safety
                 return out, _KernelTickStatus(
-                    self._T_bytes.copy(), self._meta, self.phase, float(self._tool_speed[0]), safety.stop_reason,
+                    self._T_bytes.copy(), self._meta, self._in_force.tolist(), self.phase, float(self._tool_speed[0]), safety.stop_reason,
                     safety.stop_count, (time.perf_counter_ns() - t0) * 1e-3, self.ts,
                 )
         self._sync_objects()

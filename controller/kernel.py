@@ -129,6 +129,7 @@ STATUS = np.dtype([
     ("phi", "f8", (_S, MAX_ROWS)), ("sigma", "f8", (_S, MAX_ROWS)), ("active", "u1", (_S, MAX_ROWS)),
     ("predicted", "u1", (_S, MAX_ROWS)), ("gain", "f8", (_S, MAX_ROWS)),
     ("contrib", "f8", (MAX_LEVELS, NQ)), ("qdd", "f8", (NQ,)), ("rpy", "f8", (3,)),
+    ("in_force", "i8", (_S,)),
 ])
 """What a tick's status reports (one record, copied once per tick): a compact subset of STATE."""
 
@@ -890,6 +891,12 @@ def _publish(s, t):
     t.contrib[:, :] = s.contrib
     t.qdd[:] = s.qdd
     t.rpy[:] = s.rpy
+    for lv in range(_S):  # rows in force (active or predicted) as a bit mask per slot: bit i = row i
+        mask = 0
+        for i in range(MAX_ROWS):
+            if s.active[lv, i] or s.predicted[lv, i]:
+                mask |= 1 << i
+        t.in_force[lv] = mask
 
 
 @_jit
