@@ -7,14 +7,15 @@ version is the readable statement of the math (and the reference the tests compa
 one is what runs at 1 kHz. Each function here names its numpy twin; the steps, the order of the
 operations and the branch conditions are the same, so both give the same command to round-off.
 
-The data lives in two structured records (NumPy dtypes with named fields), built by
-:func:`pack_params` and :func:`new_state` and passed to :func:`engaged_tick` together with the
-tick's inputs:
+The data lives in three structured records (NumPy dtypes with named fields), built by
+:mod:`controller.kernel_state` from the controller's objects and passed to :func:`engaged_tick`
+together with the tick's inputs:
 
-* ``p`` (parameters): the kinematic chain, gains, bounds and limits. Fixed after construction.
-* ``s`` (state): what carries from tick to tick (the last command, the filtered wrench, the
+* ``p`` (:data:`PARAMS`): the kinematic chain, gains, bounds and limits. Fixed after construction.
+* ``s`` (:data:`STATE`): what carries from tick to tick (the last command, the filtered wrench, the
   adaptive gains, the one-side levels' σ, φ and gradients, the violation clocks), the outputs of
   the tick, and scratch space, so that a tick allocates nothing.
+* ``t`` (:data:`STATUS`): the part of the state a tick's status reports, copied out once per tick.
 
 One-side levels occupy fixed *slots* (:data:`GUARD`, :data:`LEVEL1`, :data:`LEVEL2`); each has up
 to :data:`MAX_ROWS` constraint rows. Units and frames are those of :mod:`controller.levels`.

@@ -18,9 +18,7 @@ import textwrap
 from functools import lru_cache
 
 import numpy as np
-import pytest
 
-from controller import kernel
 from controller.config import load_config
 from controller.core import CooperativeController, Phase, TickInputs
 from controller.robot_model import NEUTRAL_POSE
