@@ -336,3 +336,55 @@ def test_a_failing_callback_is_counted_and_does_not_cost_records() -> None:
                 assert ft.stats.callback_errors == ft.stats.good and ft.stats.lost == 0
 
     asyncio.run(run())
+
+
+def test_a_backlog_longer_than_one_wakeup_reads_is_delivered_whole_and_in_order() -> None:
+    from drivers.ati_netft.client import MAX_READS_PER_WAKEUP
+
+    async def run() -> None:
+        sensor, port = await fake_sensor()
+        got = []
+        async with scripted_client(port, on_sample=got.append) as ft:
+            n = 3 * MAX_READS_PER_WAKEUP + 5
+            sensor.records(*range(2, n + 2))  # sent before the client's loop gets a turn: queued in its socket
+            await until(lambda: ft.stats.good >= n + 1)
+            await asyncio.sleep(0.05)
+            assert [s.rdt_sequence for s in got] == list(range(1, n + 2))
+            assert (ft.stats.lost, ft.stats.duplicate, ft.stats.out_of_order, ft.stats.bad_datagrams) == (0, 0, 0, 0)
+
+    asyncio.run(run())
+
+
+def test_a_datagram_longer_than_the_box_sends_is_counted_with_its_real_length() -> None:
+    async def run() -> None:
+        sensor, port = await fake_sensor()
+        async with scripted_client(port) as ft:
+            record = rdt.encode_record(2, 0, 0, (0,) * 6)
+            sensor.send(record * 100)  # 3600 bytes, a multiple of 36
+            await until(lambda: ft.stats.bad_datagrams >= 1)
+            assert "at most 40 records, got 100" in ft.stats.last_error
+            sensor.send(b"\x00" * 5000)
+            await until(lambda: ft.stats.bad_datagrams >= 2)
+            assert "got 5000 bytes" in ft.stats.last_error
+            sensor.records(2)
+            await until(lambda: ft.stats.good >= 2)
+            assert ft.latest.rdt_sequence == 2
+
+    asyncio.run(run())
+
+
+def test_a_refused_port_is_reported_as_a_socket_error_and_start_still_times_out() -> None:
+    import socket
+
+    async def run() -> None:
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+        probe.close()  # nothing listens there now: loopback answers START with ICMP port unreachable
+        client = NetFTClient("127.0.0.1", port, calibration=CAL, start_retries=3, start_timeout_s=0.05)
+        with pytest.raises(NetFTTimeout, match="after 3 START"):
+            await client.start()
+        assert client.stats.last_error.startswith("socket error:")
+        assert client.stats.starts == 3
+
+    asyncio.run(run())

@@ -21,6 +21,15 @@ What it does about the ways RDT goes wrong:
   If the box answers at once, it was alive and streaming to someone else — RDT serves one client and
   the newest START wins — so the client says so (``takeovers``, a warning) and takes the stream back.
 * STOP is sent on :meth:`stop`, also when the task running the client is cancelled.
+
+The receive path is the client's hot loop (7000 datagrams/s in real-time mode), so it does not go
+through asyncio's datagram transport: that one reads with ``recvfrom(256 KiB)``, a fresh 256 KiB
+allocation per datagram, which glibc serves with mmap + mremap + munmap and a page fault unless an
+earlier large free happened to raise its mmap threshold (strace: 3 extra syscalls a datagram; up to
+2/3 of the CPU time of a bare asyncio receiver at 7 kHz, and the reason that figure swung between runs).
+The client owns a non-blocking socket, registers it with ``loop.add_reader`` and reads each readiness
+into one preallocated buffer until the socket is empty (at most ``MAX_READS_PER_WAKEUP``), decoding in
+place; what remains is about the cost of one event-loop wake-up per datagram (benchmarks/ft_ingest.py).
 """
 
 from __future__ import annotations
@@ -114,16 +123,45 @@ def _enlarge_receive_buffer(sock: socket.socket | None) -> int:
     return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
-class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, client: NetFTClient) -> None:
-        self.client = client
+RECEIVE_CHUNK = 65536
+"""The preallocated read buffer: larger than any UDP payload, so no datagram is ever truncated (a bad
+one is reported with its real length)."""
+MAX_READS_PER_WAKEUP = 64
+"""Datagrams read per readiness before the loop gets a turn (a backlog must not starve the loop)."""
 
-    def datagram_received(self, data: bytes, addr: tuple) -> None:
-        self.client._on_datagram(data)
+_RECORD = rdt.RECORD_STRUCT
+_new_tuple = tuple.__new__
+_SINGLE = rdt.RECORD_SIZE
 
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable on a connected socket: RDT disabled, wrong host; keep going, say so.
-        self.client.stats.last_error = f"socket error: {exc}"
+
+async def _resolve(host: str, port: int, family: int = 0) -> list[tuple]:
+    """getaddrinfo for UDP: at once for an address literal, else in the loop's executor."""
+    try:
+        return socket.getaddrinfo(host, port, family, socket.SOCK_DGRAM, socket.IPPROTO_UDP, socket.AI_NUMERICHOST)
+    except socket.gaierror:
+        return await asyncio.get_running_loop().getaddrinfo(
+            host, port, family=family, type=socket.SOCK_DGRAM, proto=socket.IPPROTO_UDP)
+
+
+async def _open_socket(host: str, port: int, bind_host: str | None) -> socket.socket:
+    """A non-blocking UDP socket connected to (host, port), bound to ``bind_host`` if given."""
+    infos = await _resolve(host, port)
+    if not infos:
+        raise OSError(f"getaddrinfo({host!r}) returned nothing")
+    error: OSError | None = None
+    for family, kind, proto, _, address in infos:
+        sock = socket.socket(family, kind, proto)
+        try:
+            sock.setblocking(False)
+            if bind_host:
+                sock.bind((await _resolve(bind_host, 0, family))[0][4])
+            sock.connect(address)
+            return sock
+        except OSError as exc:
+            sock.close()
+            error = exc
+    assert error is not None
+    raise error
 
 
 class NetFTClient:
@@ -183,7 +221,11 @@ class NetFTClient:
         self._queues: list[deque[Sample]] = []
         self._wakeups: list[asyncio.Event] = []
         self._taps: list[Callable[[Sample], None]] = []
-        self._transport: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._rx_buffer = bytearray(RECEIVE_CHUNK)
+        self._rx_view = memoryview(self._rx_buffer)
+        self._awaiting_first = False
         self._watchdog: asyncio.Task | None = None
         self._last_rx_ns = 0
         self._rate_count = 0
@@ -195,16 +237,14 @@ class NetFTClient:
 
     async def start(self) -> None:
         """Open the socket, start streaming (with retries) and the stale watchdog."""
-        loop = asyncio.get_running_loop()
-        self._transport, _ = await loop.create_datagram_endpoint(
-            lambda: _Protocol(self), remote_addr=(self.host, self.port),
-            local_addr=(self.bind_host, 0) if self.bind_host else None,
-        )
-        self.receive_buffer_bytes = _enlarge_receive_buffer(self._transport.get_extra_info("socket"))
+        loop = self._loop = asyncio.get_running_loop()
+        self._sock = await _open_socket(self.host, self.port, self.bind_host)
+        self.receive_buffer_bytes = _enlarge_receive_buffer(self._sock)
+        loop.add_reader(self._sock.fileno(), self._on_readable)
         try:
             await self._start_stream()
         except BaseException:
-            self._transport.close()
+            self._close_socket()
             raise
         self._watchdog = asyncio.create_task(self._watch(), name=f"netft-watchdog-{self.host}")
 
@@ -218,13 +258,21 @@ class NetFTClient:
             except asyncio.CancelledError:
                 pass
             self._watchdog = None
-        if self._transport is not None and not self._transport.is_closing():
+        if self._sock is not None:
             stop = rdt.encode_request(rdt.Command.STOP)
-            self._transport.sendto(stop)
-            self._transport.sendto(stop)
-            self._transport.close()
+            self._sendto(stop)
+            self._sendto(stop)
+            self._close_socket()
         for event in self._wakeups:
             event.set()
+
+    def _close_socket(self) -> None:
+        sock, self._sock = self._sock, None
+        if sock is None:
+            return
+        if self._loop is not None and not self._loop.is_closed():
+            self._loop.remove_reader(sock.fileno())
+        sock.close()
 
     async def __aenter__(self) -> NetFTClient:
         await self.start()
@@ -236,9 +284,19 @@ class NetFTClient:
     # --- commands -----------------------------------------------------------------------------
 
     def _send(self, command: rdt.Command, count: int = 0) -> None:
-        if self._transport is None or self._transport.is_closing():
+        if self._sock is None:
             raise NetFTError("the client is not started (or already stopped)")
-        self._transport.sendto(rdt.encode_request(command, count))
+        self._sendto(rdt.encode_request(command, count))
+
+    def _sendto(self, data: bytes) -> None:
+        try:
+            self._sock.send(data)  # 8 bytes on a UDP socket: it never blocks
+        except OSError as exc:  # e.g. a pending ICMP port unreachable; keep going, say so
+            self._socket_error(exc)
+
+    def _socket_error(self, exc: OSError) -> None:
+        # ICMP port unreachable on a connected socket: RDT disabled, wrong host; keep going, say so.
+        self.stats.last_error = f"socket error: {exc}"
 
     async def _start_stream(self) -> int:
         """START until the first record arrives; returns the number of attempts it took."""
@@ -246,6 +304,7 @@ class NetFTClient:
         self._sequence.reset()  # the box restarts rdt_sequence at 1
         for attempt in range(1, self.start_retries + 1):
             self._first.clear()
+            self._awaiting_first = True
             self._send(command)
             self.stats.starts += 1
             try:
@@ -296,43 +355,71 @@ class NetFTClient:
 
     # --- receive ------------------------------------------------------------------------------
 
-    def _on_datagram(self, data: bytes) -> None:
-        t_ns = time.monotonic_ns()
-        stats = self.stats
+    def _on_readable(self) -> None:
+        """The socket is readable: read datagrams into the buffer until it is empty (or the cap)."""
+        sock, buf = self._sock, self._rx_buffer
+        if sock is None:
+            return
+        recv_into, monotonic_ns, on_records = sock.recv_into, time.monotonic_ns, self._on_records
+        for _ in range(MAX_READS_PER_WAKEUP):
+            try:
+                n = recv_into(buf)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                self._socket_error(exc)
+                return
+            t_ns = monotonic_ns()
+            if n == _SINGLE:  # real-time mode: one record, the common case
+                on_records(t_ns, (_RECORD.unpack_from(buf),), 1)
+            else:
+                self._on_datagram(self._rx_view[:n], t_ns)
+            if self._sock is None:  # a consumer stopped the client
+                return
+
+    def _on_datagram(self, data: bytes | memoryview, t_ns: int | None = None) -> None:
+        """One datagram (any length: validated here)."""
+        if t_ns is None:
+            t_ns = time.monotonic_ns()
         try:
             records = rdt.iter_datagram(data)
         except RDTDecodeError as exc:
-            stats.bad_datagrams += 1
-            stats.last_error = str(exc)
+            self.stats.bad_datagrams += 1
+            self.stats.last_error = str(exc)
             return
+        self._on_records(t_ns, records, len(records))
+
+    def _on_records(self, t_ns: int, records, count: int) -> None:
+        """The decoded records of one datagram that arrived at ``t_ns``."""
+        stats = self.stats
         sx, sy, sz, tx, ty, tz = self._scales
-        o = self._tare
+        o0, o1, o2, o3, o4, o5 = self._tare
         track = self._sequence
+        accept = track.accept
         for seq, ft_seq, status, fx, fy, fz, mx, my, mz in records:
-            if not track.accept(seq):
+            if not accept(seq):
                 continue
             if status:
                 stats.error_status += 1
                 stats.last_status = status
-            sample = Sample(
-                t_ns,
-                seq,
-                ft_seq,
-                status,
-                (fx * sx - o[0], fy * sy - o[1], fz * sz - o[2], mx * tx - o[3], my * ty - o[4], mz * tz - o[5]),
-            )
             stats.good += 1
-            self._deliver(sample)
+            # tuple.__new__ straight away: Sample(...) would go through the NamedTuple's Python __new__
+            self._deliver(_new_tuple(Sample, (
+                t_ns, seq, ft_seq, status,
+                (fx * sx - o0, fy * sy - o1, fz * sz - o2, mx * tx - o3, my * ty - o4, mz * tz - o5),
+            )))
         stats.lost, stats.duplicate = track.lost, track.duplicates
         stats.out_of_order, stats.sequence_restarts = track.late, track.resyncs
-        if self.stale and self._last_rx_ns:
-            stats.outages += 1
-            stats.outage_s += (t_ns - self._last_rx_ns) * 1e-9
+        if self.stale:
+            if self._last_rx_ns:
+                stats.outages += 1
+                stats.outage_s += (t_ns - self._last_rx_ns) * 1e-9
+            self.stale = False
         self._last_rx_ns = t_ns
-        self._rate_count += len(records)
-        if not self._first.is_set():
+        self._rate_count += count
+        if self._awaiting_first:
+            self._awaiting_first = False
             self._first.set()
-        self.stale = False
 
     def _deliver(self, sample: Sample) -> None:
         self.latest = sample
@@ -344,13 +431,15 @@ class NetFTClient:
                 if self.stats.callback_errors == 1:
                     log.exception("Net F/T %s: on_sample raised; further errors are only counted", self.host)
                 self.stats.last_error = f"on_sample raised {exc!r}"
-        for tap in self._taps:
-            tap(sample)
-        for q, wake in zip(self._queues, self._wakeups):
-            if len(q) == q.maxlen:
-                self.stats.queue_overflow += 1
-            q.append(sample)
-            wake.set()
+        if self._taps:
+            for tap in self._taps:
+                tap(sample)
+        if self._queues:
+            for q, wake in zip(self._queues, self._wakeups):
+                if len(q) == q.maxlen:
+                    self.stats.queue_overflow += 1
+                q.append(sample)
+                wake.set()
 
     async def samples(self) -> AsyncIterator[Sample]:
         """Every good sample from now on, in order, until the client stops."""

@@ -33,6 +33,8 @@ MAX_RECORDS_PER_DATAGRAM = 40
 
 _REQUEST = struct.Struct(">HHI")
 _RECORD = struct.Struct(">IIIiiiiii")
+RECORD_STRUCT = _RECORD
+"""The record layout as a :class:`struct.Struct` (for decoding in place with ``unpack_from``)."""
 RECORD_DTYPE = np.dtype(
     [
         ("rdt_sequence", ">u4"),
