@@ -9,7 +9,9 @@ Each command is forwarded as soon as it arrives (the acceleration clamp uses the
 the previous one) and passes the safety layer (velocity, acceleration and tool-speed clamps at
 ``watchdog.speed_ratio``). Samples carry their origin's monotonic time as an 8-byte attachment:
 the wrench its RDT arrival, the command the controller's put; the command's latency to the robot's
-socket is reported in the health. Watchdogs, evaluated every ``watchdog.period_s``:
+socket is reported in the health, with cumulative histograms of it and of its parts (put → this
+process's Zenoh callback, callback → the event loop running it) and of the wrench's datagram → put.
+Watchdogs, evaluated every ``watchdog.period_s``:
 
 * stale command → ramp to zero within the acceleration limits, then stop sending (the robot's own
   command timeout holds the arm);
@@ -25,14 +27,16 @@ import json
 import logging
 import math
 import struct
+import sys
 import time
-from collections import deque
 from typing import Any
 
 import numpy as np
 import zenoh
 
 from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
+from bridge.latency import LatencyHistogram
+from bridge.realtime import enter_realtime
 from bridge.site_config import SiteConfig
 from bridge.zenoh_io import CDR, JSON, Keys, open_session
 from controller.config import SafetyConfig
@@ -45,18 +49,39 @@ from drivers.intera_udp.sawyer import ArmState, SawyerLink
 log = logging.getLogger(__name__)
 
 
-def _percentiles_us(ns: deque[int]) -> dict | None:
-    if not ns:
-        return None
-    a = np.fromiter(ns, dtype=float) * 1e-3
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "n": int(a.size)}
+class _RecentNs:
+    """The last ``size`` durations (ns) in a preallocated ring: appending is one store, and the
+    percentiles of the health (10 Hz) cost tens of µs in the event loop, not the ~300 µs of
+    converting a deque of Python ints."""
+
+    def __init__(self, size: int = 5000) -> None:
+        self._a = np.zeros(size, dtype=np.int64)
+        self._i = 0
+        self.n = 0
+
+    def append(self, ns: int) -> None:
+        self._a[self._i] = ns
+        self._i = (self._i + 1) % self._a.size
+        self.n = min(self.n + 1, self._a.size)
+
+    def percentiles_us(self) -> dict | None:
+        """p50 and p99 (µs) of the recent durations and how many there are; None if none."""
+        if not self.n:
+            return None
+        a = self._a[: self.n] if self.n < self._a.size else self._a
+        p50, p99 = np.percentile(a, (50, 99)) * 1e-3
+        return {"p50": float(p50), "p99": float(p99), "n": int(self.n)}
+
+
+WRENCH_BURST = 2.0
+"""Tokens of the wrench publish-rate bucket: how many samples may pass back to back."""
 
 
 def _attachment_ns(sample: zenoh.Sample) -> int | None:
     att = sample.attachment
     if att is None:
         return None
-    raw = bytes(att.to_bytes())
+    raw = att.to_bytes()
     return struct.unpack("<q", raw)[0] if len(raw) == 8 else None
 
 
@@ -85,23 +110,49 @@ class BridgeDaemon:
         self.bad_commands = 0
         self.forwarded = 0
         self.ramping_after_stale = False
-        self._wrench_period = 0.0 if config.sensor.publish_rate_hz == 0 else 1.0 / config.sensor.publish_rate_hz
-        self._last_wrench_put = 0.0
+        self._wrench_rate = config.sensor.publish_rate_hz
+        self._wrench_tokens = WRENCH_BURST
+        self._wrench_tokens_t = 0.0
         self._last_sent_t = 0.0
+        self._jacobian: tuple[ArmState | None, np.ndarray, np.ndarray] | None = None
         self.link: SawyerLink | None = None
-        self.cmd_latency_ns: deque[int] = deque(maxlen=5000)
+        self.cmd_latency_ns = _RecentNs(5000)
+        """The last 5000 commands' latency to the robot's socket (the health's ``latency_us``)."""
+        self.cmd_latency_hist = LatencyHistogram()
+        """Controller's put → JointCommand written to the robot's socket (µs bins, cumulative)."""
+        self.cmd_delivery_hist = LatencyHistogram()
+        """Controller's put → this process's Zenoh callback (the Zenoh hop alone)."""
+        self.cmd_handoff_hist = LatencyHistogram()
+        """Zenoh callback → the event loop starts the command (the thread handoff)."""
+        self.wrench_put_hist = LatencyHistogram()
+        """RDT datagram arrival → its wrench put on Zenoh (this process's share of sensor → controller)."""
 
     # --- inputs --------------------------------------------------------------------------------------
+
+    def _wrench_due(self, now: float) -> bool:
+        """The publish-rate limit: a token bucket at ``sensor.publish_rate_hz`` holding
+        ``WRENCH_BURST`` tokens, so a stream at the rate passes whole despite its arrival jitter
+        (a minimum spacing would drop every sample that comes a little early) and a faster one is
+        thinned to the rate."""
+        if self._wrench_rate == 0:
+            return True
+        tokens = min(WRENCH_BURST, self._wrench_tokens + (now - self._wrench_tokens_t) * self._wrench_rate)
+        self._wrench_tokens_t = now
+        if tokens >= 1.0:
+            self._wrench_tokens = tokens - 1.0
+            return True
+        self._wrench_tokens = tokens
+        return False
 
     def _on_wrench(self, s: Sample) -> None:
         now = time.monotonic()
         self.wrench_t = now
         f = s.wrench
         self.last_force = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-        if now - self._last_wrench_put >= self._wrench_period:
-            self._last_wrench_put = now
+        if self._wrench_due(now):
             msg = WrenchStamped(Stamp.from_ns(time.time_ns()), self.cfg.sensor.frame_id, f[:3], f[3:])
             self.z_wrench.put(msg.encode(), attachment=struct.pack("<q", s.t_ns))
+            self.wrench_put_hist.add_ns(time.monotonic_ns() - s.t_ns)
 
     def _on_arm(self, arm: ArmState) -> None:
         self.arm_t = time.monotonic()
@@ -109,7 +160,17 @@ class BridgeDaemon:
                             arm.position.tolist(), arm.velocity.tolist(), arm.effort.tolist())
         self.z_joints.put(msg.encode())
 
-    def _on_cmd(self, payload: bytes, sent_ns: int | None = None) -> None:
+    def _on_cmd_sample(self, loop: asyncio.AbstractEventLoop, sample: zenoh.Sample) -> None:
+        """Zenoh's callback thread: stamp the arrival, hand the command to the event loop."""
+        now = time.monotonic_ns()
+        sent_ns = _attachment_ns(sample)
+        if sent_ns is not None:
+            self.cmd_delivery_hist.add_ns(now - sent_ns)
+        loop.call_soon_threadsafe(self._on_cmd, sample.payload.to_bytes(), sent_ns, now)
+
+    def _on_cmd(self, payload: bytes, sent_ns: int | None = None, received_ns: int | None = None) -> None:
+        if received_ns is not None:
+            self.cmd_handoff_hist.add_ns(time.monotonic_ns() - received_ns)
         try:
             msg = JointStateCdr.decode(payload)
             index = {n: i for i, n in enumerate(msg.name)}
@@ -125,7 +186,9 @@ class BridgeDaemon:
         if self.link is not None and self.stop_reason is None:
             self._forward(self.link)
             if sent_ns is not None:
-                self.cmd_latency_ns.append(time.monotonic_ns() - sent_ns)
+                latency = time.monotonic_ns() - sent_ns
+                self.cmd_latency_ns.append(latency)
+                self.cmd_latency_hist.add_ns(latency)
 
     def _on_alive(self, kind: zenoh.SampleKind) -> None:
         self.controller_alive = kind == zenoh.SampleKind.PUT
@@ -156,11 +219,18 @@ class BridgeDaemon:
         must not each get a full period's worth of acceleration."""
         self.safety.set_period(min(0.1, max(1e-4, time.monotonic() - self._last_sent_t)))
 
+    def _tool_jacobian(self, arm: ArmState | None) -> tuple[np.ndarray, np.ndarray]:
+        """q and the tool's linear Jacobian (3×7) at the latest joint states, computed once per joint
+        state (they come at ``robot.joint_state_rate_hz``, commands at the controller's rate)."""
+        if self._jacobian is None or self._jacobian[0] is not arm:
+            q = arm.position if arm is not None else np.zeros(7)
+            self._jacobian = (arm, q, self.model.kinematics(q).J[:3].copy())
+        return self._jacobian[1], self._jacobian[2]
+
     def _forward(self, link: SawyerLink) -> None:
         """Send the latest command through the clamps, now."""
         self._clamp_over_elapsed()
-        q = link.arm.position if link.arm is not None else np.zeros(7)
-        J = self.model.kinematics(q).J[:3]
+        q, J = self._tool_jacobian(link.arm)
         self._send(link, self.safety.filter(self.sent, [(self.cmd - self.sent) / self.safety.ts], q, J))
 
     def _step(self, link: SawyerLink) -> None:
@@ -194,7 +264,11 @@ class BridgeDaemon:
             },
             "commands": {"forwarded": self.forwarded, "bad": self.bad_commands,
                          "last_sent": [float(x) for x in self.sent],
-                         "latency_us": _percentiles_us(self.cmd_latency_ns)},
+                         "latency_us": self.cmd_latency_ns.percentiles_us(),
+                         "latency_hist": self.cmd_latency_hist.snapshot(),
+                         "delivery_hist": self.cmd_delivery_hist.snapshot(),
+                         "handoff_hist": self.cmd_handoff_hist.snapshot()},
+            "wrench_put_hist": self.wrench_put_hist.snapshot(),
         }
 
     # --- main -----------------------------------------------------------------------------------------
@@ -230,12 +304,14 @@ class BridgeDaemon:
             if cfg.robot.enable_on_start:
                 await link.enable()
 
-            cmd_sub = session.declare_subscriber(
-                keys.cmd, lambda smp: loop.call_soon_threadsafe(
-                    self._on_cmd, bytes(smp.payload.to_bytes()), _attachment_ns(smp)))
+            cmd_sub = session.declare_subscriber(keys.cmd, lambda smp: self._on_cmd_sample(loop, smp))
             alive_sub = session.liveliness().declare_subscriber(
                 keys.alive("controller"), lambda smp: loop.call_soon_threadsafe(self._on_alive, smp.kind), history=True)
             token = session.liveliness().declare_token(keys.alive("bridge"))
+            if cfg.gil_switch_interval_s:
+                sys.setswitchinterval(cfg.gil_switch_interval_s)
+            if cfg.rt_priority or cfg.cpu_affinity:  # every thread there is now; later ones inherit
+                log.info("bridge: %s", enter_realtime(cfg.rt_priority, cfg.cpu_affinity, whole_process=True))
             next_report = 0.0
             try:
                 while not stop.is_set():

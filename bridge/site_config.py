@@ -106,7 +106,9 @@ class SensorConfig:
     torque_unit: str = "Nm"
     """Units of the override."""
     publish_rate_hz: float = 1000.0
-    """At most this many wrench samples per second go to Zenoh (the newest wins); 0 = every sample."""
+    """At most this many wrench samples per second go to Zenoh on average (a token bucket: two may
+    pass back to back, so a stream at this rate passes whole despite its arrival jitter; a faster one
+    is thinned); 0 = every sample."""
     frame_id: str = "tool"
     """frame_id of the published WrenchStamped."""
 
@@ -206,8 +208,24 @@ class SiteConfig:
     robot: RobotConfig = field(default_factory=RobotConfig)
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     zenoh: ZenohConfig = field(default_factory=lambda: ZenohConfig(listen=("tcp/127.0.0.1:7447",)))
+    rt_priority: int = 0
+    """SCHED_FIFO priority (1–99) of every thread of the daemon — the event loop that forwards the
+    commands and Zenoh's threads — so a busy machine cannot hold a command or a wrench back (needs
+    CAP_SYS_NICE or an RLIMIT_RTPRIO, else a warning); 0 keeps the normal scheduler."""
+    cpu_affinity: tuple[int, ...] = ()
+    """CPUs the daemon's threads may run on (empty: any)."""
+    gil_switch_interval_s: float = 0.0
+    """``sys.setswitchinterval`` for the daemon (s): how long the event loop may keep the GIL while
+    Zenoh's callback thread waits with a command; 0 keeps Python's 5 ms."""
 
     def validate(self) -> None:
+        if not 0 <= self.rt_priority <= 99:
+            raise ConfigError("rt_priority", f"must be 0 (off) or a SCHED_FIFO priority 1–99, got {self.rt_priority}")
+        if any(c < 0 for c in self.cpu_affinity):
+            raise ConfigError("cpu_affinity", f"CPU numbers are ≥ 0, got {list(self.cpu_affinity)}")
+        if not (self.gil_switch_interval_s == 0 or 1e-5 <= self.gil_switch_interval_s <= 0.1):
+            raise ConfigError("gil_switch_interval_s",
+                              f"must be 0 (Python's default) or 1e-5–0.1 s, got {self.gil_switch_interval_s}")
         for name in ("sensor", "robot", "watchdog", "zenoh"):
             try:
                 getattr(self, name).validate()

@@ -9,13 +9,25 @@ puts ``…/cmd/joint_velocity`` (JointState CDR with names and velocity) and ``�
 Start-up: wait until both inputs are fresh, bias the sensor through ``…/ft/bias`` if configured,
 then tick — the core pre-positions into the allowed region before the SMC engages. Shutdown: a few
 zero commands, then the token is released.
+
+Timing (issue 8): deadlines are absolute on the monotonic clock (k·Tₛ after the start; a late tick
+never shifts the grid). The loop thread sleeps until ``spin_s`` before a deadline, then spins to it,
+releasing the GIL at every turn so Zenoh's callbacks can still land the inputs. Optionally it runs
+SCHED_FIFO (``rt_priority``; Zenoh's threads at ``io_rt_priority``) on chosen CPUs (``cpu_affinity``),
+and the start-up heap is frozen out of the garbage collector (``gc_freeze``). The status JSON is made
+and put by a thread of its own, in the loop's sleep. The status carries cumulative histograms of each
+tick's lateness, of its duration, and of the wrench's latency (RDT datagram at the bridge → here), so
+a benchmark can take exact percentiles over any window.
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
+import os
 import struct
+import sys
 import threading
 import time
 from collections import deque
@@ -25,6 +37,8 @@ import numpy as np
 import zenoh
 
 from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
+from bridge.latency import LatencyHistogram, snapshot_of
+from bridge.realtime import enter_realtime, leave_realtime
 from bridge.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
 from controller.config import ControllerConfig, load_config
 from controller.core import CooperativeController, Phase, TickInputs
@@ -52,6 +66,25 @@ class LoopConfig:
     """How often …/controller/status is put."""
     ts_s: float = 0.0
     """Control period override (s); 0 keeps the profile's Tₛ."""
+    spin_s: float = 0.0002
+    """Wake this long before each deadline and spin to it (s): the OS wakes a sleeper late by tens to
+    hundreds of µs, a spin is exact. Costs up to this much CPU per period; 0 sleeps to the deadline."""
+    rt_priority: int = 0
+    """SCHED_FIFO priority of the loop thread (1–99; needs CAP_SYS_NICE or an RLIMIT_RTPRIO, else a
+    warning and the normal scheduler); 0 keeps the normal scheduler."""
+    io_rt_priority: int = 0
+    """SCHED_FIFO priority (1–99) of the process's other threads — Zenoh's network and callback
+    threads, which land the inputs — set when the loop starts; 0 leaves them alone. Below
+    ``rt_priority`` they never preempt a tick; above the normal scheduler a busy machine cannot
+    hold the inputs back."""
+    cpu_affinity: tuple[int, ...] = ()
+    """CPUs the loop thread may run on (empty: any)."""
+    gil_switch_interval_s: float = 0.0
+    """``sys.setswitchinterval`` for the process (s): how long a thread holding the GIL keeps it while
+    another waits — the longest a Zenoh callback can wait behind a tick; 0 keeps Python's 5 ms."""
+    gc_freeze: bool = True
+    """Move everything allocated during start-up out of the garbage collector's reach before the first
+    tick (``gc.freeze()``), so the collections that steady state still triggers stay short."""
     zenoh: ZenohConfig = field(default_factory=lambda: ZenohConfig(listen=(), connect=("tcp/127.0.0.1:7447",)))
 
     def validate(self) -> None:
@@ -59,6 +92,16 @@ class LoopConfig:
             raise ConfigError("input_timeout_s", f"must be positive, got {self.input_timeout_s}")
         if not self.status_rate_hz > 0:
             raise ConfigError("status_rate_hz", f"must be positive, got {self.status_rate_hz}")
+        if not 0 <= self.spin_s <= 0.01:
+            raise ConfigError("spin_s", f"must be 0–0.01 s, got {self.spin_s}")
+        for name in ("rt_priority", "io_rt_priority"):
+            if not 0 <= getattr(self, name) <= 99:
+                raise ConfigError(name, f"must be 0 (off) or a SCHED_FIFO priority 1–99, got {getattr(self, name)}")
+        if any(c < 0 for c in self.cpu_affinity):
+            raise ConfigError("cpu_affinity", f"CPU numbers are ≥ 0, got {list(self.cpu_affinity)}")
+        if not (self.gil_switch_interval_s == 0 or 1e-5 <= self.gil_switch_interval_s <= 0.1):
+            raise ConfigError("gil_switch_interval_s",
+                              f"must be 0 (Python's default) or 1e-5–0.1 s, got {self.gil_switch_interval_s}")
         try:
             self.zenoh.validate()
         except ConfigError as exc:
@@ -66,22 +109,84 @@ class LoopConfig:
 
 
 class _Latest:
-    """The newest payload of a key and its monotonic arrival time, written from Zenoh's thread."""
+    """The newest payload of a key and its monotonic arrival time, written from Zenoh's thread.
 
-    def __init__(self) -> None:
+    With ``latency`` the sample's 8-byte attachment (its origin's ``monotonic_ns``) is read too and
+    origin → arrival counted there (same host: the bridge stamps the RDT datagram's arrival)."""
+
+    def __init__(self, latency: LatencyHistogram | None = None) -> None:
         self.lock = threading.Lock()
         self.payload: bytes | None = None
         self.t_ns = 0
         self.count = 0
+        self.latency = latency
 
-    def put(self, payload: bytes) -> None:
+    def put(self, payload: bytes, t_ns: int | None = None) -> None:
         with self.lock:
-            self.payload, self.t_ns = payload, time.monotonic_ns()
+            self.payload, self.t_ns = payload, time.monotonic_ns() if t_ns is None else t_ns
             self.count += 1
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        """The Zenoh callback: keep the payload; with a histogram, count the latency."""
+        now = time.monotonic_ns()
+        self.put(bytes(sample.payload.to_bytes()), now)
+        if self.latency is not None:
+            att = sample.attachment
+            if att is not None:
+                raw = att.to_bytes()
+                if len(raw) == 8:
+                    self.latency.add_ns(now - struct.unpack("<q", raw)[0])
 
     def get(self) -> tuple[bytes | None, int]:
         with self.lock:
             return self.payload, self.t_ns
+
+
+class _StatusPublisher:
+    """Puts ``…/controller/status`` from its own thread. The loop hands over, in a few tens of µs, what
+    only it can read consistently (the tick's status as a dict, copies of the counters and
+    histograms); the percentiles and the JSON — several hundred µs, more than a 1 kHz tick's slack —
+    are made here while the loop sleeps. If the thread falls behind, the newest status wins."""
+
+    def __init__(self, pub: zenoh.Publisher) -> None:
+        self._pub = pub
+        self._cv = threading.Condition()
+        self._pending: tuple[dict, list[float], dict[str, tuple[int, int, dict[int, int]]]] | None = None
+        self._closing = False
+        self._thread = threading.Thread(target=self._run, name="controller-status", daemon=True)
+        self._thread.start()
+
+    def submit(self, doc: dict, jitter_us: list[float], hists: dict[str, tuple[int, int, dict[int, int]]]) -> None:
+        """Queue one status: ``doc`` with a ``loop`` table, the recent lateness (µs), and histograms
+        as (bin µs, total, counts) to be added to ``doc["loop"]`` under their names."""
+        with self._cv:
+            self._pending = (doc, jitter_us, hists)
+            self._cv.notify()
+
+    def close(self) -> None:
+        """Put what is pending, then end the thread."""
+        with self._cv:
+            self._closing = True
+            self._cv.notify()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while self._pending is None and not self._closing:
+                    self._cv.wait()
+                item, self._pending = self._pending, None
+            if item is None:
+                return
+            doc, jitter_us, hists = item
+            loop = doc["loop"]
+            loop["jitter_p99_us"] = float(np.percentile(jitter_us, 99)) if jitter_us else None
+            for name, (bin_us, n, counts) in hists.items():
+                loop[name] = snapshot_of(bin_us, n, counts)
+            try:
+                self._pub.put(json.dumps(doc))
+            except zenoh.ZError as exc:  # the session closing under us at shutdown
+                log.debug("controller: status not put: %s", exc)
 
 
 class ControllerLoop:
@@ -101,31 +206,58 @@ class ControllerLoop:
         """Ticks with a row of level 1 / level 2 active (reported in status, for the demo's fractions)."""
         self.guard_ticks: dict[str, int] = {}
         """Ticks each guard constraint was active (status reports them as seconds)."""
+        self.lateness_hist = LatencyHistogram()
+        """Every tick's lateness behind its deadline (µs bins), cumulative: the status carries it."""
+        self.wrench_latency_hist = LatencyHistogram()
+        """RDT datagram arrival at the bridge → the wrench's arrival here (µs bins), cumulative."""
+        self.busy_hist = LatencyHistogram()
+        """Each tick's own duration, wake-up → command put (µs bins), cumulative."""
+        self.scheduling = "normal scheduler"
+        """What :func:`bridge.realtime.enter_realtime` did for the loop thread (reported in the status)."""
         self._session = None
+        self._decoded: tuple[object, object, object, object] | None = None
+        """(joint payload, wrench payload, their decoded arrays, or None if they did not decode): the
+        joint states come at 100 Hz, the loop at up to 1 kHz, so most ticks reuse the decode."""
 
     def _inputs(self, joints: _Latest, wrench: _Latest, now_ns: int) -> TickInputs | None:
         jp, jt = joints.get()
         wp, wt = wrench.get()
         if jp is None or wp is None:
             return None
-        try:
-            js = JointStateCdr.decode(jp)
-            ws = WrenchStamped.decode(wp)
-            index = {n: i for i, n in enumerate(js.name)}
-            q = np.array([js.position[index[n]] for n in ARM_JOINTS])
-            dq = np.array([js.velocity[index[n]] for n in ARM_JOINTS])
-        except (ValueError, KeyError, IndexError):
-            self.bad_inputs += 1
+        cached = self._decoded
+        if cached is not None and cached[0] is jp:
+            joint_arrays = cached[2]
+        else:
+            try:
+                js = JointStateCdr.decode(jp)
+                index = {n: i for i, n in enumerate(js.name)}
+                joint_arrays = (np.array([js.position[index[n]] for n in ARM_JOINTS]),
+                                np.array([js.velocity[index[n]] for n in ARM_JOINTS]))
+            except (ValueError, KeyError, IndexError):
+                joint_arrays = None
+        if cached is not None and cached[1] is wp:
+            w = cached[3]
+        else:
+            try:
+                ws = WrenchStamped.decode(wp)
+                w = np.array([*ws.force, *ws.torque])
+            except (ValueError, KeyError, IndexError):
+                w = None
+        self._decoded = (jp, wp, joint_arrays, w)
+        if joint_arrays is None or w is None:
+            self.bad_inputs += 1  # every tick that has only a bad payload to go on, as before the cache
             return None
-        return TickInputs(q, dq, np.array([*ws.force, *ws.torque]), now_ns, jt, wt)
+        q, dq = joint_arrays
+        # Copies: the core may keep or modify its inputs; the cache must stay what was decoded.
+        return TickInputs(q.copy(), dq.copy(), w.copy(), now_ns, jt, wt)
 
     def run(self, stop: threading.Event) -> None:
         cfg, keys, ts = self.cfg, self.keys, self.core.ts
         session = self._session = open_session(cfg.zenoh)
-        joints, wrench = _Latest(), _Latest()
+        joints, wrench = _Latest(), _Latest(self.wrench_latency_hist)
         subs = [
-            session.declare_subscriber(keys.joint_states, lambda s: joints.put(bytes(s.payload.to_bytes()))),
-            session.declare_subscriber(keys.wrench, lambda s: wrench.put(bytes(s.payload.to_bytes()))),
+            session.declare_subscriber(keys.joint_states, joints.on_sample),
+            session.declare_subscriber(keys.wrench, wrench.on_sample),
         ]
         cmd_pub = session.declare_publisher(keys.cmd, encoding=CDR.with_schema(JointStateCdr.TYPE), express=True)
         status_pub = session.declare_publisher(keys.controller_status, encoding=JSON)
@@ -171,15 +303,52 @@ class ControllerLoop:
                 )
             time.sleep(0.01)
 
-    def _loop(self, joints, wrench, cmd_pub, status_pub, stop: threading.Event, ts: float) -> None:
-        period_ns = int(ts * 1e9)
+    def _wait_until(self, deadline_ns: int, spin_ns: int, stop: threading.Event) -> int:
+        """Sleep until ``spin_ns`` before ``deadline_ns`` (monotonic ns), then spin to it; returns
+        the wake-up time (monotonic ns). Returns early if ``stop`` is set."""
+        remaining = deadline_ns - time.monotonic_ns()
+        if remaining > spin_ns:
+            time.sleep((remaining - spin_ns) * 1e-9)
+        now = time.monotonic_ns()
+        while now < deadline_ns and not stop.is_set():
+            os.sched_yield()  # releases the GIL: Zenoh's callback threads may land an input meanwhile
+            now = time.monotonic_ns()
+        return now
+
+    def _loop(self, joints: _Latest, wrench: _Latest, cmd_pub: zenoh.Publisher, status_pub: zenoh.Publisher,
+              stop: threading.Event, ts: float) -> None:
+        cfg = self.cfg
+        if cfg.io_rt_priority:  # first, while this thread is still one of "the others"
+            io = enter_realtime(cfg.io_rt_priority, whole_process=True)
+            log.info("controller: Zenoh's threads %s", io)
+        self.scheduling = enter_realtime(cfg.rt_priority, cfg.cpu_affinity)
+        log.info("controller: loop at %.0f Hz, %s, spin %.0f µs", 1.0 / ts, self.scheduling, cfg.spin_s * 1e6)
+        if cfg.gil_switch_interval_s:
+            sys.setswitchinterval(cfg.gil_switch_interval_s)
+        # Started from this thread, the status thread inherits its scheduling: were it below, a
+        # busy machine could hold it back in mid-JSON, holding the GIL the next tick needs.
+        status = _StatusPublisher(status_pub)
+        if cfg.gc_freeze:
+            gc.collect()
+            gc.freeze()
+        try:
+            self._run_ticks(joints, wrench, cmd_pub, status, stop, ts)
+        finally:
+            status.close()
+            if cfg.gc_freeze:
+                gc.unfreeze()
+            leave_realtime()
+
+    def _run_ticks(self, joints: _Latest, wrench: _Latest, cmd_pub: zenoh.Publisher, status_pub: _StatusPublisher,
+                   stop: threading.Event, ts: float) -> None:
+        period_ns = int(round(ts * 1e9))
+        spin_ns = int(self.cfg.spin_s * 1e9)
         next_ns = time.monotonic_ns() + period_ns
         status_every = max(1, int(round(1.0 / (self.cfg.status_rate_hz * ts))))
         while not stop.is_set():
-            delay = (next_ns - time.monotonic_ns()) * 1e-9
-            if delay > 0:
-                stop.wait(delay)
-            now = time.monotonic_ns()
+            now = self._wait_until(next_ns, spin_ns, stop)
+            if stop.is_set():
+                break
             lateness = now - next_ns
             if lateness > period_ns:  # whole periods lost: skip them, keep the grid
                 skipped = lateness // period_ns
@@ -188,6 +357,7 @@ class ControllerLoop:
             elif lateness > period_ns // 10:
                 self.late += 1
             self.jitter_us.append(max(0, lateness) * 1e-3)
+            self.lateness_hist.add_ns(lateness)
             next_ns += period_ns
             inputs = self._inputs(joints, wrench, now)
             if inputs is None:
@@ -202,13 +372,17 @@ class ControllerLoop:
             if before is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED and self.cfg.bias_after_preposition:
                 self._request_bias()
             msg = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], dq.tolist(), [])
-            cmd_pub.put(msg.encode(), attachment=struct.pack("<q", time.monotonic_ns()))
+            put_ns = time.monotonic_ns()
+            cmd_pub.put(msg.encode(), attachment=struct.pack("<q", put_ns))
+            self.busy_hist.add_ns(put_ns - now)
             if self.ticks % status_every == 0:
                 doc = status.to_dict()
-                jit = np.asarray(self.jitter_us)
                 doc["loop"] = {"ticks": self.ticks, "late": self.late, "missed": self.missed,
                                "active_ticks": dict(self.active_ticks),
                                "guard_active_s": {k: n * ts for k, n in self.guard_ticks.items()},
-                               "bad_inputs": self.bad_inputs, "jitter_p99_us": float(np.percentile(jit, 99)) if jit.size else None}
+                               "bad_inputs": self.bad_inputs, "scheduling": self.scheduling}
                 doc["wall"] = time.time()
-                status_pub.put(json.dumps(doc))
+                hists = {name: (h.bin_us, *h.copy_counts()) for name, h in (
+                    ("lateness_hist", self.lateness_hist), ("wrench_latency_hist", self.wrench_latency_hist),
+                    ("busy_hist", self.busy_hist))}
+                status_pub.submit(doc, list(self.jitter_us), hists)

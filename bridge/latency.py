@@ -1,0 +1,81 @@
+"""Latency histograms for hot paths: constant-time to add to, exact to a bin over any window.
+
+A process keeps a :class:`LatencyHistogram` per hop (the bridge: command put → robot socket; the
+controller: wrench datagram → controller input, and the loop's tick lateness) and reports
+:meth:`LatencyHistogram.snapshot` in its status. The counts are cumulative since start, so two
+snapshots subtract (:func:`window`) and a benchmark gets p50/p99 over exactly the ticks it measured,
+not over a rolling buffer.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+DEFAULT_BIN_US = 2
+"""Bin width (µs): fine enough for a 100 µs jitter target, few distinct bins to report."""
+DEFAULT_MAX_US = 100_000
+"""Durations at or above this (µs) all land in the last bin (an overflow bin)."""
+
+
+class LatencyHistogram:
+    """Counts of durations in ``bin_us``-wide bins since creation.
+
+    One thread adds (:meth:`add_ns`, a dict update: ~0.1 µs); any thread may take a :meth:`snapshot`
+    (a reader never writes, so no count is lost; one taken mid-add may miss that one sample).
+    """
+
+    def __init__(self, bin_us: int = DEFAULT_BIN_US, max_us: int = DEFAULT_MAX_US) -> None:
+        if bin_us <= 0 or max_us <= bin_us:
+            raise ValueError(f"need 0 < bin_us < max_us, got {bin_us}, {max_us}")
+        self.bin_us = bin_us
+        self._bin_ns = bin_us * 1000
+        self._last = max_us // bin_us
+        self.counts: dict[int, int] = {}
+        """Counts per non-empty bin; bin i holds [i·bin_us, (i+1)·bin_us) µs, the last one everything above."""
+        self.n = 0
+
+    def add_ns(self, ns: int) -> None:
+        """Count one duration (ns; negative counts as 0)."""
+        i = ns // self._bin_ns
+        if i < 0:
+            i = 0
+        elif i > self._last:
+            i = self._last
+        self.counts[i] = self.counts.get(i, 0) + 1
+        self.n += 1
+
+    def copy_counts(self) -> tuple[int, dict[int, int]]:
+        """(total, counts per bin index): one C-level copy, atomic against the adding thread, a few µs."""
+        return self.n, self.counts.copy()
+
+    def snapshot(self) -> dict[str, Any]:
+        """``{"bin_us": w, "n": total, "counts": {lower edge µs: count}}``, non-empty bins only (JSON-ready)."""
+        return snapshot_of(self.bin_us, *self.copy_counts())
+
+
+def snapshot_of(bin_us: int, n: int, counts: dict[int, int]) -> dict[str, Any]:
+    """The JSON form of :meth:`LatencyHistogram.copy_counts` (what :meth:`~LatencyHistogram.snapshot` returns)."""
+    return {"bin_us": bin_us, "n": n, "counts": {str(i * bin_us): c for i, c in sorted(counts.items())}}
+
+
+def window(later: dict[str, Any] | None, earlier: dict[str, Any] | None = None) -> dict[int, int]:
+    """The counts added between two snapshots of one histogram, as {lower edge µs: count}."""
+    if later is None:
+        return {}
+    before = (earlier or {}).get("counts", {})
+    out = {int(k): c - before.get(k, 0) for k, c in later["counts"].items()}
+    return {k: c for k, c in out.items() if c > 0}
+
+
+def percentile_us(counts: dict[int, int], q: float, bin_us: int = DEFAULT_BIN_US) -> float | None:
+    """The ``q``-th percentile (0–100) of windowed counts (µs), as the upper edge of its bin (so
+    never optimistic by more than nothing, pessimistic by at most one bin); None if empty."""
+    if not counts:
+        return None
+    edges = np.array(sorted(counts))
+    c = np.cumsum([counts[e] for e in edges])
+    rank = q / 100.0 * c[-1]
+    i = int(np.searchsorted(c, rank, side="left"))
+    return float(edges[min(i, len(edges) - 1)] + bin_us)

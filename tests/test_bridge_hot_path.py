@@ -1,0 +1,119 @@
+"""The bridge's hot path in process, without sockets or Zenoh: the wrench publish-rate limit, the
+Jacobian reused between joint states, the command latency bookkeeping. No timing is asserted (the
+figures live in benchmarks/pipeline_latency.py)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from bridge.cdr import JointStateCdr, Stamp
+from bridge.daemon import BridgeDaemon, _RecentNs
+from bridge.site_config import SiteConfig
+from controller.config import load_toml
+from controller.errors import ConfigError
+from controller.robot_model import ARM_JOINTS
+from drivers.ati_netft.client import Sample
+from drivers.intera_udp.sawyer import ArmState
+
+
+class _Pub:
+    def __init__(self) -> None:
+        self.n = 0
+
+    def put(self, *args, **kwargs) -> None:
+        self.n += 1
+
+
+class _Link:
+    def __init__(self) -> None:
+        self.arm: ArmState | None = None
+        self.sent: list[np.ndarray] = []
+
+    def send_velocity(self, dq: np.ndarray) -> bool:
+        self.sent.append(np.array(dq))
+        return True
+
+
+def daemon(**sensor) -> BridgeDaemon:
+    cfg = load_toml(SiteConfig, None, {f"sensor.{k}": v for k, v in sensor.items()})
+    d = BridgeDaemon(cfg)
+    d.z_wrench = _Pub()
+    return d
+
+
+def feed(d: BridgeDaemon, arrivals_s: np.ndarray) -> int:
+    """Feed samples at the given times (s) through the rate limit; returns how many were put."""
+    for t in arrivals_s:
+        if d._wrench_due(float(t)):
+            d.z_wrench.put()
+        d.wrench_t = float(t)
+    return d.z_wrench.n
+
+
+def test_a_stream_at_the_publish_rate_passes_whole_despite_its_arrival_jitter() -> None:
+    rng = np.random.default_rng(0)
+    t = 100.0 + np.arange(5000) * 1e-3 + rng.uniform(-3e-4, 3e-4, 5000)  # 1 kHz ± 0.3 ms
+    assert feed(daemon(publish_rate_hz=1000.0), np.sort(t)) == 5000
+
+
+def test_a_faster_stream_is_thinned_to_the_rate_and_zero_means_every_sample() -> None:
+    t = 100.0 + np.arange(7000) / 7000.0  # one second of a 7 kHz box
+    n = feed(daemon(publish_rate_hz=1000.0), t)
+    assert 1000 <= n <= 1003  # the rate, plus the bucket's burst
+    assert feed(daemon(publish_rate_hz=0.0), t) == 7000
+
+
+def test_on_wrench_puts_through_the_limit_and_counts_datagram_to_put() -> None:
+    d = daemon(publish_rate_hz=1000.0)
+    d._on_wrench(Sample(time.monotonic_ns(), 1, 1, 0, (3.0, 4.0, 0.0, 0.0, 0.0, 0.0)))
+    assert d.z_wrench.n == 1 and d.last_force == pytest.approx(5.0) and d.wrench_put_hist.n == 1
+
+
+def test_the_jacobian_is_computed_once_per_joint_state_and_equals_a_fresh_one() -> None:
+    d = daemon()
+    q = np.array([0.1, -0.9, 0.2, 1.6, -0.1, 0.7, 0.3])
+    arm = ArmState(0, 0.0, q, np.zeros(7), np.zeros(7))
+    q1, J1 = d._tool_jacobian(arm)
+    q2, J2 = d._tool_jacobian(arm)
+    assert J2 is J1 and np.array_equal(q1, q)
+    assert np.allclose(J1, d.model.kinematics(q.copy()).J[:3])
+    moved = ArmState(1, 0.01, q + 0.1, np.zeros(7), np.zeros(7))
+    _, J3 = d._tool_jacobian(moved)
+    assert np.allclose(J3, d.model.kinematics(q + 0.1).J[:3]) and not np.allclose(J3, J1)
+
+
+def test_a_forwarded_command_is_clamped_as_before_and_its_latency_recorded() -> None:
+    d = daemon()
+    link = _Link()
+    link.arm = ArmState(0, 0.0, np.array([0.1, -0.9, 0.2, 1.6, -0.1, 0.7, 0.3]), np.zeros(7), np.zeros(7))
+    d.link = link
+    payload = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], [5.0] * 7, []).encode()
+    now = time.monotonic_ns()
+    d._on_cmd(payload, now - 200_000, now - 50_000)
+    assert len(link.sent) == 1
+    assert (np.abs(link.sent[0]) <= d.safety.v_max + 1e-12).all() and (np.abs(link.sent[0]) < 5.0).all()
+    assert d.cmd_latency_hist.n == 1 and d.cmd_handoff_hist.n == 1
+    lat = d.cmd_latency_ns.percentiles_us()
+    assert lat["n"] == 1 and lat["p50"] >= 200
+    health = d.health(time.monotonic())
+    assert health["commands"]["latency_hist"]["n"] == 1 and "wrench_put_hist" in health
+
+
+def test_recent_durations_keep_the_last_ones_only() -> None:
+    r = _RecentNs(4)
+    assert r.percentiles_us() is None
+    for ns in (1_000_000, 1_000_000, 1_000, 1_000, 1_000, 1_000):
+        r.append(ns)
+    assert r.percentiles_us() == {"p50": 1.0, "p99": 1.0, "n": 4}
+
+
+def test_the_daemon_timing_settings_are_validated() -> None:
+    cfg = load_toml(SiteConfig, None, {"rt_priority": 40, "cpu_affinity": [1], "gil_switch_interval_s": 0.001})
+    assert cfg.rt_priority == 40 and cfg.cpu_affinity == (1,)
+    for name, bad in (("rt_priority", 120), ("cpu_affinity", [-2]), ("gil_switch_interval_s", 5.0)):
+        with pytest.raises(ConfigError) as err:
+            load_toml(SiteConfig, None, {name: bad})
+        assert err.value.field == name

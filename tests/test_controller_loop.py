@@ -1,0 +1,171 @@
+"""The controller loop's shell, in process and without Zenoh: the period scheduler, the input
+cache, the latency stamps, the status thread, and the timing settings of ``LoopConfig``.
+
+No timing is asserted here beyond ordering (a wake-up is never before its deadline); the figures
+live in benchmarks/pipeline_latency.py."""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
+from bridge.latency import LatencyHistogram, percentile_us, window
+from bridge.realtime import enter_realtime, leave_realtime
+from controller.config import load_toml
+from controller.errors import ConfigError
+from controller.loop import ControllerLoop, LoopConfig, _Latest, _StatusPublisher
+from controller.robot_model import ARM_JOINTS
+
+
+def joint_payload(q: list[float], names: list[str] | None = None) -> bytes:
+    names = list(ARM_JOINTS) if names is None else names
+    return JointStateCdr(Stamp.from_ns(time.time_ns()), "base", names, q, [0.0] * len(q), [0.0] * len(q)).encode()
+
+
+def wrench_payload(f: list[float]) -> bytes:
+    return WrenchStamped(Stamp.from_ns(time.time_ns()), "tool", f[:3], f[3:]).encode()
+
+
+@pytest.fixture(scope="module")
+def loop() -> ControllerLoop:
+    return ControllerLoop(LoopConfig(ts_s=0.001))
+
+
+def test_a_wake_up_is_never_before_its_deadline_and_a_stop_cuts_the_wait_short(loop: ControllerLoop) -> None:
+    stop = threading.Event()
+    for spin_ns in (0, 200_000, 2_000_000):  # sleep only; sleep then spin; spin only
+        deadline = time.monotonic_ns() + 1_500_000
+        assert loop._wait_until(deadline, spin_ns, stop) >= deadline
+    past = time.monotonic_ns() - 1_000_000
+    assert loop._wait_until(past, 200_000, stop) >= past  # already late: back at once, no sleep
+    stop.set()
+    t0 = time.monotonic()
+    loop._wait_until(time.monotonic_ns() + 10_000_000_000, 10_000_000_000, stop)  # a 10 s spin
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_inputs_are_decoded_once_per_payload_and_the_cache_hands_out_copies(loop: ControllerLoop) -> None:
+    joints, wrench = _Latest(), _Latest()
+    q = [0.1 * i for i in range(7)]
+    joints.put(joint_payload(q))
+    wrench.put(wrench_payload([1, 2, 3, 0.1, 0.2, 0.3]))
+    a = loop._inputs(joints, wrench, time.monotonic_ns())
+    decoded = loop._decoded
+    b = loop._inputs(joints, wrench, time.monotonic_ns())
+    assert loop._decoded[2] is decoded[2] and loop._decoded[3] is decoded[3]  # nothing decoded again
+    assert np.allclose(a.q, q) and np.allclose(b.q, q) and np.allclose(b.wrench, [1, 2, 3, 0.1, 0.2, 0.3])
+    a.q[:] = 99.0  # a consumer writing into its inputs must not reach the cache
+    assert np.allclose(loop._inputs(joints, wrench, time.monotonic_ns()).q, q)
+    joints.put(joint_payload([0.5] * 7))  # a new payload is decoded
+    assert np.allclose(loop._inputs(joints, wrench, time.monotonic_ns()).q, 0.5)
+
+
+def test_a_bad_payload_is_counted_at_every_tick_it_is_all_there_is_as_before_the_cache(loop: ControllerLoop) -> None:
+    joints, wrench = _Latest(), _Latest()
+    joints.put(joint_payload([0.0] * 6, names=list(ARM_JOINTS[:6])))  # right_j6 missing
+    wrench.put(wrench_payload([0.0] * 6))
+    before = loop.bad_inputs
+    for _ in range(3):
+        assert loop._inputs(joints, wrench, time.monotonic_ns()) is None
+    assert loop.bad_inputs == before + 3
+    wrench.put(b"\x00\x01")  # a truncated wrench, after a good joint state
+    joints.put(joint_payload([0.0] * 7))
+    assert loop._inputs(joints, wrench, time.monotonic_ns()) is None
+    assert loop.bad_inputs == before + 4
+
+
+class _FakeSample:
+    def __init__(self, payload: bytes, attachment: bytes | None) -> None:
+        self.payload = _Bytes(payload)
+        self.attachment = None if attachment is None else _Bytes(attachment)
+
+
+class _Bytes:
+    def __init__(self, b: bytes) -> None:
+        self._b = b
+
+    def to_bytes(self) -> bytes:
+        return self._b
+
+
+def test_the_wrench_latency_is_taken_from_the_attachment_and_a_missing_or_odd_one_is_ignored() -> None:
+    hist = LatencyHistogram()
+    latest = _Latest(hist)
+    latest.on_sample(_FakeSample(b"w1", struct.pack("<q", time.monotonic_ns() - 150_000)))
+    latest.on_sample(_FakeSample(b"w2", None))
+    latest.on_sample(_FakeSample(b"w3", b"\x01\x02"))
+    assert latest.payload == b"w3" and latest.count == 3
+    assert hist.n == 1
+    assert percentile_us(window(hist.snapshot()), 50) >= 150
+
+
+def test_histograms_subtract_into_exact_windows_and_percentiles_round_up_to_the_bin() -> None:
+    h = LatencyHistogram(bin_us=2, max_us=1000)
+    for us in (1, 3, 3, 5):
+        h.add_ns(us * 1000)
+    first = h.snapshot()
+    for us in (100, 100, 100, 5000, -7):  # 5000 µs overflows into the last bin; negative counts as 0
+        h.add_ns(us * 1000)
+    w = window(h.snapshot(), first)
+    assert w == {0: 1, 100: 3, 1000: 1}
+    assert percentile_us(w, 50) == 102.0
+    assert percentile_us(w, 99) == 1002.0
+    assert percentile_us({}, 99) is None
+    assert json.loads(json.dumps(h.snapshot()))["n"] == 9
+
+
+def test_the_status_thread_puts_the_newest_status_with_its_histograms_and_ends_on_close() -> None:
+    put: list[dict] = []
+    done = threading.Event()
+
+    class Pub:
+        def put(self, text: str) -> None:
+            put.append(json.loads(text))
+            done.set()
+
+    status = _StatusPublisher(Pub())
+    h = LatencyHistogram()
+    h.add_ns(42_000)
+    status.submit({"phase": "engaged", "loop": {"ticks": 7}}, [1.0, 2.0, 300.0], {"lateness_hist": (h.bin_us, *h.copy_counts())})
+    assert done.wait(5.0)
+    status.close()
+    assert not status._thread.is_alive()
+    doc = put[-1]
+    assert doc["loop"]["ticks"] == 7 and doc["loop"]["lateness_hist"]["counts"] == {"42": 1}
+    assert doc["loop"]["jitter_p99_us"] == pytest.approx(np.percentile([1.0, 2.0, 300.0], 99))
+
+
+def test_the_timing_settings_are_validated_with_the_field_named() -> None:
+    cfg = load_toml(LoopConfig, None, {"spin_s": 0.0001, "rt_priority": 10, "io_rt_priority": 5,
+                                        "cpu_affinity": [0], "gil_switch_interval_s": 0.0005, "gc_freeze": False})
+    assert cfg.cpu_affinity == (0,) and cfg.rt_priority == 10
+    for name, bad in (("spin_s", -1e-6), ("spin_s", 0.5), ("rt_priority", 100), ("io_rt_priority", -1),
+                      ("cpu_affinity", [-1]), ("gil_switch_interval_s", 1e-7)):
+        with pytest.raises(ConfigError) as err:
+            load_toml(LoopConfig, None, {name: bad})
+        assert err.value.field == name
+
+
+def test_real_time_scheduling_is_best_effort_and_left_again() -> None:
+    result: list[str] = []
+
+    def body() -> None:  # in a thread of its own: policy and affinity are per thread on Linux
+        result.append(enter_realtime(0))
+        cpus = sorted(os.sched_getaffinity(0))
+        result.append(enter_realtime(1, cpus[:1]))
+        leave_realtime()
+        result.append(str(os.sched_getscheduler(0)))
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join(10)
+    assert result[0] == "normal scheduler (this thread)"
+    assert "SCHED_FIFO 1" in result[1]  # done, or "refused (…)" without the privilege: never raised
+    assert result[2] == str(os.SCHED_OTHER)
