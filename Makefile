@@ -28,11 +28,11 @@ demo: install
 dc-motor: install
 	$(BIN)/cotrans paper dc-motor --out $(OUT)/dc-motor --json $(OUT)/dc-motor/metrics.json
 
+# Every benchmark in benchmarks/, one process after another, each to $(OUT)/bench/<name>.json; then the
+# issue's figures in benchmarks/results.json and the table in benchmarks/results.md. A subset:
+# $(BIN)/python benchmarks/run_all.py --out $(OUT)/bench --only ft_ingest (the others' JSON is merged).
 bench: install
-	$(BIN)/python benchmarks/controller_step.py --json $(OUT)/bench/controller_step.json
-	$(BIN)/python benchmarks/ft_ingest.py --json $(OUT)/bench/ft_ingest.json
-	$(BIN)/python benchmarks/intera_link.py --json $(OUT)/bench/intera_link.json
-	$(BIN)/python benchmarks/emulator_rtf.py --json $(OUT)/bench/emulator_rtf.json
+	$(BIN)/python benchmarks/run_all.py --out $(OUT)/bench
 
 # The whole fault matrix (59 cells of push_release on the full stack, ~10 min); the report is kept in docs/faults.md.
 faults: install

@@ -7,10 +7,25 @@ Decoding, each beside a reference measured in the same run (a plain ``struct.unp
 * ``buffered``: 40-record datagrams through ``rdt.iter_datagram``;
 * ``batch``: a large capture through the vectorised ``rdt.decode_batch``.
 
-Ingest: ``cotrans emulate-ft --rate 7000`` runs as a separate process; the client runs here for
-``--seconds`` and the process CPU time it used is divided by the wall time (share of one core).
+Ingest: ``cotrans emulate-ft --rate 7000`` runs as one separate process for the whole measurement.
+Each receiver runs in a fresh process of its own (this script with ``--child``), STARTs the stream,
+settles for 0.5 s and then, for ``--seconds``, divides its process CPU time by the wall time (the
+share of one core; the emulator's CPU is not in it). Receivers, in rotating order, ``--rounds`` times:
 
-Prints a table; ``--json FILE`` writes the figures.
+* ``client``: :class:`~drivers.ati_netft.client.NetFTClient` with an ``on_sample`` callback, as the
+  bridge runs it — every record decoded, sequence-checked, scaled and delivered;
+* ``asyncio_protocol`` (reference): a bare ``asyncio.DatagramProtocol`` that only counts datagrams —
+  what any client built on ``create_datagram_endpoint`` pays before doing anything;
+* ``add_reader`` (reference): a bare ``loop.add_reader`` callback that reads into a buffer and counts —
+  the floor of any asyncio receiver (one event-loop wake-up per datagram);
+* ``blocking_recv`` (reference): a blocking ``recv`` loop that counts — the floor of Python itself.
+
+The figures are the medians over the rounds (a run in which the emulator, starved by others' load,
+fell below 98 % of the rate is repeated; the medians use the runs at rate); ``lost`` (records missing
+from the sequence) is summed over every client run. ``load_avg`` is noted with each round: others' load moves these figures.
+
+Prints a table; ``--json FILE`` writes the figures (``rdt_decode_records_per_s``,
+``ingest_7khz_cpu_frac``, ``ingest_7khz_lost`` and their ``references``, with the detail).
 """
 
 from __future__ import annotations
@@ -18,7 +33,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
+import resource
+import socket
+import statistics
 import struct
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,6 +51,9 @@ from drivers.ati_netft.client import NetFTClient
 from sim_backend.launch import start_emulated_ft, stop_process
 
 REFERENCE = struct.Struct(">IIIiiiiii")
+RECEIVERS = ("client", "asyncio_protocol", "add_reader", "blocking_recv")
+SETTLE_S = 0.5
+RECEIVE_BUFFER = 4 * 1024 * 1024
 
 
 def reference_decode(data: bytes) -> list[tuple]:
@@ -69,43 +92,239 @@ def decode_figures(repeats: int) -> dict:
     return out
 
 
-async def ingest(port: int, seconds: float) -> dict:
-    cal = Calibration(1e6, 1e6)
-    async with NetFTClient("127.0.0.1", port, calibration=cal) as ft:
-        await asyncio.sleep(0.5)  # settle
-        good0, cpu0, wall0 = ft.stats.good, time.process_time(), time.monotonic()
-        await asyncio.sleep(seconds)
-        cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
-        stats = ft.stats.as_dict()
-    return {"rate_hz": (stats["good"] - good0) / wall, "cpu_share_of_one_core": cpu / wall,
-            "lost": stats["lost"], "out_of_order": stats["out_of_order"], "good": stats["good"]}
+# --- receivers (each in a child process) --------------------------------------------------------
 
 
-def run_ingest(rate: int, seconds: float) -> dict:
-    proc, port, _ = start_emulated_ft("--http-port", "-1", "--rate", str(rate))
+def _socket(port: int, blocking: bool) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)  # as the client asks
+    sock.connect(("127.0.0.1", port))
+    sock.setblocking(blocking)
+    return sock
+
+
+def _window(count, t0: float, c0: float, n0: int, r0: resource.struct_rusage) -> dict:
+    cpu, wall = time.process_time() - c0, time.monotonic() - t0
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    n = count() - n0
+    return {"datagrams": n, "rate_hz": n / wall, "cpu_frac": cpu / wall,
+            "us_per_datagram": cpu / n * 1e6 if n else None, "wall_s": wall,
+            "user_frac": (r.ru_utime - r0.ru_utime) / wall, "sys_frac": (r.ru_stime - r0.ru_stime) / wall,
+            # each voluntary switch is one sleep: wake-ups per datagram (1: every datagram woke us)
+            "wakeups_per_datagram": (r.ru_nvcsw - r0.ru_nvcsw) / n if n else None}
+
+
+def _start_window(count) -> tuple[int, float, float, resource.struct_rusage]:
+    return count(), time.process_time(), time.monotonic(), resource.getrusage(resource.RUSAGE_SELF)
+
+
+async def _measure(count, seconds: float) -> dict:
+    await asyncio.sleep(SETTLE_S)
+    n0, c0, t0, r0 = _start_window(count)
+    await asyncio.sleep(seconds)
+    return _window(count, t0, c0, n0, r0)
+
+
+async def receive_client(port: int, seconds: float) -> dict:
+    delivered = [0]
+
+    def on_sample(_sample) -> None:
+        delivered[0] += 1
+
+    async with NetFTClient("127.0.0.1", port, calibration=Calibration(1e6, 1e6), on_sample=on_sample) as ft:
+        lost0 = ft.stats.lost
+        out = await _measure(lambda: ft.stats.good, seconds)
+        stats = ft.stats
+        out.update(lost=stats.lost - lost0, out_of_order=stats.out_of_order, duplicate=stats.duplicate,
+                   bad_datagrams=stats.bad_datagrams, delivered_all=delivered[0] == stats.good,
+                   receive_buffer_bytes=ft.receive_buffer_bytes)
+    return out
+
+
+async def receive_asyncio_protocol(port: int, seconds: float) -> dict:
+    n = [0]
+
+    class Count(asyncio.DatagramProtocol):
+        def datagram_received(self, data: bytes, addr: tuple) -> None:
+            n[0] += 1
+
+    transport, _ = await asyncio.get_running_loop().create_datagram_endpoint(Count, sock=_socket(port, False))
+    transport.sendto(rdt.encode_request(rdt.Command.START_REALTIME))
     try:
-        return asyncio.run(ingest(port, seconds))
+        return await _measure(lambda: n[0], seconds)
+    finally:
+        transport.sendto(rdt.encode_request(rdt.Command.STOP))
+        transport.close()
+
+
+async def receive_add_reader(port: int, seconds: float) -> dict:
+    loop = asyncio.get_running_loop()
+    sock, buf, n = _socket(port, False), bytearray(65536), [0]
+
+    def readable() -> None:
+        try:
+            while True:
+                sock.recv_into(buf)
+                n[0] += 1
+        except BlockingIOError:
+            pass
+
+    loop.add_reader(sock.fileno(), readable)
+    sock.send(rdt.encode_request(rdt.Command.START_REALTIME))
+    try:
+        return await _measure(lambda: n[0], seconds)
+    finally:
+        sock.send(rdt.encode_request(rdt.Command.STOP))
+        loop.remove_reader(sock.fileno())
+        sock.close()
+
+
+def receive_blocking(port: int, seconds: float) -> dict:
+    sock, buf = _socket(port, True), bytearray(65536)
+    sock.settimeout(1.0)
+    sock.send(rdt.encode_request(rdt.Command.START_REALTIME))
+    try:
+        end = time.monotonic() + SETTLE_S
+        while time.monotonic() < end:
+            sock.recv_into(buf)
+        n = 0
+        _, c0, t0, r0 = _start_window(lambda: 0)
+        end = t0 + seconds
+        while time.monotonic() < end:
+            sock.recv_into(buf)
+            n += 1
+        return _window(lambda: n, t0, c0, 0, r0)
+    finally:
+        sock.send(rdt.encode_request(rdt.Command.STOP))
+        sock.close()
+
+
+def child(receiver: str, port: int, seconds: float) -> dict:
+    if receiver == "blocking_recv":
+        return receive_blocking(port, seconds)
+    return asyncio.run({"client": receive_client, "asyncio_protocol": receive_asyncio_protocol,
+                        "add_reader": receive_add_reader}[receiver](port, seconds))
+
+
+def run_child(receiver: str, port: int, seconds: float) -> dict:
+    cmd = [sys.executable, __file__, "--child", receiver, "--port", str(port), "--seconds", str(seconds)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60)
+    if done.returncode != 0:
+        raise RuntimeError(f"{receiver} receiver failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def run_ingest(rate: int, seconds: float, rounds: int, attempts: int = 3) -> dict:
+    """Every receiver ``rounds`` times in rotating order against one emulator process.
+
+    A run in which the emulator did not keep 98 % of ``rate`` (others' load starves it, and a CPU
+    share at half the rate means nothing) is repeated, up to ``attempts`` times; the figures use the
+    runs that kept the rate, or all of them, flagged, if none did.
+    """
+    proc, port, _ = start_emulated_ft("--http-port", "-1", "--rate", str(rate))
+    runs: dict[str, list[dict]] = {r: [] for r in RECEIVERS}
+    try:
+        for i in range(rounds):
+            order = RECEIVERS[i % len(RECEIVERS):] + RECEIVERS[: i % len(RECEIVERS)]
+            for receiver in order:
+                for attempt in range(1, attempts + 1):
+                    load = os.getloadavg()[0]
+                    r = run_child(receiver, port, seconds)
+                    r.update(round=i + 1, attempt=attempt, load_avg_1min=load,
+                             emulator_kept_rate=r["rate_hz"] >= 0.98 * rate)
+                    runs[receiver].append(r)
+                    print(f"  round {i + 1} {receiver:<17} {r['rate_hz']:>7.0f} Hz  {r['cpu_frac'] * 100:5.1f}% of a core  "
+                          f"(sys {r['sys_frac'] * 100:4.1f}%)  {r['us_per_datagram']:6.2f} µs/datagram  "
+                          f"{r['wakeups_per_datagram']:4.2f} wake-ups/datagram  load {load:.2f}"
+                          + (f"  lost {r['lost']}" if "lost" in r else "")
+                          + ("" if r["emulator_kept_rate"] else "  (emulator fell short of the rate: again)"), flush=True)
+                    time.sleep(0.2)  # the STOP lands before the next START
+                    if r["emulator_kept_rate"]:
+                        break
     finally:
         stop_process(proc)
+
+    def summary(rs: list[dict]) -> dict:
+        kept = [r for r in rs if r["emulator_kept_rate"]]
+        use = kept or rs
+        return {"cpu_frac_median": statistics.median(r["cpu_frac"] for r in use),
+                "us_per_datagram_median": statistics.median(r["us_per_datagram"] for r in use),
+                "sys_frac_median": statistics.median(r["sys_frac"] for r in use),
+                "wakeups_per_datagram_median": statistics.median(r["wakeups_per_datagram"] for r in use),
+                "rate_hz_median": statistics.median(r["rate_hz"] for r in use),
+                "runs_at_rate": len(kept), "runs": len(rs),
+                "cpu_frac_runs": [r["cpu_frac"] for r in use]}
+
+    client = runs["client"]
+    out = {
+        "rate_hz_target": rate, "seconds_per_run": seconds, "rounds": rounds,
+        "client": {**summary(client), "lost": sum(r["lost"] for r in client),
+                   "out_of_order": sum(r["out_of_order"] for r in client),
+                   "duplicate": sum(r["duplicate"] for r in client),
+                   "good": sum(r["datagrams"] for r in client),
+                   "delivered_all": all(r["delivered_all"] for r in client)},
+        "references": {name: summary(runs[name]) for name in RECEIVERS[1:]},
+        "runs": runs,
+    }
+    c = out["client"]["cpu_frac_median"]
+    out["ratio_to_reference"] = {name: c / ref["cpu_frac_median"] for name, ref in out["references"].items()}
+    # the names of the first version of this benchmark
+    out.update(rate_hz=out["client"]["rate_hz_median"], cpu_share_of_one_core=c, lost=out["client"]["lost"],
+               out_of_order=out["client"]["out_of_order"], good=out["client"]["good"])
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=10.0, help="ingest duration (s)")
+    parser.add_argument("--seconds", type=float, default=5.0, help="ingest measurement per receiver and round (s)")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of every receiver (medians are reported)")
     parser.add_argument("--rate", type=int, default=7000, help="emulated RDT rate (Hz)")
     parser.add_argument("--repeats", type=int, default=15, help="runs per decode figure")
     parser.add_argument("--json", help="write the results here")
+    parser.add_argument("--child", choices=RECEIVERS, help=argparse.SUPPRESS)
+    parser.add_argument("--port", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.child:
+        print(json.dumps(child(args.child, args.port, args.seconds)))
+        return 0
 
+    load_start = os.getloadavg()
     decode = decode_figures(args.repeats)
     print(f"{'decode':<10}{'records/s':>14}{'p1 records/s':>15}{'p99 µs/call':>13}{'reference':>14}{'ratio':>8}")
     for name, d in decode.items():
         print(f"{name:<10}{d['records_per_s_median']:>14,.0f}{d['records_per_s_p1']:>15,.0f}"
               f"{d['call_us_p99']:>13.2f}{d['reference_records_per_s_median']:>14,.0f}{d['ratio']:>8.2f}")
-    result = {"decode": decode, "ingest": run_ingest(args.rate, args.seconds), "python": sys.version.split()[0]}
-    ing = result["ingest"]
-    print(f"ingest {ing['rate_hz']:.0f} Hz for {args.seconds:.0f} s: {ing['cpu_share_of_one_core'] * 100:.1f}% of one core, "
-          f"lost {ing['lost']}, out of order {ing['out_of_order']}")
+    print(f"ingest at {args.rate} Hz, {args.rounds} rounds of {args.seconds:.0f} s per receiver:")
+    ing = run_ingest(args.rate, args.seconds, args.rounds)
+    c, refs = ing["client"], ing["references"]
+    print(f"{'receiver':<18}{'% of a core':>12}{'of it sys':>10}{'µs/datagram':>13}{'wake-ups/dg':>12}{'rate Hz':>9}")
+    for name, s in (("client", c), *refs.items()):
+        print(f"{name:<18}{s['cpu_frac_median'] * 100:>12.1f}{s['sys_frac_median'] * 100:>10.1f}"
+              f"{s['us_per_datagram_median']:>13.2f}{s['wakeups_per_datagram_median']:>12.2f}{s['rate_hz_median']:>9.0f}")
+    if not c["runs_at_rate"]:
+        print(f"WARNING: the emulator never kept {args.rate} Hz in a client run (load): the CPU share is at a lower rate")
+    print(f"client: lost {c['lost']}, out of order {c['out_of_order']} of {c['good']} records; "
+          f"{ing['ratio_to_reference']['asyncio_protocol']:.2f}× the bare asyncio protocol, "
+          f"{ing['ratio_to_reference']['add_reader']:.2f}× the bare add_reader floor")
+    result = {
+        "rdt_decode_records_per_s": decode["batch"]["records_per_s_median"],
+        "ingest_7khz_cpu_frac": c["cpu_frac_median"],
+        "ingest_7khz_lost": c["lost"],
+        "ingest_7khz_at_rate": bool(c["runs_at_rate"]),
+        "references": {
+            "rdt_decode_records_per_s": decode["batch"]["reference_records_per_s_median"],
+            "rdt_decode_records_per_s_is": "struct.unpack of every 36-byte slice, same capture, same run",
+            "ingest_7khz_cpu_frac": refs["asyncio_protocol"]["cpu_frac_median"],
+            "ingest_7khz_cpu_frac_is": "a bare asyncio DatagramProtocol that only counts, same emulator, same run",
+            "ingest_7khz_cpu_frac_floor_add_reader": refs["add_reader"]["cpu_frac_median"],
+            "ingest_7khz_cpu_frac_floor_blocking_recv": refs["blocking_recv"]["cpu_frac_median"],
+        },
+        "decode": decode,
+        "ingest": ing,
+        "load_avg_start": load_start,
+        "load_avg_end": os.getloadavg(),
+        "python": sys.version.split()[0],
+    }
     if args.json:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
