@@ -192,7 +192,8 @@ def summarise_folded(path: Path, top: int = 25) -> str:
 
 
 def run_cell(seconds: float, emulator: str, controller_sets: list[str], daemon_sets: list[str],
-             profile: Path | None, io_priority: int = 0, wrench_here: bool = False) -> dict[str, Any]:
+             profile: Path | None, io_priority: int = 0, wrench_here: bool = False,
+             emulator_nice: int | None = None) -> dict[str, Any]:
     """One 1 kHz run: start the cell, wait for engagement, measure ``seconds``, then the loaded reference."""
     procs: list[subprocess.Popen] = []
     try:
@@ -205,8 +206,11 @@ def run_cell(seconds: float, emulator: str, controller_sets: list[str], daemon_s
             procs.append(ft)
             robot, master = start_emulated_robot()
             procs.append(robot)
-        if io_priority:  # the emulator stands in for hardware on its own machines: our RT threads must not starve it
-            for p in procs:
+        # The emulator stands in for hardware on machines of its own: our RT threads must not starve it.
+        for p in procs:
+            if emulator_nice is not None:
+                os.setpriority(os.PRIO_PROCESS, p.pid, emulator_nice)
+            elif io_priority:
                 _make_realtime(p.pid, io_priority)
         zport = free_port()
         endpoint = f"tcp/127.0.0.1:{zport}"
@@ -337,6 +341,8 @@ def main(argv: list[str] | None = None) -> int:
                              "0: the normal scheduler; without the privilege each process says so and runs normal)")
     parser.add_argument("--switch-interval", type=float, default=0.0, metavar="S",
                         help="gil_switch_interval_s of the controller and the daemon (default 0: Python's 5 ms)")
+    parser.add_argument("--emulator-nice", type=int, metavar="N",
+                        help="run the emulator under the normal scheduler at this nice value instead of SCHED_FIFO")
     parser.add_argument("--wrench-here", action="store_true",
                         help="also subscribe the wrench in this process (sensor → another process; loads the bridge)")
     parser.add_argument("--profile", help="directory for py-spy folded stacks of the daemon and the controller")
@@ -357,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
         daemon_set.append(f"gil_switch_interval_s={args.switch_interval}")
     idle_ref = zenoh_reference(3.0, priority=io_priority)
     r = run_cell(args.seconds, args.emulator, controller_set, daemon_set,
-                 Path(args.profile) if args.profile else None, io_priority, args.wrench_here)
+                 Path(args.profile) if args.profile else None, io_priority, args.wrench_here, args.emulator_nice)
     loaded_ref = r["zenoh_reference_loaded_us"]
     out = {
         "sensor_to_controller_p50_us": r["sensor_to_controller"]["p50_us"],
@@ -375,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
         "zenoh_reference_loaded_p50_us": loaded_ref["p50_us"], "zenoh_reference_loaded_p99_us": loaded_ref["p99_us"],
         "reference_zenoh_put_to_delivery_us": {"idle": idle_ref, "loaded": loaded_ref},
         "emulator": args.emulator, "seconds": r["seconds"], "load_avg": r["load_avg_after"],
-        "rt_priority": args.rt, "gil_switch_interval_s": args.switch_interval,
+        "rt_priority": args.rt, "gil_switch_interval_s": args.switch_interval, "emulator_nice": args.emulator_nice,
         "controller_set": controller_set, "daemon_set": daemon_set,
         "run": r,
     }
