@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
             "references": {
                 "udpros_800hz_lost": long_runs["bare_udp"]["lost"],
                 "udpros_800hz_lost_is": "a bare UDP stream at 800 Hz from another process, same length, same run",
-                "tcpros_800hz_lost": long_runs["tcpros"]["lost"],
+                "udpros_800hz_lost_tcpros_same_robot": long_runs["tcpros"]["lost"],
             },
             "loss_800hz": long_runs, "loss_800hz_attempts": attempts,
             "reference_udp": floor, "joint_states": rows, "joint_command": cmd,

@@ -132,6 +132,14 @@ def reference_of(fig: Figure, doc: dict) -> tuple[Any, str | None]:
     return None, None
 
 
+def other_references(fig: Figure, doc: dict) -> dict[str, Any]:
+    """Further references a benchmark gives for a figure: ``references.<key>_<what>`` numbers."""
+    refs = doc.get("references") if isinstance(doc.get("references"), dict) else {}
+    prefix = f"{fig.key}_"
+    return {k[len(prefix):]: v for k, v in refs.items()
+            if k.startswith(prefix) and not k.endswith("_is") and isinstance(v, (int, float))}
+
+
 def collect(docs: dict[str, dict | None], paths: dict[str, str] | None = None) -> tuple[dict, dict, dict, list[str]]:
     """From the benchmark documents by name: (figures, references, per-figure details, errors).
 
@@ -159,6 +167,9 @@ def collect(docs: dict[str, dict | None], paths: dict[str, str] | None = None) -
         references[fig.key] = ref
         details[fig.key] = {"source": where, "target": f"{fig.op} {fig.target:g}", "unit": fig.unit,
                             "met": met(value, fig.op, fig.target), "reference": ref, "reference_is": ref_is}
+        more = other_references(fig, doc or {})
+        if more:
+            details[fig.key]["other_references"] = more
         flag = FLAGS.get(fig.key)
         if flag and doc is not None and doc.get(flag[0]) is False:
             details[fig.key]["note"] = flag[1]
@@ -196,6 +207,8 @@ def render_markdown(results: dict) -> str:
         ref = fmt(results["references"].get(fig.key), fig.reference_unit or fig.unit)
         if d.get("reference_is") and ref != "—":
             ref = f"{ref} ({d['reference_is']})"
+        for what, value in d.get("other_references", {}).items():
+            ref += f"; {what.replace('_', ' ')}: {fmt(value, fig.reference_unit or fig.unit)}"
         ok = {True: "yes", False: "**no**", None: "—"}[d["met"]]
         if d.get("note"):
             ok += f" ({d['note']})"

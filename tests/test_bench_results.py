@@ -24,7 +24,8 @@ DOCS = {
     "ft_ingest": {"rdt_decode_records_per_s": 9e7, "ingest_7khz_cpu_frac": 0.08, "ingest_7khz_lost": 0,
                   "ingest_7khz_at_rate": True,
                   "references": {"rdt_decode_records_per_s": 1.2e6, "ingest_7khz_cpu_frac": 0.2,
-                                 "ingest_7khz_cpu_frac_is": "bare asyncio protocol"}},
+                                 "ingest_7khz_cpu_frac_is": "bare asyncio protocol",
+                                 "ingest_7khz_cpu_frac_floor": 0.07}},
     "pipeline_latency": {"sensor_to_controller_p99_us": 250.0, "controller_to_robot_p99_us": 310.0,
                          "loop_1khz_jitter_p99_us": 90.0, "loop_1khz_missed_frac": 0.0,
                          "zenoh_reference_loaded_p99_us": 120.0},
@@ -68,7 +69,8 @@ def test_results_have_exactly_the_issue_keys_and_the_table_one_row_each() -> Non
     assert [r.split("`")[1] for r in rows] == list(run_all.KEYS)
     tick_p99 = next(r for r in rows if "`tick_p99_us`" in r)
     assert "**no**" in tick_p99 and "≤ 50 µs" in tick_p99 and "150 µs" in tick_p99
-    assert "| 8 % |" in next(r for r in rows if "ingest_7khz_cpu_frac" in r)
+    ingest = next(r for r in rows if "ingest_7khz_cpu_frac" in r)
+    assert "| 8 % |" in ingest and "20 % (bare asyncio protocol); floor: 7 %" in ingest
     assert "load average at the start 0.50, 0.40, 0.30" in md
 
 
