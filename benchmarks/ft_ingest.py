@@ -20,6 +20,12 @@ share of one core; the emulator's CPU is not in it). Receivers, in rotating orde
   the floor of any asyncio receiver (one event-loop wake-up per datagram);
 * ``blocking_recv`` (reference): a blocking ``recv`` loop that counts — the floor of Python itself.
 
+Then, once each, ``client``, ``add_reader`` and ``blocking_recv`` against a paced sender (this script
+with ``--paced-sender``) that spaces the records evenly, one every 1/7000 s, as the real box does in
+real-time mode. The emulator sends what is due every millisecond, 7 records back to back, so a
+receiver wakes about once per 7 records; evenly spaced, it wakes for nearly every one, and that is
+what the CPU share mostly costs (the sender busy-waits: it takes one core while it runs).
+
 The figures are the medians over the rounds (a run in which the emulator, starved by others' load,
 fell below 98 % of the rate is repeated; the medians use the runs at rate); ``lost`` (records missing
 from the sequence) is summed over every client run. ``load_avg`` is noted with each round: others' load moves these figures.
@@ -199,6 +205,56 @@ def receive_blocking(port: int, seconds: float) -> dict:
         sock.close()
 
 
+def paced_sender(rate: int, seconds: float) -> None:
+    """Child process: an RDT stand-in that answers START with records evenly spaced at ``rate``
+    (busy-waiting between them), until STOP or ``seconds``; prints its port first."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    print(sock.getsockname()[1], flush=True)
+    sock.settimeout(30.0)
+    while True:
+        data, client = sock.recvfrom(64)
+        if rdt.decode_request(data).command in rdt.STREAMING_COMMANDS:
+            break
+    sock.setblocking(False)
+    period, seq, t0 = 1.0 / rate, 0, time.perf_counter()
+    end = t0 + seconds
+    while (now := time.perf_counter()) < end:
+        due = int((now - t0) / period) + 1
+        while seq < due:
+            seq += 1
+            sock.sendto(REFERENCE.pack(seq, seq, 0, 1, 2, 3, 4, 5, 6), client)
+        try:
+            if rdt.decode_request(sock.recv(64)).command == rdt.Command.STOP:
+                break
+        except BlockingIOError:
+            pass
+    sock.close()
+
+
+def run_paced(rate: int, seconds: float, receivers: tuple[str, ...] = ("client", "add_reader", "blocking_recv")) -> dict:
+    """Each receiver once against the evenly spacing sender."""
+    out = {}
+    for receiver in receivers:
+        sender = subprocess.Popen([sys.executable, __file__, "--paced-sender", str(rate), "--seconds", str(seconds + 5)],
+                                  stdout=subprocess.PIPE, text=True)
+        try:
+            port = int(sender.stdout.readline())
+            load = os.getloadavg()[0]
+            r = run_child(receiver, port, seconds)
+            sender.wait(timeout=seconds + 30)
+        finally:
+            if sender.poll() is None:
+                sender.kill()
+                sender.wait()
+        r.update(load_avg_1min=load, sender_kept_rate=r["rate_hz"] >= 0.98 * rate)
+        out[receiver] = r
+        print(f"  evenly spaced {receiver:<14} {r['rate_hz']:>7.0f} Hz  {r['cpu_frac'] * 100:5.1f}% of a core  "
+              f"{r['us_per_datagram']:6.2f} µs/datagram  {r['wakeups_per_datagram']:4.2f} wake-ups/datagram  load {load:.2f}"
+              + (f"  lost {r['lost']}" if "lost" in r else ""), flush=True)
+    return out
+
+
 def child(receiver: str, port: int, seconds: float) -> dict:
     if receiver == "blocking_recv":
         return receive_blocking(port, seconds)
@@ -281,11 +337,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=int, default=7000, help="emulated RDT rate (Hz)")
     parser.add_argument("--repeats", type=int, default=15, help="runs per decode figure")
     parser.add_argument("--json", help="write the results here")
+    parser.add_argument("--no-paced", action="store_true", help="skip the evenly spaced runs")
     parser.add_argument("--child", choices=RECEIVERS, help=argparse.SUPPRESS)
+    parser.add_argument("--paced-sender", type=int, metavar="RATE", help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
         print(json.dumps(child(args.child, args.port, args.seconds)))
+        return 0
+    if args.paced_sender:
+        paced_sender(args.paced_sender, args.seconds)
         return 0
 
     load_start = os.getloadavg()
@@ -301,6 +362,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, s in (("client", c), *refs.items()):
         print(f"{name:<18}{s['cpu_frac_median'] * 100:>12.1f}{s['sys_frac_median'] * 100:>10.1f}"
               f"{s['us_per_datagram_median']:>13.2f}{s['wakeups_per_datagram_median']:>12.2f}{s['rate_hz_median']:>9.0f}")
+    paced = {} if args.no_paced else run_paced(args.rate, args.seconds)
+    ing["evenly_spaced"] = paced
     if not c["runs_at_rate"]:
         print(f"WARNING: the emulator never kept {args.rate} Hz in a client run (load): the CPU share is at a lower rate")
     print(f"client: lost {c['lost']}, out of order {c['out_of_order']} of {c['good']} records; "
@@ -318,6 +381,7 @@ def main(argv: list[str] | None = None) -> int:
             "ingest_7khz_cpu_frac_is": "a bare asyncio DatagramProtocol that only counts, same emulator, same run",
             "ingest_7khz_cpu_frac_asyncio_floor_add_reader": refs["add_reader"]["cpu_frac_median"],
             "ingest_7khz_cpu_frac_python_floor_blocking_recv": refs["blocking_recv"]["cpu_frac_median"],
+            **{f"ingest_7khz_cpu_frac_evenly_spaced_{name}": r["cpu_frac"] for name, r in paced.items()},
         },
         "decode": decode,
         "ingest": ing,
