@@ -14,6 +14,9 @@ status out) with ``perf_counter_ns``. Measured in the same run, taking turns pas
 * ``tick_paper_equiv``: compiled, with the guard and predictive activation off (the reference's algorithm);
 * ``naive``: :class:`controller.reference.PseudoCodeController`, the pseudo-code with ``np.linalg.pinv``.
 
+``tick_p99_us`` comes from a second run of ``tick`` alone (no other controller between its passes);
+the interleaved p99 is reported beside it as ``tick_p99_interleaved_us``.
+
 Allocation in steady state: Numba's runtime counts its allocations (``NUMBA_NRT_STATS``, set below
 before Numba loads); the kernel's per-tick count beyond the wrapping of its array arguments is
 reported, and ``tracemalloc`` gives the Python objects a tick leaves (the command and the status).
@@ -150,10 +153,18 @@ def main(argv: list[str] | None = None) -> int:
         name: {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)), "n": int(t.size)}
         for name, t in time_interleaved(steps, inputs, args.repeats).items()
     }
+    # The tick's own spread: the compiled controller alone, as a control loop runs it. Interleaved,
+    # each pass starts on caches the numpy and naive controllers have just filled, and those first
+    # ticks set the interleaved p99.
+    alone = time_interleaved({"tick": core_step(default)}, inputs, args.repeats * 3)["tick"]
+    steady = {"median_us": float(np.median(alone)), "p99_us": float(np.percentile(alone, 99)),
+              "p999_us": float(np.percentile(alone, 99.9)), "n": int(alone.size)}
 
     summary = {
         "tick_median_us": results["tick"]["median_us"],
-        "tick_p99_us": results["tick"]["p99_us"],
+        "tick_p99_us": steady["p99_us"],
+        "tick_p99_interleaved_us": results["tick"]["p99_us"],
+        "tick_alone": steady,
         "naive_median_us": results["naive"]["median_us"],
         "speedup": results["naive"]["median_us"] / results["tick"]["median_us"],
         "numpy_median_us": results["tick_numpy"]["median_us"],
@@ -173,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'controller':<30}{'median µs':>12}{'p99 µs':>12}{'ticks':>8}")
     for name, r in results.items():
         print(f"{name:<30}{r['median_us']:>12.1f}{r['p99_us']:>12.1f}{r['n']:>8}")
+    print(f"{'tick, alone':<30}{steady['median_us']:>12.1f}{steady['p99_us']:>12.1f}{steady['n']:>8}"
+          f"   (p99.9 {steady['p999_us']:.1f} µs)")
     print(f"speed-up (naive / tick): {summary['speedup']:.1f}×; compiled over numpy: {summary['compiled_over_numpy']:.1f}×; "
           f"paper-equivalent: {summary['paper_equiv_speedup']:.1f}×; workspace guard (reach + radius) costs "
           f"{summary['workspace_guard_cost_us']:.1f} µs a tick compiled, {summary['workspace_guard_cost_numpy_us']:.1f} in numpy")
