@@ -429,11 +429,11 @@ class CooperativeController:
                 self._stale_objects = True
                 if code != kernel.OK:
                     self._kernel_stop(code)
-                out = self._out.copy()
                 safety = self.safety
-                return out, _KernelTickStatus(
-                    self._T_bytes.copy(), self._meta, self._in_force.tolist(), self.phase, float(self._tool_speed[0]), safety.stop_reason,
-                    safety.stop_count, (time.perf_counter_ns() - t0) * 1e-3, self.ts,
+                return self._out.copy(), _KernelTickStatus(
+                    self._T_bytes.copy(), self._meta, self._in_force.tolist(), self.phase,
+                    float(self._tool_speed[0]), safety.stop_reason, safety.stop_count,
+                    (time.perf_counter_ns() - t0) * 1e-3, self.ts,
                 )
         self._sync_objects()
         out, status = self._numpy_tick(inputs, t0)
