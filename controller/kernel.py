@@ -696,8 +696,9 @@ def _tool_speed2(s, prev, ts, x):
 
 
 @_jit
-def _ball_scale(s, prev, ts, x, d, cap):
-    """Largest t in [0, 1] with |v(x) + t·Tₛ·J_v·d| ≤ cap (numpy twin: ``SafetyLayer._ball_scale``)."""
+def _ball_terms(s, prev, ts, x, d):
+    """(a·a, a·δ, δ·δ) for the tool velocity a = J_v·(prev + Tₛ·x) and its change δ = Tₛ·J_v·d per
+    unit step along d: |a + t·δ|² = a·a + 2t·a·δ + t²·δ·δ."""
     aa = ad = dd = 0.0
     for r in range(3):
         a = 0.0
@@ -708,6 +709,13 @@ def _ball_scale(s, prev, ts, x, d, cap):
         aa += a * a
         ad += a * dv
         dd += dv * dv
+    return aa, ad, dd
+
+
+@_jit
+def _ball_scale(s, prev, ts, x, d, cap):
+    """Largest t in [0, 1] with |v(x) + t·Tₛ·J_v·d| ≤ cap (numpy twin: ``SafetyLayer._ball_scale``)."""
+    aa, ad, dd = _ball_terms(s, prev, ts, x, d)
     if dd == 0.0:
         return 1.0
     if aa + 2.0 * ad + dd <= cap * cap:
@@ -748,16 +756,7 @@ def _least_brake(s, prev, ts, c, brake, cap):
             b_lo, b_hi = max(b_lo, (hi[i] - c[i]) / d), min(b_hi, (lo[i] - c[i]) / d)
         elif not lo[i] <= c[i] <= hi[i]:
             return -1.0
-    aa = ad = dd = 0.0
-    for r in range(3):
-        a = 0.0
-        dv = 0.0
-        for i in range(NQ):
-            a += s.J[r, i] * (prev[i] + ts * c[i])
-            dv += ts * s.J[r, i] * brake[i]
-        aa += a * a
-        ad += a * dv
-        dd += dv * dv
+    aa, ad, dd = _ball_terms(s, prev, ts, c, brake)
     if dd == 0.0:
         if aa > cap * cap:
             return -1.0

@@ -9,11 +9,11 @@ compiled controller and a numpy one; every tick's command and status must agree 
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
 import sys
-import tempfile
 import textwrap
 from functools import lru_cache
 
@@ -185,53 +185,23 @@ def test_a_configuration_the_kernel_cannot_hold_runs_in_numpy_and_says_why() -> 
 
 def test_the_kernel_allocates_nothing_in_steady_state() -> None:
     """Numba's runtime counts its allocations (NUMBA_NRT_STATS=1, set before Numba loads: hence a
-    subprocess). Calling a compiled function wraps each array argument once; a do-nothing function
-    with the same arguments costs exactly that, so any allocation inside the tick shows as excess."""
+    subprocess, running the benchmark's own measurement). Calling a compiled function wraps each
+    array argument once; a do-nothing function with the same arguments costs exactly that, so any
+    allocation inside the tick shows as excess."""
     script = textwrap.dedent("""
-        import numpy as np, numba
-        from numba.core.runtime import rtsys
-        from controller import kernel
-        from controller.core import CooperativeController, TickInputs
-        from controller.robot_model import NEUTRAL_POSE
-        from tests_kernel_inputs import inputs
-        @numba.njit
-        def nothing(P, S, T, q, dq, w, a, b):
-            return 0
-        ctl = CooperativeController()
-        xs = inputs()
-        for x in xs[:5]:
-            ctl.tick(x)
-        nothing(ctl._P, ctl._S, ctl._T, xs[0].q, xs[0].dq, xs[0].wrench, 0.0, 0.0)
-        a0 = rtsys.get_allocation_stats().alloc
-        for x in xs[5:]:
-            kernel.engaged_tick(ctl._P, ctl._S, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
-        a1 = rtsys.get_allocation_stats().alloc
-        for x in xs[5:]:
-            nothing(ctl._P, ctl._S, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
-        a2 = rtsys.get_allocation_stats().alloc
-        print(a1 - a0, a2 - a1, len(xs) - 5)
+        import json, sys
+        sys.path.insert(0, "benchmarks")
+        from controller_step import allocations, record_inputs  # sets NUMBA_NRT_STATS first
+        from controller.config import load_config
+        print(json.dumps(allocations(load_config(), record_inputs(2.0))))
     """)
-    helper = textwrap.dedent("""
-        import numpy as np
-        from controller.core import CooperativeController, TickInputs
-        from controller.robot_model import NEUTRAL_POSE
-        from sim_backend.kinematic import run_push_release
-        def inputs():
-            log = run_push_release(CooperativeController(compiled=False), np.array(NEUTRAL_POSE),
-                                   np.array([1.0, 0.0, 0.0]), push_s=1.0, after_s=1.0)
-            return [TickInputs(np.asarray(q), np.asarray(dq), np.asarray(w), 0, 0, 0)
-                    for q, dq, w in zip(log["q"], log["dq"], log["force"])]
-    """)
-    with tempfile.TemporaryDirectory() as tmp:
-        with open(os.path.join(tmp, "tests_kernel_inputs.py"), "w") as fh:
-            fh.write(helper)
-        env = {**os.environ, "NUMBA_NRT_STATS": "1",
-               "PYTHONPATH": os.pathsep.join([tmp, REPO, os.environ.get("PYTHONPATH", "")])}
-        done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([REPO, os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", script], env=env, cwd=REPO, capture_output=True, text=True,
+                          timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    in_tick, wrapping, ticks = (int(v) for v in done.stdout.split()[-3:])
-    assert ticks > 50 and wrapping > 0  # the counter works: argument wrapping shows
-    assert in_tick == wrapping
+    figures = json.loads(done.stdout.splitlines()[-1])
+    assert figures["argument_wrappers_per_call"] > 0  # the counter works: argument wrapping shows
+    assert figures["kernel_allocations_per_tick"] == 0
 
 
 def test_the_engaged_kernel_is_the_path_engaged_ticks_take() -> None:
