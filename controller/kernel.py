@@ -240,6 +240,18 @@ def _jacobi(M, m, U, lam):
 
 
 @_jit
+def _gram(A, m, M):
+    """M[:m, :m] ← A·Aᵀ for the first m rows of A (NQ columns)."""
+    for i in range(m):
+        for k in range(i, m):
+            acc = 0.0
+            for j in range(NQ):
+                acc += A[i, j] * A[k, j]
+            M[i, k] = acc
+            M[k, i] = acc
+
+
+@_jit
 def _eig_2x2(B, U, lam):
     """Eigenpairs of B·Bᵀ for a two-row B in closed form (numpy twin: ``priority._eigh_2x2``)."""
     a = 0.0
@@ -392,13 +404,7 @@ def _reach_row(p, s, dq, r):
         for i in range(3):
             A[i, j] = s.Jw[i, j]
             A[3 + i, j] = L * s.Jw[3 + i, j]
-    for i in range(6):
-        for k in range(i, 6):
-            acc = 0.0
-            for j in range(NQ):
-                acc += A[i, j] * A[k, j]
-            M[i, k] = acc
-            M[k, i] = acc
+    _gram(A, 6, M)
     _sym_eig_warm(M, 6, U, lam, s.W_reach, s.warm[0])
     s.warm[0] = True
     smin = math.sqrt(max(lam[0], 0.0))
@@ -603,13 +609,7 @@ def _solve_rows(s, A, b, m, tol, fresh, warm):
         _eig_2x2(Bm, U, lam)
     else:
         M = s.M
-        for i in range(m):
-            for k in range(i, m):
-                acc = 0.0
-                for j in range(NQ):
-                    acc += Bm[i, j] * Bm[k, j]
-                M[i, k] = acc
-                M[k, i] = acc
+        _gram(Bm, m, M)
         if warm:
             _sym_eig_warm(M, m, U, lam, s.W_speed, s.warm[1])
             s.warm[1] = True

@@ -14,6 +14,7 @@ Topologies:
 
 from __future__ import annotations
 
+import functools
 import json
 import subprocess
 import time
@@ -81,6 +82,15 @@ class StackOptions:
 
 
 @dataclass
+@functools.cache
+def _compile_controller_kernel() -> None:
+    """The controller process loads its compiled kernel from Numba's cache; on a fresh checkout it
+    is compiled here first (once per process), so the controller does not spend its start-up compiling."""
+    from controller.core import CooperativeController
+
+    CooperativeController()
+
+
 class FullStack:
     """``start()``, watch :attr:`truth`, :attr:`status`, :attr:`health`, then ``stop()``."""
 
@@ -106,11 +116,7 @@ class FullStack:
         """Start every process and the collecting session; raises StackError if one fails to start."""
         o, hub = self.opts, self.hub_endpoint
         loopback = '["tcp/127.0.0.1:0"]'
-        # The controller process loads its compiled kernel from Numba's cache; on a fresh checkout
-        # it is compiled here first, so the controller does not spend its start-up compiling.
-        from controller.core import CooperativeController
-
-        CooperativeController()
+        _compile_controller_kernel()
         if o.hub == "router":
             self.procs["router"] = cli_process("router", "--listen", hub, drain=True)
         args = ["--scenario", o.scenario, "--connect", hub, "--robot", o.robot, *o.emulator_args]
