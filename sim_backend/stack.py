@@ -81,7 +81,6 @@ class StackOptions:
     """More ``cotrans emulate`` arguments."""
 
 
-@dataclass
 @functools.cache
 def _compile_controller_kernel() -> None:
     """The controller process loads its compiled kernel from Numba's cache; on a fresh checkout it
@@ -91,6 +90,7 @@ def _compile_controller_kernel() -> None:
     CooperativeController()
 
 
+@dataclass
 class FullStack:
     """``start()``, watch :attr:`truth`, :attr:`status`, :attr:`health`, then ``stop()``."""
 
