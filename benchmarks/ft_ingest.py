@@ -31,7 +31,8 @@ fell below 98 % of the rate is repeated; the medians use the runs at rate); ``lo
 from the sequence) is summed over every client run. ``load_avg`` is noted with each round: others' load moves these figures.
 
 Prints a table; ``--json FILE`` writes the figures (``rdt_decode_records_per_s``,
-``ingest_7khz_cpu_frac``, ``ingest_7khz_lost`` and their ``references``, with the detail).
+``ingest_7khz_cpu_frac``, ``ingest_7khz_lost``, ``ingest_7khz_even_cpu_frac`` — the client against the
+evenly spacing sender — and their ``references``, with the detail).
 """
 
 from __future__ import annotations
@@ -374,7 +375,11 @@ def main(argv: list[str] | None = None) -> int:
         "ingest_7khz_cpu_frac": c["cpu_frac_median"],
         "ingest_7khz_lost": c["lost"],
         "ingest_7khz_at_rate": bool(c["runs_at_rate"]),
+        "ingest_7khz_even_cpu_frac": paced["client"]["cpu_frac"] if "client" in paced else None,
         "references": {
+            "ingest_7khz_even_cpu_frac": paced["blocking_recv"]["cpu_frac"] if "blocking_recv" in paced else None,
+            "ingest_7khz_even_cpu_frac_is": "a bare blocking recv loop that only counts, evenly spaced, same run",
+            "ingest_7khz_even_cpu_frac_add_reader": paced["add_reader"]["cpu_frac"] if "add_reader" in paced else None,
             "rdt_decode_records_per_s": decode["batch"]["reference_records_per_s_median"],
             "rdt_decode_records_per_s_is": "struct.unpack of every 36-byte slice, same capture, same run",
             "ingest_7khz_cpu_frac": refs["asyncio_protocol"]["cpu_frac_median"],

@@ -39,7 +39,7 @@ import threading
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -193,8 +193,12 @@ def summarise_folded(path: Path, top: int = 25) -> str:
 
 def run_cell(seconds: float, emulator: str, controller_sets: list[str], daemon_sets: list[str],
              profile: Path | None, io_priority: int = 0, wrench_here: bool = False,
-             emulator_nice: int | None = None) -> dict[str, Any]:
-    """One 1 kHz run: start the cell, wait for engagement, measure ``seconds``, then the loaded reference."""
+             emulator_nice: int | None = None, reference_rates_hz: tuple[float, ...] = (1000.0,),
+             during: Callable[[float], Any] | None = None) -> dict[str, Any]:
+    """One run (1 kHz unless ``controller_sets`` set ``ts_s``): start the cell, wait for engagement,
+    measure ``seconds``, then the loaded reference at each of ``reference_rates_hz`` (the first is
+    ``zenoh_reference_loaded_us``, all are in ``zenoh_reference_loaded_by_rate``). ``during(seconds)``,
+    if given, is started with the window and its result kept as ``during``."""
     procs: list[subprocess.Popen] = []
     try:
         if emulator == "cell":
@@ -267,6 +271,7 @@ def run_cell(seconds: float, emulator: str, controller_sets: list[str], daemon_s
             load0 = os.getloadavg()
             t0 = time.monotonic()
             measuring.set()
+            beside = during(seconds) if during is not None else None
             time.sleep(seconds)
             measuring.clear()
             wall = time.monotonic() - t0
@@ -280,7 +285,8 @@ def run_cell(seconds: float, emulator: str, controller_sets: list[str], daemon_s
             load1 = os.getloadavg()
             for _name, p, _path in spies:
                 p.wait(timeout=60)
-            loaded_ref = zenoh_reference(5.0, priority=io_priority)
+            loaded_refs = {rate: zenoh_reference(5.0, rate, io_priority) for rate in reference_rates_hz}
+            loaded_ref = loaded_refs[reference_rates_hz[0]]
         finally:
             for s in subs:
                 s.undeclare()
@@ -315,6 +321,8 @@ def run_cell(seconds: float, emulator: str, controller_sets: list[str], daemon_s
             "load_avg_before": load0, "load_avg_after": load1, "cpu_frac": cpu, "thread_cpu_frac": threads,
             "commands_forwarded": h1["commands"]["forwarded"] - h0["commands"]["forwarded"],
             "bridge_stops": h1["stops"] - h0["stops"], "profiled": profile is not None,
+            "zenoh_reference_loaded_by_rate": {f"{rate:g}": r for rate, r in loaded_refs.items()},
+            "during": beside.result() if hasattr(beside, "result") else beside,
         }
         if profile is not None:
             for name, _p, path in spies:

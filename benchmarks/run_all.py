@@ -7,9 +7,14 @@ JSON files by name:
 
 * ``controller_step.json``: ``tick_median_us``, ``tick_p99_us``, ``speedup``;
 * ``ft_ingest.json``: ``rdt_decode_records_per_s``, ``ingest_7khz_cpu_frac``, ``ingest_7khz_lost``;
-* ``pipeline_latency.json``: ``sensor_to_controller_p99_us``, ``controller_to_robot_p99_us``,
-  ``loop_1khz_jitter_p99_us``, ``loop_1khz_missed_frac``;
-* ``intera_link.json``: ``udpros_800hz_lost``.
+* ``pipeline_latency.json`` (the controller at 1 kHz: informative, no target — a 1 kHz loop switches
+  at 500 Hz, which Sawyer's ≈ 30 Hz joints cannot follow, §8.1): ``sensor_to_controller_p99_us``,
+  ``controller_to_robot_p99_us``, ``loop_1khz_jitter_p99_us``, ``loop_1khz_missed_frac``;
+* ``intera_link.json``: ``udpros_800hz_lost``;
+* ``cell_rates.json`` (the controller at 50 Hz, the rate the plant follows): ``cpu_daemon_frac``,
+  ``cpu_controller_frac``, ``tick_to_put_p99_us``, ``sensor_to_controller_ratio``,
+  ``controller_to_robot_ratio``, ``loop_50hz_jitter_p99_us``; and from ``ft_ingest.json``
+  ``ingest_7khz_even_cpu_frac``.
 
 ``results.json`` has exactly those keys, plus ``machine`` (CPU, cores, Python, numpy, kernel, load at
 the start), ``references`` (each figure's reference from the same run of its benchmark, where it has
@@ -42,7 +47,7 @@ from typing import Any, Callable, Iterable
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-ORDER = ("controller_step", "ft_ingest", "intera_link", "pipeline_latency", "emulator_rtf")
+ORDER = ("controller_step", "ft_ingest", "intera_link", "pipeline_latency", "cell_rates", "emulator_rtf")
 """Run order of the known benchmarks; any other script in benchmarks/ runs after them."""
 TIMEOUT_S = 3600
 
@@ -53,7 +58,7 @@ class Figure:
     source: str
     """The benchmark (JSON file ``<source>.json``) the figure is read from."""
     op: str
-    """``<=``, ``>=`` or ``==`` against ``target``."""
+    """``<=``, ``>=`` or ``==`` against ``target``; empty: informative, no target (met is None)."""
     target: float
     unit: str
     references: tuple[tuple[str, str], ...] = ()
@@ -74,18 +79,31 @@ FIGURES: tuple[Figure, ...] = (
     Figure("ingest_7khz_cpu_frac", "ft_ingest", "<=", 0.10, "of one core",
            (("ingest.references.asyncio_protocol.cpu_frac_median", "bare asyncio DatagramProtocol, counting only"),)),
     Figure("ingest_7khz_lost", "ft_ingest", "==", 0, "records"),
-    Figure("sensor_to_controller_p99_us", "pipeline_latency", "<=", 300.0, "µs",
+    Figure("sensor_to_controller_p99_us", "pipeline_latency", "", 0.0, "µs",
            (("zenoh_reference_loaded_p99_us", "bare Zenoh put → delivery p99, while the cell runs"),
             ("zenoh_reference_idle_p99_us", "bare Zenoh put → delivery p99"),
             ("reference_zenoh_put_to_delivery_us.p99_us", "bare Zenoh put → delivery p99"))),
-    Figure("controller_to_robot_p99_us", "pipeline_latency", "<=", 300.0, "µs",
+    Figure("controller_to_robot_p99_us", "pipeline_latency", "", 0.0, "µs",
            (("zenoh_reference_loaded_p99_us", "bare Zenoh put → delivery p99, while the cell runs"),
             ("zenoh_reference_idle_p99_us", "bare Zenoh put → delivery p99"),
             ("reference_zenoh_put_to_delivery_us.p99_us", "bare Zenoh put → delivery p99"))),
-    Figure("loop_1khz_jitter_p99_us", "pipeline_latency", "<=", 100.0, "µs"),
-    Figure("loop_1khz_missed_frac", "pipeline_latency", "<=", 1e-4, "of ticks"),
+    Figure("loop_1khz_jitter_p99_us", "pipeline_latency", "", 0.0, "µs"),
+    Figure("loop_1khz_missed_frac", "pipeline_latency", "", 0.0, "of ticks"),
     Figure("udpros_800hz_lost", "intera_link", "==", 0, "messages",
            (("references.udpros_800hz_lost", "bare UDP at 800 Hz from another process, same length"),)),
+    Figure("cpu_daemon_frac", "cell_rates", "<=", 0.05, "of one core",
+           (("references.cpu_emulator_frac", "the emulator's share, same run"),)),
+    Figure("cpu_controller_frac", "cell_rates", "<=", 0.03, "of one core",
+           (("references.cpu_emulator_frac", "the emulator's share, same run"),)),
+    Figure("tick_to_put_p99_us", "cell_rates", "<=", 100.0, "µs",
+           (("references.tick_to_put_p50_us", "its p50, same run"),)),
+    Figure("sensor_to_controller_ratio", "cell_rates", "<=", 1.3, "×",
+           (("references.zenoh_hop_200hz_loaded_p99_us", "bare Zenoh hop p99 at 200 Hz, the cell running"),), "µs"),
+    Figure("controller_to_robot_ratio", "cell_rates", "<=", 1.3, "×",
+           (("references.zenoh_hop_50hz_loaded_p99_us", "bare Zenoh hop p99 at 50 Hz, the cell running"),), "µs"),
+    Figure("loop_50hz_jitter_p99_us", "cell_rates", "<=", 500.0, "µs"),
+    Figure("ingest_7khz_even_cpu_frac", "ft_ingest", "<=", 0.10, "of one core",
+           (("references.ingest_7khz_even_cpu_frac", "a bare blocking recv loop, evenly spaced, same run"),)),
 )
 KEYS = tuple(f.key for f in FIGURES)
 FLAGS = {  # a figure measured under a condition its benchmark reports as not met: said in the notes
@@ -113,8 +131,8 @@ def lookup(doc: dict, path: str) -> Any:
 
 
 def met(value: Any, op: str, target: float) -> bool | None:
-    """Whether ``value op target``; None when there is no number to judge."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+    """Whether ``value op target``; None when there is no number to judge or no target (``op`` empty)."""
+    if not op or isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
         return None
     return {"<=": value <= target, ">=": value >= target, "==": value == target}[op]
 
@@ -165,7 +183,7 @@ def collect(docs: dict[str, dict | None], paths: dict[str, str] | None = None) -
         ref, ref_is = reference_of(fig, doc or {})
         figures[fig.key] = value
         references[fig.key] = ref
-        details[fig.key] = {"source": where, "target": f"{fig.op} {fig.target:g}", "unit": fig.unit,
+        details[fig.key] = {"source": where, "target": f"{fig.op} {fig.target:g}" if fig.op else None, "unit": fig.unit,
                             "met": met(value, fig.op, fig.target), "reference": ref, "reference_is": ref_is}
         more = other_references(fig, doc or {})
         if more:
@@ -194,6 +212,8 @@ def fmt(value: Any, unit: str) -> str:
 
 
 def fmt_target(fig: Figure) -> str:
+    if not fig.op:
+        return "— (informative)"
     op = {"<=": "≤", ">=": "≥", "==": "="}[fig.op]
     return f"{op} {fmt(fig.target, fig.unit)}"
 

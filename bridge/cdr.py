@@ -199,3 +199,94 @@ class JointStateCdr:
                   r.f64_seq("position"), r.f64_seq("velocity"), r.f64_seq("effort"))
         r.done()
         return msg
+
+
+class JointVelocityEncoder:
+    """The command's JointState (names and velocity only, frame_id empty) from a template built once:
+    a put costs two ``struct.pack_into`` calls instead of a CDR writer walk (the controller's hot path)."""
+
+    def __init__(self, names: list[str] | tuple[str, ...]) -> None:
+        self.n = len(names)
+        w = _Writer()
+        w.i32(0)
+        w.u32(0)
+        w.string("")
+        w.strings(list(names))
+        w.f64_seq([])
+        w.u32(self.n)
+        w._align(8)
+        self._offset = len(w.buf)
+        """Byte offset of the first velocity (float64)."""
+        w.f64s_fixed((0.0,) * self.n)
+        w.f64_seq([])
+        self._template = bytes(w.buf)
+        self._format = f"<{self.n}d"
+
+    def encode(self, stamp_ns: int, velocity: list[float] | tuple[float, ...]) -> bytes:
+        """The payload for ``velocity`` (rad/s, in the names' order), stamped ``stamp_ns`` (wall clock, ns)."""
+        buf = bytearray(self._template)
+        struct.pack_into("<iI", buf, 4, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+        struct.pack_into(self._format, buf, self._offset, *velocity)
+        return bytes(buf)
+
+
+class JointStateReader:
+    """Position and velocity of ``names`` from JointState payloads, fast when the layout repeats.
+
+    A publisher sends the same frame_id, names and sequence lengths in every message, so the doubles
+    sit at the same offsets each time. The first payload (and any whose layout differs) is decoded in
+    full, with every check of :meth:`JointStateCdr.decode`; later ones whose length and layout bytes
+    (frame_id, names, counts) equal it are read at the remembered offsets.
+
+    Raises (from :meth:`read`): CdrError for bytes that are not a JointState, KeyError naming a joint
+    the message lacks, ValueError when it has no position or velocity for every name.
+    """
+
+    def __init__(self, names: list[str] | tuple[str, ...]) -> None:
+        self.names = tuple(names)
+        self._length = -1
+        self._layout = b""
+        self._layout_end = 0
+        self._counts: list[tuple[int, int]] = []
+        self._pos_offset = self._vel_offset = 0
+        self._pos_index: list[int] = []
+        self._vel_index: list[int] = []
+        self._format = ""
+
+    def read(self, data: bytes) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(position rad, velocity rad/s), each in ``names`` order."""
+        if len(data) == self._length and data[12:self._layout_end] == self._layout and all(
+                struct.unpack_from("<I", data, off)[0] == n for off, n in self._counts):
+            pos = struct.unpack_from(self._format, data, self._pos_offset)
+            vel = struct.unpack_from(self._format, data, self._vel_offset)
+            return tuple(pos[i] for i in self._pos_index), tuple(vel[i] for i in self._vel_index)
+        return self._learn(data)
+
+    def _learn(self, data: bytes) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        msg = JointStateCdr.decode(data)
+        index = {n: i for i, n in enumerate(msg.name)}
+        missing = [n for n in self.names if n not in index]
+        if missing:
+            raise KeyError(f"JointState has no joint {missing[0]!r} (has {msg.name})")
+        if len(msg.position) != len(msg.name) or len(msg.velocity) != len(msg.name):
+            raise ValueError(f"JointState has {len(msg.name)} names but {len(msg.position)} positions and "
+                             f"{len(msg.velocity)} velocities")
+        r = _Reader(data, JointStateCdr.TYPE)  # walk it once more for the offsets
+        r.i32("")
+        r.u32("")
+        r.string("")
+        r.strings("")
+        layout_end = r.pos
+        counts = []
+        offsets = []
+        for what in ("position", "velocity", "effort"):
+            r._align(4)
+            counts.append((r.pos, struct.unpack_from("<I", data, r.pos)[0]))
+            offsets.append(r.pos + 4 + (-(r.pos + 4 - 4)) % 8)
+            r.f64_seq(what)
+        self._length, self._layout, self._layout_end = len(data), bytes(data[12:layout_end]), layout_end
+        self._counts = counts
+        self._pos_offset, self._vel_offset = offsets[0], offsets[1]
+        self._pos_index = self._vel_index = [index[n] for n in self.names]
+        self._format = f"<{len(msg.name)}d"
+        return tuple(msg.position[i] for i in self._pos_index), tuple(msg.velocity[i] for i in self._vel_index)

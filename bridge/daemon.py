@@ -1,9 +1,10 @@
 """The bridge daemon: Net F/T and Sawyer on one side, Zenoh on the other, watchdogs in between.
 
-Puts (DESIGN key space): ``…/ft/wrench`` (WrenchStamped, CDR, tool frame, N and N·m, as many as
-``sensor.publish_rate_hz``), ``…/robot/joint_states`` (JointState, CDR, right_j0…6),
-``…/robot/state``, ``…/ft/status`` and ``…/bridge/health`` (JSON). Serves ``…/ft/bias`` (a query
-biases the sensor). Subscribes ``…/cmd/joint_velocity`` and forwards it as VELOCITY_MODE.
+Puts (the key space of :class:`bridge.zenoh_io.Keys`): ``…/ft/wrench`` (WrenchStamped, CDR, tool
+frame, N and N·m, at ``sensor.publish_rate_hz``, each the mean of the records since the one before),
+``…/robot/joint_states`` (JointState, CDR, right_j0…6), ``…/robot/state``, ``…/ft/status`` and
+``…/bridge/health`` (JSON). Serves ``…/ft/bias`` (a query biases the sensor).
+Subscribes ``…/cmd/joint_velocity`` and forwards it as VELOCITY_MODE.
 
 Each command is forwarded as soon as it arrives (the acceleration clamp uses the actual time since
 the previous one) and passes the safety layer (velocity, acceleration and tool-speed clamps at
@@ -113,6 +114,8 @@ class BridgeDaemon:
         self._wrench_rate = config.sensor.publish_rate_hz
         self._wrench_tokens = WRENCH_BURST
         self._wrench_tokens_t = 0.0
+        self._wrench_sum = [0.0] * 6
+        self._wrench_n = 0
         self._last_sent_t = 0.0
         self._jacobian: tuple[ArmState | None, np.ndarray, np.ndarray] | None = None
         self.link: SawyerLink | None = None
@@ -144,13 +147,25 @@ class BridgeDaemon:
         self._wrench_tokens = tokens
         return False
 
-    def _on_wrench(self, s: Sample) -> None:
-        now = time.monotonic()
+    def _on_wrench(self, s: Sample, now: float | None = None) -> None:
+        """Every record: the force watchdog sees it, and it joins the mean that the next put carries.
+        The mean over the publish interval is the decimation's anti-alias filter: the controller takes
+        one wrench per tick, and at 1 kHz in, 200 Hz out, the put and its delivery cost a fifth.
+        ``now``: the monotonic time (s), for tests; the clock's by default."""
+        if now is None:
+            now = time.monotonic()
         self.wrench_t = now
         f = s.wrench
         self.last_force = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        acc = self._wrench_sum
+        for i in range(6):
+            acc[i] += f[i]
+        self._wrench_n += 1
         if self._wrench_due(now):
-            msg = WrenchStamped(Stamp.from_ns(time.time_ns()), self.cfg.sensor.frame_id, f[:3], f[3:])
+            n = self._wrench_n
+            mean = [a / n for a in acc]
+            self._wrench_sum, self._wrench_n = [0.0] * 6, 0
+            msg = WrenchStamped(Stamp.from_ns(time.time_ns()), self.cfg.sensor.frame_id, mean[:3], mean[3:])
             self.z_wrench.put(msg.encode(), attachment=struct.pack("<q", s.t_ns))
             self.wrench_put_hist.add_ns(time.monotonic_ns() - s.t_ns)
 
@@ -323,15 +338,14 @@ class BridgeDaemon:
                         z_state.put(json.dumps(link.stats()))
                         z_ft.put(json.dumps({**ft.stats.as_dict(), "stale": ft.stale, "units": {"force": "N", "torque": "N·m"},
                                              "status": ft.latest.status if ft.latest else None}))
-                    try:
-                        await asyncio.wait_for(stop.wait(), cfg.watchdog.period_s)
-                    except asyncio.TimeoutError:
-                        pass
+                    # A plain sleep: wait_for(stop.wait(), …) would build and cancel a task every period.
+                    await asyncio.sleep(cfg.watchdog.period_s)
             finally:
-                for _ in range(3):  # zero command, then release: the robot's timeout holds the arm
-                    link.send_velocity(np.zeros(7))
+                self.link = None  # a command still queued for the event loop must not follow the zeros
                 for handle in (cmd_sub, alive_sub, bias_q, token):
                     handle.undeclare()
+                for _ in range(3):  # zero command, then release: the robot's timeout holds the arm
+                    link.send_velocity(np.zeros(7))
                 await ft.stop()
                 await link.close()
         finally:

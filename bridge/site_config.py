@@ -105,10 +105,12 @@ class SensorConfig:
     """Units of the override."""
     torque_unit: str = "Nm"
     """Units of the override."""
-    publish_rate_hz: float = 1000.0
-    """At most this many wrench samples per second go to Zenoh on average (a token bucket: two may
-    pass back to back, so a stream at this rate passes whole despite its arrival jitter; a faster one
-    is thinned); 0 = every sample."""
+    publish_rate_hz: float = 200.0
+    """At most this many wrenches per second go to Zenoh on average (Hz; a token bucket: two may pass
+    back to back, so a stream at this rate passes whole despite its arrival jitter). Each put is the
+    mean of the records since the last one, so a faster sensor is decimated through a boxcar filter.
+    The controller takes one per tick (50 Hz at Tₛ = 20 ms): 200 Hz leaves it at most 5 ms old, and
+    costs the daemon and the controller a fifth of a 1 kHz stream. 0 = every record, unaveraged."""
     frame_id: str = "tool"
     """frame_id of the published WrenchStamped."""
 

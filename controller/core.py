@@ -364,6 +364,7 @@ class CooperativeController:
             self._S = kernel.new_record(kernel.STATE)
             self._T = kernel.new_record(kernel.STATUS)
             self._T_bytes = self._T.view(np.uint8)  # copying raw bytes is ~30× faster than the record
+            self._S_scratch, self._T_scratch = self._S.copy(), self._T.copy()  # for prime()
             self._out = self._S["out"][0]  # views into the records
             self._tool_speed = self._S["tool_speed"]
             self._in_force = self._T["in_force"][0]
@@ -434,6 +435,28 @@ class CooperativeController:
         out, status = self._tick(inputs, t0)
         self._sent = out
         return out, status
+
+    def prime(self, inputs: TickInputs) -> None:
+        """Run the engaged tick's kernel once on a scratch copy of the state, and discard the result.
+
+        At 50 Hz the process sleeps 20 ms between ticks and other processes run meanwhile, so a tick
+        finds its code and data out of the caches and takes 3–5× as long as a warm one. The loop calls
+        this shortly before a deadline, with the inputs it has then. It changes no state: the next
+        :meth:`tick` returns what it would have returned without it. A no-op outside the kernel's
+        phase (engaged, compiled, not stopped)."""
+        if self.phase is not Phase.ENGAGED or self.kernel_unavailable is not None or self.safety.stop_reason is not None:
+            return
+        dq = inputs.dq
+        if self._velocity_alpha != 1.0 and self._velocity_deviation is not None:
+            dq = self._sent + self._velocity_deviation + self._velocity_alpha * (
+                dq - self._sent - self._velocity_deviation)
+        np.copyto(self._S_scratch, self._S)
+        try:
+            kernel.engaged_tick(self._P, self._S_scratch, self._T_scratch, inputs.q, dq, inputs.wrench,
+                                (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9,
+                                (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9)
+        except TypeError:  # inputs of another dtype: the real tick converts them, a warm-up need not
+            pass
 
     def _estimate_velocity(self, dq: np.ndarray) -> np.ndarray:
         """q̇ for the levels (rad/s): the last command plus the low-passed deviation of the measured

@@ -11,10 +11,12 @@ then tick — the core pre-positions into the allowed region before the SMC enga
 zero commands, then the token is released.
 
 Timing (issue 8): deadlines are absolute on the monotonic clock (k·Tₛ after the start; a late tick
-never shifts the grid). The loop thread sleeps until ``spin_s`` before a deadline, then spins to it,
-releasing the GIL at every turn so Zenoh's callbacks can still land the inputs. Optionally it runs
-SCHED_FIFO (``rt_priority``; Zenoh's threads at ``io_rt_priority``) on chosen CPUs (``cpu_affinity``),
-and the start-up heap is frozen out of the garbage collector (``gc_freeze``). The status JSON is made
+never shifts the grid). The loop thread wakes ``warm_s`` before a deadline to decode the inputs
+there are and run the tick once on a scratch state (so the real tick finds its caches warm), sleeps
+again until ``spin_s`` before it, then spins to it, releasing the GIL at every turn so Zenoh's
+callbacks can still land the inputs. Optionally it runs SCHED_FIFO (``rt_priority``; Zenoh's threads
+at ``io_rt_priority``) on chosen CPUs (``cpu_affinity``), and the start-up heap is frozen out of the
+garbage collector (``gc_freeze``). The status JSON is made
 and put by a thread of its own, in the loop's sleep. The status carries cumulative histograms of each
 tick's lateness, of its duration, and of the wrench's latency (RDT datagram at the bridge → here), so
 a benchmark can take exact percentiles over any window.
@@ -36,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
+from bridge.cdr import JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
 from bridge.latency import LatencyHistogram, snapshot_of
 from bridge.realtime import enter_realtime, leave_realtime
 from bridge.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
@@ -69,6 +71,11 @@ class LoopConfig:
     spin_s: float = 0.0002
     """Wake this long before each deadline and spin to it (s): the OS wakes a sleeper late by tens to
     hundreds of µs, a spin is exact. Costs up to this much CPU per period; 0 sleeps to the deadline."""
+    warm_s: float = 0.0005
+    """Wake this long before each deadline (s) to read the inputs there are and run the tick once on a
+    scratch state (:meth:`CooperativeController.prime`), then sleep again to ``spin_s`` before it. After
+    a 20 ms sleep the tick's code and data are out of the caches and wake → put takes 3–5× a warm tick;
+    this costs about one more tick of CPU per period. 0 = off; skipped when longer than half a period."""
     rt_priority: int = 0
     """SCHED_FIFO priority of the loop thread (1–99; needs CAP_SYS_NICE or an RLIMIT_RTPRIO, else a
     warning and the normal scheduler); 0 keeps the normal scheduler."""
@@ -94,6 +101,9 @@ class LoopConfig:
             raise ConfigError("status_rate_hz", f"must be positive, got {self.status_rate_hz}")
         if not 0 <= self.spin_s <= 0.01:
             raise ConfigError("spin_s", f"must be 0–0.01 s, got {self.spin_s}")
+        if not (self.warm_s == 0 or self.spin_s < self.warm_s <= 0.01):
+            raise ConfigError("warm_s", f"must be 0 (off) or above spin_s ({self.spin_s} s) and at most 0.01 s, "
+                                        f"got {self.warm_s}")
         for name in ("rt_priority", "io_rt_priority"):
             if not 0 <= getattr(self, name) <= 99:
                 raise ConfigError(name, f"must be 0 (off) or a SCHED_FIFO priority 1–99, got {getattr(self, name)}")
@@ -218,8 +228,12 @@ class ControllerLoop:
         self._decoded: tuple[object, object, object, object] | None = None
         """(joint payload, wrench payload, their decoded arrays, or None if they did not decode): the
         joint states come at 100 Hz, the loop at up to 1 kHz, so most ticks reuse the decode."""
+        self._joint_reader = JointStateReader(ARM_JOINTS)
+        self._command = JointVelocityEncoder(ARM_JOINTS)
 
-    def _inputs(self, joints: _Latest, wrench: _Latest, now_ns: int) -> TickInputs | None:
+    def _inputs(self, joints: _Latest, wrench: _Latest, now_ns: int, count_bad: bool = True) -> TickInputs | None:
+        """This tick's inputs from the latest payloads (a payload seen before is not decoded again);
+        None, counted in ``bad_inputs`` if ``count_bad``, when there are none yet or they do not decode."""
         jp, jt = joints.get()
         wp, wt = wrench.get()
         if jp is None or wp is None:
@@ -229,10 +243,8 @@ class ControllerLoop:
             joint_arrays = cached[2]
         else:
             try:
-                js = JointStateCdr.decode(jp)
-                index = {n: i for i, n in enumerate(js.name)}
-                joint_arrays = (np.array([js.position[index[n]] for n in ARM_JOINTS]),
-                                np.array([js.velocity[index[n]] for n in ARM_JOINTS]))
+                position, velocity = self._joint_reader.read(jp)
+                joint_arrays = (np.array(position), np.array(velocity))
             except (ValueError, KeyError, IndexError):
                 joint_arrays = None
         if cached is not None and cached[1] is wp:
@@ -245,7 +257,7 @@ class ControllerLoop:
                 w = None
         self._decoded = (jp, wp, joint_arrays, w)
         if joint_arrays is None or w is None:
-            self.bad_inputs += 1  # every tick that has only a bad payload to go on, as before the cache
+            self.bad_inputs += count_bad  # every tick that has only a bad payload to go on, as before the cache
             return None
         q, dq = joint_arrays
         # Copies: the core may keep or modify its inputs; the cache must stay what was decoded.
@@ -303,9 +315,22 @@ class ControllerLoop:
                 )
             time.sleep(0.01)
 
-    def _wait_until(self, deadline_ns: int, spin_ns: int, stop: threading.Event) -> int:
+    def _wait_until(self, deadline_ns: int, spin_ns: int, stop: threading.Event,
+                    warm: tuple[int, _Latest, _Latest] | None = None) -> int:
         """Sleep until ``spin_ns`` before ``deadline_ns`` (monotonic ns), then spin to it; returns
-        the wake-up time (monotonic ns). Returns early if ``stop`` is set."""
+        the wake-up time (monotonic ns). Returns early if ``stop`` is set. With ``warm`` = (warm_ns,
+        joints, wrench), wake ``warm_ns`` before the deadline first to read the inputs and prime the tick."""
+        if warm is not None:
+            warm_ns, joints, wrench = warm
+            remaining = deadline_ns - time.monotonic_ns()
+            if remaining > warm_ns:
+                time.sleep((remaining - warm_ns) * 1e-9)
+                now = time.monotonic_ns()
+                # Woken late (a busy machine): no time to prime without making the tick itself late.
+                if deadline_ns - now > spin_ns + warm_ns // 2:
+                    inputs = self._inputs(joints, wrench, now, count_bad=False)
+                    if inputs is not None:
+                        self.core.prime(inputs)
         remaining = deadline_ns - time.monotonic_ns()
         if remaining > spin_ns:
             time.sleep((remaining - spin_ns) * 1e-9)
@@ -343,10 +368,12 @@ class ControllerLoop:
                    stop: threading.Event, ts: float) -> None:
         period_ns = int(round(ts * 1e9))
         spin_ns = int(self.cfg.spin_s * 1e9)
+        warm_ns = int(self.cfg.warm_s * 1e9)
+        warm = (warm_ns, joints, wrench) if 0 < warm_ns <= period_ns // 2 else None
         next_ns = time.monotonic_ns() + period_ns
         status_every = max(1, int(round(1.0 / (self.cfg.status_rate_hz * ts))))
         while not stop.is_set():
-            now = self._wait_until(next_ns, spin_ns, stop)
+            now = self._wait_until(next_ns, spin_ns, stop, warm)
             if stop.is_set():
                 break
             lateness = now - next_ns
@@ -371,9 +398,9 @@ class ControllerLoop:
                 self.guard_ticks[name] = self.guard_ticks.get(name, 0) + 1
             if before is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED and self.cfg.bias_after_preposition:
                 self._request_bias()
-            msg = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], dq.tolist(), [])
+            payload = self._command.encode(time.time_ns(), dq.tolist())
             put_ns = time.monotonic_ns()
-            cmd_pub.put(msg.encode(), attachment=struct.pack("<q", put_ns))
+            cmd_pub.put(payload, attachment=struct.pack("<q", put_ns))
             self.busy_hist.add_ns(put_ns - now)
             if self.ticks % status_every == 0:
                 doc = status.to_dict()

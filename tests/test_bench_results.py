@@ -22,7 +22,7 @@ DOCS = {
     "controller_step": {"tick_median_us": 12.0, "tick_p99_us": 60.0, "speedup": 6.5, "naive_median_us": 78.0,
                         "details": {"naive": {"p99_us": 150.0}}},
     "ft_ingest": {"rdt_decode_records_per_s": 9e7, "ingest_7khz_cpu_frac": 0.08, "ingest_7khz_lost": 0,
-                  "ingest_7khz_at_rate": True,
+                  "ingest_7khz_at_rate": True, "ingest_7khz_even_cpu_frac": 0.2,
                   "references": {"rdt_decode_records_per_s": 1.2e6, "ingest_7khz_cpu_frac": 0.2,
                                  "ingest_7khz_cpu_frac_is": "bare asyncio protocol",
                                  "ingest_7khz_cpu_frac_floor": 0.07}},
@@ -30,6 +30,10 @@ DOCS = {
                          "loop_1khz_jitter_p99_us": 90.0, "loop_1khz_missed_frac": 0.0,
                          "zenoh_reference_loaded_p99_us": 120.0},
     "intera_link": {"udpros_800hz_lost": 0, "udpros_800hz_at_rate": False, "references": {"udpros_800hz_lost": 0}},
+    "cell_rates": {"cpu_daemon_frac": 0.04, "cpu_controller_frac": 0.05, "tick_to_put_p99_us": 80.0,
+                   "sensor_to_controller_ratio": 1.1, "controller_to_robot_ratio": 2.0, "loop_50hz_jitter_p99_us": 700.0,
+                   "references": {"cpu_emulator_frac": 0.5, "loop_50hz_jitter_p99_us": 650.0,
+                                  "loop_50hz_jitter_p99_us_is": "bare sleeper"}},
     "emulator_rtf": {"rtf": 3.0},
 }
 
@@ -40,8 +44,12 @@ def test_every_figure_is_read_by_its_name_and_judged_against_its_target() -> Non
     assert list(figures) == list(run_all.KEYS)
     assert figures["tick_median_us"] == 12.0 and figures["udpros_800hz_lost"] == 0
     assert details["tick_median_us"]["met"] is True and details["tick_p99_us"]["met"] is False
-    assert details["speedup"]["met"] is True and details["controller_to_robot_p99_us"]["met"] is False
-    assert details["ingest_7khz_lost"]["met"] is True and details["loop_1khz_missed_frac"]["met"] is True
+    assert details["speedup"]["met"] is True and details["controller_to_robot_ratio"]["met"] is False
+    # the 1 kHz figures are informative: measured and shown, judged against nothing
+    assert figures["controller_to_robot_p99_us"] == 310.0 and details["controller_to_robot_p99_us"]["met"] is None
+    assert details["cpu_daemon_frac"]["met"] is True and details["ingest_7khz_even_cpu_frac"]["met"] is False
+    assert refs["loop_50hz_jitter_p99_us"] == 650.0 and refs["cpu_controller_frac"] == 0.5
+    assert details["ingest_7khz_lost"]["met"] is True and details["loop_1khz_missed_frac"]["met"] is None
     # the benchmark's own references block first, then the known paths
     assert refs["ingest_7khz_cpu_frac"] == 0.2 and details["ingest_7khz_cpu_frac"]["reference_is"] == "bare asyncio protocol"
     assert refs["tick_p99_us"] == 150.0 and refs["sensor_to_controller_p99_us"] == 120.0
@@ -98,7 +106,7 @@ def test_only_reruns_the_subset_and_merges_the_others_from_their_existing_json(t
     # --skip: the rest runs; the previous run's details of the skipped one are kept
     ran.clear()
     assert run_all.main([*common, "--skip", "intera_link", "--skip", "pipeline_latency.py"], run=fake_run) == 0
-    assert ran == ["controller_step", "ft_ingest", "emulator_rtf"]
+    assert ran == ["controller_step", "ft_ingest", "cell_rates", "emulator_rtf"]
     runs = json.loads(results_path.read_text())["details"]["runs"]
     assert runs["intera_link"]["this_run"] is False and runs["ft_ingest"]["this_run"] is True
 

@@ -4,12 +4,13 @@ figures live in benchmarks/pipeline_latency.py)."""
 
 from __future__ import annotations
 
+import struct
 import time
 
 import numpy as np
 import pytest
 
-from bridge.cdr import JointStateCdr, Stamp
+from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
 from bridge.daemon import BridgeDaemon, _RecentNs
 from bridge.site_config import SiteConfig
 from controller.config import load_toml
@@ -117,3 +118,28 @@ def test_the_daemon_timing_settings_are_validated() -> None:
         with pytest.raises(ConfigError) as err:
             load_toml(SiteConfig, None, {name: bad})
         assert err.value.field == name
+
+
+
+def test_each_wrench_put_is_the_mean_of_the_records_since_the_one_before() -> None:
+    d = daemon(publish_rate_hz=200.0)
+    puts: list[tuple[int, float]] = []
+    d.z_wrench.put = lambda payload, attachment: puts.append(
+        (struct.unpack("<q", attachment)[0], WrenchStamped.decode(payload).force[0]))
+    for k in range(40):  # 40 ms of a 1 kHz stream whose force x is k
+        d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-3)
+    assert d.last_force == pytest.approx(39.0)  # the force watchdog sees every record
+    assert 8 <= len(puts) <= 10  # 200 Hz, plus the bucket's burst
+    first = 0
+    for k, force in puts:  # the attachment is the newest record's arrival: here its index
+        assert force == pytest.approx(np.mean(np.arange(first, k + 1)))
+        first = k + 1
+
+
+def test_a_zero_publish_rate_puts_every_record_as_it_is() -> None:
+    d = daemon(publish_rate_hz=0.0)
+    forces: list[float] = []
+    d.z_wrench.put = lambda payload, attachment: forces.append(WrenchStamped.decode(payload).force[0])
+    for k in range(10):
+        d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-4)
+    assert forces == [float(k) for k in range(10)]

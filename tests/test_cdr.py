@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridge.cdr import CdrError, JointStateCdr, Stamp, WrenchStamped
+from bridge.cdr import CdrError, JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
 
 rosbags = pytest.importorskip("rosbags.typesys", reason="rosbags is the reference CDR implementation (test extra)")
 TS = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
@@ -86,3 +86,39 @@ def test_fuzzed_bytes_decode_or_raise_only_cdr_error(data: bytes) -> None:
             cls.decode(b"\x00\x01\x00\x00" + data)
         except CdrError:
             pass
+
+
+NAMES = [f"right_j{i}" for i in range(7)]
+
+
+def test_the_command_template_encodes_the_same_bytes_as_the_cdr_writer() -> None:
+    velocity = [0.1 * i - 0.3 for i in range(7)]
+    for stamp_ns in (0, 1_765_000_000_123_456_789):
+        expected = JointStateCdr(Stamp.from_ns(stamp_ns), "", NAMES, [], velocity, []).encode()
+        assert JointVelocityEncoder(NAMES).encode(stamp_ns, velocity) == expected
+
+
+def test_the_joint_state_reader_orders_by_name_and_reads_a_repeated_layout_at_its_offsets() -> None:
+    reader = JointStateReader(NAMES)
+    names = NAMES[::-1] + ["head_pan"]
+
+    def message(stamp: int, k: float, effort: bool = True) -> bytes:
+        return JointStateCdr(Stamp.from_ns(stamp), "base", names, [k + i for i in range(8)],
+                             [-k - i for i in range(8)], [0.5] * 8 if effort else []).encode()
+
+    for k, data in enumerate((message(1, 0.0), message(2, 1.0), message(3, 2.0, effort=False), message(4, 3.0))):
+        position, velocity = reader.read(data)
+        assert position == tuple(k + 6.0 - i for i in range(7))
+        assert velocity == tuple(-(k + 6.0 - i) for i in range(7))
+
+
+def test_the_joint_state_reader_names_what_a_message_lacks() -> None:
+    reader = JointStateReader(NAMES)
+    with pytest.raises(KeyError, match="right_j6"):
+        reader.read(JointStateCdr(Stamp(), "", NAMES[:6], [0.0] * 6, [0.0] * 6, []).encode())
+    with pytest.raises(ValueError, match="7 names but 0 positions"):
+        reader.read(JointStateCdr(Stamp(), "", NAMES, [], [0.0] * 7, []).encode())
+    good = JointStateCdr(Stamp(), "", NAMES, [0.0] * 7, [0.0] * 7, []).encode()
+    reader.read(good)
+    with pytest.raises(CdrError, match="truncated"):  # a layout it knows, cut short, is decoded in full
+        reader.read(good[:-8])

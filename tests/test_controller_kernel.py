@@ -245,3 +245,31 @@ def test_the_engaged_kernel_is_the_path_engaged_ticks_take() -> None:
     fast._S["out"][0] = 123.0  # a marker the kernel overwrites and the numpy path never touches
     out, _ = fast.tick(still)
     assert not np.any(out == 123.0) and np.array_equal(out, fast._S["out"][0])
+
+
+def test_priming_the_tick_before_a_deadline_changes_nothing_it_returns() -> None:
+    """The loop's warm-up (``prime``) runs the kernel on a scratch state: a controller primed before
+    every tick, with the inputs of 1 ms earlier, sends exactly what an unprimed one sends."""
+    from sim_backend.kinematic import KinematicPlant
+
+    rng = np.random.default_rng(3)
+    primed, plain = CooperativeController(), CooperativeController()
+    assert primed.kernel_unavailable is None
+    plant = KinematicPlant(q=np.radians(plain.config.level4.q0_deg) + rng.normal(0.0, 0.1, 7), bandwidth_hz=30.0)
+    ts, force, engaged = plain.ts, np.zeros(3), 0
+    for k in range(int(6.0 / ts)):
+        if k % 50 == 0:
+            force = rng.normal(0.0, 6.0, 3)
+        kin = plain.model.kinematics(plant.q)
+        wrench = np.concatenate([kin.rotation.T @ force, np.zeros(3)])
+        now = int(k * ts * 1e9)
+        early = TickInputs(plant.q + 1e-4, plant.dq * 0.9, wrench * 1.1, now - 1_000_000, now - 1_000_000, now - 1_000_000)
+        primed.prime(early)
+        inputs = TickInputs(plant.q.copy(), plant.dq.copy(), wrench, now, now, now)
+        a, sa = primed.tick(inputs)
+        b, sb = plain.tick(TickInputs(plant.q.copy(), plant.dq.copy(), wrench.copy(), now, now, now))
+        np.testing.assert_array_equal(a, b)
+        assert sa.active == sb.active
+        engaged += sb.phase is Phase.ENGAGED
+        plant.step(b, ts)
+    assert engaged > 100  # after pre-positioning, in the kernel's phase, where prime does its work
