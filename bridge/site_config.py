@@ -188,8 +188,10 @@ class WatchdogConfig:
     """Velocity and acceleration clamps: URDF limits × this."""
     tool_speed_max_mps: float = 0.25
     """Cap on the tool's linear speed (m/s) for every forwarded command."""
-    period_s: float = 0.005
-    """How often commands are forwarded and watchdogs evaluated (s)."""
+    period_s: float = 0.02
+    """How often the watchdogs are evaluated and, while stopped or stale, a stop-ramp step is sent (s).
+    Commands are forwarded as they arrive, not on this period. 20 ms is the controller's Tₛ, so a stop
+    ramps at the rate the robot gets commands; at 5 ms the wake-ups alone cost the daemon 2.7 % of a core."""
 
     def validate(self) -> None:
         for name in ("command_timeout_s", "wrench_timeout_s", "joint_state_timeout_s", "force_limit_n",

@@ -120,7 +120,9 @@ class SawyerLink:
         if seen < 7 or not np.isfinite(pos).all():
             self.incomplete_joint_states += 1
             return
-        self.arm = ArmState(t_ns, msg.header.stamp, pos, np.nan_to_num(vel), eff)
+        # A velocity the robot did not send (or sent non-finite) reads as 0 rad/s; nan_to_num would turn
+        # an inf into 1.8e308, which passes every finiteness check downstream.
+        self.arm = ArmState(t_ns, msg.header.stamp, pos, np.where(np.isfinite(vel), vel, 0.0), eff)
         if self.on_arm is not None:
             self.on_arm(self.arm)
         self._rate_n += 1
