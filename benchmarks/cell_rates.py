@@ -78,6 +78,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rt", type=int, default=60, metavar="PRIO",
                         help="SCHED_FIFO of the real-time run: the controller's loop at PRIO, the cell's other threads "
                              "at PRIO-10 (default 60)")
+    parser.add_argument("--controller-set", action="append", default=[], metavar="NAME=VALUE",
+                        help="extra override for cotrans controller in both runs (e.g. status_rate_hz=5)")
+    parser.add_argument("--daemon-set", action="append", default=[], metavar="NAME=VALUE",
+                        help="extra override for cotrans daemon in both runs")
+    parser.add_argument("--only", choices=("realtime", "normal"), help="run one of the two (diagnosis; no --json figures)")
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--sleeper-child", type=float, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -85,10 +90,19 @@ def main(argv: list[str] | None = None) -> int:
         _sleeper_child(args.sleeper_child)
         return 0
     io = max(1, args.rt - 10)
-    ts = [f"ts_s={TS_S}"]
+    ts = [f"ts_s={TS_S}", *args.controller_set]
+    if args.only:  # one run, printed: for trying a setting
+        r = run_cell(args.seconds, "cell", [f"rt_priority={args.rt}", f"io_rt_priority={io}", *ts] if args.only == "realtime"
+                     else ts, [f"rt_priority={io}", *args.daemon_set] if args.only == "realtime" else args.daemon_set,
+                     None, io if args.only == "realtime" else 0, reference_rates_hz=(1.0 / TS_S,),
+                     during=_Sleeper if args.only == "normal" else None)
+        print(json.dumps({k: r[k] for k in ("cpu_frac", "tick_busy", "jitter", "controller_to_robot", "sensor_to_controller",
+                                             "during")}, indent=1))
+        return 0
     rt = run_cell(args.seconds, "cell", [f"rt_priority={args.rt}", f"io_rt_priority={io}", *ts],
-                  [f"rt_priority={io}"], None, io, reference_rates_hz=(WRENCH_RATE_HZ, 1.0 / TS_S))
-    normal = run_cell(args.seconds, "cell", ts, [], None, 0, reference_rates_hz=(1.0 / TS_S,), during=_Sleeper)
+                  [f"rt_priority={io}", *args.daemon_set], None, io, reference_rates_hz=(WRENCH_RATE_HZ, 1.0 / TS_S))
+    normal = run_cell(args.seconds, "cell", ts, list(args.daemon_set), None, 0, reference_rates_hz=(1.0 / TS_S,),
+                      during=_Sleeper)
     refs = rt["zenoh_reference_loaded_by_rate"]
     ref_wrench, ref_cmd = refs[f"{WRENCH_RATE_HZ:g}"], refs[f"{1.0 / TS_S:g}"]
     s2c, c2r = rt["sensor_to_controller"], rt["controller_to_robot"]

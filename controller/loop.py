@@ -12,9 +12,9 @@ zero commands, then the token is released.
 
 Timing (issue 8): deadlines are absolute on the monotonic clock (k·Tₛ after the start; a late tick
 never shifts the grid). The loop thread wakes ``warm_s`` before a deadline to decode the inputs
-there are and run the tick once on a scratch state (so the real tick finds its caches warm), sleeps
-again until ``spin_s`` before it, then spins to it, releasing the GIL at every turn so Zenoh's
-callbacks can still land the inputs. Optionally it runs SCHED_FIFO (``rt_priority``; Zenoh's threads
+there are and run the tick once on a scratch state (so the real tick finds its caches warm), then
+spins to the deadline, releasing the GIL at every turn so Zenoh's callbacks can still land the
+inputs (without the warm-up it sleeps to ``spin_s`` before the deadline). Optionally it runs SCHED_FIFO (``rt_priority``; Zenoh's threads
 at ``io_rt_priority``) on chosen CPUs (``cpu_affinity``), and the start-up heap is frozen out of the
 garbage collector (``gc_freeze``). The status JSON is made
 and put by a thread of its own, in the loop's sleep. The status carries cumulative histograms of each
@@ -73,9 +73,10 @@ class LoopConfig:
     hundreds of µs, a spin is exact. Costs up to this much CPU per period; 0 sleeps to the deadline."""
     warm_s: float = 0.0005
     """Wake this long before each deadline (s) to read the inputs there are and run the tick once on a
-    scratch state (:meth:`CooperativeController.prime`), then sleep again to ``spin_s`` before it. After
-    a 20 ms sleep the tick's code and data are out of the caches and wake → put takes 3–5× a warm tick;
-    this costs about one more tick of CPU per period. 0 = off; skipped when longer than half a period."""
+    scratch state (:meth:`CooperativeController.prime`), then spin to the deadline. After a 20 ms sleep
+    the tick's code and data are out of the caches and wake → put takes 3–5× a warm tick; this costs
+    one more tick of CPU per period and a spin of ``warm_s`` instead of ``spin_s``, and a wake-up late
+    by up to ``warm_s`` still makes the deadline. 0 = off; skipped when longer than half a period."""
     rt_priority: int = 0
     """SCHED_FIFO priority of the loop thread (1–99; needs CAP_SYS_NICE or an RLIMIT_RTPRIO, else a
     warning and the normal scheduler); 0 keeps the normal scheduler."""
@@ -319,22 +320,23 @@ class ControllerLoop:
                     warm: tuple[int, _Latest, _Latest] | None = None) -> int:
         """Sleep until ``spin_ns`` before ``deadline_ns`` (monotonic ns), then spin to it; returns
         the wake-up time (monotonic ns). Returns early if ``stop`` is set. With ``warm`` = (warm_ns,
-        joints, wrench), wake ``warm_ns`` before the deadline first to read the inputs and prime the tick."""
+        joints, wrench), wake ``warm_ns`` before the deadline instead, read the inputs and prime the
+        tick, then spin the rest: a second sleep would be woken late as often as the first."""
+        lead_ns = spin_ns
         if warm is not None:
-            warm_ns, joints, wrench = warm
-            remaining = deadline_ns - time.monotonic_ns()
-            if remaining > warm_ns:
-                time.sleep((remaining - warm_ns) * 1e-9)
-                now = time.monotonic_ns()
-                # Woken late (a busy machine): no time to prime without making the tick itself late.
-                if deadline_ns - now > spin_ns + warm_ns // 2:
-                    inputs = self._inputs(joints, wrench, now, count_bad=False)
-                    if inputs is not None:
-                        self.core.prime(inputs)
+            lead_ns = max(spin_ns, warm[0])
         remaining = deadline_ns - time.monotonic_ns()
-        if remaining > spin_ns:
-            time.sleep((remaining - spin_ns) * 1e-9)
+        if remaining > lead_ns:
+            time.sleep((remaining - lead_ns) * 1e-9)
         now = time.monotonic_ns()
+        if warm is not None:
+            _, joints, wrench = warm
+            # Woken late (a busy machine): no time to prime without making the tick itself late.
+            if deadline_ns - now > spin_ns:
+                inputs = self._inputs(joints, wrench, now, count_bad=False)
+                if inputs is not None:
+                    self.core.prime(inputs)
+            now = time.monotonic_ns()
         while now < deadline_ns and not stop.is_set():
             os.sched_yield()  # releases the GIL: Zenoh's callback threads may land an input meanwhile
             now = time.monotonic_ns()
