@@ -132,13 +132,19 @@ async def _measure(count, seconds: float) -> dict:
     return _window(count, t0, c0, n0, r0)
 
 
-async def receive_client(port: int, seconds: float) -> dict:
+DRAIN_PERIOD_S = 0.001
+"""The ``client_drain`` receiver's ``drain_period_s``: one read per millisecond, as a box bursting 7
+records a millisecond would be read."""
+
+
+async def receive_client(port: int, seconds: float, drain_period_s: float = 0.0) -> dict:
     delivered = [0]
 
     def on_sample(_sample) -> None:
         delivered[0] += 1
 
-    async with NetFTClient("127.0.0.1", port, calibration=Calibration(1e6, 1e6), on_sample=on_sample) as ft:
+    async with NetFTClient("127.0.0.1", port, calibration=Calibration(1e6, 1e6), on_sample=on_sample,
+                           drain_period_s=drain_period_s) as ft:
         lost0 = ft.stats.lost
         out = await _measure(lambda: ft.stats.good, seconds)
         stats = ft.stats
@@ -233,7 +239,8 @@ def paced_sender(rate: int, seconds: float) -> None:
     sock.close()
 
 
-def run_paced(rate: int, seconds: float, receivers: tuple[str, ...] = ("client", "add_reader", "blocking_recv")) -> dict:
+def run_paced(rate: int, seconds: float,
+              receivers: tuple[str, ...] = ("client", "client_drain", "add_reader", "blocking_recv")) -> dict:
     """Each receiver once against the evenly spacing sender."""
     out = {}
     for receiver in receivers:
@@ -259,6 +266,8 @@ def run_paced(rate: int, seconds: float, receivers: tuple[str, ...] = ("client",
 def child(receiver: str, port: int, seconds: float) -> dict:
     if receiver == "blocking_recv":
         return receive_blocking(port, seconds)
+    if receiver == "client_drain":
+        return asyncio.run(receive_client(port, seconds, DRAIN_PERIOD_S))
     return asyncio.run({"client": receive_client, "asyncio_protocol": receive_asyncio_protocol,
                         "add_reader": receive_add_reader}[receiver](port, seconds))
 
@@ -339,7 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=15, help="runs per decode figure")
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--no-paced", action="store_true", help="skip the evenly spaced runs")
-    parser.add_argument("--child", choices=RECEIVERS, help=argparse.SUPPRESS)
+    parser.add_argument("--child", choices=(*RECEIVERS, "client_drain"), help=argparse.SUPPRESS)
     parser.add_argument("--paced-sender", type=int, metavar="RATE", help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -380,6 +389,8 @@ def main(argv: list[str] | None = None) -> int:
             "ingest_7khz_even_cpu_frac": paced["blocking_recv"]["cpu_frac"] if "blocking_recv" in paced else None,
             "ingest_7khz_even_cpu_frac_is": "a bare blocking recv loop that only counts, evenly spaced, same run",
             "ingest_7khz_even_cpu_frac_add_reader": paced["add_reader"]["cpu_frac"] if "add_reader" in paced else None,
+            "ingest_7khz_even_cpu_frac_client_drained_every_1ms":
+                paced["client_drain"]["cpu_frac"] if "client_drain" in paced else None,
             "rdt_decode_records_per_s": decode["batch"]["reference_records_per_s_median"],
             "rdt_decode_records_per_s_is": "struct.unpack of every 36-byte slice, same capture, same run",
             "ingest_7khz_cpu_frac": refs["asyncio_protocol"]["cpu_frac_median"],

@@ -116,6 +116,9 @@ class BridgeDaemon:
         self._wrench_tokens_t = 0.0
         self._wrench_sum = [0.0] * 6
         self._wrench_n = 0
+        self._wrench_newest_ns = 0
+        self._batched = config.sensor.receive_period_s > 0
+        """Records come in drains (``sensor.receive_period_s``): the put happens once per drain."""
         self._last_sent_t = 0.0
         self._jacobian: tuple[ArmState | None, np.ndarray, np.ndarray] | None = None
         self.link: SawyerLink | None = None
@@ -151,7 +154,8 @@ class BridgeDaemon:
         """Every record: the force watchdog sees it, and it joins the mean that the next put carries.
         The mean over the publish interval is the decimation's anti-alias filter: the controller takes
         one wrench per tick, and at 1 kHz in, 200 Hz out, the put and its delivery cost a fifth.
-        ``now``: the monotonic time (s), for tests; the clock's by default."""
+        With ``sensor.receive_period_s`` the put waits for the end of the drain (:meth:`_on_wrench_batch`),
+        so it carries the newest record. ``now``: the monotonic time (s), for tests; the clock's by default."""
         if now is None:
             now = time.monotonic()
         self.wrench_t = now
@@ -161,13 +165,21 @@ class BridgeDaemon:
         for i in range(6):
             acc[i] += f[i]
         self._wrench_n += 1
-        if self._wrench_due(now):
-            n = self._wrench_n
+        self._wrench_newest_ns = s.t_ns
+        if not self._batched:
+            self._on_wrench_batch(now)
+
+    def _on_wrench_batch(self, now: float | None = None) -> None:
+        """Put the mean of the records since the last put, if the publish rate allows one now."""
+        if now is None:
+            now = time.monotonic()
+        if self._wrench_n and self._wrench_due(now):
+            n, acc, t_ns = self._wrench_n, self._wrench_sum, self._wrench_newest_ns
             mean = [a / n for a in acc]
             self._wrench_sum, self._wrench_n = [0.0] * 6, 0
             msg = WrenchStamped(Stamp.from_ns(time.time_ns()), self.cfg.sensor.frame_id, mean[:3], mean[3:])
-            self.z_wrench.put(msg.encode(), attachment=struct.pack("<q", s.t_ns))
-            self.wrench_put_hist.add_ns(time.monotonic_ns() - s.t_ns)
+            self.z_wrench.put(msg.encode(), attachment=struct.pack("<q", t_ns))
+            self.wrench_put_hist.add_ns(time.monotonic_ns() - t_ns)
 
     def _on_arm(self, arm: ArmState) -> None:
         self.arm_t = time.monotonic()
@@ -305,6 +317,8 @@ class BridgeDaemon:
                 if s.counts_per_force > 0 else None
             cal = await asyncio.to_thread(resolve_calibration, s.host, s.http_port, override)
             ft = NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self._on_wrench,
+                             drain_period_s=s.receive_period_s,
+                             on_batch=self._on_wrench_batch if self._batched else None,
                              bind_host=s.bind_host or None)
             # Declared before the wrench flows: a controller asks for a bias as soon as its inputs are fresh.
             bias_q = session.declare_queryable(

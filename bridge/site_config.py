@@ -113,6 +113,10 @@ class SensorConfig:
     costs the daemon and the controller a fifth of a 1 kHz stream. 0 = every record, unaveraged."""
     frame_id: str = "tool"
     """frame_id of the published WrenchStamped."""
+    receive_period_s: float = 0.0
+    """0 = read each RDT datagram as it arrives (one wake-up per datagram, the least latency). > 0 =
+    read what has arrived every this many seconds (s, up to 0.1) and put at most once per read: fewer
+    wake-ups at high RDT rates, for up to this much more latency. Arrival times stay the kernel's."""
 
     def validate(self) -> None:
         for name in ("rdt_port", "http_port"):
@@ -125,6 +129,8 @@ class SensorConfig:
                                            "set bind_host to this machine's address on the sensor's network, or leave it empty")
         if self.publish_rate_hz < 0:
             raise ConfigError("publish_rate_hz", f"must be ≥ 0, got {self.publish_rate_hz}")
+        if not 0 <= self.receive_period_s <= 0.1:
+            raise ConfigError("receive_period_s", f"must be 0 (each datagram) or up to 0.1 s, got {self.receive_period_s}")
         if (self.counts_per_force > 0) != (self.counts_per_torque > 0):
             raise ConfigError("counts_per_force", "set both counts_per_force and counts_per_torque, or neither")
 

@@ -143,3 +143,17 @@ def test_a_zero_publish_rate_puts_every_record_as_it_is() -> None:
     for k in range(10):
         d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-4)
     assert forces == [float(k) for k in range(10)]
+
+
+def test_with_a_receive_period_the_put_waits_for_the_end_of_the_drain_and_carries_its_newest_record() -> None:
+    d = daemon(publish_rate_hz=200.0, receive_period_s=0.005)
+    puts: list[tuple[int, float]] = []
+    d.z_wrench.put = lambda payload, attachment: puts.append(
+        (struct.unpack("<q", attachment)[0], WrenchStamped.decode(payload).force[0]))
+    for drain in range(4):  # four drains of five records (1 kHz read every 5 ms); force x = record index
+        for k in range(drain * 5, drain * 5 + 5):
+            d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-3)
+        assert len(puts) == drain  # nothing is put inside a drain
+        d._on_wrench_batch(now=100.0 + (drain * 5 + 4) * 1e-3)
+    assert [k for k, _ in puts] == [4, 9, 14, 19]  # each put carries its drain's newest record
+    assert [f for _, f in puts] == pytest.approx([2.0, 7.0, 12.0, 17.0])  # and the mean of that drain

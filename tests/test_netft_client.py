@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ import pytest
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
 from drivers.ati_netft.client import NetFTClient
-from drivers.ati_netft.errors import NetFTTimeout
+from drivers.ati_netft.errors import NetFTError, NetFTTimeout
 from drivers.ati_netft.status import Severity, severity
 from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig, constant
 from waiting import until
@@ -388,3 +389,34 @@ def test_a_refused_port_is_reported_as_a_socket_error_and_start_still_times_out(
         assert client.stats.starts == 3
 
     asyncio.run(run())
+
+
+def test_a_drained_socket_delivers_every_record_with_its_kernel_arrival_time_then_the_batch() -> None:
+    """With ``drain_period_s`` the client reads on a timer, not per datagram; each sample still
+    carries when it arrived (the kernel's stamp), not when the drain read it."""
+    async def run() -> None:
+        sensor, port = await fake_sensor()
+        got: list[tuple[int, int]] = []
+        batches: list[int] = []
+        sent_ns: dict[int, int] = {}
+        ft = scripted_client(port, drain_period_s=0.05, on_sample=lambda s: got.append((s.rdt_sequence, s.t_ns)),
+                             on_batch=lambda: batches.append(len(got)))
+        async with ft:
+            await until(lambda: got, 2.0, "the first record")
+            for seq in range(2, 8):
+                sent_ns[seq] = time.monotonic_ns()
+                sensor.records(seq)
+                await asyncio.sleep(0.012)
+            await until(lambda: len(got) == 7, 2.0, "all records")
+        assert [s for s, _ in got] == list(range(1, 8)) and ft.stats.lost == 0
+        for seq, t_ns in got[1:]:  # the kernel's stamp: within 2 ms of the send, never the drain's time
+            assert 0 <= t_ns - sent_ns[seq] < 2_000_000, (seq, (t_ns - sent_ns[seq]) * 1e-6)
+        # 6 records sent 12 ms apart over 72 ms: they arrive in 2 or 3 drains, each followed by its batch call
+        assert 2 <= len(batches) <= 4 and batches[-1] == 7 and batches == sorted(batches)
+
+    asyncio.run(run())
+
+
+def test_a_drain_period_out_of_range_is_refused_naming_it() -> None:
+    with pytest.raises(NetFTError, match="drain_period_s"):
+        NetFTClient("127.0.0.1", 49152, calibration=CAL, drain_period_s=0.5)

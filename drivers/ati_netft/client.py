@@ -30,6 +30,8 @@ earlier large free happened to raise its mmap threshold (strace: 3 extra syscall
 The client owns a non-blocking socket, registers it with ``loop.add_reader`` and reads each readiness
 into one preallocated buffer until the socket is empty (at most ``MAX_READS_PER_WAKEUP``), decoding in
 place; what remains is about the cost of one event-loop wake-up per datagram (benchmarks/ft_ingest.py).
+With ``drain_period_s`` it reads on a timer instead, one wake-up per period, and takes each record's
+arrival time from the kernel's receive timestamp (SO_TIMESTAMPNS) rather than from when it was read.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import socket
+import struct
 import time
 from collections import deque
 from dataclasses import asdict, dataclass
@@ -129,6 +132,14 @@ one is reported with its real length)."""
 MAX_READS_PER_WAKEUP = 64
 """Datagrams read per readiness before the loop gets a turn (a backlog must not starve the loop)."""
 
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+"""Linux's receive timestamp option (and its control message type): the kernel stamps each datagram
+with CLOCK_REALTIME as it arrives (Python 3.11's socket module does not name it)."""
+_TIMESPEC = struct.Struct("@qq")
+_ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
+MAX_READS_PER_DRAIN = 4096
+"""Datagrams read per drain (at 7 kHz a 5 ms drain finds 35; a backlog must not starve the loop)."""
+
 _RECORD = rdt.RECORD_STRUCT
 _new_tuple = tuple.__new__
 _SINGLE = rdt.RECORD_SIZE
@@ -178,6 +189,13 @@ class NetFTClient:
         auto_restart: re-send START when stale.
         on_sample: called with every good :class:`Sample`, in the event loop.
         queue_size: per-iterator buffer; when a consumer falls behind the oldest samples go (counted).
+        drain_period_s: 0 reads each datagram as it arrives: one event-loop wake-up per datagram, the
+            least latency. > 0 reads whatever has arrived every this many seconds instead: one wake-up per
+            period whatever the rate (at 7 kHz, 1 ms reads 7 records a wake-up), for up to a period of
+            latency. Each sample's ``t_ns`` is then the kernel's receive time (SO_TIMESTAMPNS, taken to
+            the monotonic clock), so arrival times stay true; where the kernel gives none, the read time.
+        on_batch: called after each drain (only with ``drain_period_s`` > 0) once its samples have been
+            delivered, in the event loop: a consumer that publishes per batch does it here.
         bind_host: the local address to send from and receive on — on a real cell this machine's address
             on the sensor's network. None: the kernel's choice for reaching ``host``; the socket is connected
             to the sensor either way, so it is bound to one address (never every interface) and the kernel
@@ -198,9 +216,13 @@ class NetFTClient:
         on_sample: Callable[[Sample], None] | None = None,
         queue_size: int = 20_000,
         bind_host: str | None = None,
+        drain_period_s: float = 0.0,
+        on_batch: Callable[[], None] | None = None,
     ) -> None:
         if calibration is None:
             raise NetFTError("a calibration is required: read it with fetch_calibration() or configure it")
+        if not 0.0 <= drain_period_s <= 0.1:
+            raise NetFTError(f"drain_period_s must be 0 (read each datagram) or up to 0.1 s, got {drain_period_s}")
         self.host, self.port = host, port
         self.bind_host = bind_host
         self.calibration = calibration
@@ -210,6 +232,10 @@ class NetFTClient:
         self.stale_timeout_s = stale_timeout_s
         self.auto_restart = auto_restart
         self.on_sample = on_sample
+        self.on_batch = on_batch
+        self.drain_period_s = drain_period_s
+        self._drain_handle: asyncio.TimerHandle | None = None
+        self._drain_next = 0.0
         self.queue_size = queue_size
         self.stats = LinkStats()
         self.latest: Sample | None = None
@@ -240,7 +266,15 @@ class NetFTClient:
         loop = self._loop = asyncio.get_running_loop()
         self._sock = await _open_socket(self.host, self.port, self.bind_host)
         self.receive_buffer_bytes = _enlarge_receive_buffer(self._sock)
-        loop.add_reader(self._sock.fileno(), self._on_readable)
+        if self.drain_period_s > 0:
+            try:
+                self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            except OSError as exc:  # not Linux: samples carry the read time
+                log.warning("Net F/T %s: no kernel receive timestamps (%s); arrival times are read times", self.host, exc)
+            self._drain_next = loop.time() + self.drain_period_s
+            self._drain_handle = loop.call_at(self._drain_next, self._on_drain)
+        else:
+            loop.add_reader(self._sock.fileno(), self._on_readable)
         try:
             await self._start_stream()
         except BaseException:
@@ -268,9 +302,12 @@ class NetFTClient:
 
     def _close_socket(self) -> None:
         sock, self._sock = self._sock, None
+        if self._drain_handle is not None:
+            self._drain_handle.cancel()
+            self._drain_handle = None
         if sock is None:
             return
-        if self._loop is not None and not self._loop.is_closed():
+        if self._loop is not None and not self._loop.is_closed() and not self.drain_period_s:
             self._loop.remove_reader(sock.fileno())
         sock.close()
 
@@ -376,6 +413,48 @@ class NetFTClient:
                 self._on_datagram(self._rx_view[:n], t_ns)
             if self._sock is None:  # a consumer stopped the client
                 return
+
+    def _on_drain(self) -> None:
+        """The drain timer: read every datagram that has arrived, each with its kernel receive time,
+        then hand the batch over (``on_batch``) and set the next drain on the period's grid."""
+        sock, loop = self._sock, self._loop
+        if sock is None or loop is None:
+            return
+        buf, view = self._rx_buffer, self._rx_view
+        realtime_to_monotonic = time.time_ns() - time.monotonic_ns()
+        recvmsg_into, on_records, unpack_ts = sock.recvmsg_into, self._on_records, _TIMESPEC.unpack_from
+        read = 0
+        for _ in range(MAX_READS_PER_DRAIN):
+            try:
+                n, ancillary, _flags, _addr = recvmsg_into([buf], _ANCILLARY_BYTES)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                self._socket_error(exc)
+                break
+            if ancillary and ancillary[0][1] == SO_TIMESTAMPNS:  # the only control message asked for
+                sec, nsec = unpack_ts(ancillary[0][2])
+                t_ns = sec * 1_000_000_000 + nsec - realtime_to_monotonic
+            else:
+                t_ns = time.monotonic_ns()
+            read += 1
+            if n == _SINGLE:
+                on_records(t_ns, (_RECORD.unpack_from(buf),), 1)
+            else:
+                self._on_datagram(view[:n], t_ns)
+            if self._sock is None:
+                return
+        if read and self.on_batch is not None:
+            try:
+                self.on_batch()
+            except Exception as exc:  # as for on_sample: a consumer's bug must not stop the stream
+                self.stats.callback_errors += 1
+                self.stats.last_error = f"on_batch raised {exc!r}"
+        self._drain_next += self.drain_period_s
+        now = loop.time()
+        if self._drain_next <= now:  # the loop was held up: skip the missed drains, keep the grid
+            self._drain_next = now + self.drain_period_s - (now - self._drain_next) % self.drain_period_s
+        self._drain_handle = loop.call_at(self._drain_next, self._on_drain)
 
     def _on_datagram(self, data: bytes | memoryview, t_ns: int | None = None) -> None:
         """One datagram (any length: validated here)."""
