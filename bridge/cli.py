@@ -161,8 +161,21 @@ def cmd_ft(args: argparse.Namespace) -> int:
         return 130
 
 
+def _refuse_wildcard(what: str, flag: str, host: str) -> None:
+    """Exit with the reason when ``host`` (a command's bind address) would listen on every interface."""
+    from bridge.site_config import check_bind_host
+    from controller.errors import ConfigError
+
+    try:
+        check_bind_host(flag, host)
+    except ConfigError as exc:
+        raise SystemExit(f"cotrans {what}: {exc}") from None
+
+
 def cmd_emulate_ft(args: argparse.Namespace) -> int:
     from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig, constant
+
+    _refuse_wildcard("emulate-ft", "--host", args.host)
 
     async def run() -> None:
         config = EmulatorConfig(
@@ -223,6 +236,8 @@ def cmd_robot(args: argparse.Namespace) -> int:
 def cmd_emulate_robot(args: argparse.Namespace) -> int:
     from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
     from sim_backend.ros_master import EmulatedRosMaster
+
+    _refuse_wildcard("emulate-robot", "--host", args.host)
 
     async def run() -> None:
         async with EmulatedRosMaster(args.host, args.port, sawyer_parameters()) as master:
@@ -448,10 +463,17 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
+    from bridge.site_config import check_zenoh_listeners
     from bridge.zenoh_io import ZenohConfig, open_session
+    from controller.errors import ConfigError
 
-    stop = _signal_event()
     cfg = ZenohConfig(mode="router", listen=tuple(args.listen), connect=tuple(args.connect), config_file=args.config or "")
+    if args.listen:  # none named: loopback (bridge.zenoh_io.open_session), or what the json5 file says
+        try:
+            check_zenoh_listeners(cfg)
+        except ConfigError as exc:
+            raise SystemExit(f"cotrans router: --listen {exc.problem}") from None
+    stop = _signal_event()
     session = open_session(cfg)
     print(f"zenoh router {session.info.zid()} listening on {list(args.listen) or '(config)'}", flush=True)
     try:
@@ -611,7 +633,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=cmd_record if name == "record" else cmd_monitor)
 
     rt = sub.add_parser("router", help="a Zenoh router (Python session in router mode) for multi-host cells")
-    rt.add_argument("--listen", action="append", default=[], help="endpoint to listen on, e.g. tcp/0.0.0.0:7447")
+    rt.add_argument("--listen", action="append", default=[],
+                    help="endpoint to listen on, an interface's address, e.g. tcp/192.168.1.10:7447 (default loopback)")
     rt.add_argument("--connect", action="append", default=[], help="another router to connect to")
     rt.add_argument("--config", help="a zenoh json5 file (e.g. deploy/zenoh/router-secure.json5)")
     rt.set_defaults(func=cmd_router)

@@ -1,13 +1,16 @@
 """Zenoh sessions and the cotrans key space (DESIGN.md).
 
 Defaults are the safe ones: peer mode, multicast scouting off, listening on loopback only. A json5
-file replaces the defaults; ``mode``/``listen``/``connect`` override on top.
+file replaces the defaults (multicast scouting stays off unless the file sets it); ``mode``/``listen``
+/``connect`` override on top.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
 
@@ -39,11 +42,27 @@ class ZenohConfig:
             raise ConfigError("mode", f"must be peer, client or router, got {self.mode!r}")
 
 
+def _names_multicast(json5_text: str) -> bool:
+    """Whether a json5 configuration sets multicast scouting itself: its text, comments removed,
+    has a ``multicast`` key. (Zenoh reports the effective value only, so a file that leaves it out
+    cannot be told from one that turns it on.)"""
+    text = re.sub(r"/\*.*?\*/", "", json5_text, flags=re.S)
+    text = re.sub(r"(?m)(^|[^:])//.*$", r"\1", text)  # a line comment, not the // of a URL
+    return re.search(r"""["']?multicast["']?\s*:""", text) is not None
+
+
 def open_session(cfg: ZenohConfig) -> zenoh.Session:
-    """Open a session with ``cfg`` (multicast scouting off unless the json5 file says otherwise)."""
+    """Open a session with :func:`session_config` of ``cfg``."""
+    return zenoh.open(session_config(cfg))
+
+
+def session_config(cfg: ZenohConfig) -> zenoh.Config:
+    """The zenoh configuration for ``cfg``. Multicast scouting is off unless a json5 file turns it on:
+    a file that does not mention it gets it off too (zenoh's own default is on, which reaches every
+    host on the network)."""
     c = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
     c.insert_json5("mode", json.dumps(cfg.mode))
-    if not cfg.config_file:
+    if not cfg.config_file or not _names_multicast(Path(cfg.config_file).read_text(encoding="utf-8")):
         c.insert_json5("scouting/multicast/enabled", "false")
     if cfg.mode != "client":  # a client never listens
         listen = list(cfg.listen)
@@ -53,7 +72,7 @@ def open_session(cfg: ZenohConfig) -> zenoh.Session:
             c.insert_json5("listen/endpoints", json.dumps(listen))
     if cfg.connect:
         c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
-    return zenoh.open(c)
+    return c
 
 
 class Keys:

@@ -42,6 +42,9 @@ SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
 ACTIONS = ("settle", "grasp", "move", "turn", "dwell", "push", "release")
 PUSH_FIELDS = ("force_n", "torque_nm", "ramp_s")
+MAX_MOVE_M = 10.0
+"""The longest ``move`` a scenario may script (m): several times any arm's reach, so a typo in by_m is
+refused instead of being timed (a move of 1e308 m took an infinite duration)."""
 """Step fields that only a ``push`` takes."""
 
 
@@ -193,6 +196,11 @@ def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
             raise ScenarioError(f"{at}: speed_mps and accel_mps2 must be positive")
         if step.seconds < 0 or step.still_s < 0:
             raise ScenarioError(f"{at}: seconds and still_s cannot be negative")
+        if action == "move" and not math.hypot(*step.by_m) <= MAX_MOVE_M:  # hypot: no overflow on 1e308
+            raise ScenarioError(f"{at}: a move of {math.hypot(*step.by_m):.3g} m is beyond any arm's "
+                                f"reach (Sawyer's is 1.26 m); moves are at most {MAX_MOVE_M:g} m")
+        if not math.isfinite(step.duration()):
+            raise ScenarioError(f"{at}: its duration is not a finite number of seconds; check its numbers")
         if action == "push":
             if step.seconds <= 0:
                 raise ScenarioError(f"{at}: a push needs seconds > 0 (how long the hand pushes), got {step.seconds!r}")

@@ -296,3 +296,18 @@ def test_the_emulator_refuses_a_wildcard_bind_address(overrides: dict, field: st
     with pytest.raises(ConfigError) as info:
         load_toml(EmulatorSettings, None, overrides)
     assert info.value.field == field
+
+
+@pytest.mark.parametrize("argv, said", [
+    (["emulate-ft", "--host", "0.0.0.0", "--port", "0", "--http-port", "-1"], "'--host': '0.0.0.0' binds every interface"),
+    (["emulate-robot", "--host", "::", "--port", "0"], "'--host': '::' binds every interface"),
+    (["router", "--listen", "tcp/0.0.0.0:0"], "--listen 'tcp/0.0.0.0:0' listens on every interface"),
+])
+def test_the_standalone_emulators_and_the_router_refuse_a_wildcard_address(argv: list, said: str) -> None:
+    proc = cli_process(*argv)
+    try:
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            stop_process(proc)
+    assert proc.returncode not in (0, None) and said in out, out

@@ -49,6 +49,10 @@ def test_other_units_are_converted_to_n_and_nm() -> None:
         (xml(cpf="abc"), "malformed"),
         (xml(fu="furlong"), "unknown force unit"),
         (xml(cpt="0"), "positive"),
+        (xml().replace(">100<", ">0<"), "comrdtrate> 0; the box streams at 1–7000"),
+        (xml().replace(">100<", ">70000<"), "comrdtrate> 70000"),
+        (xml().replace("<comrdtbsiz>1<", "<comrdtbsiz>41<"), "comrdtbsiz> 41; the RDT buffer holds 1–40"),
+        (xml().replace("<comrdtbsiz>1<", "<comrdtbsiz>-1<"), "comrdtbsiz> -1"),
     ],
 )
 def test_bad_or_incomplete_xml_is_refused_saying_what(text: str, message: str) -> None:

@@ -79,6 +79,19 @@ def test_a_bad_push_is_refused_naming_the_field(steps: list, words: str) -> None
         parse_scenario({"steps": steps}, "bad.toml")
 
 
+@pytest.mark.parametrize("by_m", [[1e308, 1e308, 0.0], [11.0, 0.0, 0.0]])
+def test_a_move_beyond_any_reach_is_refused_instead_of_being_timed(by_m: list) -> None:
+    """A move of [1e308, 1e308, 0] m used to get an infinite duration (and a run that never ends)."""
+    with pytest.raises(ScenarioError, match="beyond any arm's reach"):
+        parse_scenario({"steps": [{"action": "move", "by_m": by_m}]}, "huge.toml")
+    assert parse_scenario({"steps": [{"action": "move", "by_m": [1.0, 0.0, 0.0]}]}).scripted_duration() > 0
+
+
+def test_a_step_whose_duration_is_not_finite_is_refused() -> None:
+    with pytest.raises(ScenarioError, match="not a finite number of seconds"):
+        parse_scenario({"steps": [{"action": "move", "by_m": [1.0, 0, 0], "speed_mps": 1e-320, "accel_mps2": 1e-320}]})
+
+
 def test_hand_speed_scaling_keeps_the_path_and_divides_the_time() -> None:
     base = load_scenario("experiment1")
     fast = scaled(base, speed=3.0)

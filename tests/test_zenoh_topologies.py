@@ -115,3 +115,22 @@ def test_a_wrong_password_cannot_even_connect(tmp_path) -> None:
         raise AssertionError("a wrong password opened a session")
     finally:
         r.close()
+
+
+def test_a_json5_file_that_does_not_name_multicast_scouting_gets_it_off(tmp_path) -> None:
+    """Zenoh's own default is multicast scouting on (it reaches every host on the network); only a file
+    that sets it keeps its choice. A comment that mentions it does not count."""
+    from bridge.zenoh_io import session_config
+
+    def multicast(text: str) -> bool:
+        path = tmp_path / "z.json5"
+        path.write_text(text)
+        return json.loads(session_config(ZenohConfig(config_file=str(path))).get_json("scouting/multicast/enabled"))
+
+    assert multicast('{ mode: "peer" }') is False
+    assert multicast('// multicast scouting: left to zenoh\n{ mode: "peer", /* multicast: on */ }') is False
+    assert multicast('{ scouting: { multicast: { enabled: true } } }') is True
+    assert multicast('{ scouting: { multicast: { enabled: false } } }') is False
+    assert json.loads(session_config(ZenohConfig()).get_json("scouting/multicast/enabled")) is False
+    with open_session(ZenohConfig(config_file=str(tmp_path / "z.json5"))) as session:  # and it opens
+        assert str(session.info.zid())

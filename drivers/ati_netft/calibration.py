@@ -17,7 +17,11 @@ import urllib.request
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
+from drivers.ati_netft import rdt
 from drivers.ati_netft.errors import CalibrationError
+
+MAX_RDT_RATE_HZ = 7000
+"""The highest RDT output rate a Net F/T streams (``comrdtrate``, Hz)."""
 
 LBF_N = 4.4482216152605
 FORCE_UNITS_N: dict[str, float] = {
@@ -131,6 +135,12 @@ def parse_netftapi2(xml: bytes | str, source: str = "netftapi2.xml") -> Calibrat
         bsiz = int(values["comrdtbsiz"]) if values["comrdtbsiz"] else None
     except ValueError as exc:
         raise CalibrationError(f"{source} has a malformed number: {exc}") from None
+    if rate is not None and not 1 <= rate <= MAX_RDT_RATE_HZ:
+        raise CalibrationError(f"{source} has <comrdtrate> {rate}; the box streams at 1–{MAX_RDT_RATE_HZ} Hz "
+                               "(set it on the box's Communication page, or with set_rdt_rate)")
+    if bsiz is not None and not 1 <= bsiz <= rdt.MAX_RECORDS_PER_DATAGRAM:
+        raise CalibrationError(f"{source} has <comrdtbsiz> {bsiz}; the RDT buffer holds 1–"
+                               f"{rdt.MAX_RECORDS_PER_DATAGRAM} records")
     return Calibration(cpf, cpt, values["scfgfu"], values["scfgtu"], rate, bsiz, source)  # type: ignore[arg-type]
 
 
@@ -173,8 +183,8 @@ def set_rdt_rate(host: str, rate_hz: int, http_port: int = 80, timeout_s: float 
     The box answers a successful set with ``302 Found``; the redirect is not followed (its target
     page is irrelevant), and a 2xx or 3xx answer counts as success.
     """
-    if not 1 <= rate_hz <= 7000:
-        raise ValueError(f"the RDT output rate is 1–7000 Hz, got {rate_hz}")
+    if not 1 <= rate_hz <= MAX_RDT_RATE_HZ:
+        raise ValueError(f"the RDT output rate is 1–{MAX_RDT_RATE_HZ} Hz, got {rate_hz}")
     url = f"http://{host}:{http_port}/comm.cgi?comrdtrate={rate_hz}"
     try:
         with _NO_REDIRECT.open(url, timeout=timeout_s):
