@@ -24,6 +24,7 @@ Watchdogs, evaluated every ``watchdog.period_s``:
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import logging
 import math
@@ -341,6 +342,9 @@ class BridgeDaemon:
                 sys.setswitchinterval(cfg.gil_switch_interval_s)
             if cfg.rt_priority or cfg.cpu_affinity:  # every thread there is now; later ones inherit
                 log.info("bridge: %s", enter_realtime(cfg.rt_priority, cfg.cpu_affinity, whole_process=True))
+            if cfg.gc_freeze:
+                gc.collect()
+                gc.freeze()
             next_report = 0.0
             try:
                 while not stop.is_set():
@@ -362,6 +366,8 @@ class BridgeDaemon:
                     link.send_velocity(np.zeros(7))
                 await ft.stop()
                 await link.close()
+                if cfg.gc_freeze:
+                    gc.unfreeze()
         finally:
             session.close()
 

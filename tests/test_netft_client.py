@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import time
 
 import numpy as np
@@ -58,6 +59,19 @@ async def fake_sensor() -> tuple[FakeSensor, int]:
 
 @pytest.mark.parametrize(("rate", "buffered", "per"), [(1000, False, 1), (7000, False, 1), (7000, True, 10)])
 def test_streams_from_the_emulator_without_loss(rate: int, buffered: bool, per: int) -> None:
+    # The suite's own heap (every earlier test's objects, and Numba's compiler state on a fresh clone)
+    # is frozen out of the collector, as the daemon freezes its start-up heap: otherwise one full
+    # collection of it stalls this loop, which the emulator shares, for ≈ 0.35 s (seen on a clean
+    # clone), past the client's 250 ms stale timeout.
+    gc.collect()
+    gc.freeze()
+    try:
+        _stream_from_the_emulator(rate, buffered, per)
+    finally:
+        gc.unfreeze()
+
+
+def _stream_from_the_emulator(rate: int, buffered: bool, per: int) -> None:
     async def run() -> None:
         cfg = EmulatorConfig(port=0, http_port=None, rate_hz=rate, records_per_datagram=per)
         async with EmulatedNetFT(cfg, constant(WRENCH)) as box:
