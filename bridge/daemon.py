@@ -326,6 +326,8 @@ class BridgeDaemon:
                 keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
             link = SawyerLink(cfg.robot.master_uri, cfg.robot.advertise_host, prefer_udp=cfg.robot.prefer_udp,
                               on_arm=self._on_arm, bind_host=cfg.robot.bind_host or None)
+            if cfg.gc_freeze:  # before the inputs flow: a full collection first would stall them (≈ 0.3 s)
+                gc.freeze()
             await ft.start()
             await link.start()
             self.link = link
@@ -342,9 +344,6 @@ class BridgeDaemon:
                 sys.setswitchinterval(cfg.gil_switch_interval_s)
             if cfg.rt_priority or cfg.cpu_affinity:  # every thread there is now; later ones inherit
                 log.info("bridge: %s", enter_realtime(cfg.rt_priority, cfg.cpu_affinity, whole_process=True))
-            if cfg.gc_freeze:
-                gc.collect()
-                gc.freeze()
             next_report = 0.0
             try:
                 while not stop.is_set():

@@ -228,10 +228,11 @@ class SiteConfig:
     """``sys.setswitchinterval`` for the daemon (s): how long the event loop may keep the GIL while
     Zenoh's callback thread waits with a command; 0 keeps Python's 5 ms."""
     gc_freeze: bool = True
-    """Move everything allocated during start-up out of the garbage collector's reach once the links
-    are up (``gc.freeze()``). A full collection then scans only what came after: a process that has
-    imported Pinocchio, Zenoh and the compiled kernel (and compiled it, on a fresh install) can
-    otherwise stall its event loop for a third of a second, longer than the wrench watchdog."""
+    """Move everything allocated during start-up out of the garbage collector's reach before the
+    inputs start (``gc.freeze()``, without a collection first: that would be the stall itself). A full
+    collection then scans only what came after: a process that has imported Pinocchio, Zenoh and the
+    compiled kernel (and compiled it, on a fresh install) can otherwise stall its event loop for a
+    third of a second, longer than the wrench watchdog."""
 
     def validate(self) -> None:
         if not 0 <= self.rt_priority <= 99:
