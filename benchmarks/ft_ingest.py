@@ -20,7 +20,8 @@ share of one core; the emulator's CPU is not in it). Receivers, in rotating orde
   the floor of any asyncio receiver (one event-loop wake-up per datagram);
 * ``blocking_recv`` (reference): a blocking ``recv`` loop that counts — the floor of Python itself.
 
-Then, once each, ``client``, ``add_reader`` and ``blocking_recv`` against a paced sender (this script
+Then, once each, ``client``, ``client_drain`` (the client reading on a 1 ms timer, ``drain_period_s``),
+``add_reader`` and ``blocking_recv`` against a paced sender (this script
 with ``--paced-sender``) that spaces the records evenly, one every 1/7000 s, as the real box does in
 real-time mode. The emulator sends what is due every millisecond, 7 records back to back, so a
 receiver wakes about once per 7 records; evenly spaced, it wakes for nearly every one, and that is
