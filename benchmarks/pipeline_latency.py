@@ -198,7 +198,7 @@ def run_cell(seconds: float, emulator: str, controller_sets: list[str], daemon_s
     """One run (1 kHz unless ``controller_sets`` set ``ts_s``): start the cell, wait for engagement,
     measure ``seconds``, then the loaded reference at each of ``reference_rates_hz`` (the first is
     ``zenoh_reference_loaded_us``, all are in ``zenoh_reference_loaded_by_rate``). ``during(seconds)``,
-    if given, is started with the window and its result kept as ``during``."""
+    if given, is started with the window; its ``result()``, taken after it, is kept as ``during``."""
     procs: list[subprocess.Popen] = []
     try:
         if emulator == "cell":
@@ -322,7 +322,7 @@ def run_cell(seconds: float, emulator: str, controller_sets: list[str], daemon_s
             "commands_forwarded": h1["commands"]["forwarded"] - h0["commands"]["forwarded"],
             "bridge_stops": h1["stops"] - h0["stops"], "profiled": profile is not None,
             "zenoh_reference_loaded_by_rate": {f"{rate:g}": r for rate, r in loaded_refs.items()},
-            "during": beside.result() if hasattr(beside, "result") else beside,
+            "during": beside.result() if beside is not None else None,
         }
         if profile is not None:
             for name, _p, path in spies:

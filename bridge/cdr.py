@@ -249,8 +249,8 @@ class JointStateReader:
         self._layout_end = 0
         self._counts: list[tuple[int, int]] = []
         self._pos_offset = self._vel_offset = 0
-        self._pos_index: list[int] = []
-        self._vel_index: list[int] = []
+        self._index: list[int] = []
+        """Where each of ``names`` sits in the message's arrays."""
         self._format = ""
 
     def read(self, data: bytes) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -259,7 +259,7 @@ class JointStateReader:
                 struct.unpack_from("<I", data, off)[0] == n for off, n in self._counts):
             pos = struct.unpack_from(self._format, data, self._pos_offset)
             vel = struct.unpack_from(self._format, data, self._vel_offset)
-            return tuple(pos[i] for i in self._pos_index), tuple(vel[i] for i in self._vel_index)
+            return tuple(pos[i] for i in self._index), tuple(vel[i] for i in self._index)
         return self._learn(data)
 
     def _learn(self, data: bytes) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -287,6 +287,6 @@ class JointStateReader:
         self._length, self._layout, self._layout_end = len(data), bytes(data[12:layout_end]), layout_end
         self._counts = counts
         self._pos_offset, self._vel_offset = offsets[0], offsets[1]
-        self._pos_index = self._vel_index = [index[n] for n in self.names]
+        self._index = [index[n] for n in self.names]
         self._format = f"<{len(msg.name)}d"
-        return tuple(msg.position[i] for i in self._pos_index), tuple(msg.velocity[i] for i in self._vel_index)
+        return tuple(msg.position[i] for i in self._index), tuple(msg.velocity[i] for i in self._index)

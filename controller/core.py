@@ -446,10 +446,7 @@ class CooperativeController:
         phase (engaged, compiled, not stopped)."""
         if self.phase is not Phase.ENGAGED or self.kernel_unavailable is not None or self.safety.stop_reason is not None:
             return
-        dq = inputs.dq
-        if self._velocity_alpha != 1.0 and self._velocity_deviation is not None:
-            dq = self._sent + self._velocity_deviation + self._velocity_alpha * (
-                dq - self._sent - self._velocity_deviation)
+        dq = inputs.dq if self._velocity_alpha == 1.0 else self._sent + self._filtered_deviation(inputs.dq)
         np.copyto(self._S_scratch, self._S)
         try:
             kernel.engaged_tick(self._P, self._S_scratch, self._T_scratch, inputs.q, dq, inputs.wrench,
@@ -461,13 +458,16 @@ class CooperativeController:
     def _estimate_velocity(self, dq: np.ndarray) -> np.ndarray:
         """q̇ for the levels (rad/s): the last command plus the low-passed deviation of the measured
         velocity from it (see ``ControllerConfig.velocity_filter_hz``)."""
+        self._velocity_deviation = self._filtered_deviation(dq)
+        return self._sent + self._velocity_deviation
+
+    def _filtered_deviation(self, dq: np.ndarray) -> np.ndarray:
+        """The low-passed deviation of ``dq`` from the last command after this reading (rad/s); the
+        first reading is taken as it is. Changes no state."""
         deviation = dq - self._sent
         if self._velocity_deviation is None:
-            self._velocity_deviation = deviation
-        else:
-            self._velocity_deviation = (self._velocity_deviation
-                                        + self._velocity_alpha * (deviation - self._velocity_deviation))
-        return self._sent + self._velocity_deviation
+            return deviation
+        return self._velocity_deviation + self._velocity_alpha * (deviation - self._velocity_deviation)
 
     def _tick(self, inputs: TickInputs, t0: int) -> tuple[np.ndarray, TickStatus]:
         q, dq, wrench = inputs.q, inputs.dq, inputs.wrench

@@ -327,13 +327,7 @@ class SafetyLayer:
             else:
                 lo_b, hi_b = lo_l, hi_l
             delta = block.tolist()
-            s = 1.0
-            for i in range(n):  # a joint already past this block's bound may come back, not go further
-                d = delta[i]
-                if d > BARRIER_SLACK:  # round-off on a saturated joint must not block the whole block
-                    s = min(s, max(hi_b[i] - x[i], 0.0) / d)
-                elif d < -BARRIER_SLACK:
-                    s = min(s, min(lo_b[i] - x[i], 0.0) / d)
+            s = self._room(x, delta, lo_b, hi_b)
             if s > 0.0 and k == push:
                 a = self._velocity(rows, prev, ts, x)
                 dv = [ts * sum(r[i] * delta[i] for i in range(n)) for r in rows]
@@ -356,17 +350,25 @@ class SafetyLayer:
         n = len(prev)
         return [sum(r[i] * (prev[i] + ts * x[i]) for i in range(n)) for r in rows]
 
+    @staticmethod
+    def _room(x: list[float], delta: list[float], lo: list[float], hi: list[float]) -> float:
+        """The largest s in [0, 1] with x + s·delta in [lo, hi]; a joint already past a bound may come
+        back, not go further, and a step within BARRIER_SLACK of zero (round-off on a saturated joint)
+        constrains nothing."""
+        s = 1.0
+        for i in range(len(x)):
+            d = delta[i]
+            if d > BARRIER_SLACK:
+                s = min(s, max(hi[i] - x[i], 0.0) / d)
+            elif d < -BARRIER_SLACK:
+                s = min(s, min(lo[i] - x[i], 0.0) / d)
+        return s
+
     def _brake_to_cap(self, x: list[float], brake: list[float], lo: list[float], hi: list[float],
                       v: list[float], rows: list[list[float]], cap: float) -> float:
         """The smallest β in [0, 1] with |v + β·Tₛ·J_v·brake| ≤ cap, or, where the box allows less,
         the largest β the box allows (x + β·brake in [lo, hi] for x in the box)."""
-        b_max = 1.0
-        for i in range(len(x)):
-            d = brake[i]
-            if d > BARRIER_SLACK:
-                b_max = min(b_max, max(hi[i] - x[i], 0.0) / d)
-            elif d < -BARRIER_SLACK:
-                b_max = min(b_max, min(lo[i] - x[i], 0.0) / d)
+        b_max = self._room(x, brake, lo, hi)
         ts = self.ts
         dv = [ts * sum(r[i] * brake[i] for i in range(len(x))) for r in rows]
         aa = sum(c * c for c in v)
@@ -401,7 +403,7 @@ class SafetyLayer:
         x = [min(max(0.0, lo_l[i]), hi_l[i]) for i in range(n)]
 
         def tool_velocity(qdd: list[float]) -> list[float]:
-            return [sum(r[i] * (prev[i] + ts * qdd[i]) for i in range(n)) for r in rows]
+            return self._velocity(rows, prev, ts, qdd)
 
         v0 = tool_velocity(x)
         speed2 = sum(c * c for c in v0)

@@ -88,7 +88,7 @@ def test_the_reach_row_s_analytic_gradient_agrees_with_numpy_once_it_is_near_its
     # Without the radius row the pull stretches the arm until the reach row takes over.
     seen = replay(*recorded("pull_to_edge", (("guard.max_radius_m", 0.0), *NO_GUARD_BARRIER)))
     assert seen.get("guard.reach", 0) > 50
-    assert seen.get("level1.roll", 0) + seen.get("level1.pitch", 0) > 50  # level 1 holds beneath it
+    assert seen.get("level1.roll", 0) > 50 and seen.get("level1.pitch", 0) > 50  # level 1 holds beneath it
 
 
 def test_a_joint_limit_row_with_predictive_activation_agrees_with_numpy() -> None:
