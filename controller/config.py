@@ -41,6 +41,21 @@ class ToolConfig:
     """Tool frame origin in the sensor frame (m); the pose is controlled and the wrench expressed here."""
     tool_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Tool frame orientation in the sensor frame, roll-pitch-yaw (deg)."""
+    load_mass_kg: float = 0.0
+    """Mass the sensor carries (tool plate and payload, kg), for the tool-load compensation of
+    :mod:`controller.tool_load`: its weight and inertia are taken out of the wrench, so neither
+    drives level 2. 0 = no compensation (the paper's controller). Weigh the tool or take it from CAD."""
+    load_com_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """That mass's centre of mass in the tool frame (m)."""
+    load_accel_filter_hz: float = 2.0
+    """Cutoff of the first-order low-pass on the load's estimated acceleration (Hz), for the inertial
+    part of the compensation; 0 = gravity only."""
+
+    def validate(self) -> None:
+        _non_negative("load_mass_kg", self.load_mass_kg)
+        _non_negative("load_accel_filter_hz", self.load_accel_filter_hz)
+        if not all(math.isfinite(v) for v in self.load_com_m):
+            raise ConfigError("load_com_m", f"must be finite, got {self.load_com_m}")
 
 
 @dataclass(frozen=True)
@@ -359,7 +374,7 @@ class ControllerConfig:
             raise ConfigError("rank_tolerance", f"must be in (0, 1), got {self.rank_tolerance}")
         _non_negative("wrench_filter_hz", self.wrench_filter_hz)
         _non_negative("velocity_filter_hz", self.velocity_filter_hz)
-        for name in ("guard", "level1", "level2", "level3", "level4", "safety", "preposition"):
+        for name in ("tool", "guard", "level1", "level2", "level3", "level4", "safety", "preposition"):
             section = getattr(self, name)
             try:
                 section.validate()

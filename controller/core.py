@@ -2,6 +2,8 @@
 
 Each tick (paper pseudo-code, lines 1–26):
 
+0. take the tool's own weight and inertia out of the wrench (:mod:`controller.tool_load`, if its
+   mass is configured) and estimate q̇ for the levels (``velocity_filter_hz``);
 1. check the inputs (finite, fresh, |F| under the limit) — else a latched protective stop;
 2. kinematics p = l(q), J, J_n; ṗ = J·q̇; Ḟ by backward difference of the (optionally filtered) wrench;
 3. *pre-positioning* while the tool is outside the level-1 bounds (§3.4), then *engaged*:
@@ -45,6 +47,7 @@ from controller.priority import PrioritySolution, PrioritySolver
 from controller.robot_model import Offset, SawyerModel
 from controller.safety import SafetyLayer, StopReason, ViolationWatch
 from controller.smc import AdaptiveSwitchingGain, chattering_bound
+from controller.tool_load import ToolLoad
 
 
 MAX_PREDICTIVE_PASSES = kernel.MAX_PREDICTIVE_PASSES
@@ -352,6 +355,8 @@ class CooperativeController:
             self.ts,
         )
         self.watches = self._violation_watches()
+        t = self.config.tool
+        self.tool_load = ToolLoad(m, t.load_mass_kg, t.load_com_m, t.load_accel_filter_hz)
         fc = self.config.wrench_filter_hz
         self._filter_alpha = 1.0 if fc == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * self.ts)
         fv = self.config.velocity_filter_hz
@@ -417,8 +422,14 @@ class CooperativeController:
         for _, watch, _ in self.watches:
             watch.reset()
         self.safety.reset()
+        self.tool_load.reset()
         if self.kernel_unavailable is None:
             kernel_state.push_state(self, self._S)
+
+    def sensor_biased(self, q: np.ndarray) -> None:
+        """Tell the tool-load compensation that the sensor was zeroed with the tool hanging still at
+        joint positions ``q`` (rad). Whoever biases the sensor calls this."""
+        self.tool_load.sensor_biased(q)
 
     def tick(self, inputs: TickInputs) -> tuple[np.ndarray, TickStatus]:
         """Run one control period and return (q̇_c to send in rad/s, status)."""
@@ -429,8 +440,11 @@ class CooperativeController:
                 f"tick needs q and dq of shape ({self.n},) and a wrench of shape (6,), "
                 f"got {q.shape}, {dq.shape}, {wrench.shape}"
             )
+        if self.tool_load.enabled:
+            wrench = self.tool_load.operator_wrench(q, dq, wrench, inputs.joint_stamp_ns)
         if self._velocity_alpha != 1.0:
             dq = self._estimate_velocity(dq)
+        if dq is not inputs.dq or wrench is not inputs.wrench:
             inputs = TickInputs(q, dq, wrench, inputs.now_ns, inputs.joint_stamp_ns, inputs.wrench_stamp_ns)
         out, status = self._tick(inputs, t0)
         self._sent = out

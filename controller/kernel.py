@@ -490,19 +490,21 @@ def _level1_rows(p, s):
 
 @_jit
 def _level2_rows(p, s):
-    """‖F_lin‖ − F_l,0 and |T_z| − F_γ,0, G = −H₂·J_n, σ̇ from the wrench rate (numpy twin:
+    """‖F_lin‖ − F_l,0 and |T_z| − F_γ,0, G = −H₂·J_n, σ̇ the backward difference of σ (numpy twin:
     WrenchThresholds)."""
     w, rt = s.wrench_f, s.wrench_rate
     mag = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     ux, uy, uz = (w[0] / mag, w[1] / mag, w[2] / mag) if mag > 0.0 else (0.0, 0.0, 0.0)
+    ts = p.ts
+    px, py, pz = w[0] - ts * rt[0], w[1] - ts * rt[1], w[2] - ts * rt[2]  # last tick's wrench
     s.sigma[LEVEL2, 0] = mag - p.f_threshold
-    s.sigma_dot[LEVEL2, 0] = ux * rt[0] + uy * rt[1] + uz * rt[2]
+    s.sigma_dot[LEVEL2, 0] = (mag - math.sqrt(px * px + py * py + pz * pz)) / ts
     for j in range(NQ):
         s.G[LEVEL2, 0, j] = -(ux * s.Jn[0, j] + uy * s.Jn[1, j] + uz * s.Jn[2, j])
     if p.guide_yaw:
         sg = 1.0 if w[5] >= 0.0 else -1.0
         s.sigma[LEVEL2, 1] = abs(w[5]) - p.t_threshold
-        s.sigma_dot[LEVEL2, 1] = sg * rt[5]
+        s.sigma_dot[LEVEL2, 1] = (abs(w[5]) - abs(w[5] - ts * rt[5])) / ts
         for j in range(NQ):
             s.G[LEVEL2, 1, j] = -(sg * s.Jn[5, j])
 

@@ -227,7 +227,13 @@ class WrenchThresholds(Constraint):
     G = −H₂·J_n with H₂ of eq. (39). The sign: with F = K_s·(p_hand − p_tool) in the tool frame,
     Ḟ = −K_s·J_n·q̇ + (hand motion), so ∂σ̇/∂q̇ = −K_s·H₂·J_n, and the equality −K₂·H₂·J_n·q̈ = −W̄₂·u₂⁺
     accelerates the tool *along* the operator's push. K_s is folded into W̄₂ (40). σ̇ comes from the
-    measured wrench rate (§5.2), not from G·q̇.
+    measured wrench (§5.2), not from G·q̇: it is the backward difference of σ (‖F‖ and |T_z| now and
+    at the last tick), not the paper's Ḟ·F/‖F‖ of the backward-differenced F. The two agree while the
+    wrench turns little in a tick. They part when it reverses: a load shaken at the loop's Nyquist rate
+    (25 Hz at Tₛ = 20 ms) flips F every tick, and Ḟ·F/‖F‖ then reads 2‖F‖/Tₛ, a force growing fast,
+    where ‖F‖ stands still. On the series-elastic arm with a 0.75 kg tool, that reading kept the force
+    row active after the hand let go, and its push kept the shaking going (a 25 Hz limit cycle that
+    walked the tool 0.45 m).
     """
 
     def __init__(self, force_threshold: float, torque_threshold: float, guide_yaw: bool) -> None:
@@ -247,13 +253,16 @@ class WrenchThresholds(Constraint):
         else:
             ux = uy = uz = 0.0
         H[0, 0], H[0, 1], H[0, 2] = ux, uy, uz
+        ts = ctx.ts
+        # σ̇ is the backward difference of σ itself, with last tick's wrench w − Tₛ·ẇ: see the class docstring
+        px, py, pz = fx - ts * rx, fy - ts * ry, fz - ts * rz
         sigma = [mag - self.force_threshold]
-        sigma_dot = [ux * rx + uy * ry + uz * rz]
+        sigma_dot = [(mag - math.sqrt(px * px + py * py + pz * pz)) / ts]
         if self.guide_yaw:
             s = 1.0 if tz >= 0.0 else -1.0
             H[1, 5] = s
             sigma.append(abs(tz) - self.torque_threshold)
-            sigma_dot.append(s * rtz)
+            sigma_dot.append((abs(tz) - abs(tz - ts * rtz)) / ts)
         return np.array(sigma), np.array(sigma_dot), -(H @ ctx.kin.Jn)
 
 

@@ -229,6 +229,8 @@ class ControllerLoop:
         self._decoded: tuple[object, object, object, object] | None = None
         """(joint payload, wrench payload, their decoded arrays, or None if they did not decode): the
         joint states come at 100 Hz, the loop at up to 1 kHz, so most ticks reuse the decode."""
+        self._biased_at: np.ndarray | None = None  # where the last bias after pre-positioning was taken
+        self._bias_told: np.ndarray | None = None  # the one the core was last told of
         self._joint_reader = JointStateReader(ARM_JOINTS)
         self._command = JointVelocityEncoder(ARM_JOINTS)
 
@@ -285,6 +287,9 @@ class ControllerLoop:
                 if not replies:
                     log.warning("controller: nobody answered %s; running without a fresh bias", keys.ft_bias)
                 time.sleep(0.1)
+                start = self._inputs(joints, wrench, time.monotonic_ns(), count_bad=False)
+                if replies and start is not None:
+                    self.core.sensor_biased(start.q)
             self._loop(joints, wrench, cmd_pub, status_pub, stop, ts)
         finally:
             zero = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], [0.0] * 7, []).encode()
@@ -295,9 +300,11 @@ class ControllerLoop:
                 s.undeclare()
             session.close()
 
-    def _request_bias(self) -> None:
-        """Ask the bridge for a bias without blocking the loop (the reply comes on Zenoh's thread)."""
+    def _request_bias(self, q: np.ndarray) -> None:
+        """Ask the bridge for a bias at joint positions ``q`` (rad), the arm at rest, without blocking
+        the loop. The reply comes on Zenoh's thread; the loop tells the core at its next tick."""
         def on_reply(reply) -> None:
+            self._biased_at = q
             log.info("controller: sensor biased again after pre-positioning")
 
         self._session.get(self.keys.ft_bias, zenoh.handlers.Callback(on_reply), timeout=2.0)
@@ -391,6 +398,10 @@ class ControllerLoop:
             inputs = self._inputs(joints, wrench, now)
             if inputs is None:
                 continue
+            biased_at = self._biased_at  # written by Zenoh's thread, only read here
+            if biased_at is not self._bias_told:
+                self.core.sensor_biased(biased_at)
+                self._bias_told = biased_at
             before = self.core.phase
             dq, status = self.core.tick(inputs)
             self.ticks += 1
@@ -399,7 +410,7 @@ class ControllerLoop:
             for name in status.active_in("guard"):
                 self.guard_ticks[name] = self.guard_ticks.get(name, 0) + 1
             if before is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED and self.cfg.bias_after_preposition:
-                self._request_bias()
+                self._request_bias(inputs.q.copy())
             payload = self._command.encode(time.time_ns(), dq.tolist())
             put_ns = time.monotonic_ns()
             cmd_pub.put(payload, attachment=struct.pack("<q", put_ns))

@@ -131,6 +131,15 @@ class SawyerModel:
         pin.forwardKinematics(self.model, self.data, q)
         return self.data.oMi[self.model.getJointId(name)].translation.copy()
 
+    def point_velocity(self, q: np.ndarray, dq: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tool rotation, velocity in m/s of ``point``) at ``q`` (rad), ``dq`` (rad/s); ``point`` is
+        fixed in the tool frame (m, tool axes), the velocity is in the base frame."""
+        pin.forwardKinematics(self.model, self.data, q, dq)
+        pin.updateFramePlacements(self.model, self.data)
+        rotation = self.data.oMf[self.tool_frame_id].rotation.copy()
+        twist = pin.getFrameVelocity(self.model, self.data, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
+        return rotation, twist.linear + np.cross(twist.angular, rotation @ point)
+
     def tool_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tool position (m) and rotation matrix in the base frame, without Jacobians."""
         pin.framesForwardKinematics(self.model, self.data, q)

@@ -28,6 +28,7 @@ from sim_backend.trace import (LevelCounts, RunFacts, TraceSample, constrained_a
                                wrap_deg)
 
 if TYPE_CHECKING:
+    from sim_backend.physics import WorldConfig
     from sim_backend.stack import Collected
 
 INPUT_TIMEOUT_S = 0.2
@@ -68,9 +69,19 @@ class DemoOptions:
     """Where progress and results go."""
 
 
-def scenario_config(scenario: Scenario, input_timeout_s: float | None = None) -> ControllerConfig:
-    """The paper's profile with the scenario's overrides (and the demo's input timeout, if given)."""
+def scenario_config(scenario: Scenario, input_timeout_s: float | None = None,
+                    world: WorldConfig | None = None) -> ControllerConfig:
+    """The paper's profile with the scenario's overrides (and the demo's input timeout, if given).
+
+    The tool load is what the emulated sensor carries in ``world`` (default: the realistic plant's
+    tool) with the scenario's payload, as a cell's operator would enter it, unless the scenario's
+    overrides set ``tool.*`` themselves."""
     overrides = dict(scenario.controller)
+    if not any(name.startswith("tool.") for name in overrides):
+        from sim_backend.lockstep import world_config_for
+
+        mass, com = world_config_for(scenario, world).tool.load()
+        overrides["tool.load_mass_kg"], overrides["tool.load_com_m"] = mass, list(com)
     if input_timeout_s is not None:
         overrides["safety.joint_state_timeout_s"] = overrides["safety.wrench_timeout_s"] = input_timeout_s
     try:

@@ -83,6 +83,7 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
     stops: list[str] = []
     trace: list[TraceSample] = []
     bias = w.wrench.copy()  # the controller biases the sensor before engaging; nobody holds the handle yet
+    ctrl.sensor_biased(w.q)
     last_phase: Phase | None = None
     done_at: float | None = None
     wall0 = time.perf_counter()
@@ -100,6 +101,7 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
             compute.append(status.compute_us)
             if last_phase is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED:
                 bias = w.wrench.copy()  # the load hangs differently after pre-positioning: bias again
+                ctrl.sensor_biased(w.q)
             if status.stop is not None and (not stops or status.stop_count > len(stops)):
                 stops.append(status.stop.code)
             last_phase = status.phase

@@ -107,6 +107,17 @@ class ToolConfig:
     payload_xyz_m: tuple[float, float, float] = (0.06, 0.0, 0.06)
     """Payload centre of mass in the sensor frame (m): off the plate centre, so gravity gives a pitch torque."""
 
+    def load(self) -> tuple[float, tuple[float, float, float]]:
+        """What the sensor carries, as a cell's controller profile gives it (``tool.load_mass_kg``,
+        ``tool.load_com_m``): the mass (kg) of plate and payload (if carried) and their centre of
+        mass (m, sensor frame)."""
+        parts = [(self.plate_mass_kg, np.array([0.0, 0.0, self.plate_offset_m]))]
+        if self.payload:
+            parts.append((self.payload_mass_kg, np.asarray(self.payload_xyz_m, dtype=float)))
+        mass = sum(m for m, _ in parts)
+        com = sum(m * c for m, c in parts) / mass if mass > 0 else np.zeros(3)
+        return float(mass), (float(com[0]), float(com[1]), float(com[2]))
+
 
 @dataclass(frozen=True)
 class WorldConfig:

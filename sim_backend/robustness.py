@@ -418,7 +418,7 @@ def run_cell(cell: Cell) -> CellResult:
     try:
         world = world_for(cell)
         scenario = scenario_for(cell)
-        config = scenario_config(scenario)
+        config = scenario_config(scenario, world=world)
         limit = scenario.scripted_duration() + SETTLE_ALLOWANCE_S + AFTER_S
         run = run_lockstep(scenario, config, world, max_s=limit, after_done_s=AFTER_S)
         result.sim_s, result.settle_timeouts = run.sim_s, run.settle_timeouts

@@ -479,7 +479,7 @@ def random_pushes(seed: int = 0, sigma_n: float = 6.0, period_s: float = 2.0, du
     Home is the controller's level-4 posture (``q0_deg`` of the paper profile) unless ``home_q`` (rad) is
     given; the start is kept ``margin_rad`` inside the URDF joint limits (outside the guard's 5° band). The
     controller is the paper's profile (roll and pitch held at 180° and 0 within ±1°, yaw guided) with
-    u₃⁺ = 0.01 as in the shipped scenarios. Repeatable: the same ``seed`` gives the same scenario.
+    u₁⁺ = 0.05 and u₃⁺ = 0.01 as in the shipped scenarios. Repeatable: the same ``seed`` gives the same scenario.
     """
     from controller.config import Level4Config
     from controller.robot_model import SawyerModel
@@ -502,5 +502,5 @@ def random_pushes(seed: int = 0, sigma_n: float = 6.0, period_s: float = 2.0, du
         description=(f"Random pushes (seed {seed}): {n} constant forces of N(0, {sigma_n:g}) N per axis, "
                      f"{period_s:g} s each, from {start_sigma_rad:g} rad (σ) from home, then a release."),
         steps=tuple(steps), payload=False, start_q=tuple(float(q) for q in start),
-        controller={"level3.u_plus": 0.01},
+        controller={"level1.u_plus": 0.05, "level3.u_plus": 0.01},
     )

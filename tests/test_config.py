@@ -52,7 +52,8 @@ def test_override_changes_one_field_and_keeps_the_rest() -> None:
 def test_profile_file_overrides_only_what_it_names() -> None:
     c = load_config(PROFILES_DIR / "cell.toml")
     assert c.level3.u_plus == 0.01
-    assert c.level1 == ControllerConfig().level1
+    assert c.level1.u_plus == 0.05
+    assert c.level2 == ControllerConfig().level2 and c.level1.k == ControllerConfig().level1.k
 
 
 @pytest.mark.parametrize(

@@ -18,10 +18,6 @@ def lockstep(name: str, profile: str = "ideal") -> dict:
     return play(name, profile=profile)[0]
 
 
-REALISTIC_GAP = ("issue 13's target, not met yet on the realistic plant (series-elastic joints, torque loop, "
-                 "encoders, a person's hand): see the closing note for the numbers")
-
-
 def experiment1_accepted(s: dict) -> None:
     assert set(s["max_dev_deg"]) == {"roll", "pitch"}
     within_bounds(s)
@@ -35,10 +31,17 @@ def test_experiment1_in_lockstep_holds_roll_and_pitch_covers_half_a_metre_in_x_a
     experiment1_accepted(lockstep("experiment1"))
 
 
-@pytest.mark.xfail(strict=True, reason=REALISTIC_GAP + " (experiment 1: roll 1.27°, pitch 1.12° in lockstep)")
 def test_experiment1_on_the_realistic_plant_holds_roll_and_pitch_within_bound_and_band() -> None:
+    """Series-elastic joints, a torque-level servo, encoders and a person's hand: with the paper's
+    u1+ = 0.005 roll reached 1.24°; the scenario's 0.05 holds it (README, The controller)."""
     s = lockstep("experiment1", "realistic")
-    assert s["safety_stops"] == [] and s["range_m"]["x"] >= 0.5  # this much it does
+    assert s["safety_stops"] == [] and s["range_m"]["x"] >= 0.5
+    within_bounds(s)
+
+
+def test_experiment2_on_the_realistic_plant_holds_all_three_angles_within_bound_and_band() -> None:
+    s = lockstep("experiment2", "realistic")
+    assert set(s["max_dev_deg"]) == {"roll", "pitch", "yaw"} and s["safety_stops"] == []
     within_bounds(s)
 
 

@@ -1,0 +1,94 @@
+"""Tool-load compensation: the operator's wrench from the sensor's, without the tool's weight and inertia.
+
+The sensor is biased once the tool hangs still (at start, and again after pre-positioning), so at that
+posture it reads zero with the tool on it. Away from that posture, and whenever the tool accelerates,
+the tool's own load shows in the reading: a plate and a glass of 0.25 kg that the arm shakes at 1 m/s²
+read as 0.25 N, and a posture change moves the weight between the axes. Level 2 would follow that as if
+a hand pushed, and on the series-elastic arm the push and the arm's swing feed each other.
+
+The load is a rigid body of mass m with its centre of mass c (tool frame). What it puts on the sensor,
+in the tool frame, about the tool origin, is
+
+    F_load = m·Rᵀ·(g − a_c),    T_load = c × F_load,
+
+with R the tool's orientation, g gravity and a_c the acceleration of the centre of mass (base frame).
+The reading after a bias at posture R_b is F_hand + F_load − m·R_bᵀ·g, so the compensation subtracts
+F_load − m·R_bᵀ·g. The centre of mass's acceleration is the backward difference of its velocity over
+successive joint-state samples (measured q̇, through the model's kinematics); the controller's wrench
+filter then low-passes the compensated wrench, so the estimate and the sensor see the same filter.
+Rotational inertia (I·ω̇) is left out: a plate turned at 1 rad/s² puts < 1 mN·m on the sensor.
+
+Units: kg, m, s, N, N·m; base frame z up, gravity along −z.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controller.robot_model import SawyerModel
+
+GRAVITY_M_S2: float = 9.81
+"""Standard gravity (m/s²), along −z of the base."""
+
+
+class ToolLoad:
+    """Removes the tool's gravity and inertial load from the biased wrench.
+
+    Args:
+        model: the kinematic model (its tool frame is where the wrench is expressed).
+        mass_kg: mass beyond the sensor (tool and payload), kg; 0 turns compensation off.
+        com_m: that mass's centre of mass in the tool frame (m).
+    """
+
+    def __init__(self, model: SawyerModel, mass_kg: float, com_m: tuple[float, float, float],
+                 accel_filter_hz: float = 0.0) -> None:
+        if not (math.isfinite(mass_kg) and mass_kg >= 0.0):
+            raise ValueError(f"tool load mass must be finite and ≥ 0 kg, got {mass_kg}")
+        self.accel_filter_hz = float(accel_filter_hz)
+        self.model = model
+        self.mass = float(mass_kg)
+        self.com = np.asarray(com_m, dtype=float)
+        self._gravity = np.array([0.0, 0.0, -GRAVITY_M_S2])
+        self._biased_force: np.ndarray | None = None  # m·R_bᵀ·g, tool frame (N)
+        self.reset()
+
+    @property
+    def enabled(self) -> bool:
+        return self.mass > 0.0
+
+    def reset(self) -> None:
+        """Forget the velocity history (the bias posture stays: the sensor keeps its bias)."""
+        self._v_prev: np.ndarray | None = None  # centre-of-mass velocity, base frame (m/s)
+        self._stamp_prev: int | None = None
+        self._accel = np.zeros(3)  # last estimate of a_c, base frame (m/s²)
+
+    def sensor_biased(self, q: np.ndarray) -> None:
+        """The sensor was zeroed with the tool hanging still at joint positions ``q`` (rad)."""
+        if self.enabled:
+            _, rotation = self.model.tool_pose(np.asarray(q, dtype=float))
+            self._biased_force = self.mass * rotation.T @ self._gravity
+
+    def operator_wrench(self, q: np.ndarray, dq: np.ndarray, wrench: np.ndarray, joint_stamp_ns: int) -> np.ndarray:
+        """The operator's wrench (tool frame, N and N·m about the tool origin) from the biased reading
+        ``wrench`` at joint positions ``q`` (rad) and measured velocities ``dq`` (rad/s) sampled at
+        ``joint_stamp_ns``. Before any :meth:`sensor_biased`, the first posture seen counts as the
+        bias posture."""
+        if not self.enabled or not (np.isfinite(q).all() and np.isfinite(dq).all()):
+            return wrench  # bad joint states are the safety layer's to report, not ours
+        rotation, v_com = self.model.point_velocity(q, dq, self.com)
+        if self._biased_force is None:
+            self._biased_force = self.mass * rotation.T @ self._gravity
+        if self._stamp_prev is not None and joint_stamp_ns != self._stamp_prev:
+            dt = (joint_stamp_ns - self._stamp_prev) * 1e-9
+            if dt > 0.0 and self.accel_filter_hz > 0.0:
+                alpha = 1.0 - math.exp(-2.0 * math.pi * self.accel_filter_hz * dt)
+                self._accel = self._accel + alpha * ((v_com - self._v_prev) / dt - self._accel)
+        if joint_stamp_ns != self._stamp_prev:
+            self._v_prev, self._stamp_prev = v_com, joint_stamp_ns
+        change = self.mass * rotation.T @ (self._gravity - self._accel) - self._biased_force
+        out = np.array(wrench, dtype=float, copy=True)
+        out[:3] -= change
+        out[3:] -= np.cross(self.com, change)
+        return out
