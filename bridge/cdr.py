@@ -255,14 +255,20 @@ class JointStateReader:
 
     def read(self, data: bytes) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """(position rad, velocity rad/s), each in ``names`` order."""
+        return self.read_stamped(data)[1:]
+
+    def read_stamped(self, data: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
+        """(header stamp ns, position rad, velocity rad/s), the arrays in ``names`` order."""
         if len(data) == self._length and data[12:self._layout_end] == self._layout and all(
                 struct.unpack_from("<I", data, off)[0] == n for off, n in self._counts):
+            sec, nanosec = struct.unpack_from("<iI", data, 4)
+            stamp_ns = sec * 1_000_000_000 + nanosec
             pos = struct.unpack_from(self._format, data, self._pos_offset)
             vel = struct.unpack_from(self._format, data, self._vel_offset)
-            return tuple(pos[i] for i in self._index), tuple(vel[i] for i in self._index)
+            return stamp_ns, tuple(pos[i] for i in self._index), tuple(vel[i] for i in self._index)
         return self._learn(data)
 
-    def _learn(self, data: bytes) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    def _learn(self, data: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
         msg = JointStateCdr.decode(data)
         index = {n: i for i, n in enumerate(msg.name)}
         missing = [n for n in self.names if n not in index]
@@ -289,4 +295,5 @@ class JointStateReader:
         self._pos_offset, self._vel_offset = offsets[0], offsets[1]
         self._index = [index[n] for n in self.names]
         self._format = f"<{len(msg.name)}d"
-        return tuple(msg.position[i] for i in self._index), tuple(msg.velocity[i] for i in self._index)
+        return (msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec, tuple(msg.position[i] for i in self._index),
+                tuple(msg.velocity[i] for i in self._index))

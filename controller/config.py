@@ -27,6 +27,7 @@ from controller.errors import ConfigError
 PROFILES_DIR: Path = Path(__file__).resolve().parent / "profiles"
 PAPER_PROFILE: Path = PROFILES_DIR / "paper.toml"
 AXES: tuple[str, ...] = ("roll", "pitch", "yaw")
+VELOCITY_SOURCES: tuple[str, ...] = ("position", "reported")
 
 
 @dataclass(frozen=True)
@@ -348,10 +349,7 @@ class ControllerConfig:
     wrench_filter_hz: float = 10.0
     """Cut-off of a first-order low-pass on the wrench before Ḟ is taken (Hz); 0 = use it as received
     (the Net F/T already filters, 73 Hz in the paper). §8.1's first step sets this as high as keeps
-    the noise out, and below f_SM = 25 Hz but above the kinematic bandwidth f_KC ≈ f_SM/4: on the
-    realistic plant the elastic arm rings the payload's inertia into the wrench, its rate switched
-    level 2 on, and with a 0.6 kg payload the released tool drifted 0.46 m in 10 s; at 10 Hz it
-    rests (2 mm)."""
+    the noise out, and below f_SM = 25 Hz but above the kinematic bandwidth f_KC ≈ f_SM/4."""
     velocity_filter_hz: float = 5.0
     """The joint velocity q̇ the levels use (σ̇, the speed reduction, the home posture): the last
     command plus the measured velocity's deviation from it, low-passed at this cut-off (Hz); 0 =
@@ -359,6 +357,14 @@ class ControllerConfig:
     one-side SMC and u₃⁺·sign(ṗ) turn into motion; the command has none, and what the robot does
     differently (lag, the hand bending the elastic joints) still comes through below the cut-off,
     which stays under the kinematic bandwidth f_KC (§8.1, about f_SM/4)."""
+    velocity_source: str = "position"
+    """Where that measured velocity comes from. ``position`` (not in the paper): the difference of
+    successive joint-position samples over their header stamps, a mean over the sample interval; an
+    encoder's positions are fine (Sawyer: ≈ 12 µrad) where its differentiated velocity is noisy, and
+    on the realistic plant that noise, chased by level 3, moved the resting tool 15 mm per 10 s
+    (3 mm with ``position``). ``reported``: the velocity field the robot sends, as the paper uses it.
+    A sample without a usable stamp (the same stamp with new positions, a gap over 0.1 s, the first
+    one) falls back to the reported velocity; one within 4 ms of the last keeps the last velocity."""
     tool: ToolConfig = field(default_factory=ToolConfig)
     guard: GuardConfig = field(default_factory=GuardConfig)
     level1: Level1Config = field(default_factory=Level1Config)
@@ -374,6 +380,8 @@ class ControllerConfig:
             raise ConfigError("rank_tolerance", f"must be in (0, 1), got {self.rank_tolerance}")
         _non_negative("wrench_filter_hz", self.wrench_filter_hz)
         _non_negative("velocity_filter_hz", self.velocity_filter_hz)
+        if self.velocity_source not in VELOCITY_SOURCES:
+            raise ConfigError("velocity_source", f"must be one of {VELOCITY_SOURCES}, got {self.velocity_source!r}")
         for name in ("tool", "guard", "level1", "level2", "level3", "level4", "safety", "preposition"):
             section = getattr(self, name)
             try:

@@ -2,8 +2,9 @@
 
 Each tick (paper pseudo-code, lines 1–26):
 
-0. take the tool's own weight and inertia out of the wrench (:mod:`controller.tool_load`, if its
-   mass is configured) and estimate q̇ for the levels (``velocity_filter_hz``);
+0. q̇ from the position samples (``velocity_source``), the tool's own weight and inertia out of
+   the wrench (:mod:`controller.tool_load`, if its mass is configured), and q̇ for the levels
+   (``velocity_filter_hz``);
 1. check the inputs (finite, fresh, |F| under the limit) — else a latched protective stop;
 2. kinematics p = l(q), J, J_n; ṗ = J·q̇; Ḟ by backward difference of the (optionally filtered) wrench;
 3. *pre-positioning* while the tool is outside the level-1 bounds (§3.4), then *engaged*:
@@ -72,6 +73,8 @@ class TickInputs:
         now_ns: monotonic time of this tick (ns).
         joint_stamp_ns: monotonic arrival time of the joint states used (ns).
         wrench_stamp_ns: monotonic arrival time of the wrench used (ns).
+        joint_sample_ns: the joint states' header stamp (ns, the robot's clock), for the velocity from
+            positions (``ControllerConfig.velocity_source``); None: the arrival time stands for it.
     """
 
     q: np.ndarray
@@ -80,6 +83,7 @@ class TickInputs:
     now_ns: int
     joint_stamp_ns: int
     wrench_stamp_ns: int
+    joint_sample_ns: int | None = None
 
 
 class LevelSnapshot(NamedTuple):
@@ -359,6 +363,7 @@ class CooperativeController:
         self.tool_load = ToolLoad(m, t.load_mass_kg, t.load_com_m, t.load_accel_filter_hz)
         fc = self.config.wrench_filter_hz
         self._filter_alpha = 1.0 if fc == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * self.ts)
+        self._from_positions = self.config.velocity_source == "position"
         fv = self.config.velocity_filter_hz
         self._velocity_alpha = 1.0 if fv == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fv * self.ts)
         self.kernel_unavailable = kernel_state.unsupported(self) if compiled else "compiled=False"
@@ -415,6 +420,7 @@ class CooperativeController:
         self.dq_cmd = np.zeros(self.n)
         self._sent = np.zeros(self.n)  # the last command, whichever path sent it
         self._velocity_deviation: np.ndarray | None = None
+        self._last_sample: tuple[np.ndarray, int, np.ndarray] | None = None  # (q, stamp ns, its velocity)
         self.wrench_prev: np.ndarray | None = None
         self.phase: Phase | None = None
         for level in self._levels:
@@ -440,12 +446,16 @@ class CooperativeController:
                 f"tick needs q and dq of shape ({self.n},) and a wrench of shape (6,), "
                 f"got {q.shape}, {dq.shape}, {wrench.shape}"
             )
+        sample_ns = inputs.joint_stamp_ns if inputs.joint_sample_ns is None else inputs.joint_sample_ns
+        if self._from_positions:
+            dq = self._differenced_velocity(q, dq, sample_ns)
         if self.tool_load.enabled:
-            wrench = self.tool_load.operator_wrench(q, dq, wrench, inputs.joint_stamp_ns)
+            wrench = self.tool_load.operator_wrench(q, dq, wrench, sample_ns)
         if self._velocity_alpha != 1.0:
             dq = self._estimate_velocity(dq)
         if dq is not inputs.dq or wrench is not inputs.wrench:
-            inputs = TickInputs(q, dq, wrench, inputs.now_ns, inputs.joint_stamp_ns, inputs.wrench_stamp_ns)
+            inputs = TickInputs(q, dq, wrench, inputs.now_ns, inputs.joint_stamp_ns, inputs.wrench_stamp_ns,
+                                inputs.joint_sample_ns)
         out, status = self._tick(inputs, t0)
         self._sent = out
         return out, status
@@ -468,6 +478,30 @@ class CooperativeController:
                                 (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9)
         except TypeError:  # inputs of another dtype: the real tick converts them, a warm-up need not
             pass
+
+    MAX_SAMPLE_GAP_NS = 100_000_000
+    """Positions further apart than this (0.1 s: ten missed samples at 100 Hz) are not differenced."""
+    MIN_SAMPLE_GAP_NS = 4_000_000
+    """A sample closer than this to the last differenced one (a burst: a sender catching up after a
+    stall sends the same positions under stamps µs apart) keeps the last velocity, and the next
+    difference spans the longer interval."""
+
+    def _differenced_velocity(self, q: np.ndarray, dq: np.ndarray, sample_ns: int) -> np.ndarray:
+        """The joint velocity (rad/s) from this position sample and the last one, over their stamps; the
+        reported ``dq`` where the stamps give no interval (see ``ControllerConfig.velocity_source``)."""
+        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
+            self._last_sample = None
+            return dq  # for the safety layer to report
+        last = self._last_sample
+        if last is not None and sample_ns == last[1] and np.array_equal(q, last[0]):
+            return last[2]  # the sample the last tick used
+        velocity = dq
+        if last is not None and 0 < sample_ns - last[1] < self.MIN_SAMPLE_GAP_NS:
+            return last[2]
+        if last is not None and 0 < sample_ns - last[1] <= self.MAX_SAMPLE_GAP_NS:
+            velocity = (q - last[0]) / ((sample_ns - last[1]) * 1e-9)
+        self._last_sample = (q.copy(), sample_ns, velocity)
+        return velocity
 
     def _estimate_velocity(self, dq: np.ndarray) -> np.ndarray:
         """q̇ for the levels (rad/s): the last command plus the low-passed deviation of the measured

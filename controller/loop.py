@@ -246,8 +246,8 @@ class ControllerLoop:
             joint_arrays = cached[2]
         else:
             try:
-                position, velocity = self._joint_reader.read(jp)
-                joint_arrays = (np.array(position), np.array(velocity))
+                stamp_ns, position, velocity = self._joint_reader.read_stamped(jp)
+                joint_arrays = (np.array(position), np.array(velocity), stamp_ns)
             except (ValueError, KeyError, IndexError):
                 joint_arrays = None
         if cached is not None and cached[1] is wp:
@@ -262,9 +262,9 @@ class ControllerLoop:
         if joint_arrays is None or w is None:
             self.bad_inputs += count_bad  # every tick that has only a bad payload to go on, as before the cache
             return None
-        q, dq = joint_arrays
+        q, dq, sample_ns = joint_arrays
         # Copies: the core may keep or modify its inputs; the cache must stay what was decoded.
-        return TickInputs(q.copy(), dq.copy(), w.copy(), now_ns, jt, wt)
+        return TickInputs(q.copy(), dq.copy(), w.copy(), now_ns, jt, wt, sample_ns)
 
     def run(self, stop: threading.Event) -> None:
         cfg, keys, ts = self.cfg, self.keys, self.core.ts

@@ -106,10 +106,14 @@ def test_the_joint_state_reader_orders_by_name_and_reads_a_repeated_layout_at_it
         return JointStateCdr(Stamp.from_ns(stamp), "base", names, [k + i for i in range(8)],
                              [-k - i for i in range(8)], [0.5] * 8 if effort else []).encode()
 
-    for k, data in enumerate((message(1, 0.0), message(2, 1.0), message(3, 2.0, effort=False), message(4, 3.0))):
-        position, velocity = reader.read(data)
+    stamps = (1, 1_765_000_000_123_456_789, 3, 1_765_000_000_133_456_789)
+    for k, data in enumerate((message(stamps[0], 0.0), message(stamps[1], 1.0), message(stamps[2], 2.0, effort=False),
+                              message(stamps[3], 3.0))):
+        stamp_ns, position, velocity = reader.read_stamped(data)
+        assert stamp_ns == stamps[k]  # learned (0, 2) and at the remembered offsets (1, 3) alike
         assert position == tuple(k + 6.0 - i for i in range(7))
         assert velocity == tuple(-(k + 6.0 - i) for i in range(7))
+        assert reader.read(data) == (position, velocity)
 
 
 def test_the_joint_state_reader_names_what_a_message_lacks() -> None:
