@@ -19,6 +19,13 @@ import numpy as np
 TWO_PI = 2.0 * math.pi
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for 3-vectors; ``np.cross`` costs ~20 µs a call, more than a kinematics update."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
 def wrap_angle(a: float) -> float:
     """Wrap an angle (rad) to the interval (−π, π]."""
     w = math.fmod(a + math.pi, TWO_PI)

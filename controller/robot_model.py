@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from controller.errors import ModelError
-from controller.orientation import matrix_from_rpy, rpy_from_matrix, rpy_rate_matrix_inverse
+from controller.orientation import cross3, matrix_from_rpy, rpy_from_matrix, rpy_rate_matrix_inverse
 
 SAWYER_URDF: Path = Path(__file__).resolve().parent / "assets" / "sawyer.urdf"
 """Path of the project's Sawyer URDF."""
@@ -134,11 +134,11 @@ class SawyerModel:
     def point_velocity(self, q: np.ndarray, dq: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tool rotation, velocity in m/s of ``point``) at ``q`` (rad), ``dq`` (rad/s); ``point`` is
         fixed in the tool frame (m, tool axes), the velocity is in the base frame."""
+        fid = self.tool_frame_id
         pin.forwardKinematics(self.model, self.data, q, dq)
-        pin.updateFramePlacements(self.model, self.data)
-        rotation = self.data.oMf[self.tool_frame_id].rotation.copy()
-        twist = pin.getFrameVelocity(self.model, self.data, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
-        return rotation, twist.linear + np.cross(twist.angular, rotation @ point)
+        rotation = pin.updateFramePlacement(self.model, self.data, fid).rotation.copy()  # a view into data otherwise
+        twist = pin.getFrameVelocity(self.model, self.data, fid, pin.LOCAL_WORLD_ALIGNED).vector
+        return rotation, twist[:3] + cross3(twist[3:], rotation @ point)
 
     def tool_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tool position (m) and rotation matrix in the base frame, without Jacobians."""

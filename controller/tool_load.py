@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 
+from controller.orientation import cross3
 from controller.robot_model import SawyerModel
 
 GRAVITY_M_S2: float = 9.81
@@ -90,5 +91,5 @@ class ToolLoad:
         change = self.mass * rotation.T @ (self._gravity - self._accel) - self._biased_force
         out = np.array(wrench, dtype=float, copy=True)
         out[:3] -= change
-        out[3:] -= np.cross(self.com, change)
+        out[3:] -= cross3(self.com, change)
         return out

@@ -47,7 +47,7 @@ import pybullet
 
 from controller.config import load_toml
 from controller.errors import ConfigError
-from controller.orientation import rpy_from_matrix
+from controller.orientation import cross3, rpy_from_matrix
 from controller.robot_model import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF
 from drivers.ati_netft.status import NetFTStatus
 from sim_backend.hand import Hand, OperatorConfig
@@ -202,13 +202,6 @@ def world_urdf(tool: ToolConfig) -> str:
             f'<origin xyz="{tool.payload_xyz_m[0]} {tool.payload_xyz_m[1]} {tool.payload_xyz_m[2]}" rpy="0 0 0"/></joint>'
         )
     return text.replace("</robot>", plate + "</robot>")
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b for 3-vectors; np.cross costs ~20 µs a call, which is most of a physics step."""
-    a0, a1, a2 = a
-    b0, b1, b2 = b
-    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
 
 
 class SawyerWorld:
@@ -435,7 +428,7 @@ class SawyerWorld:
     @property
     def tool_speed(self) -> float:
         """Linear speed of the tool frame origin (m/s)."""
-        v = self.handle_velocity - _cross(self.angular_velocity, self.rotation @ self.plate_com)
+        v = self.handle_velocity - cross3(self.angular_velocity, self.rotation @ self.plate_com)
         return float(np.linalg.norm(v))
 
     def _apply_hand(self) -> None:
@@ -451,7 +444,7 @@ class SawyerWorld:
             self._p.applyExternalTorque(self.body, self.plate_link, (self.rotation[:, 2] * tz).tolist(),
                                         pybullet.WORLD_FRAME)
         f_tool = self.rotation.T @ force
-        self.operator_wrench = np.concatenate([f_tool, _cross(self.plate_com, f_tool) + [0.0, 0.0, tz]])
+        self.operator_wrench = np.concatenate([f_tool, cross3(self.plate_com, f_tool) + [0.0, 0.0, tz]])
 
     def _sensor_load(self) -> np.ndarray:
         """The load of the tool on the sensor, about the sensor origin, in the sensor frame.
@@ -461,7 +454,7 @@ class SawyerWorld:
         """
         reaction = np.array(self._p.getJointState(self.body, self.sensor_joint)[2])
         force = reaction[:3]
-        torque_origin = reaction[3:] + _cross(self.plate_com, force)
+        torque_origin = reaction[3:] + cross3(self.plate_com, force)
         return -np.concatenate([force, torque_origin])
 
 

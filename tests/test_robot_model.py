@@ -72,6 +72,20 @@ def test_tool_frame_jacobian_matches_finite_differences() -> None:
         assert np.abs(kin.Jn - Jn_fd).max() < 1e-5
 
 
+def test_a_tool_fixed_point_s_velocity_matches_finite_differences_of_its_position() -> None:
+    m = SawyerModel(tool_offset=Offset((0.02, -0.01, 0.08), (0.1, 0.0, 0.3)))
+    point = np.array([0.05, -0.02, 0.07])  # tool frame
+    h = 1e-6
+    for q in random_configurations(m, 10):
+        dq = RNG.normal(0.0, 0.5, 7)
+        rotation, v = m.point_velocity(q, dq, point)
+        pa, Ra = m.tool_pose(q + h * dq)
+        pb, Rb = m.tool_pose(q - h * dq)
+        v_fd = ((pa + Ra @ point) - (pb + Rb @ point)) / (2 * h)
+        assert np.abs(v - v_fd).max() < 1e-6
+        np.testing.assert_allclose(rotation, m.tool_pose(q)[1], atol=1e-12)
+
+
 def test_tool_offset_moves_the_tool_frame_along_the_hand_axes() -> None:
     q = np.array(NEUTRAL_POSE)
     hand = SawyerModel().kinematics(q)
