@@ -470,6 +470,8 @@ class CooperativeController:
         phase (engaged, compiled, not stopped)."""
         if self.phase is not Phase.ENGAGED or self.kernel_unavailable is not None or self.safety.stop_reason is not None:
             return
+        if self.tool_load.enabled:  # its kinematics too; the model's data is scratch between calls
+            self.model.point_velocity(inputs.q, inputs.dq, self.tool_load.com)
         dq = inputs.dq if self._velocity_alpha == 1.0 else self._sent + self._filtered_deviation(inputs.dq)
         np.copyto(self._S_scratch, self._S)
         try:

@@ -27,7 +27,6 @@ import math
 
 import numpy as np
 
-from controller.orientation import cross3
 from controller.robot_model import SawyerModel
 
 GRAVITY_M_S2: float = 9.81
@@ -51,8 +50,10 @@ class ToolLoad:
         self.model = model
         self.mass = float(mass_kg)
         self.com = np.asarray(com_m, dtype=float)
-        self._gravity = np.array([0.0, 0.0, -GRAVITY_M_S2])
-        self._biased_force: np.ndarray | None = None  # m·R_bᵀ·g, tool frame (N)
+        self._com = tuple(float(c) for c in com_m)
+        # The per-tick arithmetic is on 3-vectors of Python floats: numpy's per-call cost on arrays this
+        # small, cold between 50 Hz ticks, made the compensation ~140 µs a tick.
+        self._biased_force: tuple[float, float, float] | None = None  # m·R_bᵀ·g, tool frame (N)
         self.reset()
 
     @property
@@ -61,35 +62,50 @@ class ToolLoad:
 
     def reset(self) -> None:
         """Forget the velocity history (the bias posture stays: the sensor keeps its bias)."""
-        self._v_prev: np.ndarray | None = None  # centre-of-mass velocity, base frame (m/s)
+        self._v_prev: list[float] | None = None  # centre-of-mass velocity, base frame (m/s)
         self._stamp_prev: int | None = None
-        self._accel = np.zeros(3)  # last estimate of a_c, base frame (m/s²)
+        self._accel = [0.0, 0.0, 0.0]  # last estimate of a_c, base frame (m/s²)
+
+    def _load(self, rotation: list[list[float]], accel: list[float]) -> tuple[float, float, float]:
+        """m·Rᵀ·(g − a) in the tool frame (N), from R's rows and a (base frame, m/s²)."""
+        m = self.mass
+        d0, d1, d2 = -accel[0], -accel[1], -GRAVITY_M_S2 - accel[2]
+        r0, r1, r2 = rotation
+        return (m * (r0[0] * d0 + r1[0] * d1 + r2[0] * d2), m * (r0[1] * d0 + r1[1] * d1 + r2[1] * d2),
+                m * (r0[2] * d0 + r1[2] * d1 + r2[2] * d2))
 
     def sensor_biased(self, q: np.ndarray) -> None:
         """The sensor was zeroed with the tool hanging still at joint positions ``q`` (rad)."""
         if self.enabled:
             _, rotation = self.model.tool_pose(np.asarray(q, dtype=float))
-            self._biased_force = self.mass * rotation.T @ self._gravity
+            self._biased_force = self._load(rotation.tolist(), [0.0, 0.0, 0.0])
 
     def operator_wrench(self, q: np.ndarray, dq: np.ndarray, wrench: np.ndarray, joint_stamp_ns: int) -> np.ndarray:
         """The operator's wrench (tool frame, N and N·m about the tool origin) from the biased reading
         ``wrench`` at joint positions ``q`` (rad) and measured velocities ``dq`` (rad/s) sampled at
         ``joint_stamp_ns``. Before any :meth:`sensor_biased`, the first posture seen counts as the
-        bias posture."""
-        if not self.enabled or not (np.isfinite(q).all() and np.isfinite(dq).all()):
-            return wrench  # bad joint states are the safety layer's to report, not ours
-        rotation, v_com = self.model.point_velocity(q, dq, self.com)
+        bias posture. Non-finite joint states pass the wrench through: they are the safety layer's
+        to report."""
+        if not self.enabled:
+            return wrench
+        rotation_m, v_com = self.model.point_velocity(q, dq, self.com)
+        rotation, v = rotation_m.tolist(), v_com.tolist()
+        if not math.isfinite(sum(v) + sum(rotation[0]) + sum(rotation[1]) + sum(rotation[2])):
+            return wrench
         if self._biased_force is None:
-            self._biased_force = self.mass * rotation.T @ self._gravity
-        if self._stamp_prev is not None and joint_stamp_ns != self._stamp_prev:
-            dt = (joint_stamp_ns - self._stamp_prev) * 1e-9
-            if dt > 0.0 and self.accel_filter_hz > 0.0:
-                alpha = 1.0 - math.exp(-2.0 * math.pi * self.accel_filter_hz * dt)
-                self._accel = self._accel + alpha * ((v_com - self._v_prev) / dt - self._accel)
+            self._biased_force = self._load(rotation, [0.0, 0.0, 0.0])
         if joint_stamp_ns != self._stamp_prev:
-            self._v_prev, self._stamp_prev = v_com, joint_stamp_ns
-        change = self.mass * rotation.T @ (self._gravity - self._accel) - self._biased_force
-        out = np.array(wrench, dtype=float, copy=True)
-        out[:3] -= change
-        out[3:] -= cross3(self.com, change)
-        return out
+            if self._stamp_prev is not None and self._v_prev is not None:
+                dt = (joint_stamp_ns - self._stamp_prev) * 1e-9
+                if dt > 0.0 and self.accel_filter_hz > 0.0:
+                    alpha = 1.0 - math.exp(-2.0 * math.pi * self.accel_filter_hz * dt)
+                    a = self._accel
+                    self._accel = [a[i] + alpha * ((v[i] - self._v_prev[i]) / dt - a[i]) for i in range(3)]
+            self._v_prev, self._stamp_prev = v, joint_stamp_ns
+        f = self._load(rotation, self._accel)
+        b = self._biased_force
+        c0, c1, c2 = f[0] - b[0], f[1] - b[1], f[2] - b[2]
+        x, y, z = self._com
+        w = wrench.tolist()
+        return np.array((w[0] - c0, w[1] - c1, w[2] - c2,
+                         w[3] - (y * c2 - z * c1), w[4] - (z * c0 - x * c2), w[5] - (x * c1 - y * c0)))
