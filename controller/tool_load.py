@@ -14,9 +14,12 @@ in the tool frame, about the tool origin, is
 with R the tool's orientation, g gravity and a_c the acceleration of the centre of mass (base frame).
 The reading after a bias at posture R_b is F_hand + F_load − m·R_bᵀ·g, so the compensation subtracts
 F_load − m·R_bᵀ·g. The centre of mass's acceleration is the backward difference of its velocity over
-successive joint-state samples (measured q̇, through the model's kinematics); the controller's wrench
-filter then low-passes the compensated wrench, so the estimate and the sensor see the same filter.
-Rotational inertia (I·ω̇) is left out: a plate turned at 1 rad/s² puts < 1 mN·m on the sensor.
+successive joint-state samples (the measured q̇ through the model's kinematics), low-passed at
+``tool.load_accel_filter_hz`` (2 Hz): unfiltered, the differenced samples put ±0.3 N of noise on a
+0.75 kg load, and a person's guiding motions are slower than that. The inertia of faster motion (the
+elastic arm ringing at 25 Hz) stays in the wrench; level 2's σ̇ (controller.levels.WrenchThresholds)
+is what keeps it from driving the push. Rotational inertia (I·ω̇) is left out: a plate turned at
+1 rad/s² puts < 1 mN·m on the sensor.
 
 Units: kg, m, s, N, N·m; base frame z up, gravity along −z.
 """
@@ -40,6 +43,7 @@ class ToolLoad:
         model: the kinematic model (its tool frame is where the wrench is expressed).
         mass_kg: mass beyond the sensor (tool and payload), kg; 0 turns compensation off.
         com_m: that mass's centre of mass in the tool frame (m).
+        accel_filter_hz: cut-off of the low-pass on the estimated acceleration (Hz); 0 = gravity only.
     """
 
     def __init__(self, model: SawyerModel, mass_kg: float, com_m: tuple[float, float, float],
