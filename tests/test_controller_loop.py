@@ -67,6 +67,15 @@ def test_inputs_are_decoded_once_per_payload_and_the_cache_hands_out_copies(loop
     assert np.allclose(loop._inputs(joints, wrench, time.monotonic_ns()).q, 0.5)
 
 
+def test_the_inputs_carry_the_joint_states_header_stamp_for_the_velocity_from_positions(loop: ControllerLoop) -> None:
+    joints, wrench = _Latest(), _Latest()
+    stamp_ns = 1_765_000_000_250_000_000  # the robot's clock, not ours
+    joints.put(JointStateCdr(Stamp.from_ns(stamp_ns), "base", list(ARM_JOINTS), [0.0] * 7, [0.0] * 7, []).encode())
+    wrench.put(wrench_payload([0.0] * 6))
+    inputs = loop._inputs(joints, wrench, time.monotonic_ns())
+    assert inputs.joint_sample_ns == stamp_ns and inputs.joint_stamp_ns != stamp_ns
+
+
 def test_a_bad_payload_is_counted_at_every_tick_it_is_all_there_is_as_before_the_cache(loop: ControllerLoop) -> None:
     joints, wrench = _Latest(), _Latest()
     joints.put(joint_payload([0.0] * 6, names=list(ARM_JOINTS[:6])))  # right_j6 missing
