@@ -32,8 +32,8 @@ def test_experiment1_in_lockstep_holds_roll_and_pitch_covers_half_a_metre_in_x_a
 
 
 def test_experiment1_on_the_realistic_plant_holds_roll_and_pitch_within_bound_and_band() -> None:
-    """Series-elastic joints, a torque-level servo, encoders and a person's hand: with the paper's
-    u1+ = 0.005 roll reached 1.24°; the scenario's 0.05 holds it (README, The controller)."""
+    """Series-elastic joints, a torque-level servo, encoders and a person's hand: with the encoders'
+    velocity roll reached 1.27°; from the positions it holds (README, The controller)."""
     s = lockstep("experiment1", "realistic")
     assert s["safety_stops"] == [] and s["range_m"]["x"] >= 0.5
     within_bounds(s)
