@@ -495,13 +495,13 @@ class CooperativeController:
             self._last_sample = None
             return dq  # for the safety layer to report
         last = self._last_sample
-        if last is not None and sample_ns == last[1] and np.array_equal(q, last[0]):
-            return last[2]  # the sample the last tick used
         velocity = dq
-        if last is not None and 0 < sample_ns - last[1] < self.MIN_SAMPLE_GAP_NS:
-            return last[2]
-        if last is not None and 0 < sample_ns - last[1] <= self.MAX_SAMPLE_GAP_NS:
-            velocity = (q - last[0]) / ((sample_ns - last[1]) * 1e-9)
+        if last is not None:
+            gap = sample_ns - last[1]
+            if (gap == 0 and np.array_equal(q, last[0])) or 0 < gap < self.MIN_SAMPLE_GAP_NS:
+                return last[2]  # the sample the last tick used, or one of a burst
+            if self.MIN_SAMPLE_GAP_NS <= gap <= self.MAX_SAMPLE_GAP_NS:
+                velocity = (q - last[0]) / (gap * 1e-9)
         self._last_sample = (q.copy(), sample_ns, velocity)
         return velocity
 

@@ -190,6 +190,11 @@ class KinematicWorld:
     """Exact joints: what the physics world reports as its samples, readings and ground truth."""
     dq_true = dq_measured = dq
 
+    @property
+    def joint_states_time_s(self) -> float:
+        """When :attr:`q` was sampled (s): now, every step is a sample."""
+        return self.time_s
+
     def set_command(self, dq_cmd: np.ndarray) -> None:
         from sim_backend.physics import clip_command
 

@@ -94,7 +94,7 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
     try:
         while w.time_s < max_s:
             now_ns = int(round(w.time_s * 1e9))
-            sample_ns = int(round(getattr(w, "joint_states_time_s", w.time_s) * 1e9))
+            sample_ns = int(round(w.joint_states_time_s * 1e9))
             inputs = TickInputs(w.q.copy(), w.dq.copy(), w.wrench - bias, now_ns, now_ns, now_ns, sample_ns)
             if record_inputs is not None:
                 record_inputs.append(inputs)

@@ -107,15 +107,24 @@ class ToolConfig:
     payload_xyz_m: tuple[float, float, float] = (0.06, 0.0, 0.06)
     """Payload centre of mass in the sensor frame (m): off the plate centre, so gravity gives a pitch torque."""
 
+    def bodies(self) -> list[tuple[float, np.ndarray, np.ndarray]]:
+        """The rigid bodies the sensor carries: (mass kg, centre of mass m in the sensor frame,
+        inertia kg·m² about it) of the plate and, if carried, the payload."""
+        lx, ly, lz = self.plate_size_m
+        m = self.plate_mass_kg
+        out = [(m, np.array([0.0, 0.0, self.plate_offset_m]),
+                np.diag([m * (ly**2 + lz**2) / 12, m * (lx**2 + lz**2) / 12, m * (lx**2 + ly**2) / 12]))]
+        if self.payload:
+            out.append((self.payload_mass_kg, np.array(self.payload_xyz_m, dtype=float), np.diag([2e-5, 2e-5, 1e-5])))
+        return out
+
     def load(self) -> tuple[float, tuple[float, float, float]]:
         """What the sensor carries, as a cell's controller profile gives it (``tool.load_mass_kg``,
-        ``tool.load_com_m``): the mass (kg) of plate and payload (if carried) and their centre of
-        mass (m, sensor frame)."""
-        parts = [(self.plate_mass_kg, np.array([0.0, 0.0, self.plate_offset_m]))]
-        if self.payload:
-            parts.append((self.payload_mass_kg, np.asarray(self.payload_xyz_m, dtype=float)))
-        mass = sum(m for m, _ in parts)
-        com = sum(m * c for m, c in parts) / mass if mass > 0 else np.zeros(3)
+        ``tool.load_com_m``): the total mass (kg) of :meth:`bodies` and their centre of mass (m,
+        sensor frame)."""
+        parts = self.bodies()
+        mass = sum(m for m, _, _ in parts)
+        com = sum(m * c for m, c, _ in parts) / mass if mass > 0 else np.zeros(3)
         return float(mass), (float(com[0]), float(com[1]), float(com[2]))
 
 
@@ -316,14 +325,7 @@ class SawyerWorld:
         mass = np.array(p.calculateMassMatrix(self.body, [float(x) for x in cfg.start_q]))
         parts = ServoParts(cfg.velocity_loop, cfg.gravity_model, cfg.elasticity, cfg.friction)
         self.servo = SeriesElasticServo(parts, self.effort, np.diag(mass), self.dt)
-        t = cfg.tool
-        lx, ly, lz = t.plate_size_m
-        m = t.plate_mass_kg
-        tool = [(m, np.array([0.0, 0.0, t.plate_offset_m]),
-                 np.diag([m * (ly**2 + lz**2) / 12, m * (lx**2 + lz**2) / 12, m * (lx**2 + ly**2) / 12]))]
-        if t.payload:
-            tool.append((t.payload_mass_kg, np.array(t.payload_xyz_m), np.diag([2e-5, 2e-5, 1e-5])))
-        self.gravity = GravityModel(cfg.gravity_model, tool, cfg.gravity_m_s2)
+        self.gravity = GravityModel(cfg.gravity_model, cfg.tool.bodies(), cfg.gravity_m_s2)
         self._gravity_every = max(1, int(round(1.0 / (cfg.gravity_model.rate_hz * self.dt))))
         self.gravity_torque = self.gravity.torques(self.q_measured)
         """The gravity model's torques in use (N·m), refreshed at ``gravity_model.rate_hz``."""
