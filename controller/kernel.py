@@ -896,7 +896,7 @@ def _safety_filter(p, s, q):
     for i in range(NQ):
         x[i] = min(max(0.0, lo[i]), hi[i])
     pr = p.protected
-    split = False  # the protected part does not fit: admit each level on its own, and no push
+    split = False  # the protected part does not fit: admit it scaled as one, and no push
     if pr > 0:
         fits = True
         for i in range(NQ):
@@ -907,8 +907,7 @@ def _safety_filter(p, s, q):
         else:
             split = True
     if split:
-        for lv in range(pr):
-            _admit(s, prev, ts, s.contrib[lv], lo, hi, False, cap)
+        _admit(s, prev, ts, s.high, lo, hi, False, cap)
     _admit(s, prev, ts, s.blk_rest, lo, hi, False, cap)
     if not split:
         _admit(s, prev, ts, s.blk_push, s.lo_t, s.hi_t, True, share * cap)

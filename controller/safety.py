@@ -10,9 +10,10 @@ q̇_c = q̇_prev + Tₛ·Σᵢ Δq̈ᵢ, the sum of the priority levels' contrib
 
 It does so *without breaking the priorities*. All limits are convex in q̈ (a box for 1–3, a ball in
 tool velocity for 4), so a contribution can be scaled by the largest s ∈ [0, 1] that keeps the sum
-inside them. The protected contributions (the joint-limit guard and level 1) are admitted first and
-whole; if a limit blocks them, the part of the previous command they leave free (the motion the
-operator drove) is braked as little as needed to make room. The remaining levels are then admitted
+inside them. The protected contributions (the joint-limit guard and level 1) are admitted first,
+whole if they fit and otherwise scaled together (the engaged controller's admission) or with the
+part of the previous command they leave free (the motion the operator drove) braked as little as
+needed to make room (the other callers'). The remaining levels are then admitted
 as one block, scaled together. Each lower contribution lies in the null space of the higher ones, so
 scaling it never disturbs them; clipping joints one by one would, and scaling level 2 and level 3
 separately would cut level 3's cleanup of level 2's side effects on roll and pitch first.
@@ -294,8 +295,12 @@ class SafetyLayer:
         """The engaged controller's admission: ``blocks`` are the protected levels, the corrections
         and the push (rad/s²), in that order.
 
-        1. The protected levels pass whole if they fit the box [lo, hi]; else each is admitted as
-           far as it fits and the push is left out (level 2 yields to the guard and level 1).
+        1. The protected levels pass whole if they fit the box [lo, hi]; else they are admitted
+           together, scaled by the largest factor that fits, and the push is left out (level 2
+           yields to the guard and level 1). Together, not one after the other: level 1's rows
+           cancel what the guard's answer does to roll and pitch, and a guard admitted first had
+           taken the box that this cancelling needed (a push into the reach floor lost roll by
+           2.4° while the guard braked).
         2. The corrections (the speed reduction) are admitted as far as they fit the box.
         3. The push is admitted as far as it fits ``push_box`` and the speed cap less the reserve.
         4. If the tool is still above the speed cap (the protected levels, or the Jacobian's change
@@ -318,8 +323,10 @@ class SafetyLayer:
             c = [x[i] + high[i] for i in range(n)]
             if all(lo_l[i] <= c[i] <= hi_l[i] for i in range(n)):
                 x = c
-            else:
-                rest = list(blocks[:protected]) + rest[:-1]
+            else:  # scaled together, so level 1 still cancels what the guard does to roll and pitch
+                s = self._room(x, high, lo_l, hi_l)
+                x = [x[i] + s * high[i] for i in range(n)]
+                rest = rest[:-1]
         push = len(blocks) - 1 - protected if len(rest) == len(blocks) - protected else -1
         for k, block in enumerate(rest):
             if k == push:

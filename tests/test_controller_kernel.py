@@ -128,7 +128,7 @@ def _random_push_inputs(seed: int, seconds: float = 12.0) -> list[TickInputs]:
 
 def test_random_pushes_into_the_workspace_edges_agree_with_numpy_at_every_tick() -> None:
     seen: dict[str, int] = {}
-    for seed in range(3):
+    for seed in (0, 3, 4):  # seeds whose pushes bring level 1 in (seeds 1 and 2: under 10 ticks)
         for row, n in replay({}, _random_push_inputs(seed)).items():
             seen[row] = seen.get(row, 0) + n
     assert seen.get("level1.roll", 0) + seen.get("level1.pitch", 0) > 50

@@ -52,20 +52,22 @@ def _push_run(seed: int, seconds: float = 12.0) -> dict:
 
 @pytest.fixture(scope="module")
 def push_runs() -> list[dict]:
-    return [_push_run(seed) for seed in range(8)]
+    return [_push_run(seed) for seed in range(24)]
 
 
 def test_random_pushes_into_the_workspace_edges_end_without_a_protective_stop(push_runs) -> None:
     # Before the push was admitted last and held back by the barrier, 5 of 12 such runs ended in
     # orientation_lost or guard_violated (the issue counted 6), with roll or pitch up to 9° out.
     assert [r["stops"] for r in push_runs] == [[]] * len(push_runs)
-    assert sum(bool(r["guard"]) for r in push_runs) >= 4  # the pushes do reach the guard
+    assert sum(bool(r["guard"]) for r in push_runs) >= 12  # the pushes do reach the guard
     assert max(r["worst_deg"] for r in push_runs) < 4.0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 13's target, not met yet: 8 of 24 seeds pass 1° + band by "
-                                       "0.03–1.9° (see the closing note); strict, so meeting it is noticed")
 def test_random_pushes_keep_roll_and_pitch_within_bound_and_band(push_runs) -> None:
+    """Where the guard's rows and level 1's do not fit the acceleration box together, the safety
+    layer scales them as one (``SafetyLayer._limited_ordered``). Admitted one after the other, the
+    guard's brake took the box and 8 of these 24 runs lost roll or pitch, by up to 3.4° (seed 8,
+    pushed into the reach floor)."""
     band = math.degrees(TS * load_config().level1.u_plus)
     assert max(r["worst_deg"] for r in push_runs) <= 1.0 + band
 
@@ -104,9 +106,9 @@ def test_a_constant_yaw_torque_turns_the_tool_into_the_wrist_limit_without_a_sto
     assert yaw_run["worst_deg"] < 1.5
 
 
-@pytest.mark.xfail(strict=True, reason="issue 13's target, not met yet: pitch reaches 1.25° against 1° + band "
-                                       "once j6 is at its margin and yaw goes on through the other joints")
 def test_a_constant_yaw_torque_keeps_roll_and_pitch_within_bound_and_band(yaw_run) -> None:
+    """Once j6 is at its margin and yaw goes on through the other joints, the guard and level 1 are
+    admitted together; one after the other, pitch reached 1.25°."""
     assert yaw_run["worst_deg"] <= 1.0 + yaw_run["band_deg"]
 
 
