@@ -115,26 +115,43 @@ async def _run_ft(args: argparse.Namespace) -> int:
     from drivers.ati_netft.errors import NetFTError
     from drivers.ati_netft.rdt import RDT_PORT
 
+    # Report what came, even when part of the box is missing: without its web page the stream is
+    # still read, in raw counts (calibration null, with the reason). Fail only on what was asked
+    # for: records on the stream always, the rate with --rate, the bias with --bias.
     host, port = _host_port(args.sensor, RDT_PORT)
+    cal_missing: str | None = None
+    errors: list[str] = []
     try:
         if args.counts_per_force is not None or args.counts_per_torque is not None:
             if args.counts_per_force is None or args.counts_per_torque is None:
                 raise NetFTError("give both --counts-per-force and --counts-per-torque, or neither")
             cal = Calibration(args.counts_per_force, args.counts_per_torque, args.force_unit, args.torque_unit)
         else:
-            cal = await asyncio.to_thread(fetch_calibration, host, args.http_port)
+            try:
+                cal = await asyncio.to_thread(fetch_calibration, host, args.http_port)
+            except NetFTError as exc:
+                cal_missing = f"{exc}; the stream is read in raw counts"
+                cal = Calibration(1.0, 1.0, "N", "Nm", source="none: raw counts")
+                print(f"cotrans ft: no calibration: {cal_missing}", file=sys.stderr)
         if args.rate is not None:
-            await asyncio.to_thread(set_rdt_rate, host, args.rate, args.http_port)
+            try:
+                await asyncio.to_thread(set_rdt_rate, host, args.rate, args.http_port)
+            except NetFTError as exc:
+                errors.append(f"--rate {args.rate}: {exc}")
         async with NetFTClient(host, port, calibration=cal, buffered=args.buffered) as ft:
             if args.bias:
-                await ft.bias()
+                try:
+                    await ft.bias()
+                except NetFTError as exc:
+                    errors.append(f"--bias: {exc}")
             deadline = None if args.duration is None else asyncio.get_running_loop().time() + args.duration
             while deadline is None or asyncio.get_running_loop().time() < deadline:
                 await asyncio.sleep(0.2 if deadline is None else min(0.2, max(0.0, deadline - asyncio.get_running_loop().time())))
                 if not args.json and ft.latest is not None:
                     w, st = ft.latest.wrench, ft.stats
+                    unit_f, unit_t = ("counts", "counts") if cal_missing else ("N", "N·m")
                     print(
-                        f"F [{w[0]:8.3f} {w[1]:8.3f} {w[2]:8.3f}] N  T [{w[3]:7.4f} {w[4]:7.4f} {w[5]:7.4f}] N·m  "
+                        f"F [{w[0]:8.3f} {w[1]:8.3f} {w[2]:8.3f}] {unit_f}  T [{w[3]:7.4f} {w[4]:7.4f} {w[5]:7.4f}] {unit_t}  "
                         f"{st.rate_hz:7.1f} Hz good {st.good} lost {st.lost} ooo {st.out_of_order} "
                         f"dup {st.duplicate} bad {st.bad_datagrams} status 0x{ft.latest.status:08x}",
                         flush=True,
@@ -144,13 +161,21 @@ async def _run_ft(args: argparse.Namespace) -> int:
     except NetFTError as exc:
         print(f"cotrans ft: {exc}", file=sys.stderr)
         return 2
+    if latest is None:
+        errors.append(f"no RDT records from {host}:{port} ({stats['bad_datagrams']} bad datagrams)")
     if args.json:
         keys = ("good", "lost", "out_of_order", "duplicate", "bad_datagrams", "error_status", "rate_hz")
         doc = {k: stats[k] for k in keys}
-        doc["last_wrench"] = list(latest.wrench) if latest is not None else None
-        doc["units"] = {"force": "N", "torque": "N·m"}
+        raw = None if latest is None else [float(x) for x in latest.wrench]
+        doc["last_wrench"] = None if cal_missing else raw
+        doc["last_counts"] = raw if cal_missing else None
+        doc["calibration_missing"] = cal_missing
+        doc["units"] = {"force": "counts", "torque": "counts"} if cal_missing else {"force": "N", "torque": "N·m"}
+        doc["errors"] = errors
         print(json.dumps(doc))
-    return 0
+    for e in errors:
+        print(f"cotrans ft: {e}", file=sys.stderr)
+    return 1 if errors else 0
 
 
 def cmd_ft(args: argparse.Namespace) -> int:
@@ -197,14 +222,19 @@ async def _run_robot(args: argparse.Namespace) -> int:
     from drivers.intera_udp.errors import InteraError
     from drivers.intera_udp.sawyer import SawyerLink
 
+    # Report what came, even when part of the robot is missing; fail only on what was asked for:
+    # joint states always, the robot's state (and the enable) with --enable.
+    error: str | None = None
     try:
         async with SawyerLink(args.master, advertise_host=args.advertise, prefer_udp=not args.tcp) as robot:
-            await robot.wait_for_state(5.0)
             if args.enable:
-                await robot.enable()
+                try:
+                    await robot.enable()
+                except InteraError as exc:
+                    error = f"--enable: {exc}"
             loop = asyncio.get_running_loop()
             deadline = None if args.duration is None else loop.time() + args.duration
-            while deadline is None or loop.time() < deadline:
+            while error is None and (deadline is None or loop.time() < deadline):
                 await asyncio.sleep(0.5 if deadline is None else max(0.0, min(0.5, deadline - loop.time())))
                 if not args.json and robot.arm is not None:
                     s = robot.stats()
@@ -213,15 +243,25 @@ async def _run_robot(args: argparse.Namespace) -> int:
                     print(f"q [{q}] rad  {js['rate_hz']:6.1f} Hz {js['transport']} gaps {js['gaps']}  "
                           f"enabled {st.get('enabled')} stopped {st.get('stopped')}", flush=True)
             stats = robot.stats()
+            state_reason = await robot.missing_state_reason()
             last = None if robot.arm is None else [float(x) for x in robot.arm.position]
-    except InteraError as exc:
+    except InteraError as exc:  # the master or our own node: nothing could be asked of the robot
         print(f"cotrans robot: {exc}", file=sys.stderr)
         return 2
+    if error is None and last is None:
+        error = (f"no complete joint states on /robot/joint_states "
+                 f"({stats['joint_states']['received']} received, {stats['joint_states']['incomplete']} incomplete)")
+    if state_reason is not None:
+        print(f"cotrans robot: no /robot/state: {state_reason}", file=sys.stderr)
     if args.json:
         from controller.robot_model import ARM_JOINTS
 
         print(json.dumps({"joint_states": stats["joint_states"], "robot_state": stats["robot_state"],
-                          "names": list(ARM_JOINTS), "last_position": last}))
+                          "robot_state_missing": state_reason, "names": list(ARM_JOINTS),
+                          "last_position": last, "error": error}))
+    if error is not None:
+        print(f"cotrans robot: {error}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -522,7 +562,10 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--duration", type=float, help="stop after this many seconds")
     ft.add_argument("--bias", action="store_true", help="hardware-bias the sensor after starting")
     ft.add_argument("--buffered", action="store_true", help="buffered streaming (several records per datagram)")
-    ft.add_argument("--json", action="store_true", help="print the final statistics as one JSON object")
+    ft.add_argument("--json", action="store_true",
+                    help="print the final statistics as one JSON object. Without the box's web page the stream "
+                         "is read in raw counts (calibration_missing says why); exit 1 if --rate or --bias "
+                         "fails, 2 if no stream comes")
     ft.add_argument("--counts-per-force", type=float, help="override cfgcpf when the box has no HTTP")
     ft.add_argument("--counts-per-torque", type=float, help="override cfgcpt when the box has no HTTP")
     ft.add_argument("--force-unit", default="N", help="units of the override (default N)")
@@ -599,7 +642,9 @@ def build_parser() -> argparse.ArgumentParser:
     rb = sub.add_parser("robot", help="talk to a Sawyer over ROS 1 and print its state and joint states")
     rb.add_argument("--master", required=True, help="the robot's ROS master URI, e.g. http://sawyer.local:11311")
     rb.add_argument("--advertise", default="127.0.0.1", help="the IP of this machine that the robot can reach")
-    rb.add_argument("--enable", action="store_true", help="enable the arm")
+    rb.add_argument("--enable", action="store_true",
+                    help="enable the arm (needs /robot/state). Exit 1 if the enable fails or no joint states "
+                         "come; a missing /robot/state alone is reported, not fatal; exit 2 if the master fails")
     rb.add_argument("--duration", type=float, help="stop after this many seconds")
     rb.add_argument("--tcp", action="store_true", help="joint states over TCPROS instead of UDPROS")
     rb.add_argument("--json", action="store_true", help="print the final statistics as one JSON object")

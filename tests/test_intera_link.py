@@ -6,10 +6,13 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import queue
 import shutil
 import socket
 import struct
 import subprocess
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -251,3 +254,68 @@ def test_cli_robot_json_against_the_emulated_robot(emulator_master, capsys) -> N
     assert doc["joint_states"]["transport"] in ("UDPROS", "TCPROS") and doc["joint_states"]["received"] > 50
     assert doc["robot_state"]["enabled"] is True and doc["names"][0] == "right_j0"
     assert doc["last_position"][3] == pytest.approx(2.18)
+
+
+def _publish_joint_states_only(ready: "queue.Queue[str]", stop: "threading.Event") -> None:
+    """A master and one node publishing /robot/joint_states at 100 Hz, and no /robot/state (the
+    robot's Intera node half up): the case where ``cotrans robot`` used to blame the master."""
+    from drivers.intera_udp.ros1_msgs import Header
+    from controller.robot_model import ARM_JOINTS as NAMES
+
+    async def run() -> None:
+        async with EmulatedRosMaster(port=0) as master, RosNode("/joint_states_only", master.uri) as node:
+            pub = await node.publisher("/robot/joint_states", JointState)
+            ready.put(master.uri)
+            seq = 0
+            while not stop.is_set():
+                seq += 1
+                pub.publish(JointState(Header.at(time.time(), seq), list(NAMES), [0.1] * 7, [0.0] * 7, [0.0] * 7))
+                await asyncio.sleep(0.01)
+
+    asyncio.run(run())
+
+
+@pytest.fixture
+def joint_states_only_master():
+    ready: queue.Queue[str] = queue.Queue()
+    stop = threading.Event()
+    thread = threading.Thread(target=_publish_joint_states_only, args=(ready, stop), daemon=True)
+    thread.start()
+    try:
+        yield ready.get(timeout=10)
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+
+
+def test_cli_robot_reports_the_joint_states_and_why_the_robot_state_is_missing(joint_states_only_master, capsys) -> None:
+    from bridge.cli import main
+
+    assert main(["robot", "--master", joint_states_only_master, "--duration", "2", "--json"]) == 0
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out.strip().splitlines()[-1])
+    assert doc["joint_states"]["received"] > 50 and doc["last_position"] == pytest.approx([0.1] * 7)
+    assert doc["robot_state"] is None and doc["error"] is None
+    assert "no node publishes /robot/state" in doc["robot_state_missing"]
+    assert "joint states are coming" in doc["robot_state_missing"] and "master answers" in doc["robot_state_missing"]
+    assert "no /robot/state" in captured.err
+
+
+def test_cli_robot_enable_without_a_robot_state_fails_with_the_reason(joint_states_only_master, capsys) -> None:
+    from bridge.cli import main
+
+    assert main(["robot", "--master", joint_states_only_master, "--enable", "--duration", "1", "--json"]) == 1
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out.strip().splitlines()[-1])
+    assert doc["error"].startswith("--enable: no /robot/state within 5 s: the master answers, but no node publishes")
+    assert doc["joint_states"]["received"] > 50  # still reported
+
+
+def test_cli_robot_with_no_master_exits_2_naming_the_master(capsys) -> None:
+    from bridge.cli import main
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert main(["robot", "--master", f"http://127.0.0.1:{port}", "--duration", "0.5", "--json"]) == 2
+    assert f"cannot reach the ROS master at http://127.0.0.1:{port}/" in capsys.readouterr().err

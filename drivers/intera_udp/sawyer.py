@@ -138,12 +138,40 @@ class SawyerLink:
     # --- robot commands ----------------------------------------------------------------------------
 
     async def wait_for_state(self, timeout_s: float = 5.0) -> RobotAssemblyState | AssemblyState:
+        """The first ``/robot/state``; :class:`InteraError` naming why (see :meth:`missing_state_reason`)
+        if none comes within ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         while self.state is None:
             if time.monotonic() > deadline:
-                raise InteraError(f"no /robot/state within {timeout_s:.0f} s; is the robot's master reachable?")
+                reason = await self.missing_state_reason()
+                raise InteraError(f"no /robot/state within {timeout_s:.0f} s: {reason}")
             await asyncio.sleep(0.02)
         return self.state
+
+    async def missing_state_reason(self) -> str | None:
+        """Why no ``/robot/state`` has come, in words, or None if one has. Asks the master who
+        publishes it, so the answer tells a silent publisher from a missing one from a master that
+        does not answer (and says whether the joint states, at least, are there)."""
+        if self.state is not None:
+            return None
+        joints = (f"the joint states are coming ({self.joint_sub.stats.received} so far)"
+                  if self.joint_sub.stats.received else "no joint states either")
+        try:
+            system = await self.node.master.get_system_state()
+            publishers = {str(topic): list(nodes) for topic, nodes in system[0]}
+        except InteraError as exc:
+            return f"{exc}; {joints}"
+        except (TypeError, ValueError, IndexError):
+            return f"the master's getSystemState answer is malformed; {joints}"
+        nodes = publishers.get("/robot/state", [])
+        if not nodes:
+            return f"the master answers, but no node publishes /robot/state; {joints}. Is the robot's Intera node up?"
+        connected = self.state_sub.connected_publishers()
+        if not connected:
+            error = self.state_sub.stats.last_error or "no connection yet"
+            return (f"{', '.join(nodes)} publish /robot/state, but this node could not connect to them "
+                    f"({error}); {joints}")
+        return f"connected to {', '.join(connected)} for /robot/state, but no message has come; {joints}"
 
     async def enable(self, timeout_s: float = 5.0) -> None:
         """Enable the arm (resetting a stop first), publishing until the state says enabled."""
