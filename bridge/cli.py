@@ -463,7 +463,51 @@ def cmd_controller(args: argparse.Namespace) -> int:
 def _zenoh_from(args: argparse.Namespace):
     from bridge.zenoh_io import ZenohConfig
 
-    return ZenohConfig(mode=args.mode, listen=(), connect=tuple(args.connect or ["tcp/127.0.0.1:7447"]))
+    return ZenohConfig(mode=args.mode, listen=(), connect=tuple(args.connect or ["tcp/127.0.0.1:7447"]),
+                       config_file=getattr(args, "zenoh_config", None) or "")
+
+
+def cmd_reset(args: argparse.Namespace) -> int:
+    """Ask the bridge and the controller to reset their latched stops; each answers for itself."""
+    from bridge.stops import ResetReply
+    from bridge.zenoh_io import Keys, open_session
+
+    keys = Keys(args.robot)
+    pending = {role: key for role, key in (("bridge", keys.bridge_reset), ("controller", keys.controller_reset))
+               if not args.only or role == args.only}
+    replies: dict[str, ResetReply] = {}
+    bad: list[str] = []
+    session = open_session(_zenoh_from(args))
+    try:
+        deadline = time.monotonic() + args.timeout
+        # A fresh session learns of the queryables within a moment: ask again, only who has not answered.
+        while pending and time.monotonic() < deadline:
+            for role, key in list(pending.items()):
+                for r in session.get(key, timeout=max(0.5, deadline - time.monotonic())):
+                    if not r.ok:
+                        continue
+                    try:
+                        replies[role] = ResetReply.from_json(r.ok.payload.to_string())
+                    except ValueError as exc:
+                        bad.append(f"{role}: {exc}")
+                    pending.pop(role, None)
+            if pending:
+                time.sleep(0.2)
+    finally:
+        session.close()
+    missing = [f"no answer from the {role} on {key} within {args.timeout:g} s: is it running, and may this "
+               f"identity reset? (under the secure profile only `operator` may)" for role, key in pending.items()]
+    if args.json:
+        print(json.dumps({"ok": not missing and not bad and all(r.ok for r in replies.values()),
+                          "replies": [json.loads(r.to_json()) for r in replies.values()], "missing": missing + bad}))
+    else:
+        for role, r in replies.items():
+            print(f"{role}: {'ok' if r.ok else 'REFUSED'}, {r.state}: {r.reason}")
+        for line in missing + bad:
+            print(f"cotrans reset: {line}", file=sys.stderr)
+    if missing or bad:
+        return 2
+    return 0 if all(r.ok for r in replies.values()) else 1
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -673,9 +717,22 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint(s) (default tcp/127.0.0.1:7447)")
         p.add_argument("--mode", default="peer", help="Zenoh mode (peer or client)")
         p.add_argument("--robot", default="sawyer", help="the <robot> of the key space")
+        p.add_argument("--zenoh-config", help="a zenoh json5 file for this session (an identity under the secure profile)")
         if name == "monitor":
             p.add_argument("--json", action="store_true", help="one JSON line per second")
         p.set_defaults(func=cmd_record if name == "record" else cmd_monitor)
+
+    rs = sub.add_parser("reset", help="reset the latched protective stops of the bridge and the controller")
+    rs.add_argument("--robot", default="sawyer", help="the <robot> of the key space")
+    rs.add_argument("--only", choices=("bridge", "controller"), help="reset one of them only")
+    rs.add_argument("--connect", action="append", default=[], help="Zenoh endpoint(s) (default tcp/127.0.0.1:7447)")
+    rs.add_argument("--mode", default="peer", help="Zenoh mode (peer or client)")
+    rs.add_argument("--zenoh-config", help="a zenoh json5 file (deploy/zenoh/client-operator.json5 under the secure profile)")
+    rs.add_argument("--timeout", type=float, default=5.0, help="how long to wait for both answers (s, default 5)")
+    rs.add_argument("--json", action="store_true",
+                    help='one JSON object {"ok", "replies", "missing"}. Exit 0 if all cleared (or had nothing), '
+                         "1 if one refused (the cause is still there), 2 if one did not answer")
+    rs.set_defaults(func=cmd_reset)
 
     rt = sub.add_parser("router", help="a Zenoh router (Python session in router mode) for multi-host cells")
     rt.add_argument("--listen", action="append", default=[],

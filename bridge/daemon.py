@@ -12,13 +12,17 @@ the previous one) and passes the safety layer (velocity, acceleration and tool-s
 the wrench its RDT arrival, the command the controller's put; the command's latency to the robot's
 socket is reported in the health, with cumulative histograms of it and of its parts (put → this
 process's Zenoh callback, callback → the event loop running it) and of the wrench's datagram → put.
-Watchdogs, evaluated every ``watchdog.period_s``:
-
-* stale command → ramp to zero within the acceleration limits, then stop sending (the robot's own
-  command timeout holds the arm);
-* stale wrench, stale joint states, the controller's liveliness token gone, |F| over the limit →
-  protective stop: ramp to zero, say why on ``…/bridge/health``; the stop clears once the cause has
-  cleared (the controller latches its own stop and must be reset there).
+Watchdogs, evaluated every ``watchdog.period_s``, latch a protective stop (:mod:`bridge.stops`):
+ramp to zero within the acceleration limits, then stop sending (the robot's own command timeout
+holds the arm), and say why on ``…/bridge/health``. The causes: a stale wrench or stale joint
+states, commands that stop coming while engaged, the controller's liveliness token gone, |F| over
+the limit, and the robot's own state (``/robot/state``: e-stop button, error, stopped, disabled).
+A cause counts once its input has been seen (the wrench, the joint states, the controller's token,
+the robot enabled): before that the bridge is idle and waits (``waiting`` in the health), forwarding
+nothing. A stop stays latched until an operator resets it (``cotrans reset``, a query on
+``…/bridge/reset``); the reset is refused, with the reason, while a cause is still there. A reset of
+the robot's own stop or disable runs the SDK's sequence first (reset, then enable), unless its
+e-stop button is pressed.
 """
 
 from __future__ import annotations
@@ -40,12 +44,14 @@ from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
 from bridge.latency import LatencyHistogram
 from bridge.realtime import enter_realtime
 from bridge.site_config import SiteConfig
+from bridge.stops import ResetReply, StopLatch
 from bridge.zenoh_io import CDR, JSON, Keys, open_session
 from controller.config import SafetyConfig
 from controller.robot_model import ARM_JOINTS, SawyerModel
 from controller.safety import SafetyLayer
 from drivers.ati_netft.calibration import Calibration, resolve_calibration
 from drivers.ati_netft.client import NetFTClient, Sample
+from drivers.intera_udp.errors import InteraError
 from drivers.intera_udp.sawyer import ArmState, SawyerLink
 
 log = logging.getLogger(__name__)
@@ -107,8 +113,11 @@ class BridgeDaemon:
         self.arm_t = 0.0
         self.last_force = 0.0
         self.controller_alive = False
-        self.stop_reason: dict[str, Any] | None = None
-        self.stops = 0
+        self.controller_seen = False
+        """The controller's token has been seen: its loss is a stop from then on."""
+        self.robot_enabled_seen = False
+        """The robot has reported itself enabled: its stop, disable or error is a stop from then on."""
+        self.latch = StopLatch("bridge")
         self.bad_commands = 0
         self.forwarded = 0
         self.ramping_after_stale = False
@@ -196,6 +205,15 @@ class BridgeDaemon:
             self.cmd_delivery_hist.add_ns(now - sent_ns)
         loop.call_soon_threadsafe(self._on_cmd, sample.payload.to_bytes(), sent_ns, now)
 
+    @property
+    def stop_reason(self) -> dict[str, Any] | None:
+        """The latched stop (:meth:`bridge.stops.Stop.as_dict`), or None."""
+        return None if self.latch.stop is None else self.latch.stop.as_dict()
+
+    @property
+    def stops(self) -> int:
+        return self.latch.stops
+
     def _on_cmd(self, payload: bytes, sent_ns: int | None = None, received_ns: int | None = None) -> None:
         if received_ns is not None:
             self.cmd_handoff_hist.add_ns(time.monotonic_ns() - received_ns)
@@ -211,7 +229,8 @@ class BridgeDaemon:
                 log.warning("bridge: bad command on %s (%s); further ones are only counted", self.keys.cmd, exc)
             return
         self.cmd, self.cmd_t = dq, time.monotonic()
-        if self.link is not None and self.stop_reason is None:
+        if self.link is not None and self.latch.stop is None and self.waiting(self.cmd_t) is None:
+            self.latch.engage()
             self._forward(self.link)
             if sent_ns is not None:
                 latency = time.monotonic_ns() - sent_ns
@@ -220,19 +239,51 @@ class BridgeDaemon:
 
     def _on_alive(self, kind: zenoh.SampleKind) -> None:
         self.controller_alive = kind == zenoh.SampleKind.PUT
+        self.controller_seen = self.controller_seen or self.controller_alive
 
     # --- watchdogs ------------------------------------------------------------------------------------
 
+    def _robot_cause(self) -> tuple[str, str] | None:
+        """The robot's own state as a stop cause, once it has been enabled (see :meth:`waiting`)."""
+        state = self.link.state if self.link is not None else None
+        if state is None or not self.robot_enabled_seen:
+            return None
+        if state.estop_button == 1:  # ESTOP_BUTTON_PRESSED
+            return "robot_estop", "the robot's e-stop button is pressed"
+        if state.error:
+            return "robot_error", "the robot reports an error"
+        if state.stopped:
+            return "robot_stopped", f"the robot reports itself stopped (e-stop source {state.estop_source})"
+        if not state.enabled:
+            return "robot_disabled", "the robot reports itself disabled"
+        return None
+
     def _stop_cause(self, now: float) -> tuple[str, str] | None:
+        """The first stop cause present now, as (code, sentence), among the inputs seen so far."""
         w = self.cfg.watchdog
-        if now - self.wrench_t > w.wrench_timeout_s:
+        if self.wrench_t and now - self.wrench_t > w.wrench_timeout_s:
             return "stale_wrench", f"no wrench for {(now - self.wrench_t) * 1e3:.0f} ms (limit {w.wrench_timeout_s * 1e3:.0f} ms)"
-        if now - self.arm_t > w.joint_state_timeout_s:
+        if self.arm_t and now - self.arm_t > w.joint_state_timeout_s:
             return "stale_joint_state", f"no joint states for {(now - self.arm_t) * 1e3:.0f} ms"
-        if w.require_controller_alive and not self.controller_alive:
+        if w.require_controller_alive and self.controller_seen and not self.controller_alive:
             return "controller_lost", "the controller's liveliness token is gone"
         if self.last_force > w.force_limit_n:
             return "force_limit", f"|F| = {self.last_force:.1f} N exceeds {w.force_limit_n:.1f} N"
+        return self._robot_cause()
+
+    def waiting(self, now: float) -> str | None:
+        """What the bridge waits for before it forwards a command (idle, not a stop), or None."""
+        link = self.link
+        if link is not None and link.state is not None and link.state.enabled and not link.state.stopped:
+            self.robot_enabled_seen = True
+        if not self.wrench_t:
+            return "no wrench yet"
+        if not self.arm_t:
+            return "no joint states yet"
+        if self.cfg.watchdog.require_controller_alive and not self.controller_seen:
+            return "the controller's liveliness token has not appeared yet"
+        if link is not None and link.state is not None and not self.robot_enabled_seen:
+            return "the robot has not reported itself enabled yet"
         return None
 
     def _send(self, link: SawyerLink, out: np.ndarray) -> None:
@@ -262,27 +313,57 @@ class BridgeDaemon:
         self._send(link, self.safety.filter(self.sent, [(self.cmd - self.sent) / self.safety.ts], q, J))
 
     def _step(self, link: SawyerLink) -> None:
-        """The periodic watchdog: latch or clear a stop; ramp to zero while stopped or stale."""
+        """The periodic watchdog: latch a stop; ramp to zero while stopped or stale."""
         now = time.monotonic()
+        self.waiting(now)  # notes the robot enabled
         cause = self._stop_cause(now)
-        if cause is not None and self.stop_reason is None:
-            self.stops += 1
-            self.stop_reason = {"code": cause[0], "detail": cause[1], "t": time.time()}
-            log.warning("bridge protective stop: %s", cause[1])
-        elif cause is None and self.stop_reason is not None:
-            self.stop_reason = None
         stale_cmd = self.cmd is None or now - self.cmd_t > self.cfg.watchdog.command_timeout_s
-        if (self.stop_reason is not None or stale_cmd) and self.sent.any():
+        if cause is None and stale_cmd and self.latch.state == "engaged":
+            age = now - self.cmd_t
+            cause = "stale_command", (f"no command for {age * 1e3:.0f} ms "
+                                      f"(limit {self.cfg.watchdog.command_timeout_s * 1e3:.0f} ms)")
+        if cause is not None and self.latch.latch(cause[0], cause[1], time.time()):
+            log.warning("bridge protective stop: %s; latched until `cotrans reset`", cause[1])
+        if (self.latch.stop is not None or stale_cmd) and self.sent.any():
             self._clamp_over_elapsed()
             self._send(link, self.safety.stop_step(self.sent))
         # At rest nothing is sent: the robot's own timeout holds the arm.
 
+    async def reset(self) -> ResetReply:
+        """The operator's reset (see the module docstring): refused while a cause is there. If what
+        is there is the robot's own stop or disable (no e-stop pressed), the robot is reset and
+        enabled first (the SDK's sequence), and the causes are looked at again."""
+        now = time.monotonic()
+        cause = self._stop_cause(now)
+        link = self.link
+        if cause is not None and cause[0] in ("robot_stopped", "robot_disabled") and link is not None:
+            try:
+                await link.enable(timeout_s=3.0)
+            except InteraError as exc:
+                return self.latch.reset(f"{cause[1]}, and enabling it failed: {exc}")
+            cause = self._stop_cause(time.monotonic())
+        reply = self.latch.reset(None if cause is None else cause[1])
+        if reply.ok and self.latch.stop is None:
+            self.cmd = None  # a command from before the stop is no reason to move; wait for a new one
+            log.warning("bridge: %s", reply.reason)
+        return reply
+
+    def _on_reset_query(self, query: zenoh.Query) -> None:
+        """The Zenoh queryable's callback, on the event loop: answer with :meth:`reset`'s reply."""
+        async def answer() -> None:
+            reply = await self.reset()
+            query.reply(self.keys.bridge_reset, reply.to_json())
+
+        asyncio.ensure_future(answer())
+
     def health(self, now: float) -> dict:
         w = self.cfg.watchdog
         return {
-            "state": "stopped" if self.stop_reason else ("idle" if self.cmd is None else "forwarding"),
+            "state": self.latch.state,
             "stop": self.stop_reason,
             "stops": self.stops,
+            "latch": self.latch.as_dict(),
+            "waiting": self.waiting(now),
             "watchdogs": {
                 "wrench_age_s": now - self.wrench_t, "joint_state_age_s": now - self.arm_t,
                 "command_age_s": None if self.cmd is None else now - self.cmd_t,
@@ -324,6 +405,8 @@ class BridgeDaemon:
             # Declared before the wrench flows: a controller asks for a bias as soon as its inputs are fresh.
             bias_q = session.declare_queryable(
                 keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
+            reset_q = session.declare_queryable(
+                keys.bridge_reset, lambda q: loop.call_soon_threadsafe(self._on_reset_query, q))
             link = SawyerLink(cfg.robot.master_uri, cfg.robot.advertise_host, prefer_udp=cfg.robot.prefer_udp,
                               on_arm=self._on_arm, bind_host=cfg.robot.bind_host or None)
             if cfg.gc_freeze:  # before the inputs flow: a full collection first would stall them (≈ 0.3 s)
@@ -359,7 +442,7 @@ class BridgeDaemon:
                     await asyncio.sleep(cfg.watchdog.period_s)
             finally:
                 self.link = None  # a command still queued for the event loop must not follow the zeros
-                for handle in (cmd_sub, alive_sub, bias_q, token):
+                for handle in (cmd_sub, alive_sub, bias_q, reset_q, token):
                     handle.undeclare()
                 for _ in range(3):  # zero command, then release: the robot's timeout holds the arm
                     link.send_velocity(np.zeros(7))

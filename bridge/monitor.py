@@ -1,4 +1,5 @@
-"""A live view of every cotrans key: rates, latest values, active constraints, stops, links."""
+"""A live view of every cotrans key: the cell's state in words, rates, latest values, active constraints,
+stops, links."""
 
 from __future__ import annotations
 
@@ -58,9 +59,30 @@ class Monitor:
         self._sub.undeclare()
 
 
+def cell_state(snapshot: dict) -> str:
+    """One line on the whole cell: stopped (and by whom, why, and what to do), engaged, or idle,
+    from the latches in the bridge's health and the controller's status (:mod:`bridge.stops`)."""
+    latches = []
+    for key in sorted(snapshot):
+        latest = snapshot[key]["latest"]
+        if isinstance(latest, dict) and isinstance(latest.get("latch"), dict):
+            role = "bridge" if key.endswith("/bridge/health") else "controller"
+            latches.append((role, latest["latch"], latest.get("waiting")))
+    if not latches:
+        return "cell: no bridge health or controller status seen yet"
+    stopped = [(role, latch["stop"]) for role, latch, _ in latches if latch.get("stop")]
+    if stopped:
+        parts = [f"{role} latched {stop['code']} ({stop['detail']}); it clears when {stop['clears']}; "
+                 f"next: {stop['next_step']}" for role, stop in stopped]
+        return "cell: STOPPED — " + " | ".join(parts)
+    states = ", ".join(f"{role} {latch['state']}" + (f" (waiting: {waiting})" if waiting else "")
+                       for role, latch, waiting in latches)
+    return f"cell: {states}"
+
+
 def render(snapshot: dict) -> str:
-    """A terminal view of a snapshot: one line per key, then stops and active constraints."""
-    lines = []
+    """A terminal view of a snapshot: the cell's state in words, then one line per key."""
+    lines = [cell_state(snapshot)]
     for key in sorted(snapshot):
         s = snapshot[key]
         latest = s["latest"]

@@ -89,6 +89,8 @@ class Keys:
         self.cmd = f"{p}/cmd/joint_velocity"
         self.controller_status = f"{p}/controller/status"
         self.health = f"{p}/bridge/health"
+        self.bridge_reset = f"{p}/bridge/reset"
+        self.controller_reset = f"{p}/controller/reset"
         self.emulator_truth = f"{p}/emulator/truth"
         self.emulator_faults = f"{p}/emulator/faults"
         self.all = f"{p}/**"

@@ -736,6 +736,17 @@ class CooperativeController:
             return wrench.astype(float, copy=True)
         return self.wrench_prev + self._filter_alpha * (wrench - self.wrench_prev)
 
+    def reset_refusal(self, inputs: TickInputs | None) -> str | None:
+        """Why an operator's reset must be refused now, in words, or None: no inputs to check, or
+        inputs that would stop the controller again at once (non-finite, stale, a force over the
+        limit; :meth:`SafetyLayer.input_problem`, on the raw wrench). Changes nothing."""
+        if inputs is None:
+            return "there are no joint states and wrench to check yet"
+        problem = self.safety.input_problem(inputs.q, inputs.dq, inputs.wrench,
+                                            (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9,
+                                            (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9)
+        return None if problem is None else f"{problem.code}: {problem.detail}"
+
     def reset_stop(self) -> None:
         """Clear a latched protective stop; the next tick re-decides between pre-positioning and engaging."""
         self._sync_objects()

@@ -4,7 +4,9 @@ A thin shell around :class:`controller.core.CooperativeController` (the core its
 Zenoh). Subscribes ``…/robot/joint_states`` and ``…/ft/wrench`` as latest values (arrival time
 recorded on receipt), runs the tick on a drift-free schedule (late and missed ticks counted),
 puts ``…/cmd/joint_velocity`` (JointState CDR with names and velocity) and ``…/controller/status``
-(JSON), and holds the liveliness token ``…/alive/controller``.
+(JSON), and holds the liveliness token ``…/alive/controller``. Answers ``…/controller/reset``: an
+operator's reset of a latched stop (:mod:`bridge.stops`), taken by the loop thread at its next tick,
+refused while the inputs would stop it again.
 
 Start-up: wait until both inputs are fresh, bias the sensor through ``…/ft/bias`` if configured,
 then tick — the core pre-positions into the allowed region before the SMC engages. Shutdown: a few
@@ -41,6 +43,7 @@ import zenoh
 from bridge.cdr import JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
 from bridge.latency import LatencyHistogram, snapshot_of
 from bridge.realtime import enter_realtime, leave_realtime
+from bridge.stops import ResetReply, StopLatch
 from bridge.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
 from controller.config import ControllerConfig, load_config
 from controller.core import CooperativeController, Phase, TickInputs
@@ -233,6 +236,37 @@ class ControllerLoop:
         self._bias_told: np.ndarray | None = None  # the one the core was last told of
         self._joint_reader = JointStateReader(ARM_JOINTS)
         self._command = JointVelocityEncoder(ARM_JOINTS)
+        self.latch = StopLatch("controller")
+        """The stop model shared with the bridge, kept in step with the core's latched stop."""
+        self._reset_lock = threading.Lock()
+        self._reset_queries: list[zenoh.Query] = []
+        """Reset queries from Zenoh's thread, answered by the loop thread (the core is not thread-safe)."""
+
+    def _on_reset_query(self, query: zenoh.Query) -> None:
+        """Zenoh's callback: queue the query; the loop answers it (never block this thread: the
+        inputs land on it)."""
+        with self._reset_lock:
+            self._reset_queries.append(query)
+
+    def _answer_resets(self, inputs: TickInputs | None, running: bool) -> None:
+        """Take the queued resets: clear the core's stop unless :meth:`CooperativeController.reset_refusal`
+        says no; reply to each query with the :class:`bridge.stops.ResetReply`."""
+        with self._reset_lock:
+            queries, self._reset_queries = self._reset_queries, []
+        for query in queries:
+            if not running:
+                reply = ResetReply("controller", False, self.latch.state,
+                                   "refused: the controller is still starting (waiting for its inputs)")
+            else:
+                had = self.latch.stop is not None
+                reply = self.latch.reset(self.core.reset_refusal(inputs) if had else None)
+                if had and reply.ok:
+                    self.core.reset_stop()
+                    log.warning("controller: %s", reply.reason)
+            try:
+                query.reply(self.keys.controller_reset, reply.to_json())
+            except zenoh.ZError as exc:  # the querier gave up
+                log.info("controller: reset reply not sent: %s", exc)
 
     def _inputs(self, joints: _Latest, wrench: _Latest, now_ns: int, count_bad: bool = True) -> TickInputs | None:
         """This tick's inputs from the latest payloads (a payload seen before is not decoded again);
@@ -276,6 +310,7 @@ class ControllerLoop:
         ]
         cmd_pub = session.declare_publisher(keys.cmd, encoding=CDR.with_schema(JointStateCdr.TYPE), express=True)
         status_pub = session.declare_publisher(keys.controller_status, encoding=JSON)
+        reset_q = session.declare_queryable(keys.controller_reset, self._on_reset_query)
         token = session.liveliness().declare_token(keys.alive("controller"))
         try:
             self._wait_for_inputs(joints, wrench, stop)
@@ -296,6 +331,7 @@ class ControllerLoop:
             for _ in range(3):
                 cmd_pub.put(zero)
             token.undeclare()
+            reset_q.undeclare()
             for s in subs:
                 s.undeclare()
             session.close()
@@ -316,6 +352,7 @@ class ControllerLoop:
             fresh = all(x.payload is not None and now - x.t_ns < 200_000_000 for x in (joints, wrench))
             if fresh:
                 return
+            self._answer_resets(None, running=False)
             if time.monotonic() > deadline:
                 raise ControllerError(
                     f"no fresh joint states and wrench on {self.keys.prefix} within {self.cfg.input_timeout_s:.0f} s; "
@@ -396,6 +433,8 @@ class ControllerLoop:
             self.lateness_hist.add_ns(lateness)
             next_ns += period_ns
             inputs = self._inputs(joints, wrench, now)
+            if self._reset_queries:
+                self._answer_resets(inputs, running=True)
             if inputs is None:
                 continue
             biased_at = self._biased_at  # written by Zenoh's thread, only read here
@@ -405,6 +444,11 @@ class ControllerLoop:
             before = self.core.phase
             dq, status = self.core.tick(inputs)
             self.ticks += 1
+            if status.stop is not None:
+                if self.latch.latch(status.stop.code, status.stop.detail, time.time()):
+                    log.warning("controller protective stop: %s; latched until `cotrans reset`", status.stop)
+            elif status.phase in (Phase.PREPOSITIONING, Phase.ENGAGED):
+                self.latch.engage()
             for level in self.active_ticks:
                 self.active_ticks[level] += bool(status.active_in(level))
             for name in status.active_in("guard"):
@@ -421,6 +465,7 @@ class ControllerLoop:
                                "active_ticks": dict(self.active_ticks),
                                "guard_active_s": {k: n * ts for k, n in self.guard_ticks.items()},
                                "bad_inputs": self.bad_inputs, "scheduling": self.scheduling}
+                doc["latch"] = self.latch.as_dict()
                 doc["wall"] = time.time()
                 hists = {name: (h.bin_us, *h.copy_counts()) for name, h in (
                     ("lateness_hist", self.lateness_hist), ("wrench_latency_hist", self.wrench_latency_hist),

@@ -162,23 +162,29 @@ class SafetyLayer:
             and f2 <= self.config.force_limit_n * self.config.force_limit_n
         ):
             return
+        problem = self.input_problem(q, dq, wrench, joint_age_s, wrench_age_s)
+        if problem is not None:
+            self.trigger(problem.code, problem.detail)
+
+    def input_problem(self, q: np.ndarray, dq: np.ndarray, wrench: np.ndarray, joint_age_s: float,
+                      wrench_age_s: float) -> StopReason | None:
+        """What makes these inputs unusable (non-finite, stale, a force over the limit), or None.
+        Pure: also what an operator's reset is refused for while it lasts."""
+        c = self.config
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
-            self.trigger("non_finite_joint_state", "joint positions or velocities contain NaN or inf")
-        elif not np.isfinite(wrench).all():
-            self.trigger("non_finite_wrench", "the wrench contains NaN or inf")
-        elif not joint_age_s <= self.config.joint_state_timeout_s:
-            self.trigger(
-                "stale_joint_state",
-                f"joint states are {joint_age_s * 1e3:.0f} ms old (limit {self.config.joint_state_timeout_s * 1e3:.0f} ms)",
-            )
-        elif not wrench_age_s <= self.config.wrench_timeout_s:
-            self.trigger(
-                "stale_wrench",
-                f"the wrench is {wrench_age_s * 1e3:.0f} ms old (limit {self.config.wrench_timeout_s * 1e3:.0f} ms)",
-            )
-        elif f2 > self.config.force_limit_n * self.config.force_limit_n:
-            f = math.sqrt(f2)
-            self.trigger("force_limit", f"|F| = {f:.1f} N exceeds {self.config.force_limit_n:.1f} N")
+            return StopReason("non_finite_joint_state", "joint positions or velocities contain NaN or inf")
+        if not np.isfinite(wrench).all():
+            return StopReason("non_finite_wrench", "the wrench contains NaN or inf")
+        if not joint_age_s <= c.joint_state_timeout_s:
+            return StopReason("stale_joint_state", f"joint states are {joint_age_s * 1e3:.0f} ms old "
+                                                   f"(limit {c.joint_state_timeout_s * 1e3:.0f} ms)")
+        if not wrench_age_s <= c.wrench_timeout_s:
+            return StopReason("stale_wrench", f"the wrench is {wrench_age_s * 1e3:.0f} ms old "
+                                              f"(limit {c.wrench_timeout_s * 1e3:.0f} ms)")
+        f = math.sqrt(float(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2))
+        if f > c.force_limit_n:
+            return StopReason("force_limit", f"|F| = {f:.1f} N exceeds {c.force_limit_n:.1f} N")
+        return None
 
     def filter(
         self,

@@ -79,6 +79,8 @@ class EmulatedSawyer:
         self.rate_hz = 100
         self.enabled = False
         self.stopped = False
+        self.estop_pressed = False
+        """The e-stop button (:meth:`press_estop`): the robot stops, and cannot be reset while it is in."""
         self.command_timeout_s = 0.2
         self.mode = 0
         self.target = np.zeros(7)
@@ -184,7 +186,17 @@ class EmulatedSawyer:
             self.enabled = bool(msg.data)
 
     def _on_reset(self, msg: Empty, t_ns: int) -> None:
-        self.stopped = False
+        if not self.estop_pressed:  # as on the robot: no reset while the button is in
+            self.stopped = False
+
+    def press_estop(self) -> None:
+        """Press the e-stop button: stopped and disabled, reported on /robot/state."""
+        self.estop_pressed = True
+        self.stopped, self.enabled, self.mode = True, False, 0
+
+    def release_estop(self) -> None:
+        """Release the button; the robot stays stopped until it is reset and enabled."""
+        self.estop_pressed = False
 
     def _on_stop(self, msg: Empty, t_ns: int) -> None:
         self.stopped, self.enabled, self.mode = True, False, 0
@@ -230,7 +242,8 @@ class EmulatedSawyer:
             if now >= next_state:
                 next_state = now + 0.01
                 self.state_pub.publish(RobotAssemblyState(homed=True, ready=self.enabled, enabled=self.enabled,
-                                                          stopped=self.stopped, estop_source=1 if self.stopped else 0))
+                                                          stopped=self.stopped, estop_source=1 if self.stopped else 0,
+                                                          estop_button=1 if self.estop_pressed else 0))
 
     def _publish_joint_states(self) -> None:
         self._seq += 1

@@ -1,4 +1,5 @@
-"""Each bridge watchdog fires within its timeout and ramps the command to zero within the limits.
+"""Each bridge watchdog fires within its timeout and ramps the command to zero within the limits; the
+stop stays latched until an operator's reset, which is refused while the cause is still there.
 
 The daemon runs in-process against the in-process emulators; the test plays the controller on a
 real Zenoh session (liveliness token and commands)."""
@@ -6,6 +7,7 @@ real Zenoh session (liveliness token and commands)."""
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 
 import numpy as np
@@ -59,10 +61,11 @@ def test_each_watchdog_fires_within_its_timeout_and_ramps_to_zero(fault: str) ->
             # up to ≈ 130 ms, every process at once; see the README's demo notes).
             assert elapsed <= timeout + ramp + 0.5, f"{fault}: zero after {elapsed:.3f} s"
             ramp_ok(d, cell.robot, trace)
-            if fault != "stale_command":
-                assert d.stop_reason is not None and d.stop_reason["code"] == fault
-                await until(lambda: cell.health and cell.health[-1]["stop"] is not None, 1, "health to report it")
-                assert cell.health[-1]["stop"]["code"] == fault
+            assert d.stop_reason is not None and d.stop_reason["code"] == fault
+            await until(lambda: cell.health and cell.health[-1]["stop"] is not None, 1, "health to report it")
+            assert cell.health[-1]["stop"]["code"] == fault and cell.health[-1]["state"] == "stopped"
+            assert cell.health[-1]["stop"]["next_step"].endswith("`cotrans reset`") or \
+                "cotrans reset" in cell.health[-1]["stop"]["next_step"]
             sent_before = d.forwarded
             await asyncio.sleep(0.2)
             assert d.forwarded == sent_before  # at rest the bridge stops sending: the robot's timeout holds
@@ -90,5 +93,89 @@ def test_shutdown_is_clean_within_a_second_stop_sent_unregistered_zero_command()
             assert cell.robot.commands_received > received_before  # the final zero commands arrived
             assert not cell.robot.target.any()
             cell.task = asyncio.create_task(asyncio.sleep(0))  # already stopped: let __aexit__ through
+
+    asyncio.run(run())
+
+
+async def _reset(cell: Cell) -> dict:
+    """The operator's reset as a real Zenoh query on …/bridge/reset, from a thread (the daemon answers
+    from this event loop)."""
+    def ask() -> list[str]:
+        return [r.ok.payload.to_string() for r in cell.session.get(cell.keys.bridge_reset, timeout=5.0) if r.ok]
+
+    replies = await asyncio.to_thread(ask)
+    assert len(replies) == 1, replies
+    return json.loads(replies[0])
+
+
+@pytest.mark.parametrize("fault", ["stale_command", "stale_wrench", "stale_joint_state", "controller_lost",
+                                   "force_limit", "robot_estop", "robot_stopped"])
+def test_each_stop_stays_latched_after_its_cause_clears_until_an_operator_resets_it(fault: str) -> None:
+    async def run() -> None:
+        async with Cell() as cell:
+            d = cell.daemon
+            driver = asyncio.create_task(cell.drive([0.2, 0, 0, 0, 0, 0, 0], 60.0))
+            await until(lambda: d.sent[0] > 0.15, 5, "commands to be forwarded")
+            if fault == "stale_command":
+                driver.cancel()
+            elif fault == "stale_wrench":
+                cell.box.pause(0.5)
+            elif fault == "stale_joint_state":
+                cell.robot.silent_until = time.monotonic() + 0.5
+            elif fault == "controller_lost":
+                cell.token.undeclare()
+            elif fault == "force_limit":
+                cell.wrench = [45.0, 0, 0, 0, 0, 0]
+            elif fault == "robot_estop":
+                cell.robot.press_estop()
+            elif fault == "robot_stopped":
+                cell.robot._on_stop(None, 0)  # as /robot/set_super_stop does
+            await until(lambda: d.stop_reason is not None, 3, f"{fault} to latch")
+            assert d.stop_reason["code"] == fault, d.stop_reason
+            if fault == "controller_lost":  # the controller comes back
+                cell.token = cell.session.liveliness().declare_token(cell.keys.alive("controller"))
+            if fault in ("force_limit", "robot_estop"):  # the cause is still there: the reset is refused
+                reply = await _reset(cell)
+                assert reply["ok"] is False and reply["state"] == "stopped" and reply["reason"].startswith("refused: ")
+                assert d.stop_reason["code"] == fault and d.latch.refused == 1
+                if fault == "force_limit":
+                    cell.wrench = [0.0] * 6
+                else:
+                    cell.robot.release_estop()
+            await asyncio.sleep(0.8)  # every cause is gone by now (the pauses were 0.5 s, the token is back)
+            assert d.stop_reason is not None and d.stop_reason["code"] == fault, "the stop cleared by itself"
+            forwarded = d.forwarded
+            if fault == "stale_command":
+                driver = asyncio.create_task(cell.drive([0.2, 0, 0, 0, 0, 0, 0], 60.0))
+            await asyncio.sleep(0.3)
+            assert d.forwarded == forwarded and not d.sent.any(), "commands were forwarded while latched"
+            reply = await _reset(cell)
+            assert reply["ok"] is True and reply["state"] == "idle" and reply["reason"].startswith(f"cleared {fault}")
+            assert d.stop_reason is None
+            await until(lambda: d.sent[0] > 0.15, 5, "commands to be forwarded again after the reset")
+            assert d.latch.state == "engaged" and cell.robot.enabled
+            driver.cancel()
+
+    asyncio.run(run())
+
+
+def test_a_reset_with_nothing_latched_says_so_and_changes_nothing() -> None:
+    async def run() -> None:
+        async with Cell() as cell:
+            await until(lambda: cell.health, 2, "a health report (the sessions have met)")
+            reply = await _reset(cell)
+            assert reply == {"source": "bridge", "ok": True, "state": "idle", "reason": "nothing was latched"}
+            assert cell.daemon.latch.stops == 0
+
+    asyncio.run(run())
+
+
+def test_before_its_inputs_have_been_seen_the_bridge_waits_instead_of_latching_a_stop() -> None:
+    async def run() -> None:
+        async with Cell() as cell:
+            # Up, the robot enabled, the wrench and joint states flowing, the controller's token on its
+            # way: nothing latched on the way, however long each input took to appear.
+            await until(lambda: cell.health and cell.health[-1]["waiting"] is None, 5, "the bridge to stop waiting")
+            assert cell.daemon.latch.stops == 0 and cell.health[-1]["state"] == "idle"
 
     asyncio.run(run())

@@ -69,7 +69,7 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
         ]
         try:
             wait_for(lambda: status and status[-1]["phase"] == "engaged", 40, "the controller to engage")
-            wait_for(lambda: health and health[-1]["state"] == "forwarding" and health[-1]["commands"]["forwarded"] > 50,
+            wait_for(lambda: health and health[-1]["state"] == "engaged" and health[-1]["commands"]["forwarded"] > 50,
                      20, "the bridge to forward commands")
             wait_for(lambda: len(cmds) > 50, 10, "commands on the cmd key")
             assert cmds[-1].name[0] == "right_j0" and len(cmds[-1].velocity) == 7

@@ -218,6 +218,7 @@ def test_a_forged_controller_liveliness_token_does_not_keep_the_robot_going(tmp_
         async with secure_cell(tmp_path, secure_port) as cell:
             viewer = open_session(identity(tmp_path, "viewer", secure_port))
             try:
+                await until(lambda: cell.daemon.controller_alive, 3, "the bridge to see the controller first")
                 cell.token.undeclare()
                 cell.token = None
                 await until(lambda: not cell.daemon.controller_alive, 3, "the bridge to see the controller go")
@@ -233,5 +234,48 @@ def test_a_forged_controller_liveliness_token_does_not_keep_the_robot_going(tmp_
                 await until(lambda: cell.daemon.controller_alive, 3, "the bridge to see the controller's token")
             finally:
                 viewer.close()
+
+    asyncio.run(run())
+
+
+# --- the operator's reset --------------------------------------------------------------------------
+
+
+def test_only_the_operator_can_reset_a_latched_stop(tmp_path, secure_port) -> None:
+    async def run() -> None:
+        async with secure_cell(tmp_path, secure_port) as cell:
+            users = ("viewer", "monitor", "emulator", "operator")
+            others = {u: open_session(identity(tmp_path, u, secure_port)) for u in users}
+            try:
+                cell.wrench = [45.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # over the force limit: a stop
+                await until(lambda: cell.daemon.stop_reason is not None, 3, "the force-limit stop")
+                cell.wrench = [0.0] * 6
+                await asyncio.sleep(0.2)  # the cause has gone: only the reset is missing
+                for name in ("viewer", "monitor", "emulator"):
+                    for selector in (KEYS.bridge_reset, *WILDCARDS):
+                        assert await query(others[name], selector) == [], f"{name} reached the reset with {selector}"
+                assert await query(cell.session, KEYS.bridge_reset) == [], "the controller identity reset the bridge"
+                assert cell.daemon.stop_reason["code"] == "force_limit" and cell.daemon.latch.resets == 0
+                replies = [json.loads(r) for r in await query(others["operator"], KEYS.bridge_reset)]
+                assert [(r["source"], r["ok"]) for r in replies] == [("bridge", True)]
+                assert cell.daemon.stop_reason is None
+
+                # The controller serves its own reset (as controller/loop.py does), and again only the
+                # operator's query reaches it; nobody else can answer it in the controller's place.
+                asked: list[str] = []
+                served = cell.session.declare_queryable(
+                    KEYS.controller_reset, lambda q: (asked.append("x"), q.reply(KEYS.controller_reset, "served")))
+                fake = others["viewer"].declare_queryable(
+                    KEYS.controller_reset, lambda q: q.reply(KEYS.controller_reset, "fake"))
+                await asyncio.sleep(0.3)
+                for name in ("viewer", "monitor", "emulator"):  # (the viewer's own fake answers it locally)
+                    assert "served" not in await query(others[name], KEYS.controller_reset)
+                assert asked == []
+                assert await query(others["operator"], KEYS.controller_reset) == ["served"]
+                served.undeclare()
+                fake.undeclare()
+            finally:
+                for s in others.values():
+                    s.close()
 
     asyncio.run(run())

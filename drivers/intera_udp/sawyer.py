@@ -174,8 +174,11 @@ class SawyerLink:
         return f"connected to {', '.join(connected)} for /robot/state, but no message has come; {joints}"
 
     async def enable(self, timeout_s: float = 5.0) -> None:
-        """Enable the arm (resetting a stop first), publishing until the state says enabled."""
+        """Enable the arm as the SDK does: refuse while the e-stop button is pressed, reset a stop
+        first, then publish the enable until the state says enabled."""
         state = await self.wait_for_state(timeout_s)
+        if state.estop_button == 1:  # ESTOP_BUTTON_PRESSED: no reset can take it back
+            raise InteraError("the robot's e-stop button is pressed: release it, then enable")
         if state.stopped:
             await self.reset()
         deadline = time.monotonic() + timeout_s
