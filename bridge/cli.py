@@ -444,6 +444,20 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_doctor(args: argparse.Namespace) -> int:
+    """The preflight of the robot network: exit 0 if every check passes, 1 if one fails."""
+    import logging
+
+    from bridge.doctor import as_json, render, run_checks
+    from bridge.site_config import SiteConfig
+
+    cfg = _load(SiteConfig, args.config, args.set, "doctor")
+    logging.basicConfig(level=logging.ERROR)  # the checklist says what failed; the drivers' warnings repeat it
+    checks = asyncio.run(run_checks(cfg, args.sample_s))
+    print(json.dumps(as_json(checks)) if args.json else render(checks), flush=True)
+    return 0 if all(c.ok for c in checks) else 1
+
+
 def cmd_controller(args: argparse.Namespace) -> int:
     import logging
 
@@ -703,6 +717,14 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--config", help="site TOML (see site.toml)")
     dm.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one field")
     dm.set_defaults(func=cmd_daemon)
+
+    dr = sub.add_parser("doctor", help="preflight of the robot network with the daemon's settings: sensor, robot, Zenoh")
+    dr.add_argument("--config", help="site TOML (see site.toml), as for `cotrans daemon`")
+    dr.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one field")
+    dr.add_argument("--sample-s", type=float, default=2.0, help="how long to sample each stream (s, default 2)")
+    dr.add_argument("--json", action="store_true",
+                    help='one JSON object {"ok", "checks": [{"name", "ok", "detail", "fix"}]}; exit 1 if a check fails')
+    dr.set_defaults(func=cmd_doctor)
 
     ct = sub.add_parser("controller", help="the controller process over Zenoh")
     ct.add_argument("--config", help="loop TOML (fields of controller.loop.LoopConfig)")

@@ -118,6 +118,9 @@ class BridgeDaemon:
         self.robot_enabled_seen = False
         """The robot has reported itself enabled: its stop, disable or error is a stop from then on."""
         self.latch = StopLatch("bridge")
+        self.connect_back: str | None = None
+        """Set when the robot's node has not connected to our command publisher in time: the ROS_IP
+        failure, named (a robot that cannot reach ``robot.advertise_host`` never gets a command)."""
         self.bad_commands = 0
         self.forwarded = 0
         self.ramping_after_stale = False
@@ -348,6 +351,21 @@ class BridgeDaemon:
             log.warning("bridge: %s", reply.reason)
         return reply
 
+    def _connect_back_problem(self, link: SawyerLink, within_s: float) -> str:
+        return (f"the robot's node has not connected back to {self.cfg.robot.advertise_host}:{link.node.tcp_port} "
+                f"within {within_s:g} s, so no command can reach it: the robot cannot reach robot.advertise_host "
+                "(the ROS_IP failure); set it to this PC's address on the robot network (`cotrans doctor` checks it)")
+
+    async def _watch_connect_back(self, link: SawyerLink, within_s: float = 5.0) -> None:
+        """Wait for the robot's node to connect to our joint-command publisher; if it does not, say so
+        (log and health) in the words of the ROS_IP failure."""
+        if await link.command_ready(within_s):
+            return
+        self.connect_back = self._connect_back_problem(link, within_s)
+        log.error("bridge: %s", self.connect_back)
+        if await link.command_ready(3600.0):  # connected late after all (a slow robot): clear the warning
+            self.connect_back = None
+
     def _on_reset_query(self, query: zenoh.Query) -> None:
         """The Zenoh queryable's callback, on the event loop: answer with :meth:`reset`'s reply."""
         async def answer() -> None:
@@ -364,6 +382,7 @@ class BridgeDaemon:
             "stops": self.stops,
             "latch": self.latch.as_dict(),
             "waiting": self.waiting(now),
+            "connect_back": self.connect_back,
             "watchdogs": {
                 "wrench_age_s": now - self.wrench_t, "joint_state_age_s": now - self.arm_t,
                 "command_age_s": None if self.cmd is None else now - self.cmd_t,
@@ -415,8 +434,11 @@ class BridgeDaemon:
             await link.start()
             self.link = link
             await link.set_command_timeout(cfg.robot.command_timeout_s)
+            connect_back = asyncio.ensure_future(self._watch_connect_back(link))
             await link.set_joint_state_rate(cfg.robot.joint_state_rate_hz)
             if cfg.robot.enable_on_start:
+                if not await link.command_ready(5.0):  # else the enable below would blame the e-stop
+                    raise InteraError(self._connect_back_problem(link, 5.0))
                 await link.enable()
 
             cmd_sub = session.declare_subscriber(keys.cmd, lambda smp: self._on_cmd_sample(loop, smp))
@@ -441,6 +463,7 @@ class BridgeDaemon:
                     # A plain sleep: wait_for(stop.wait(), …) would build and cancel a task every period.
                     await asyncio.sleep(cfg.watchdog.period_s)
             finally:
+                connect_back.cancel()
                 self.link = None  # a command still queued for the event loop must not follow the zeros
                 for handle in (cmd_sub, alive_sub, bias_q, reset_q, token):
                     handle.undeclare()

@@ -297,11 +297,20 @@ class HandCommand:
     """In a ``push``: the torque about the tool z axis (N·m)."""
 
 
+LET_GO_AFTER_S = 0.3
+"""How long the robot may be out of command (a stop: no velocity commands any more, or disabled),
+once it has been under command, before the person holding the handle lets go (s): they feel the arm
+stop following and take their hand off, as an operator does on a protective stop. A scripted hand
+that went on pulling had dragged the stopped, series-elastic arm 10–14° off in roll."""
+
+
 class ScenarioRunner:
     """Plays a scenario against the world's time; call :meth:`update` every physics step.
 
     The runner only sees what a person would: where the handle is, whether the robot moves and
-    whether it is under command. Scenario time starts at the first call.
+    whether it is under command. Scenario time starts at the first call. A hand on the handle lets
+    go once the robot has been out of command for :data:`LET_GO_AFTER_S` (counted in :attr:`let_go`);
+    the script goes on, and a later ``grasp`` takes the handle again.
     """
 
     def __init__(self, scenario: Scenario) -> None:
@@ -318,6 +327,10 @@ class ScenarioRunner:
         """The push wrench now: [fx, fy, fz] (N, base frame) and the torque about the tool z axis (N·m)."""
         self.push_start = np.zeros(4)
         self.settle_timeouts = 0
+        self.let_go = 0
+        """Times the hand let go because the robot stopped under it."""
+        self._commanded_once = False
+        self._uncommanded_since: float | None = None
         self.events: list[tuple[float, str]] = []
         """(time, phase) of each step as it starts, and (time, "done") at the end."""
         self._started = False
@@ -364,6 +377,13 @@ class ScenarioRunner:
             self.hand_start = handle.copy()
             self.step_start = t
             self._enter(t, handle)
+        if commanded:
+            self._commanded_once, self._uncommanded_since = True, None
+        elif self._commanded_once and self._uncommanded_since is None:
+            self._uncommanded_since = t
+        if self.grasped and self._uncommanded_since is not None and t - self._uncommanded_since >= LET_GO_AFTER_S:
+            self.grasped = False  # the robot stopped under the hand: the person lets go
+            self.let_go += 1
         velocity = np.zeros(3)
         turn_rate = 0.0
         while not self.done:
@@ -413,7 +433,7 @@ class ScenarioRunner:
                 self.push = self.push_start + (goal - self.push_start) * (3 * u * u - 2 * u**3)
             break
         phase = "done" if self.done else self.scenario.steps[self.index].phase
-        pushing = not self.done and self.scenario.steps[self.index].action == "push"
+        pushing = self.grasped and not self.done and self.scenario.steps[self.index].action == "push"
         return HandCommand(self.grasped, self.hand.copy(), velocity, self.turn, turn_rate, phase, self.index, self.done,
                            self.push[:3].copy() if pushing else None, float(self.push[3]) if pushing else 0.0)
 

@@ -179,3 +179,44 @@ def test_before_its_inputs_have_been_seen_the_bridge_waits_instead_of_latching_a
             assert cell.daemon.latch.stops == 0 and cell.health[-1]["state"] == "idle"
 
     asyncio.run(run())
+
+
+def test_a_robot_that_cannot_reach_the_advertised_host_is_named_as_the_ros_ip_failure() -> None:
+    from bridge.site_config import RobotConfig, SensorConfig, SiteConfig, WatchdogConfig
+    from bridge.zenoh_io import ZenohConfig
+    from drivers.intera_udp.errors import InteraError
+    from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
+    from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig
+    from sim_backend.ros_master import EmulatedRosMaster
+
+    async def run() -> None:
+        async with EmulatedRosMaster(port=0, params=sawyer_parameters()) as master:
+            robot = EmulatedSawyer(master.uri)
+            await robot.start()
+            box = EmulatedNetFT(EmulatorConfig(port=0, http_port=0, rate_hz=1000), lambda t: [0.0] * 6)
+            await box.start()
+            try:
+                for enable in (True, False):
+                    # Our servers listen on 127.0.0.1 and we advertise 127.0.0.2: the robot cannot reach us.
+                    cfg = SiteConfig(
+                        sensor=SensorConfig(host="127.0.0.1", rdt_port=box.port, http_port=box.http_port),
+                        robot=RobotConfig(master_uri=master.uri, advertise_host="127.0.0.2", bind_host="127.0.0.1",
+                                          enable_on_start=enable),
+                        watchdog=WatchdogConfig(), zenoh=ZenohConfig(listen=("tcp/127.0.0.1:0",)))
+                    daemon = BridgeDaemon(cfg)
+                    stop = asyncio.Event()
+                    task = asyncio.create_task(daemon.run(stop))
+                    if enable:  # the start-up enable would blame the e-stop; the daemon names the address
+                        with pytest.raises(InteraError, match=r"connected back to 127\.0\.0\.2:\d+ .*ROS_IP"):
+                            await asyncio.wait_for(task, 20)
+                    else:  # it runs on, and says so in its log and health
+                        await until(lambda: daemon.connect_back is not None, 10, "the connect-back warning")
+                        assert "ROS_IP" in daemon.connect_back and "cotrans doctor" in daemon.connect_back
+                        assert daemon.health(time.monotonic())["connect_back"] == daemon.connect_back
+                        stop.set()
+                        await asyncio.wait_for(task, 10)
+            finally:
+                await box.close()
+                await robot.close()
+
+    asyncio.run(run())

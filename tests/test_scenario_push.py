@@ -155,3 +155,30 @@ def test_the_fast_twist_scenario_turns_the_wrist_150_degrees_in_5_seconds() -> N
     turn = next(s for s in sc.steps if s.action == "turn")
     assert turn.turn_deg == 150.0 and turn.seconds == 5.0
     assert {"yaw_torque", "fast_twist", "experiment1", "experiment2", "push_release"} <= set(scenario_names())
+
+
+def test_the_hand_lets_go_once_the_robot_has_been_out_of_command_for_its_reaction_time() -> None:
+    from sim_backend.scenario import LET_GO_AFTER_S, ScenarioRunner, load_scenario
+
+    def play(gap_s: float) -> ScenarioRunner:
+        runner = ScenarioRunner(load_scenario("push_release"))
+        handle = np.zeros(3)
+        t = 0.0
+        while not runner.grasped:  # settle under command, then grasp
+            runner.update(t, handle, False, True)
+            t += 0.001
+        end = t + 1.0
+        while t < end:  # pushing, the robot commanded; then it stops for gap_s, then resumes
+            runner.update(t, handle, True, True)
+            t += 0.001
+        stop_end = t + gap_s
+        while t < stop_end:
+            runner.update(t, handle, False, False)
+            t += 0.001
+        runner.update(t, handle, True, True)
+        return runner
+
+    brief = play(LET_GO_AFTER_S - 0.1)  # a hiccup shorter than a person's reaction: the hand stays
+    assert brief.grasped and brief.let_go == 0
+    stopped = play(LET_GO_AFTER_S + 0.1)  # a stop: the person takes their hand off
+    assert not stopped.grasped and stopped.let_go == 1

@@ -1,0 +1,269 @@
+"""`cotrans doctor`: a preflight of the robot network, with the daemon's own settings.
+
+Each check says ✓ or ✗, what it saw, and for a ✗ one line on how to fix it. The checks talk to the
+real peers with the drivers the daemon uses (the Net F/T's web page and RDT, the robot's ROS master
+and node, Zenoh), and change nothing on them: no bias, no enable, no command; the only thing sent to
+the robot is the command timeout the daemon would set at start anyway. Run it before the daemon:
+the Net F/T streams to one client at a time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import statistics
+import time
+from dataclasses import asdict, dataclass
+
+import zenoh
+
+from bridge.site_config import SiteConfig, _endpoint_host
+from bridge.zenoh_io import ZenohConfig, open_session
+from drivers.ati_netft.calibration import Calibration, fetch_calibration
+from drivers.ati_netft.client import NetFTClient
+from drivers.ati_netft.errors import NetFTError
+from drivers.intera_udp.errors import InteraError
+from drivers.intera_udp.sawyer import ArmState, SawyerLink
+
+MAX_CLOCK_OFFSET_S = 0.05
+"""Largest robot-stamp offset from this machine's clock that passes (s): the staleness watchdogs
+count in 0.1 s, and a stamp off by more makes the controller's latency figures wrong."""
+
+
+@dataclass(frozen=True)
+class Check:
+    """One line of the checklist."""
+
+    name: str
+    ok: bool
+    detail: str
+    """What was seen, with the numbers."""
+    fix: str | None = None
+    """For a ✗: how to fix it, in one line."""
+
+
+def render(checks: list[Check]) -> str:
+    """The checklist as text: ✓ or ✗, the name, what was seen, and the fix under each ✗."""
+    lines = []
+    for c in checks:
+        lines.append(f"{'✓' if c.ok else '✗'} {c.name}: {c.detail}")
+        if not c.ok and c.fix:
+            lines.append(f"    fix: {c.fix}")
+    return "\n".join(lines)
+
+
+def as_json(checks: list[Check]) -> dict:
+    """``{"ok": bool, "checks": [{"name", "ok", "detail", "fix"}]}``."""
+    return {"ok": all(c.ok for c in checks), "checks": [asdict(c) for c in checks]}
+
+
+# --- the sensor -------------------------------------------------------------------------------------
+
+
+async def sensor_checks(cfg: SiteConfig, sample_s: float) -> list[Check]:
+    s = cfg.sensor
+    out: list[Check] = []
+    url = f"http://{s.host}:{s.http_port}/netftapi2.xml"
+    cal: Calibration | None = None
+    if s.counts_per_force > 0:
+        cal = Calibration(s.counts_per_force, s.counts_per_torque, s.force_unit, s.torque_unit)
+        out.append(Check("sensor web page", True, f"not needed: the site gives the calibration ({s.force_unit}, "
+                                                  f"{s.torque_unit}, {s.counts_per_force:g}/{s.counts_per_torque:g} counts)"))
+    else:
+        try:
+            cal = await asyncio.to_thread(fetch_calibration, s.host, s.http_port)
+            out.append(Check("sensor web page", True, f"{url} answers"))
+        except NetFTError as exc:
+            out.append(Check("sensor web page", False, str(exc),
+                             f"check sensor.host ({s.host}) and sensor.http_port ({s.http_port}), or give "
+                             "sensor.counts_per_force/counts_per_torque and the units"))
+    if cal is not None:
+        sane = 1.0 <= cal.counts_per_force <= 1e8 and 1.0 <= cal.counts_per_torque <= 1e8
+        out.append(Check("sensor calibration", sane,
+                         f"{cal.counts_per_force:g} counts per {cal.force_unit}, {cal.counts_per_torque:g} per "
+                         f"{cal.torque_unit} (from {cal.source})",
+                         None if sane else "counts per unit outside 1–1e8: check the box's calibration on its web page"))
+        if cal.rdt_rate_hz is not None:
+            ok = 1 <= cal.rdt_rate_hz <= 7000
+            out.append(Check("sensor RDT rate", ok, f"the box streams at {cal.rdt_rate_hz} Hz",
+                             None if ok else "set the RDT output rate (1–7000 Hz) on the box's web page"))
+    if cal is None:
+        out.append(Check("sensor stream", False, "not tried: no calibration", "fix the web page first"))
+        return out
+    try:
+        async with NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered,
+                               bind_host=s.bind_host or None) as ft:
+            await asyncio.sleep(sample_s)
+            st, latest = ft.stats, ft.latest
+    except NetFTError as exc:
+        out.append(Check("sensor stream", False, str(exc),
+                         f"check sensor.rdt_port ({s.rdt_port}), that RDT is enabled, and the firewall for UDP replies"))
+        return out
+    status = 0 if latest is None else latest.status
+    ok = st.good > 0 and status == 0 and st.lost <= 0.01 * max(st.good, 1)
+    fix = None
+    if status:
+        fix = f"the status word is 0x{status:08x}: see the Net F/T manual's status table (a gauge saturated, a fault)"
+    elif st.lost > 0.01 * max(st.good, 1):
+        fix = "over 1 % of the records lost: check the cable, the switch, and what else runs on this link"
+    out.append(Check("sensor stream", ok, f"{st.good} records in {sample_s:g} s ({st.rate_hz:.0f} Hz), "
+                                          f"{st.lost} lost, {st.bad_datagrams} bad datagrams, status 0x{status:08x}", fix))
+    return out
+
+
+# --- the robot --------------------------------------------------------------------------------------
+
+
+def _is_local(host: str) -> tuple[bool, str]:
+    """Whether ``host`` names an address of this machine (a UDP socket can bind it), and why not."""
+    try:
+        infos = socket.getaddrinfo(host, None, type=socket.SOCK_DGRAM)
+    except socket.gaierror as exc:
+        return False, f"{host!r} does not resolve ({exc})"
+    for family, kind, proto, _, addr in infos:
+        try:
+            with socket.socket(family, kind, proto) as sock:
+                sock.bind((addr[0], 0))
+            return True, f"{host} ({addr[0]}) is an address of this machine"
+        except OSError:
+            continue
+    return False, f"{host} is not an address of this machine"
+
+
+async def robot_checks(cfg: SiteConfig, sample_s: float) -> list[Check]:
+    r = cfg.robot
+    out: list[Check] = []
+    local, why = _is_local(r.advertise_host)
+    ros_ip = ("set robot.advertise_host to this PC's address on the robot network (ROS_IP): the robot's node "
+              "connects back to it for every topic")
+    out.append(Check("advertise_host is this machine's", local, why, None if local else ros_ip))
+    offsets: list[float] = []
+
+    def on_arm(arm: ArmState) -> None:
+        offsets.append(time.time() - arm.stamp)
+
+    link = SawyerLink(r.master_uri, r.advertise_host, node_name="/cotrans_doctor", prefer_udp=r.prefer_udp,
+                      on_arm=on_arm, bind_host=r.bind_host or None)
+    try:
+        await link.start()
+    except (InteraError, OSError) as exc:  # the master, or our own servers that could not bind
+        await link.close()
+        if isinstance(exc, InteraError):
+            out.append(Check("robot master", False, str(exc), "check robot.master_uri and that the robot is on"))
+        else:
+            out.append(Check("robot master", False, f"this node could not start: {exc}", ros_ip))
+        return out
+    try:
+        try:
+            system = await link.node.master.get_system_state()
+            publishers = {str(t): list(n) for t, n in system[0]}
+            out.append(Check("robot master", True, f"{r.master_uri} answers getSystemState "
+                                                   f"({len(publishers)} published topics)"))
+        except InteraError as exc:
+            out.append(Check("robot master", False, str(exc), "check robot.master_uri and that the robot is on"))
+            return out
+        for topic in ("/robot/state", "/robot/joint_states"):
+            nodes = publishers.get(topic, [])
+            out.append(Check(f"publisher of {topic}", bool(nodes),
+                             f"{', '.join(nodes)}" if nodes else "the master lists none",
+                             None if nodes else "is the robot's Intera node up? (restart the robot's software)"))
+        await link.set_command_timeout(r.command_timeout_s)
+        connected = await link.command_ready(3.0)
+        port = link.node.tcp_port
+        out.append(Check("the robot connects back", connected,
+                         f"the robot's node connected to our TCPROS server at {r.advertise_host}:{port}" if connected
+                         else f"no connection from the robot's node to {r.advertise_host}:{port} within 3 s",
+                         None if connected else f"the robot cannot reach {r.advertise_host} (the ROS_IP failure): "
+                                                f"{ros_ip}; and open TCP to this PC from the robot"))
+        await asyncio.sleep(sample_s)
+        js = link.joint_sub.stats
+        rate = link.joint_state_rate_hz or js.received / sample_s
+        want = "UDPROS" if r.prefer_udp else "TCPROS"
+        ok = js.received > 0 and rate >= 0.8 * r.joint_state_rate_hz
+        out.append(Check("joint states", ok, f"{js.received} in {sample_s:g} s ({rate:.0f} Hz) over "
+                                             f"{js.transport or 'nothing'}, {js.gaps} gaps" +
+                         ("" if js.transport in ("", want) else f" (asked for {want})"),
+                         None if ok else f"the site asks {r.joint_state_rate_hz} Hz (the daemon sets it at start); "
+                                         "check the robot's network, and UDP to this PC for UDPROS"))
+        if offsets:
+            offset = statistics.median(offsets)
+            ok = abs(offset) <= MAX_CLOCK_OFFSET_S
+            out.append(Check("robot clock", ok, f"its stamps are {offset * 1e3:+.1f} ms from this machine's clock "
+                                                f"(median of {len(offsets)})",
+                             None if ok else "synchronise the robot and this PC (chrony or NTP on both)"))
+        else:
+            out.append(Check("robot clock", False, "no joint states to compare stamps with", "fix the joint states first"))
+        listening = link.timeout_pub.subscriber_count > 0
+        sane = 0.02 <= r.command_timeout_s <= 1.0
+        out.append(Check("command timeout", listening and sane,
+                         f"robot.command_timeout_s = {r.command_timeout_s:g} s; the robot "
+                         f"{'subscribes to' if listening else 'does not subscribe to'} its joint_command_timeout",
+                         None if listening and sane else
+                         ("set robot.command_timeout_s between 0.02 and 1 s" if not sane
+                          else "the robot's node does not listen for the timeout: check the Intera version")))
+    finally:
+        await link.close()
+    return out
+
+
+# --- Zenoh ------------------------------------------------------------------------------------------
+
+
+def _free_to_listen(endpoint: str) -> bool | None:
+    """True if a TCP listener could bind ``endpoint`` now, False if the port is taken, None if not TCP."""
+    host = _endpoint_host(endpoint)
+    if not endpoint.startswith("tcp/") or host is None:
+        return None
+    port = int(endpoint.split("#", 1)[0].rsplit(":", 1)[1])
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET) as sock:
+            sock.bind((host.strip("[]"), port))
+        return True
+    except OSError:
+        return False
+
+
+def _reachable(endpoints: tuple[str, ...], config_file: str) -> tuple[bool, str]:
+    try:
+        session = open_session(ZenohConfig(mode="client", listen=(), connect=endpoints, config_file=config_file))
+    except zenoh.ZError as exc:  # a client that finds no router does not open at all
+        return False, f"nobody answers on {', '.join(endpoints)} ({str(exc).split(' at ')[0]})"
+    try:
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            found = list(session.info.routers_zid()) + list(session.info.peers_zid())
+            if found:
+                return True, f"{len(found)} Zenoh node(s) answer on {', '.join(endpoints)}"
+            time.sleep(0.05)
+        return False, f"nobody answers on {', '.join(endpoints)} within 3 s"
+    finally:
+        session.close()
+
+
+def zenoh_checks(cfg: SiteConfig) -> list[Check]:
+    z = cfg.zenoh
+    out: list[Check] = []
+    for endpoint in z.listen:
+        free = _free_to_listen(endpoint)
+        if free is None:
+            continue
+        if free:
+            out.append(Check(f"zenoh listen {endpoint}", True, "free: the daemon can listen there"))
+        else:
+            ok, detail = _reachable((endpoint,), z.config_file)
+            out.append(Check(f"zenoh listen {endpoint}", ok, f"taken; {detail}" + (" (the daemon already runs?)" if ok else ""),
+                             None if ok else "something else holds this port: pick another in zenoh.listen"))
+    if z.connect:
+        ok, detail = _reachable(tuple(z.connect), z.config_file)
+        out.append(Check("zenoh router", ok, detail,
+                         None if ok else "start the router (`cotrans router --listen …`) or fix zenoh.connect"))
+    if not out:
+        out.append(Check("zenoh", False, "zenoh.listen and zenoh.connect name nothing to check",
+                         "name the daemon's listener or the router it connects to"))
+    return out
+
+
+async def run_checks(cfg: SiteConfig, sample_s: float = 2.0) -> list[Check]:
+    """Every check, the sensor's and the robot's at the same time."""
+    sensor, robot = await asyncio.gather(sensor_checks(cfg, sample_s), robot_checks(cfg, sample_s))
+    return [*sensor, *robot, *await asyncio.to_thread(zenoh_checks, cfg)]
