@@ -1,0 +1,171 @@
+"""The robot network for real: three Linux network namespaces joined by veth pairs.
+
+* ``robot`` (10.77.1.2): the emulator's Net F/T and Sawyer endpoints (``cotrans emulate --host``);
+* ``cell`` (10.77.1.1 on the robot network, 10.77.2.1 on the office network): a router, the bridge
+  daemon and the controller;
+* ``monitor`` (10.77.2.2): a second router, ``cotrans record`` and ``cotrans monitor``.
+
+The robot and the monitor have no route to each other, and no namespace shares a loopback with
+another, so every process finds the others only through the addresses it is configured with. The
+demo's push-and-release runs through it; `cotrans doctor` passes there with the right settings and
+names the ROS_IP failure with a wrong ``advertise_host``, as does the daemon; and no listener in any
+namespace sits on a wildcard address. Everything is made by the test and removed at its end
+(tests/netns.py); it skips, naming the reason, where namespaces cannot be made.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import netns
+from controller.config import profile_as_toml
+from sim_backend.demo import scenario_config
+from sim_backend.launch import stop_process
+from sim_backend.scenario import load_scenario
+
+REASON = netns.unavailable()
+pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")
+
+ROBOT, CELL_R, CELL_O, MON = "10.77.1.2", "10.77.1.1", "10.77.2.1", "10.77.2.2"
+ZENOH = 7447
+
+
+def site(advertise: str = CELL_R) -> list[str]:
+    """The daemon's settings for this network (as `--set` arguments)."""
+    sets = {
+        "sensor.host": ROBOT, "sensor.rdt_port": "49152", "sensor.http_port": "8080", "sensor.bind_host": CELL_R,
+        "robot.master_uri": f"http://{ROBOT}:11311", "robot.advertise_host": advertise,
+        "zenoh.mode": '"client"', "zenoh.listen": "[]", "zenoh.connect": f'["tcp/127.0.0.1:{ZENOH}"]',
+        "watchdog.wrench_timeout_s": "0.2", "watchdog.joint_state_timeout_s": "0.2",
+    }
+    return [x for k, v in sets.items() for x in ("--set", f"{k}={v}")]
+
+
+def wait_line(proc, predicate, timeout_s: float, what: str) -> str:
+    """The first output line of ``proc`` for which ``predicate`` holds, within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    seen = 0
+    while time.monotonic() < deadline:
+        lines = proc.output_lines
+        for line in lines[seen:]:
+            if predicate(line):
+                return line
+        seen = len(lines)
+        if proc.poll() is not None:
+            raise AssertionError(f"{what}: the process ended ({proc.returncode}): {''.join(lines)[-1500:]}")
+        proc.output_event.wait(0.2)
+        proc.output_event.clear()
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}: {''.join(proc.output_lines)[-1500:]}")
+
+
+def snapshot_with(proc, predicate, timeout_s: float, what: str) -> dict:
+    """The first `cotrans monitor --json` snapshot for which ``predicate(snapshot)`` holds."""
+    def ok(line: str) -> bool:
+        try:
+            return predicate(json.loads(line))
+        except (json.JSONDecodeError, KeyError, TypeError):
+            return False
+    return json.loads(wait_line(proc, ok, timeout_s, what))
+
+
+def latest(snap: dict, key: str) -> dict:
+    return snap.get(f"cotrans/sawyer/{key}", {}).get("latest") or {}
+
+
+@pytest.fixture
+def network():
+    net = netns.Network()
+    try:
+        net.link("robot", ROBOT, "cell", CELL_R)
+        net.link("cell", CELL_O, "monitor", MON)
+        yield net
+    finally:
+        net.close()
+
+
+def test_push_and_release_through_a_robot_network_of_three_namespaces(network, tmp_path: Path) -> None:
+    net = network
+    scenario = load_scenario("push_release")
+    profile = tmp_path / "profile.toml"
+    profile.write_text(profile_as_toml(scenario_config(scenario, 0.2)))
+
+    router = net.cotrans("cell", "router", "--listen", f"tcp/127.0.0.1:{ZENOH}", "--listen", f"tcp/{CELL_R}:{ZENOH}",
+                         "--listen", f"tcp/{CELL_O}:{ZENOH}")
+    wait_line(router, lambda x: "listening" in x, 30, "the cell's router")
+    office = net.cotrans("monitor", "router", "--listen", f"tcp/{MON}:{ZENOH}", "--connect", f"tcp/{CELL_O}:{ZENOH}")
+    wait_line(office, lambda x: "listening" in x, 30, "the monitor's router")
+    emulator = net.cotrans("robot", "emulate", "--host", ROBOT, "--rdt-port", "49152", "--http-port", "8080",
+                           "--ros-port", "11311", "--scenario", "push_release", "--set", 'zenoh.mode="client"',
+                           "--set", "zenoh.listen=[]", "--connect", f"tcp/{CELL_R}:{ZENOH}")
+    wait_line(emulator, lambda x: x.startswith("emulated cell:"), 60, "the emulator's banner")
+
+    # Before the daemon takes the sensor's stream: the preflight, from the cell PC.
+    doctor = net.run("cell", *_cli("doctor", "--json", "--sample-s", "1.5", *site()), timeout_s=90)
+    doc = json.loads(doctor.stdout.strip().splitlines()[-1])
+    assert doctor.returncode == 0 and doc["ok"], [c for c in doc["checks"] if not c["ok"]]
+    # The cell PC's office address is its own, but the robot has no route to it: the ROS_IP failure.
+    doctor = net.run("cell", *_cli("doctor", "--json", "--sample-s", "1", *site(advertise=CELL_O)), timeout_s=90)
+    doc = json.loads(doctor.stdout.strip().splitlines()[-1])
+    back = next(c for c in doc["checks"] if c["name"] == "the robot connects back")
+    assert doctor.returncode == 1 and not back["ok"] and CELL_O in back["detail"] and "ROS_IP" in back["fix"]
+    wrong = net.cotrans("cell", "daemon", *site(advertise=CELL_O))
+    line = wait_line(wrong, lambda x: "ROS_IP" in x, 60, "the daemon to name the wrong advertise_host")
+    assert f"connected back to {CELL_O}:" in line
+    wrong.wait(timeout=30)
+    assert wrong.returncode != 0
+
+    recording = tmp_path / "run.mcap"
+    record = net.cotrans("monitor", "record", str(recording), "--mode", "client", "--connect", f"tcp/{MON}:{ZENOH}")
+    monitor = net.cotrans("monitor", "monitor", "--json", "--mode", "client", "--connect", f"tcp/{MON}:{ZENOH}")
+    net.cotrans("cell", "daemon", *site())
+    net.cotrans("cell", "controller", "--set", f'profile="{profile}"', "--set", 'zenoh.mode="client"',
+                "--set", "zenoh.listen=[]", "--set", f'zenoh.connect=["tcp/127.0.0.1:{ZENOH}"]')
+
+    snap = snapshot_with(monitor, lambda s: latest(s, "emulator/truth").get("done"), 240,
+                         "the scenario to end, seen from the monitor's namespace")
+    health, status = latest(snap, "bridge/health"), latest(snap, "controller/status")
+    assert health["latch"]["stops"] == 0 and status["latch"]["stops"] == 0 and status["stop"] is None
+    assert health["commands"]["forwarded"] > 200 and health["connect_back"] is None
+    assert snap["cotrans/sawyer/ft/wrench"]["rate_hz"] > 100  # the wrench crossed both routers
+
+    # The listeners, in every namespace: on the configured addresses (or the namespace's own loopback).
+    for name, allowed in (("robot", {ROBOT}), ("cell", {CELL_R, CELL_O, "127.0.0.1"}), ("monitor", {MON})):
+        rows = net.listeners(name)
+        assert rows, f"nothing listens in {name}?"
+        hosts = {address.rsplit(":", 1)[0].strip("[]") for _, address in rows}
+        assert hosts <= allowed, f"{name}: listeners on {sorted(hosts - allowed)} ({rows})"
+
+    stop_process(record)
+    stop_process(monitor)
+    _check_recording(recording, scenario)
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "bridge.cli", *args]
+
+
+def _check_recording(path: Path, scenario) -> None:
+    """The truth recorded in the monitor's namespace: the push moved the tool, roll and pitch held."""
+    from mcap.reader import make_reader
+
+    from controller.config import load_config
+
+    truth = []
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=["cotrans/sawyer/emulator/truth"]):
+            truth.append(json.loads(message.data))
+    grasped = [d for d in truth if d["grasped"]]
+    assert len(grasped) > 50, "the hand never held the handle in the recording"
+    x = [d["position"][0] for d in grasped]
+    assert max(x) - min(x) > 0.1  # the 15 cm push moved the tool
+    cfg = load_config(None, dict(scenario.controller))
+    band = math.degrees(cfg.ts_s * cfg.level1.u_plus)  # eq. (20)'s chattering band
+    roll = max(abs(math.degrees(math.remainder(d["rpy"][0] - math.pi, 2 * math.pi))) for d in grasped)
+    pitch = max(abs(math.degrees(d["rpy"][1])) for d in grasped)
+    assert roll <= 1.0 + band and pitch <= 1.0 + band, (roll, pitch)
