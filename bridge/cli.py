@@ -524,13 +524,26 @@ def cmd_reset(args: argparse.Namespace) -> int:
     return 0 if all(r.ok for r in replies.values()) else 1
 
 
+def _live_view(args: argparse.Namespace):
+    """The Foxglove view of ``--robot`` with the controller profile of ``--profile`` (the paper's by default)."""
+    from bridge.live_view import LiveView
+    from controller.config import load_config
+    from controller.errors import ConfigError
+
+    try:
+        return LiveView(args.robot, load_config(args.profile or None))
+    except ConfigError as exc:
+        raise SystemExit(f"cotrans {args.func.__name__.removeprefix('cmd_')}: --profile {exc}") from None
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from bridge.record import Recorder
     from bridge.zenoh_io import Keys, open_session
 
+    view = None if args.no_view else _live_view(args)
     stop = _signal_event()
     session = open_session(_zenoh_from(args))
-    rec = Recorder(session, Keys(args.robot).all, args.file)
+    rec = Recorder(session, Keys(args.robot).all, args.file, view=view)
     try:
         stop.wait(args.duration)
     finally:
@@ -545,8 +558,22 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from bridge.zenoh_io import Keys, open_session
 
     stop = _signal_event()
+    live = sub = None
+    if args.foxglove:
+        from bridge.live_view import FoxgloveServer
+
+        _refuse_wildcard("monitor", "--foxglove-host", args.foxglove_host)
+        view = _live_view(args)
+        try:
+            live = FoxgloveServer(view, args.foxglove_host, args.port)
+        except RuntimeError as exc:  # the port is taken
+            raise SystemExit(f"cotrans monitor: --port {args.port}: {exc}") from None
+        print(f"Foxglove live view: ws://{args.foxglove_host}:{live.port} — open {live.app_url()}", flush=True)
     session = open_session(_zenoh_from(args))
     mon = Monitor(session, Keys(args.robot).all)
+    if live is not None:
+        sub = session.declare_subscriber(Keys(args.robot).all,
+                                         lambda s: live.on_sample(str(s.key_expr), bytes(s.payload.to_bytes())))
     deadline = None if args.duration is None else time.monotonic() + args.duration
     try:
         while not stop.wait(1.0):
@@ -555,8 +582,12 @@ def cmd_monitor(args: argparse.Namespace) -> int:
             if deadline is not None and time.monotonic() >= deadline:
                 break
     finally:
+        if sub is not None:
+            sub.undeclare()
         mon.close()
         session.close()
+        if live is not None:
+            live.close()
     return 0
 
 
@@ -740,8 +771,18 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--mode", default="peer", help="Zenoh mode (peer or client)")
         p.add_argument("--robot", default="sawyer", help="the <robot> of the key space")
         p.add_argument("--zenoh-config", help="a zenoh json5 file for this session (an identity under the secure profile)")
+        p.add_argument("--profile", help="controller profile TOML for the Foxglove view (tool offsets, level-1 "
+                                         "reference and bounds; default: the paper's)")
+        if name == "record":
+            p.add_argument("--no-view", action="store_true",
+                           help="leave out the Foxglove view's topics (/tf, /robot_description, /markers, /constraints)")
         if name == "monitor":
             p.add_argument("--json", action="store_true", help="one JSON line per second")
+            p.add_argument("--foxglove", action="store_true",
+                           help="also serve the cell live to Foxglove over its WebSocket protocol")
+            p.add_argument("--port", type=int, default=8765, help="the Foxglove WebSocket port (default 8765; 0 = free)")
+            p.add_argument("--foxglove-host", default="127.0.0.1",
+                           help="the address the Foxglove server binds (default 127.0.0.1; a wildcard is refused)")
         p.set_defaults(func=cmd_record if name == "record" else cmd_monitor)
 
     rs = sub.add_parser("reset", help="reset the latched protective stops of the bridge and the controller")

@@ -2,8 +2,11 @@
 
 CDR keys (``application/cdr;<type>``) become channels with a ``ros2msg`` schema (the full message
 definition, dependencies included) and ``cdr`` messages; JSON keys become ``json`` channels with a
-permissive JSON schema. Log time is the host's wall clock at receipt. :meth:`Recorder.close`
-writes the summary and index, so a file closed on SIGINT or SIGTERM is complete.
+permissive JSON schema. With a :class:`bridge.live_view.LiveView`, the view's topics (``/tf``,
+``/robot_description``, ``/markers``, ``/constraints``) are written beside them with the schemas and
+encodings the live Foxglove server uses, so a recording opens like a live session. Log time is the
+host's wall clock at receipt. :meth:`Recorder.close` writes the summary and index, so a file closed
+on SIGINT or SIGTERM is complete.
 """
 
 from __future__ import annotations
@@ -13,9 +16,14 @@ import threading
 import time
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import zenoh
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import Writer
+
+if TYPE_CHECKING:
+    from bridge.live_view import LiveView, ViewMessage
 
 _SEP = "\n" + "=" * 80 + "\n"
 _HEADER = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
@@ -35,9 +43,10 @@ ROS2_DEFINITIONS = {
 
 
 class Recorder:
-    """Subscribe ``key_expr`` on ``session`` and write every sample to ``path``."""
+    """Subscribe ``key_expr`` on ``session`` and write every sample to ``path`` (and, with ``view``,
+    the live view's topics derived from them)."""
 
-    def __init__(self, session: zenoh.Session, key_expr: str, path: Path | str) -> None:
+    def __init__(self, session: zenoh.Session, key_expr: str, path: Path | str, view: LiveView | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
@@ -48,6 +57,8 @@ class Recorder:
         self._seq: dict[int, int] = {}
         self.messages = 0
         self.skipped = 0
+        self.view = view
+        self._view_channels: dict[str, int] = {}
         self._closed = False
         self._sub = session.declare_subscriber(key_expr, self._on_sample)
 
@@ -85,6 +96,21 @@ class Recorder:
             self._seq[cid] = seq + 1
             self._writer.add_message(cid, log_time=t_ns, publish_time=t_ns, sequence=seq, data=data)
             self.messages += 1
+            if self.view is not None:
+                for m in self.view.on_sample(str(sample.key_expr), data, t_ns):
+                    self._write_view(m)
+
+    def _write_view(self, m: ViewMessage) -> None:
+        cid = self._view_channels.get(m.topic)
+        if cid is None:
+            schema = m.schema()
+            sid = self._writer.register_schema(schema.name, schema.encoding, schema.data)
+            cid = self._view_channels[m.topic] = self._writer.register_channel(m.topic, m.encoding, sid)
+        seq = self._seq.get(cid, 0)
+        self._seq[cid] = seq + 1
+        self._writer.add_message(cid, log_time=m.log_time_ns, publish_time=m.log_time_ns, sequence=seq,
+                                 data=m.payload())
+        self.messages += 1
 
     def close(self) -> None:
         """Stop recording and finish the file (summary and index)."""

@@ -139,9 +139,12 @@ class FullStack:
         }), drain=True)
         self.session = open_session(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(hub,)))
         if o.record is not None:
+            from bridge.live_view import LiveView
             from bridge.record import Recorder
+            from controller.config import load_config
 
-            self.recorder = Recorder(self.session, self.keys.all, o.record)
+            view = LiveView(o.robot, load_config(o.profile_path))
+            self.recorder = Recorder(self.session, self.keys.all, o.record, view=view)
         k = self.keys
         self._subs = [self.session.declare_subscriber(key, c) for key, c in (
             (k.emulator_truth, self.truth), (k.controller_status, self.status), (k.health, self.health),
