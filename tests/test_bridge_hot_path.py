@@ -31,6 +31,7 @@ class _Pub:
 class _Link:
     def __init__(self) -> None:
         self.arm: ArmState | None = None
+        self.state = None  # no /robot/state: the robot's own state neither blocks nor clears anything
         self.sent: list[np.ndarray] = []
 
     def send_velocity(self, dq: np.ndarray) -> bool:
@@ -91,6 +92,8 @@ def test_a_forwarded_command_is_clamped_as_before_and_its_latency_recorded() -> 
     link = _Link()
     link.arm = ArmState(0, 0.0, np.array([0.1, -0.9, 0.2, 1.6, -0.1, 0.7, 0.3]), np.zeros(7), np.zeros(7))
     d.link = link
+    d.wrench_t = d.arm_t = time.monotonic()  # the inputs have been seen: the bridge is not waiting
+    d.controller_seen = d.controller_alive = True
     payload = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], [5.0] * 7, []).encode()
     now = time.monotonic_ns()
     d._on_cmd(payload, now - 200_000, now - 50_000)
