@@ -169,3 +169,85 @@ def _check_recording(path: Path, scenario) -> None:
     roll = max(abs(math.degrees(math.remainder(d["rpy"][0] - math.pi, 2 * math.pi))) for d in grasped)
     pitch = max(abs(math.degrees(d["rpy"][1])) for d in grasped)
     assert roll <= 1.0 + band and pitch <= 1.0 + band, (roll, pitch)
+
+
+def _secure_configs(tmp: Path, uplink: str) -> dict[str, Path]:
+    """The shipped secure router file for the cell PC and for the office, with this test's credentials
+    file, and client files for the readers: every identity of deploy/zenoh/credentials.txt.example.
+    ``uplink``: the office router's interface towards the cell, whose traffic (the cell router's) it lets
+    through: its own ACL is for its own clients, which reach it on its loopback."""
+    repo = Path(__file__).resolve().parents[1]
+    creds = tmp / "credentials.txt"
+    creds.write_text((repo / "deploy/zenoh/credentials.txt.example").read_text() + "router:change-me-router\n")
+    router = (repo / "deploy/zenoh/router-secure.json5").read_text()
+    router = router.replace('dictionary_file: "deploy/zenoh/credentials.txt"', f'dictionary_file: "{creds}"')
+    assert str(creds) in router
+    paths = {"cell_router": tmp / "router-cell.json5", "office_router": tmp / "router-office.json5"}
+    paths["cell_router"].write_text(router)
+    # The office router enforces the same ACL on its own clients and joins the cell's router as the
+    # operator: what its clients may do there is at most what the operator may.
+    office = router.replace('user: "router", password: "change-me-router"', 'user: "operator", password: "change-me-operator"')
+    office = office.replace("    rules: [\n", "    rules: [\n      { id: \"from_the_cell\", permission: \"allow\", "
+                            "flows: [\"ingress\", \"egress\"], messages: [\"put\", \"delete\", \"declare_subscriber\", "
+                            "\"query\", \"reply\", \"declare_queryable\", \"liveliness_token\", \"liveliness_query\", "
+                            "\"declare_liveliness_subscriber\"], key_exprs: [\"cotrans/**\"] },\n", 1)
+    office = office.replace("    subjects: [\n", f"    subjects: [\n      {{ id: \"uplink\", interfaces: [\"{uplink}\"] }},\n", 1)
+    office = office.replace("    policies: [\n", "    policies: [\n      { rules: [\"from_the_cell\"], subjects: [\"uplink\"] },\n", 1)
+    assert office.count("uplink") == 2 and "from_the_cell" in office
+    paths["office_router"].write_text(office)
+    for user in ("bridge", "controller", "emulator", "operator"):
+        paths[user] = repo / f"deploy/zenoh/client-{user}.json5"
+    for user in ("monitor", "viewer"):
+        paths[user] = tmp / f"client-{user}.json5"
+        paths[user].write_text(json.dumps({"mode": "client", "scouting": {"multicast": {"enabled": False}},
+                                           "transport": {"auth": {"usrpwd": {"user": user,
+                                                                             "password": f"change-me-{user}"}}}}))
+    return paths
+
+
+def test_the_secure_profiles_acl_holds_across_the_two_routers(network, tmp_path: Path) -> None:
+    net = network
+    cfg = _secure_configs(tmp_path, uplink=f"{net.prefix}b2")  # the monitor's end of the cell–office link
+    scenario = load_scenario("push_release")
+    profile = tmp_path / "profile.toml"
+    profile.write_text(profile_as_toml(scenario_config(scenario, 0.2)))
+
+    def client(role: str, endpoint: str) -> list[str]:
+        return ["--set", f'zenoh.config_file="{cfg[role]}"', "--set", 'zenoh.mode="client"', "--set", "zenoh.listen=[]",
+                "--set", f'zenoh.connect=["{endpoint}"]']
+
+    router = net.cotrans("cell", "router", "--config", str(cfg["cell_router"]), "--listen", f"tcp/127.0.0.1:{ZENOH}",
+                         "--listen", f"tcp/{CELL_R}:{ZENOH}", "--listen", f"tcp/{CELL_O}:{ZENOH}")
+    wait_line(router, lambda x: "listening" in x, 30, "the cell's secure router")
+    # The office router's clients reach it on its loopback; its office address carries only the uplink.
+    office = net.cotrans("monitor", "router", "--config", str(cfg["office_router"]), "--listen", f"tcp/127.0.0.1:{ZENOH}",
+                         "--connect", f"tcp/{CELL_O}:{ZENOH}")
+    wait_line(office, lambda x: "listening" in x, 30, "the office's secure router")
+    emulator = net.cotrans("robot", "emulate", "--host", ROBOT, "--rdt-port", "49152", "--http-port", "8080",
+                           "--ros-port", "11311", "--scenario", "push_release",
+                           *client("emulator", f"tcp/{CELL_R}:{ZENOH}"))
+    wait_line(emulator, lambda x: x.startswith("emulated cell:"), 60, "the emulator's banner")
+    plain = site()
+    sets = [a for i, a in enumerate(plain) if not (a.startswith("zenoh.") or (a == "--set" and plain[i + 1].startswith("zenoh.")))]
+    net.cotrans("cell", "daemon", *sets, *client("bridge", f"tcp/127.0.0.1:{ZENOH}"))
+    net.cotrans("cell", "controller", "--set", f'profile="{profile}"', *client("controller", f"tcp/127.0.0.1:{ZENOH}"))
+    monitor = net.cotrans("monitor", "monitor", "--json", "--mode", "client", "--zenoh-config", str(cfg["monitor"]),
+                          "--connect", f"tcp/127.0.0.1:{ZENOH}")
+    # The controller's commands pass the cell router's ACL, and a reader behind the office router sees the cell.
+    snapshot_with(monitor, lambda s: latest(s, "bridge/health").get("state") == "engaged"
+                  and latest(s, "bridge/health")["commands"]["forwarded"] > 50, 120,
+                  "the bridge to forward the controller's commands, seen from behind the office router")
+
+    def reset(identity: str) -> tuple[int, dict]:
+        out = net.run("monitor", *_cli("reset", "--json", "--timeout", "4", "--mode", "client", "--zenoh-config",
+                                       str(cfg[identity]), "--connect", f"tcp/127.0.0.1:{ZENOH}"), timeout_s=60)
+        return out.returncode, json.loads(out.stdout.strip().splitlines()[-1])
+
+    rc, doc = reset("viewer")  # stopped by the office router's ACL: nobody answers
+    assert rc == 2 and doc["replies"] == [] and len(doc["missing"]) == 2
+    rc, doc = reset("monitor")
+    assert rc == 2 and doc["replies"] == []
+    rc, doc = reset("operator")  # through both routers, to both processes
+    assert rc == 0, doc
+    assert sorted((r["source"], r["reason"]) for r in doc["replies"]) == \
+        [("bridge", "nothing was latched"), ("controller", "nothing was latched")]
