@@ -9,8 +9,10 @@ The robot and the monitor have no route to each other, and no namespace shares a
 another, so every process finds the others only through the addresses it is configured with. The
 demo's push-and-release runs through it; `cotrans doctor` passes there with the right settings and
 names the ROS_IP failure with a wrong ``advertise_host``, as does the daemon; and no listener in any
-namespace sits on a wildcard address. Everything is made by the test and removed at its end
-(tests/netns.py); it skips, naming the reason, where namespaces cannot be made.
+namespace sits on a wildcard address. Under the secure profile on both routers, only the operator
+behind the office router can reset the cell. Two robots with different names on the one Zenoh
+network stay apart in keys, commands, resets and monitors. Everything is made by the test and
+removed at its end (tests/netns.py); it skips, naming the reason, where namespaces cannot be made.
 """
 
 from __future__ import annotations
@@ -251,3 +253,53 @@ def test_the_secure_profiles_acl_holds_across_the_two_routers(network, tmp_path:
     assert rc == 0, doc
     assert sorted((r["source"], r["reason"]) for r in doc["replies"]) == \
         [("bridge", "nothing was latched"), ("controller", "nothing was latched")]
+
+
+def test_two_robots_on_one_zenoh_network_stay_apart_in_keys_commands_resets_and_monitors(network, tmp_path: Path) -> None:
+    net = network
+    scenario = load_scenario("push_release")
+    profile = tmp_path / "profile.toml"
+    profile.write_text(profile_as_toml(scenario_config(scenario, 0.2)))
+    router = net.cotrans("cell", "router", "--listen", f"tcp/127.0.0.1:{ZENOH}", "--listen", f"tcp/{CELL_R}:{ZENOH}",
+                         "--listen", f"tcp/{CELL_O}:{ZENOH}")
+    wait_line(router, lambda x: "listening" in x, 30, "the cell's router")
+    office = net.cotrans("monitor", "router", "--listen", f"tcp/{MON}:{ZENOH}", "--connect", f"tcp/{CELL_O}:{ZENOH}")
+    wait_line(office, lambda x: "listening" in x, 30, "the monitor's router")
+    # Robot 1, "sawyer": the PyBullet cell with its scenario. Robot 2, "sawyer2": a second sensor and
+    # robot on the same robot network (the lightweight emulators), with a bridge of its own.
+    emulator = net.cotrans("robot", "emulate", "--host", ROBOT, "--rdt-port", "49152", "--http-port", "8080",
+                           "--ros-port", "11311", "--scenario", "push_release", "--set", 'zenoh.mode="client"',
+                           "--set", "zenoh.listen=[]", "--connect", f"tcp/{CELL_R}:{ZENOH}")
+    wait_line(emulator, lambda x: x.startswith("emulated cell:"), 60, "the emulator's banner")
+    ft2 = net.cotrans("robot", "emulate-ft", "--host", ROBOT, "--port", "49153", "--http-port", "8081")
+    wait_line(ft2, lambda x: "emulated Net F/T" in x, 30, "the second sensor")
+    robot2 = net.cotrans("robot", "emulate-robot", "--host", ROBOT, "--port", "11312")
+    wait_line(robot2, lambda x: "emulated Sawyer" in x, 30, "the second robot")
+
+    net.cotrans("cell", "daemon", *site())
+    second = site() + ["--set", 'robot_name="sawyer2"', "--set", "sensor.rdt_port=49153", "--set", "sensor.http_port=8081",
+                       "--set", f"robot.master_uri=http://{ROBOT}:11312"]
+    net.cotrans("cell", "daemon", *second)
+    net.cotrans("cell", "controller", "--set", f'profile="{profile}"', "--set", 'zenoh.mode="client"',
+                "--set", "zenoh.listen=[]", "--set", f'zenoh.connect=["tcp/127.0.0.1:{ZENOH}"]')
+    one = net.cotrans("monitor", "monitor", "--json", "--mode", "client", "--connect", f"tcp/{MON}:{ZENOH}")
+    two = net.cotrans("monitor", "monitor", "--json", "--mode", "client", "--connect", f"tcp/{MON}:{ZENOH}",
+                      "--robot", "sawyer2")
+
+    snap1 = snapshot_with(one, lambda s: latest(s, "bridge/health").get("state") == "engaged"
+                          and latest(s, "bridge/health")["commands"]["forwarded"] > 50, 120,
+                          "robot 1's bridge to forward its controller's commands")
+    snap2 = snapshot_with(two, lambda s: "cotrans/sawyer2/bridge/health" in s and "cotrans/sawyer2/ft/wrench" in s,
+                          60, "robot 2's bridge to report")
+    assert all(k.startswith("cotrans/sawyer/") for k in snap1), sorted(snap1)
+    assert all(k.startswith("cotrans/sawyer2/") for k in snap2), sorted(snap2)
+    health2 = snap2["cotrans/sawyer2/bridge/health"]["latest"]
+    # Robot 1's controller commands robot 1 only: robot 2's bridge forwarded nothing and still waits
+    # for a controller of its own.
+    assert health2["commands"]["forwarded"] == 0 and health2["state"] == "idle"
+    assert health2["waiting"] == "the controller's liveliness token has not appeared yet"
+    out = net.run("monitor", *_cli("reset", "--json", "--robot", "sawyer2", "--timeout", "4", "--mode", "client",
+                                   "--connect", f"tcp/{MON}:{ZENOH}"), timeout_s=60)
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    assert [r["source"] for r in doc["replies"]] == ["bridge"]  # robot 2's bridge; robot 1's processes did not answer
+    assert out.returncode == 2 and len(doc["missing"]) == 1 and "cotrans/sawyer2/controller/reset" in doc["missing"][0]
