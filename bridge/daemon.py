@@ -277,8 +277,6 @@ class BridgeDaemon:
     def waiting(self, now: float) -> str | None:
         """What the bridge waits for before it forwards a command (idle, not a stop), or None."""
         link = self.link
-        if link is not None and link.state is not None and link.state.enabled and not link.state.stopped:
-            self.robot_enabled_seen = True
         if not self.wrench_t:
             return "no wrench yet"
         if not self.arm_t:
@@ -318,7 +316,9 @@ class BridgeDaemon:
     def _step(self, link: SawyerLink) -> None:
         """The periodic watchdog: latch a stop; ramp to zero while stopped or stale."""
         now = time.monotonic()
-        self.waiting(now)  # notes the robot enabled
+        state = link.state
+        if state is not None and state.enabled and not state.stopped:
+            self.robot_enabled_seen = True  # from now on its stop, disable or error is a stop of ours
         cause = self._stop_cause(now)
         stale_cmd = self.cmd is None or now - self.cmd_t > self.cfg.watchdog.command_timeout_s
         if cause is None and stale_cmd and self.latch.state == "engaged":
@@ -434,12 +434,12 @@ class BridgeDaemon:
             await link.start()
             self.link = link
             await link.set_command_timeout(cfg.robot.command_timeout_s)
-            connect_back = asyncio.ensure_future(self._watch_connect_back(link))
             await link.set_joint_state_rate(cfg.robot.joint_state_rate_hz)
             if cfg.robot.enable_on_start:
                 if not await link.command_ready(5.0):  # else the enable below would blame the e-stop
                     raise InteraError(self._connect_back_problem(link, 5.0))
                 await link.enable()
+            connect_back = asyncio.ensure_future(self._watch_connect_back(link))
 
             cmd_sub = session.declare_subscriber(keys.cmd, lambda smp: self._on_cmd_sample(loop, smp))
             alive_sub = session.liveliness().declare_subscriber(

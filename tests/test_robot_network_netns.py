@@ -195,7 +195,7 @@ def _secure_configs(tmp: Path, uplink: str) -> dict[str, Path]:
                             "\"declare_liveliness_subscriber\"], key_exprs: [\"cotrans/**\"] },\n", 1)
     office = office.replace("    subjects: [\n", f"    subjects: [\n      {{ id: \"uplink\", interfaces: [\"{uplink}\"] }},\n", 1)
     office = office.replace("    policies: [\n", "    policies: [\n      { rules: [\"from_the_cell\"], subjects: [\"uplink\"] },\n", 1)
-    assert office.count("uplink") == 2 and "from_the_cell" in office
+    assert 'id: "uplink"' in office and 'subjects: ["uplink"]' in office and 'id: "from_the_cell"' in office
     paths["office_router"].write_text(office)
     for user in ("bridge", "controller", "emulator", "operator"):
         paths[user] = repo / f"deploy/zenoh/client-{user}.json5"
