@@ -10,10 +10,12 @@ OUT ?= out
 install: $(STAMP)
 
 # Re-run pip only when the project's metadata changed; the editable install tracks the sources.
+# -qq: errors only. A machine whose pip config lists index folders without some packages makes pip
+# warn "Location … is ignored" once per package (a page on a fresh install); errors still show.
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install -qq --upgrade pip
+	$(BIN)/python -m pip install -qq -e '.[test]'
 	touch $(STAMP)
 
 test: install

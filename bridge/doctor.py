@@ -257,10 +257,58 @@ def zenoh_checks(cfg: SiteConfig) -> list[Check]:
         ok, detail = _reachable(tuple(z.connect), z.config_file)
         out.append(Check("zenoh router", ok, detail,
                          None if ok else "start the router (`cotrans router --listen …`) or fix zenoh.connect"))
+        if ok and z.mode == "client":
+            out.append(_bridge_permissions(cfg))
     if not out:
         out.append(Check("zenoh", False, "zenoh.listen and zenoh.connect name nothing to check",
                          "name the daemon's listener or the router it connects to"))
     return out
+
+
+BRIDGE_MAY = ("ft", "robot", "bridge")
+"""Key groups the bridge's identity puts on (its outputs) under the secure profile."""
+BRIDGE_MAY_NOT = ("cmd", "controller", "emulator")
+"""Key groups of other roles: a bridge identity that can put there can forge them."""
+
+
+def _bridge_permissions(cfg: SiteConfig) -> Check:
+    """Whether this identity may put on the bridge's keys and on nobody else's: a probe put under each
+    key group (``…/<group>/doctor_probe``, which no process of the cell subscribes to by name), seen
+    or not by a second session of the same identity through the router."""
+    z, prefix = cfg.zenoh, f"cotrans/{cfg.robot_name}"
+    base = ZenohConfig(mode="client", listen=(), connect=tuple(z.connect), config_file=z.config_file)
+    seen: set[str] = set()
+    try:
+        observer, prober = open_session(base), open_session(base)
+    except zenoh.ZError as exc:
+        return Check("zenoh identity", False, f"could not open a session: {str(exc).split(' at ')[0]}",
+                     "check zenoh.config_file's credentials")
+    try:
+        # Only the probes: the cell's own processes may be putting on these groups meanwhile.
+        sub = observer.declare_subscriber(f"{prefix}/*/doctor_probe", lambda s: seen.add(str(s.key_expr).split("/")[2]))
+        time.sleep(0.3)  # the subscription reaches the router
+        for _ in range(3):
+            for group in (*BRIDGE_MAY, *BRIDGE_MAY_NOT):
+                prober.put(f"{prefix}/{group}/doctor_probe", b'{"doctor": "probe"}')
+            time.sleep(0.2)
+        sub.undeclare()
+    finally:
+        prober.close()
+        observer.close()
+    missing = [g for g in BRIDGE_MAY if g not in seen]
+    extra = [g for g in BRIDGE_MAY_NOT if g in seen]
+    if missing:
+        return Check("zenoh identity", False, f"this identity's puts on {', '.join(missing)}/** do not get through",
+                     "give the daemon the bridge's credentials (zenoh.config_file = deploy/zenoh/client-bridge.json5) "
+                     "and check the router's ACL")
+    if len(extra) == len(BRIDGE_MAY_NOT):
+        return Check("zenoh identity", True, "no ACL on this router: any identity may put on any key "
+                                             "(fine on one host; across hosts use deploy/zenoh/router-secure.json5)")
+    if extra:
+        return Check("zenoh identity", False, f"this identity may also put on {', '.join(extra)}/**, another role's keys",
+                     "the router's ACL is too open for the bridge: compare it with deploy/zenoh/router-secure.json5")
+    return Check("zenoh identity", True, f"puts on {', '.join(BRIDGE_MAY)} get through, and on "
+                                         f"{', '.join(BRIDGE_MAY_NOT)} do not: the bridge's rights, no more")
 
 
 async def run_checks(cfg: SiteConfig, sample_s: float = 2.0) -> list[Check]:

@@ -231,6 +231,16 @@ def test_the_secure_profiles_acl_holds_across_the_two_routers(network, tmp_path:
     wait_line(emulator, lambda x: x.startswith("emulated cell:"), 60, "the emulator's banner")
     plain = site()
     sets = [a for i, a in enumerate(plain) if not (a.startswith("zenoh.") or (a == "--set" and plain[i + 1].startswith("zenoh.")))]
+    # The preflight with the bridge's identity: its rights under the ACL, no more; with a viewer's, not enough.
+    for identity, ok in (("bridge", True), ("viewer", False)):
+        out = net.run("cell", *_cli("doctor", "--json", "--sample-s", "1", *sets,
+                                    *client(identity, f"tcp/127.0.0.1:{ZENOH}")), timeout_s=90)
+        checks = {c["name"]: c for c in json.loads(out.stdout.strip().splitlines()[-1])["checks"]}
+        assert checks["zenoh identity"]["ok"] is ok, checks["zenoh identity"]
+        if ok:
+            assert checks["zenoh identity"]["detail"].endswith("the bridge's rights, no more") and out.returncode == 0
+        else:
+            assert "do not get through" in checks["zenoh identity"]["detail"] and out.returncode == 1
     net.cotrans("cell", "daemon", *sets, *client("bridge", f"tcp/127.0.0.1:{ZENOH}"))
     net.cotrans("cell", "controller", "--set", f'profile="{profile}"', *client("controller", f"tcp/127.0.0.1:{ZENOH}"))
     monitor = net.cotrans("monitor", "monitor", "--json", "--mode", "client", "--zenoh-config", str(cfg["monitor"]),
