@@ -148,6 +148,15 @@ def test_push_and_release_through_a_robot_network_of_three_namespaces(network, t
     _check_recording(recording, scenario)
 
 
+def light_robot(net: netns.Network, rdt_port: int, http_port: int, ros_port: int) -> None:
+    """A sensor and a robot on the robot network without the PyBullet cell (`cotrans emulate-ft`,
+    `cotrans emulate-robot`): for the tests about the network, not the control law."""
+    ft = net.cotrans("robot", "emulate-ft", "--host", ROBOT, "--port", str(rdt_port), "--http-port", str(http_port))
+    wait_line(ft, lambda x: "emulated Net F/T" in x, 30, "the emulated sensor")
+    robot = net.cotrans("robot", "emulate-robot", "--host", ROBOT, "--port", str(ros_port))
+    wait_line(robot, lambda x: "emulated Sawyer" in x, 30, "the emulated robot")
+
+
 def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "bridge.cli", *args]
 
@@ -210,9 +219,6 @@ def _secure_configs(tmp: Path, uplink: str) -> dict[str, Path]:
 def test_the_secure_profiles_acl_holds_across_the_two_routers(network, tmp_path: Path) -> None:
     net = network
     cfg = _secure_configs(tmp_path, uplink=f"{net.prefix}b2")  # the monitor's end of the cell–office link
-    scenario = load_scenario("push_release")
-    profile = tmp_path / "profile.toml"
-    profile.write_text(profile_as_toml(scenario_config(scenario, 0.2)))
 
     def client(role: str, endpoint: str) -> list[str]:
         return ["--set", f'zenoh.config_file="{cfg[role]}"', "--set", 'zenoh.mode="client"', "--set", "zenoh.listen=[]",
@@ -225,15 +231,12 @@ def test_the_secure_profiles_acl_holds_across_the_two_routers(network, tmp_path:
     office = net.cotrans("monitor", "router", "--config", str(cfg["office_router"]), "--listen", f"tcp/127.0.0.1:{ZENOH}",
                          "--connect", f"tcp/{CELL_O}:{ZENOH}")
     wait_line(office, lambda x: "listening" in x, 30, "the office's secure router")
-    emulator = net.cotrans("robot", "emulate", "--host", ROBOT, "--rdt-port", "49152", "--http-port", "8080",
-                           "--ros-port", "11311", "--scenario", "push_release",
-                           *client("emulator", f"tcp/{CELL_R}:{ZENOH}"))
-    wait_line(emulator, lambda x: x.startswith("emulated cell:"), 60, "the emulator's banner")
+    light_robot(net, 49152, 8080, 11311)
     plain = site()
     sets = [a for i, a in enumerate(plain) if not (a.startswith("zenoh.") or (a == "--set" and plain[i + 1].startswith("zenoh.")))]
     # The preflight with the bridge's identity: its rights under the ACL, no more; with a viewer's, not enough.
     for identity, ok in (("bridge", True), ("viewer", False)):
-        out = net.run("cell", *_cli("doctor", "--json", "--sample-s", "1", *sets,
+        out = net.run("cell", *_cli("doctor", "--json", "--sample-s", "0.5", *sets,
                                     *client(identity, f"tcp/127.0.0.1:{ZENOH}")), timeout_s=90)
         checks = {c["name"]: c for c in json.loads(out.stdout.strip().splitlines()[-1])["checks"]}
         assert checks["zenoh identity"]["ok"] is ok, checks["zenoh identity"]
@@ -242,7 +245,7 @@ def test_the_secure_profiles_acl_holds_across_the_two_routers(network, tmp_path:
         else:
             assert "do not get through" in checks["zenoh identity"]["detail"] and out.returncode == 1
     net.cotrans("cell", "daemon", *sets, *client("bridge", f"tcp/127.0.0.1:{ZENOH}"))
-    net.cotrans("cell", "controller", "--set", f'profile="{profile}"', *client("controller", f"tcp/127.0.0.1:{ZENOH}"))
+    net.cotrans("cell", "controller", *client("controller", f"tcp/127.0.0.1:{ZENOH}"))
     monitor = net.cotrans("monitor", "monitor", "--json", "--mode", "client", "--zenoh-config", str(cfg["monitor"]),
                           "--connect", f"tcp/127.0.0.1:{ZENOH}")
     # The controller's commands pass the cell router's ACL, and a reader behind the office router sees the cell.
@@ -265,33 +268,23 @@ def test_the_secure_profiles_acl_holds_across_the_two_routers(network, tmp_path:
         [("bridge", "nothing was latched"), ("controller", "nothing was latched")]
 
 
-def test_two_robots_on_one_zenoh_network_stay_apart_in_keys_commands_resets_and_monitors(network, tmp_path: Path) -> None:
+def test_two_robots_on_one_zenoh_network_stay_apart_in_keys_commands_resets_and_monitors(network) -> None:
     net = network
-    scenario = load_scenario("push_release")
-    profile = tmp_path / "profile.toml"
-    profile.write_text(profile_as_toml(scenario_config(scenario, 0.2)))
     router = net.cotrans("cell", "router", "--listen", f"tcp/127.0.0.1:{ZENOH}", "--listen", f"tcp/{CELL_R}:{ZENOH}",
                          "--listen", f"tcp/{CELL_O}:{ZENOH}")
     wait_line(router, lambda x: "listening" in x, 30, "the cell's router")
     office = net.cotrans("monitor", "router", "--listen", f"tcp/{MON}:{ZENOH}", "--connect", f"tcp/{CELL_O}:{ZENOH}")
     wait_line(office, lambda x: "listening" in x, 30, "the monitor's router")
-    # Robot 1, "sawyer": the PyBullet cell with its scenario. Robot 2, "sawyer2": a second sensor and
-    # robot on the same robot network (the lightweight emulators), with a bridge of its own.
-    emulator = net.cotrans("robot", "emulate", "--host", ROBOT, "--rdt-port", "49152", "--http-port", "8080",
-                           "--ros-port", "11311", "--scenario", "push_release", "--set", 'zenoh.mode="client"',
-                           "--set", "zenoh.listen=[]", "--connect", f"tcp/{CELL_R}:{ZENOH}")
-    wait_line(emulator, lambda x: x.startswith("emulated cell:"), 60, "the emulator's banner")
-    ft2 = net.cotrans("robot", "emulate-ft", "--host", ROBOT, "--port", "49153", "--http-port", "8081")
-    wait_line(ft2, lambda x: "emulated Net F/T" in x, 30, "the second sensor")
-    robot2 = net.cotrans("robot", "emulate-robot", "--host", ROBOT, "--port", "11312")
-    wait_line(robot2, lambda x: "emulated Sawyer" in x, 30, "the second robot")
+    # Two sensors and robots on the one robot network: "sawyer" and "sawyer2", each with its own bridge.
+    light_robot(net, 49152, 8080, 11311)
+    light_robot(net, 49153, 8081, 11312)
 
     net.cotrans("cell", "daemon", *site())
     second = site() + ["--set", 'robot_name="sawyer2"', "--set", "sensor.rdt_port=49153", "--set", "sensor.http_port=8081",
                        "--set", f"robot.master_uri=http://{ROBOT}:11312"]
     net.cotrans("cell", "daemon", *second)
-    net.cotrans("cell", "controller", "--set", f'profile="{profile}"', "--set", 'zenoh.mode="client"',
-                "--set", "zenoh.listen=[]", "--set", f'zenoh.connect=["tcp/127.0.0.1:{ZENOH}"]')
+    net.cotrans("cell", "controller", "--set", 'zenoh.mode="client"', "--set", "zenoh.listen=[]",
+                "--set", f'zenoh.connect=["tcp/127.0.0.1:{ZENOH}"]')
     one = net.cotrans("monitor", "monitor", "--json", "--mode", "client", "--connect", f"tcp/{MON}:{ZENOH}")
     two = net.cotrans("monitor", "monitor", "--json", "--mode", "client", "--connect", f"tcp/{MON}:{ZENOH}",
                       "--robot", "sawyer2")
