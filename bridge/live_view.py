@@ -39,9 +39,8 @@ from bridge.cdr import JointStateCdr, WrenchStamped
 from bridge.monitor import cell_state
 from bridge.zenoh_io import Keys
 from controller.config import ControllerConfig, load_config
-from controller.core import build_model
 from controller.orientation import matrix_from_rpy, rpy_from_matrix
-from controller.robot_model import ARM_JOINTS, SAWYER_URDF
+from controller.robot_model import ARM_JOINTS, SAWYER_URDF, model_with_tool
 
 ARROW_M_PER_N = 0.02
 """Length of the force arrow per newton (m/N)."""
@@ -105,7 +104,8 @@ class LiveView:
     def __init__(self, robot: str = "sawyer", profile: ControllerConfig | None = None, rate_hz: float = 30.0) -> None:
         self.keys = Keys(robot)
         self.config = profile or load_config()
-        self.model = build_model(self.config)
+        t = self.config.tool  # the controller's own model, without importing the control law (Numba)
+        self.model = model_with_tool(t.sensor_xyz_m, t.sensor_rpy_deg, t.tool_xyz_m, t.tool_rpy_deg)
         self.period_ns = int(1e9 / rate_hz)
         self.undecodable = 0
         """Samples that did not decode (counted, skipped)."""

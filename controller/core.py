@@ -45,7 +45,7 @@ from controller.levels import (
 )
 from controller.preposition import Prepositioner
 from controller.priority import PrioritySolution, PrioritySolver
-from controller.robot_model import Offset, SawyerModel
+from controller.robot_model import SawyerModel, model_with_tool
 from controller.safety import SafetyLayer, StopReason, ViolationWatch
 from controller.smc import AdaptiveSwitchingGain, chattering_bound
 from controller.tool_load import ToolLoad
@@ -237,10 +237,7 @@ def _deg(values: tuple[float, ...]) -> np.ndarray:
 def build_model(config: ControllerConfig) -> SawyerModel:
     """The Sawyer model with the configured sensor and tool offsets."""
     t = config.tool
-    return SawyerModel(
-        sensor_offset=Offset(t.sensor_xyz_m, tuple(_deg(t.sensor_rpy_deg))),
-        tool_offset=Offset(t.tool_xyz_m, tuple(_deg(t.tool_rpy_deg))),
-    )
+    return model_with_tool(t.sensor_xyz_m, t.sensor_rpy_deg, t.tool_xyz_m, t.tool_rpy_deg)
 
 
 def guard_constraints(g: GuardConfig, model: SawyerModel) -> tuple[list[Constraint], np.ndarray]:

@@ -54,8 +54,7 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
         procs.append(controller)
         mcap_path = Path(tempfile.mkdtemp()) / "run.mcap"
         recorder = spawn("record", str(mcap_path), "--connect", endpoint)
-        monitor = spawn("monitor", "--json", "--duration", "3", "--connect", endpoint)
-        procs += [recorder, monitor]
+        procs.append(recorder)
 
         keys = Keys()
         health: list[dict] = []
@@ -74,6 +73,12 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
             wait_for(lambda: len(cmds) > 50, 10, "commands on the cmd key")
             assert cmds[-1].name[0] == "right_j0" and len(cmds[-1].velocity) == 7
             assert health[-1]["watchdogs"]["controller_alive"] is True
+            # The monitor joins the running cell (started with the others, its 3 s could end before the
+            # cell is up on a slow machine), and sees it before the sensor goes.
+            monitor = spawn("monitor", "--json", "--duration", "3", "--connect", endpoint, drain=True)
+            procs.append(monitor)
+            wait_for(lambda: any(keys.wrench in ln and keys.controller_status in ln for ln in monitor.output_lines),
+                     15, "the monitor to see the wrench and the controller's status")
 
             t_kill = time.monotonic()
             end(ft)  # the sensor goes away
