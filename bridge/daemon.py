@@ -345,8 +345,9 @@ class BridgeDaemon:
             except InteraError as exc:
                 return self.latch.reset(f"{cause[1]}, and enabling it failed: {exc}")
             cause = self._stop_cause(time.monotonic())
+        had = self.latch.stop is not None
         reply = self.latch.reset(None if cause is None else cause[1])
-        if reply.ok and self.latch.stop is None:
+        if had and reply.ok:  # with nothing latched, an engaged bridge keeps its command
             self.cmd = None  # a command from before the stop is no reason to move; wait for a new one
             log.warning("bridge: %s", reply.reason)
         return reply
