@@ -38,7 +38,7 @@ from foxglove import messages as fm
 from bridge.cdr import JointStateCdr, WrenchStamped
 from bridge.monitor import cell_state
 from bridge.zenoh_io import Keys
-from controller.config import ControllerConfig, load_config
+from controller.config import AXES, ControllerConfig, load_config
 from controller.orientation import matrix_from_rpy, rpy_from_matrix
 from controller.robot_model import ARM_JOINTS, SAWYER_URDF, model_with_tool
 
@@ -116,9 +116,7 @@ class LiveView:
         self._urdf = SAWYER_URDF.read_text(encoding="utf-8")
         l1 = self.config.level1
         self._ref = tuple(math.radians(x) for x in l1.ref_deg)
-        self._cone_deg = max(l1.max_dev_deg[("roll", "pitch", "yaw").index(a)] for a in l1.axes if a != "yaw") \
-            if any(a != "yaw" for a in l1.axes) else 0.0
-        self._tool: tuple[np.ndarray, np.ndarray] | None = None
+        self._cone_deg = max((l1.max_dev_deg[AXES.index(a)] for a in l1.axes if a != "yaw"), default=0.0)
         self._states: dict[str, dict] = {}
 
     def _due(self, topic: str, t_ns: int, period_ns: int | None = None) -> bool:
@@ -167,7 +165,6 @@ class LiveView:
                                         rotation=_quaternion(data.oMf[i].rotation)) for name, i in self._links]
         tool = data.oMf[self.model.tool_frame_id]
         p, R = tool.translation.copy(), tool.rotation.copy()
-        self._tool = (p, R)
         _, _, yaw = rpy_from_matrix(R)
         R_ref = matrix_from_rpy(self._ref[0], self._ref[1], yaw)
         transforms += [
@@ -198,15 +195,8 @@ class LiveView:
             raise ValueError("non-finite force")
         # The arrow points along +x of its pose: turn x onto the force (tool frame).
         x = np.array([1.0, 0.0, 0.0])
-        direction = f / norm if norm > 1e-9 else x
-        axis = np.cross(x, direction)
-        s, c = float(np.linalg.norm(axis)), float(x @ direction)
-        if s < 1e-9:
-            rotation = fm.Quaternion(w=1.0) if c > 0 else fm.Quaternion(x=0.0, y=0.0, z=1.0, w=0.0)
-        else:
-            half = math.atan2(s, c) / 2
-            a = axis / s * math.sin(half)
-            rotation = fm.Quaternion(x=float(a[0]), y=float(a[1]), z=float(a[2]), w=math.cos(half))
+        q = pin.Quaternion.FromTwoVectors(x, f / norm if norm > 1e-9 else x)
+        rotation = fm.Quaternion(x=float(q.x), y=float(q.y), z=float(q.z), w=float(q.w))
         length = min(norm * ARROW_M_PER_N, 0.6)
         arrow = fm.ArrowPrimitive(pose=fm.Pose(position=fm.Vector3(x=0, y=0, z=0), orientation=rotation),
                                   shaft_length=length, shaft_diameter=0.008, head_length=0.03, head_diameter=0.02,

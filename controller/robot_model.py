@@ -150,5 +150,7 @@ class SawyerModel:
 def model_with_tool(sensor_xyz_m, sensor_rpy_deg, tool_xyz_m, tool_rpy_deg) -> SawyerModel:
     """The Sawyer model with a sensor and tool offset given as a profile gives them: right_hand →
     sensor and sensor → tool, positions in m and roll, pitch, yaw in degrees."""
-    rad = tuple(float(np.radians(x)) for x in sensor_rpy_deg), tuple(float(np.radians(x)) for x in tool_rpy_deg)
-    return SawyerModel(sensor_offset=Offset(tuple(sensor_xyz_m), rad[0]), tool_offset=Offset(tuple(tool_xyz_m), rad[1]))
+    def offset(xyz, rpy_deg) -> Offset:
+        return Offset(tuple(xyz), tuple(float(np.radians(a)) for a in rpy_deg))
+
+    return SawyerModel(sensor_offset=offset(sensor_xyz_m, sensor_rpy_deg), tool_offset=offset(tool_xyz_m, tool_rpy_deg))

@@ -14,8 +14,6 @@ from dataclasses import dataclass, field
 
 from sim_backend.launch import _drain, stop_process
 
-__all__ = ["Network", "unavailable"]
-
 
 def _ip(*args: str) -> None:
     out = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10)

@@ -27,6 +27,27 @@ def ramp_ok(daemon: BridgeDaemon, robot: EmulatedSawyer, trace: list[np.ndarray]
     assert (robot.peak_acceleration <= daemon.safety.a_max * 1.1).all(), robot.peak_acceleration / daemon.safety.a_max
 
 
+def inject(cell: Cell, driver: asyncio.Task, fault: str, for_s: float) -> None:
+    """Bring about the cause of the stop ``fault`` in the cell (stale inputs for ``for_s``)."""
+    if fault == "stale_command":
+        driver.cancel()
+    elif fault == "stale_wrench":
+        cell.box.pause(for_s)
+    elif fault == "stale_joint_state":
+        cell.robot.silent_until = time.monotonic() + for_s
+    elif fault == "controller_lost":
+        cell.token.undeclare()
+        cell.token = None
+    elif fault == "force_limit":
+        cell.wrench = [45.0, 0, 0, 0, 0, 0]
+    elif fault == "robot_estop":
+        cell.robot.press_estop()
+    elif fault == "robot_stopped":
+        cell.robot._on_stop(None, 0)  # as /robot/set_super_stop does
+    else:
+        raise ValueError(f"no way to bring about {fault!r}")
+
+
 @pytest.mark.parametrize("fault", ["stale_command", "stale_wrench", "stale_joint_state", "controller_lost", "force_limit"])
 def test_each_watchdog_fires_within_its_timeout_and_ramps_to_zero(fault: str) -> None:
     async def run() -> None:
@@ -36,17 +57,7 @@ def test_each_watchdog_fires_within_its_timeout_and_ramps_to_zero(fault: str) ->
             await until(lambda: d.sent[0] > 0.25, 5, "the forwarded command to reach the request")
             trace: list[np.ndarray] = []
             t0 = time.monotonic()
-            if fault == "stale_command":
-                driver.cancel()
-            elif fault == "stale_wrench":
-                cell.box.pause(5.0)
-            elif fault == "stale_joint_state":
-                cell.robot.silent_until = time.monotonic() + 5.0
-            elif fault == "controller_lost":
-                cell.token.undeclare()
-                cell.token = None
-            elif fault == "force_limit":
-                cell.wrench = [45.0, 0, 0, 0, 0, 0]
+            inject(cell, driver, fault, 5.0)
 
             def sampled() -> bool:
                 trace.append(d.sent.copy())
@@ -116,20 +127,7 @@ def test_each_stop_stays_latched_after_its_cause_clears_until_an_operator_resets
             d = cell.daemon
             driver = asyncio.create_task(cell.drive([0.2, 0, 0, 0, 0, 0, 0], 60.0))
             await until(lambda: d.sent[0] > 0.15, 5, "commands to be forwarded")
-            if fault == "stale_command":
-                driver.cancel()
-            elif fault == "stale_wrench":
-                cell.box.pause(0.5)
-            elif fault == "stale_joint_state":
-                cell.robot.silent_until = time.monotonic() + 0.5
-            elif fault == "controller_lost":
-                cell.token.undeclare()
-            elif fault == "force_limit":
-                cell.wrench = [45.0, 0, 0, 0, 0, 0]
-            elif fault == "robot_estop":
-                cell.robot.press_estop()
-            elif fault == "robot_stopped":
-                cell.robot._on_stop(None, 0)  # as /robot/set_super_stop does
+            inject(cell, driver, fault, 0.5)
             await until(lambda: d.stop_reason is not None, 3, f"{fault} to latch")
             assert d.stop_reason["code"] == fault, d.stop_reason
             if fault == "controller_lost":  # the controller comes back
@@ -166,6 +164,16 @@ def test_a_reset_with_nothing_latched_says_so_and_changes_nothing() -> None:
             reply = await _reset(cell)
             assert reply == {"source": "bridge", "ok": True, "state": "idle", "reason": "nothing was latched"}
             assert cell.daemon.latch.stops == 0
+            # Engaged, a reset with nothing latched leaves the command alone (dropping it had latched stale_command).
+            driver = asyncio.create_task(cell.drive([0.2, 0, 0, 0, 0, 0, 0], 10.0))
+            await until(lambda: cell.daemon.sent[0] > 0.15, 5, "commands to be forwarded")
+            d = cell.daemon
+            reply = await d.reset()
+            d._step(d.link)  # the watchdog at once, before the next command can land
+            assert (reply.ok, reply.state, reply.reason) == (True, "engaged", "nothing was latched")
+            await asyncio.sleep(0.5)
+            assert cell.daemon.latch.stops == 0 and cell.daemon.latch.state == "engaged"
+            driver.cancel()
 
     asyncio.run(run())
 
