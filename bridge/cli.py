@@ -604,6 +604,10 @@ def cmd_router(args: argparse.Namespace) -> int:
             raise SystemExit(f"cotrans router: --listen {exc.problem}") from None
     stop = _signal_event()
     session = open_session(cfg)
+    if args.rt_priority:  # Zenoh's threads exist now; the router has no others
+        from bridge.realtime import enter_realtime
+
+        print(f"zenoh router: {enter_realtime(args.rt_priority, whole_process=True)}", flush=True)
     print(f"zenoh router {session.info.zid()} listening on {list(args.listen) or '(config)'}", flush=True)
     try:
         stop.wait()
@@ -802,6 +806,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="endpoint to listen on, an interface's address, e.g. tcp/192.168.1.10:7447 (default loopback)")
     rt.add_argument("--connect", action="append", default=[], help="another router to connect to")
     rt.add_argument("--config", help="a zenoh json5 file (e.g. deploy/zenoh/router-secure.json5)")
+    rt.add_argument("--rt-priority", type=int, default=0, choices=range(100), metavar="0-99",
+                    help="SCHED_FIFO priority of the router's threads (0: the normal scheduler); "
+                         "the controller's commands cross it")
     rt.set_defaults(func=cmd_router)
 
     pl = sub.add_parser("plot", help="figures like the paper's Figs. 9–14 from a recorded MCAP file")

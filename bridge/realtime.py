@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Iterable
+from pathlib import Path
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,34 @@ def enter_realtime(priority: int, cpus: Iterable[int] = (), *, whole_process: bo
             done.append(f"CPUs {sorted(cpus)} refused ({exc})")
     what = ", ".join(done) or "normal scheduler"
     return f"{what} ({'all threads' if whole_process else 'this thread'})"
+
+
+CAP_SYS_NICE = 23
+"""The capability bit that lets a process raise its scheduling policy (linux/capability.h)."""
+
+
+def realtime_permitted(priority: int) -> bool:
+    """Whether this process may put a thread under SCHED_FIFO at ``priority``, without trying it:
+    CAP_SYS_NICE among the effective capabilities (root has it, unless a container took it away),
+    or an RLIMIT_RTPRIO of at least ``priority``. The processes this one starts inherit both."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+        if soft == resource.RLIM_INFINITY or soft >= priority:
+            return True
+    except (ImportError, AttributeError, OSError):
+        pass
+    try:
+        status = Path("/proc/self/status").read_text()
+    except OSError:
+        return False
+    for line in status.splitlines():
+        if line.startswith("CapEff:"):
+            return bool(int(line.split()[1], 16) >> CAP_SYS_NICE & 1)
+    return False
 
 
 def leave_realtime() -> None:

@@ -30,6 +30,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from bridge.realtime import enter_realtime
 from bridge.zenoh_io import JSON, Keys, ZenohConfig, open_session
 from controller.robot_model import ACCELERATION_LIMITS
 from sim_backend.faults import FaultPlan, FaultSpecError, parse_spec
@@ -72,10 +73,18 @@ class EmulatorSettings:
     """Rate of …/emulator/truth (Hz)."""
     zenoh: ZenohConfig = field(default_factory=lambda: ZenohConfig(connect=("tcp/127.0.0.1:7447",)))
     """Zenoh session: listens on loopback, connects to the bridge's default endpoint."""
+    rt_priority: int = 0
+    """SCHED_FIFO priority (1–99) of every thread of the emulator, set once it has started; 0 keeps
+    the normal scheduler. The emulator stands for a robot and a sensor that have computers of their
+    own: on a machine it shares with the cell's processes, other load would stall its physics, and a
+    stall is a delay in the loop that the real robot does not have. Needs CAP_SYS_NICE or an
+    RLIMIT_RTPRIO, else a warning and the normal scheduler."""
 
     def validate(self) -> None:
         from controller.errors import ConfigError
 
+        if not 0 <= self.rt_priority <= 99:
+            raise ConfigError("rt_priority", f"must be 0 (off) or a SCHED_FIFO priority 1–99, got {self.rt_priority}")
         if not 1 <= self.rdt_rate_hz <= 7000:
             raise ConfigError("rdt_rate_hz", f"must be 1–7000 Hz, got {self.rdt_rate_hz}")
         if not self.truth_rate_hz > 0:
@@ -189,6 +198,8 @@ class Emulator:
         self._ready = False
         self.killed: dict[str, float] = {}
         """Endpoints taken down, with the wall-clock time (s)."""
+        self.scheduling = "normal scheduler"
+        """What :func:`bridge.realtime.enter_realtime` did, for the report."""
 
     async def start(self) -> None:
         s = self.settings
@@ -221,6 +232,9 @@ class Emulator:
         self.box.record_link, self.box.request_link = links["rdt"], links["rdt_requests"]
         await self.box.start()
         self._tasks.append(asyncio.create_task(self._publish_truth(), name="emulator-truth"))
+        if s.rt_priority:  # every thread there is now (Zenoh's among them); later ones inherit
+            self.scheduling = enter_realtime(s.rt_priority, whole_process=True)
+            log.info("emulator: %s", self.scheduling)
         self._ready = True
 
     async def close(self) -> None:
@@ -297,6 +311,7 @@ class Emulator:
                       "datagrams_sent": self.box.datagrams_sent},
         }
         doc["killed"] = dict(self.killed)
+        doc["scheduling"] = self.scheduling
         doc["real_time_factor"] = self.arm.real_time_factor
         doc["max_physics_gap_s"] = self.arm.max_gap_s
         doc["sim_s"] = self.world.time_s

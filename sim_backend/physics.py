@@ -35,6 +35,7 @@ Units: SI (m, s, kg, N, N·m, rad); positions in the Sawyer ``base`` frame (the 
 
 from __future__ import annotations
 
+import collections
 import functools
 import math
 import os
@@ -261,6 +262,9 @@ class SawyerWorld:
         """Plate centre of mass = handle, in the sensor frame (m)."""
         self.hand = Hand()
         self.command = np.zeros(7)
+        """The command the joints' loops track now (rad/s): the latest one ``command_delay_s`` ago."""
+        self._in_flight: collections.deque[tuple[float, np.ndarray]] = collections.deque()
+        """Commands given but not yet arrived: (world time they arrive, command)."""
         self.reference = np.zeros(7)
         """The velocity reference the joints' loops track (rad/s): the command lagged (``lag``) or as
         given (``torque``), with the disturbances."""
@@ -340,8 +344,20 @@ class SawyerWorld:
     # --- one physics step -----------------------------------------------------------------------
 
     def set_command(self, dq_cmd: np.ndarray) -> None:
-        """The joint velocity command the robot's loop tracks from now on (rad/s, clipped to the URDF limits)."""
-        self.command = clip_command(dq_cmd, self.v_max)
+        """The joint velocity command the robot's loop tracks from now on (rad/s, clipped to the URDF
+        limits), or from ``velocity_loop.command_delay_s`` on."""
+        dq = clip_command(dq_cmd, self.v_max)
+        delay = self.config.velocity_loop.command_delay_s
+        if delay <= 0.0:
+            self.command = dq
+        else:
+            self._in_flight.append((self.time_s + delay, dq))
+
+    def _arrive(self) -> None:
+        """Let the commands whose delay has passed reach the joints' loops (the latest one holds)."""
+        due = self.time_s + 0.5 * self.dt  # a delay of whole steps arrives at its step, not one late
+        while self._in_flight and self._in_flight[0][0] <= due:
+            self.command = self._in_flight.popleft()[1]
 
     def _draw(self) -> np.ndarray:
         """26 standard normals for this step (drawn in blocks: one draw per step costs more than the physics)."""
@@ -355,6 +371,8 @@ class SawyerWorld:
     def step(self) -> None:
         """Advance the world by one physics step (``dt`` seconds)."""
         p, vl = self._p, self.config.velocity_loop
+        if self._in_flight:
+            self._arrive()
         normals = self._draw()
         if vl.model == "lag":
             self.reference += self._loop_alpha * (self.command - self.reference)

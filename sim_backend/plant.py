@@ -83,6 +83,10 @@ class VelocityLoopConfig:
     """A constant error added to each joint's velocity reference (rad/s), as a miscalibrated loop has."""
     noise_rad_s: float = 0.0
     """Standard deviation of white noise added to each joint's velocity reference per physics step (rad/s)."""
+    command_delay_s: float = 0.0
+    """How late a command reaches the joints' loops (s), on top of any real transport: the network, the
+    robot's own command path, a busy cell PC. 0 in both plants: the full stack's transport brings its
+    own (≈ 10–20 ms with the soak's faults), and a lockstep run, none; the robustness matrix tries more."""
 
     def validate(self) -> None:
         if self.model not in SERVO_MODELS:
@@ -99,6 +103,8 @@ class VelocityLoopConfig:
             raise ConfigError("velocity_loop.bias_rad_s", f"needs {NJ} entries, got {len(self.bias_rad_s)}")
         if self.stiction_rad_s < 0 or self.noise_rad_s < 0:
             raise ConfigError("velocity_loop", "stiction_rad_s and noise_rad_s must be ≥ 0")
+        if not 0.0 <= self.command_delay_s <= 1.0:
+            raise ConfigError("velocity_loop.command_delay_s", f"must be 0–1 s, got {self.command_delay_s}")
 
 
 @dataclass(frozen=True)

@@ -128,6 +128,8 @@ def _rows() -> list[tuple[str, list[tuple[str, dict[str, Any]]], tuple[str, ...]
                       for x in (0.005, 0.02)], SCENARIOS),
         ("servo bandwidth", [(f"{x:g} Hz", {"world": {"velocity_loop.bandwidth_hz": x}}) for x in (15.0, 8.0)],
          SCENARIOS),
+        ("command delay", [(f"{x * 1e3:g} ms", {"world": {"velocity_loop.command_delay_s": x}}) for x in (0.01, 0.02, 0.04)],
+         SCENARIOS),
         ("joint stiffness", [(f"× {x:g}", {"world": {"elasticity.stiffness_nm_rad": Scale(x)}}) for x in (0.5, 0.25)],
          SCENARIOS),
         ("gravity-model error", [(f"{x:+.0%}", {"world": {"gravity_model.mass_error": x}}) for x in (-0.10, 0.10)],

@@ -19,7 +19,7 @@ A scenario file (``sim_backend/scenarios/<name>.toml``) has a few top-level sett
 Top level: ``name``, ``description``, ``payload`` (carry the shot glass), ``start_q`` (rad, optional),
 ``operator_stiffness_n_m`` and ``operator_damping_n_s_m`` (optional), ``[disturbances]`` (fields of
 :class:`sim_backend.physics.VelocityLoopConfig`: ``stiction_rad_s``, ``bias_rad_s``, ``noise_rad_s``,
-``bandwidth_hz``) and ``[controller]`` with profile overrides in the
+``bandwidth_hz``, ``command_delay_s``) and ``[controller]`` with profile overrides in the
 ``cotrans profile show --set`` form (``"level1.ref_deg" = [210.0, 0.0, 0.0]``), which the demo
 applies to the controller it starts.
 
@@ -223,7 +223,7 @@ def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
     if not isinstance(controller, dict):
         raise ScenarioError(f"{where}: [controller] must be a table of profile overrides")
     disturbances = doc.get("disturbances", {})
-    allowed = {"stiction_rad_s", "bias_rad_s", "noise_rad_s", "bandwidth_hz"}
+    allowed = {"stiction_rad_s", "bias_rad_s", "noise_rad_s", "bandwidth_hz", "command_delay_s"}
     if not isinstance(disturbances, dict) or set(disturbances) - allowed:
         raise ScenarioError(f"{where}: [disturbances] takes only {', '.join(sorted(allowed))}")
     bias = disturbances.get("bias_rad_s")
@@ -235,7 +235,7 @@ def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
         if k == "bias_rad_s":
             world[k] = tuple(_number(x, f"{at}[{j}]") for j, x in enumerate(v))
             continue
-        world[k] = _number(v, at)  # the other three are one number each
+        world[k] = _number(v, at)  # the others are one number each
         if world[k] < 0 or (k == "bandwidth_hz" and world[k] == 0):
             raise ScenarioError(f"{at} must be {'positive' if k == 'bandwidth_hz' else '≥ 0'}, got {v!r}")
     return Scenario(

@@ -154,6 +154,7 @@ def _report(stack: FullStack, samples: dict[str, list[ProcessSample]], timing: l
             "samples": len(ss),
         }
     drift = _timing_drift(timing)
+    emulator = last_json(stack.outputs.get("emulator", "")) or {}
     growth_ok = all(p["rss_mb"]["growth"] < MEMORY_GROWTH_TARGET_MB for p in procs.values())
     stable = all(p[k]["end"] <= p[k]["start"] for p in procs.values() for k in ("threads", "sockets"))
     return {
@@ -161,7 +162,10 @@ def _report(stack: FullStack, samples: dict[str, list[ProcessSample]], timing: l
         "processes": procs, "loop": drift, "memory_ok": growth_ok, "resources_stable": stable,
         "max_dev_deg": summary["max_dev_deg"], "bound_deg": summary["bound_deg"], "range_m": summary["range_m"],
         "safety_stops": summary["safety_stops"], "missed_ticks": summary["missed_ticks"],
-        "emulator_links": {k: v["counters"] for k, v in ((last_json(stack.outputs.get("emulator", "")) or {}).get("links") or {}).items()},
+        "emulator_links": {k: v["counters"] for k, v in (emulator.get("links") or {}).items()},
+        "emulator": {"max_physics_gap_s": emulator.get("max_physics_gap_s"), "real_time_factor": emulator.get("real_time_factor"),
+                     "scheduling": emulator.get("scheduling")},
+        "controller_scheduling": ((stack.status.last or {}).get("loop") or {}).get("scheduling"),
     }
 
 
@@ -201,6 +205,9 @@ def format_report(r: dict[str, Any]) -> str:
         lines.append(f"loop: jitter p99 {lp['first']['jitter_p99_us']:.0f} → {lp['last']['jitter_p99_us']:.0f} µs, "
                      f"tick {lp['first']['tick_us']:.0f} → {lp['last']['tick_us']:.0f} µs (first vs last {lp['window_s']:.0f} s), "
                      f"missed {lp['missed']} of {lp['ticks']} ticks")
+    em = r["emulator"]
+    lines.append(f"scheduling: controller {r['controller_scheduling']}; emulator {em['scheduling']}, "
+                 f"longest physics stall {1000 * (em['max_physics_gap_s'] or 0):.0f} ms")
     lines.append(f"memory growth < {MEMORY_GROWTH_TARGET_MB:.0f} MB: {'yes' if r['memory_ok'] else 'NO'}; "
                  f"threads and sockets not growing: {'yes' if r['resources_stable'] else 'NO'}; "
                  f"safety stops {len(r['safety_stops'])}; max deviation "

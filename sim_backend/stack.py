@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bridge.realtime import realtime_permitted
 from bridge.zenoh_io import Keys, ZenohConfig, open_session
 from sim_backend.launch import CellAddresses, cli_process, free_port, start_emulator, stop_process
 
@@ -81,6 +82,16 @@ class StackOptions:
     """The emulator's plant profile (``realistic``, ``ideal``) or a plant TOML file."""
     emulator_args: tuple[str, ...] = ()
     """More ``cotrans emulate`` arguments."""
+    realtime: bool = True
+    """Run the processes under SCHED_FIFO (:data:`RT_PRIORITIES`) where this machine permits it, as a
+    cell PC runs its controller and bridge. Without it, other load on a shared machine stalls the
+    loop and the emulated robot alike, and the extra delay makes the hand and the robot whirl."""
+
+
+RT_PRIORITIES = {"controller": 80, "controller_io": 70, "daemon": 60, "router": 55, "emulator": 50}
+"""SCHED_FIFO priorities of the stack (1–99): the control tick first, then what carries its inputs
+and command, then the emulated robot, whose physics catches up on a late step (it is the heaviest,
+and above the others it would hold back a tick)."""
 
 
 @functools.cache
@@ -119,9 +130,13 @@ class FullStack:
         o, hub = self.opts, self.hub_endpoint
         loopback = '["tcp/127.0.0.1:0"]'
         _compile_controller_kernel()
+        rt = RT_PRIORITIES if o.realtime and realtime_permitted(max(RT_PRIORITIES.values())) else None
         if o.hub == "router":
-            self.procs["router"] = cli_process("router", "--listen", hub, drain=True)
+            self.procs["router"] = cli_process("router", "--listen", hub,
+                                               *(("--rt-priority", str(rt["router"])) if rt else ()), drain=True)
         args = ["--scenario", o.scenario, "--connect", hub, "--robot", o.robot, "--plant", o.plant, *o.emulator_args]
+        if rt:
+            args += ["--set", f"rt_priority={rt['emulator']}"]
         if o.faults:
             args += ["--faults", o.faults]
         try:
@@ -136,6 +151,7 @@ class FullStack:
             "sensor.http_port": cell.http_port, "robot.master_uri": cell.master_uri,
             "robot.advertise_host": "127.0.0.1", **zenoh_sets,
             "watchdog.wrench_timeout_s": o.input_timeout_s, "watchdog.joint_state_timeout_s": o.input_timeout_s,
+            **({"rt_priority": rt["daemon"]} if rt else {}),
         }), drain=True)
         self.session = open_session(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(hub,)))
         if o.record is not None:
@@ -151,7 +167,8 @@ class FullStack:
             (k.robot_state, self.robot_state), (k.ft_status, self.ft_status))]
         self.procs["controller"] = cli_process("controller", *set_args({
             "robot_name": o.robot, "profile": f'"{o.profile_path}"', "zenoh.listen": loopback,
-            "zenoh.connect": f'["{hub}"]'}), drain=True)
+            "zenoh.connect": f'["{hub}"]',
+            **({"rt_priority": rt["controller"], "io_rt_priority": rt["controller_io"]} if rt else {})}), drain=True)
 
     def dead(self, expected: set[str] = frozenset()) -> list[str]:
         """Processes that exited although they were not meant to."""

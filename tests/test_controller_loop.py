@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import struct
+import subprocess
+import sys
 import threading
 import time
 
@@ -178,3 +181,20 @@ def test_real_time_scheduling_is_best_effort_and_left_again() -> None:
     assert result[0] == "normal scheduler (this thread)"
     assert "SCHED_FIFO 1" in result[1]  # done, or "refused (…)" without the privilege: never raised
     assert result[2] == str(os.SCHED_OTHER)
+
+
+def _permitted_in_child(*wrap: str) -> list[str]:
+    code = ("from bridge.realtime import enter_realtime, realtime_permitted; "
+            "print(realtime_permitted(50)); print(enter_realtime(50))")
+    out = subprocess.run([*wrap, sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.split("\n")[:2]
+
+
+@pytest.mark.skipif(shutil.which("setpriv") is None or os.geteuid() != 0, reason="needs root and setpriv")
+def test_whether_real_time_is_permitted_is_told_without_trying_and_matches_what_trying_finds() -> None:
+    assert _permitted_in_child() == ["True", "SCHED_FIFO 50 (this thread)"]
+    # Without CAP_SYS_NICE, as root in a container that took it away (RLIMIT_RTPRIO is 0 here; raising
+    # it needs CAP_SYS_RESOURCE, which this machine's root lacks, so that path is not tried).
+    told, tried = _permitted_in_child("setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice")
+    assert told == "False" and "refused" in tried

@@ -42,6 +42,7 @@ def test_the_ideal_profile_is_the_lag_model_with_exact_joint_states_and_an_unlim
     ({"friction.static_nm": [0.0] * 7}, "friction.static_nm[0]"),
     ({"joint_states.publish_hz": 0.0}, "joint_states.publish_hz"),
     ({"sensor.force_range_n": [-1.0, 1.0, 1.0]}, "sensor.force_range_n"),
+    ({"velocity_loop.command_delay_s": -0.01}, "velocity_loop.command_delay_s"),
 ])
 def test_a_bad_plant_field_is_refused_by_name(overrides: dict, field: str) -> None:
     with pytest.raises(ConfigError) as err:
@@ -90,3 +91,21 @@ def test_a_scenario_bandwidth_sets_the_torque_loops_gains() -> None:
     finally:
         slow.close()
         fast.close()
+
+
+def test_a_scenario_command_delay_holds_each_command_back_by_that_much_world_time() -> None:
+    sc = parse_scenario({"disturbances": {"command_delay_s": 0.02}, "steps": [{"action": "dwell", "seconds": 1.0}]})
+    w = SawyerWorld(world_config_for(sc, replace(WorldConfig(), operator=OperatorConfig.ideal())))
+    try:
+        first, second = np.full(7, 0.01), np.full(7, 0.02)
+        w.set_command(first)
+        seen = []
+        for k in range(60):  # 1 ms steps; a second command 10 ms after the first
+            if k == 10:
+                w.set_command(second)
+            w.step()
+            seen.append(w.command[0])
+        # The step at world time 20 ms tracks the first command, 30 ms the second: none earlier, none lost.
+        assert seen[:20] == [0.0] * 20 and seen[20:30] == [0.01] * 10 and seen[30:] == [0.02] * 30
+    finally:
+        w.close()

@@ -264,8 +264,10 @@ def test_the_secure_profiles_acl_holds_across_the_two_routers(network, tmp_path:
     assert rc == 2 and doc["replies"] == []
     rc, doc = reset("operator")  # through both routers, to both processes
     assert rc == 0, doc
-    assert sorted((r["source"], r["reason"]) for r in doc["replies"]) == \
-        [("bridge", "nothing was latched"), ("controller", "nothing was latched")]
+    # Both answer and accept. Under load a light emulator's joint states can come 111 ms apart, and the
+    # controller latches stale_joint_state (its limit is 100 ms): the operator's reset then clears it.
+    assert sorted(r["source"] for r in doc["replies"] if r["ok"]) == ["bridge", "controller"], doc
+    assert all(r["reason"] == "nothing was latched" or r["reason"].startswith("cleared ") for r in doc["replies"]), doc
 
 
 def test_two_robots_on_one_zenoh_network_stay_apart_in_keys_commands_resets_and_monitors(network) -> None:

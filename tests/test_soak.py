@@ -8,8 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bridge.realtime import realtime_permitted
 from sim_backend.scenario import load_scenario
 from sim_backend.soak import MEMORY_GROWTH_TARGET_MB, read_process, soak_scenario
+from sim_backend.stack import RT_PRIORITIES
 
 
 def test_the_soak_scenario_walks_squares_for_the_asked_time(tmp_path: Path) -> None:
@@ -44,6 +46,9 @@ def test_a_one_minute_soak_holds_memory_sockets_threads_and_timing(tmp_path: Pat
         assert p["samples"] >= 8
     assert r["motion_s"] >= 55
     assert r["loop"]["missed_frac"] < 0.01
+    if realtime_permitted(max(RT_PRIORITIES.values())):  # as a cell PC runs it; else the normal scheduler
+        assert r["controller_scheduling"].startswith(f"SCHED_FIFO {RT_PRIORITIES['controller']}"), r["controller_scheduling"]
+        assert r["emulator"]["scheduling"].startswith(f"SCHED_FIFO {RT_PRIORITIES['emulator']}"), r["emulator"]
     # This VM sometimes pauses every process at once past the 200 ms input timeouts; a stale-input stop is
     # then the right answer (and is reported). Any other reason would be a finding.
     assert all("stale" in stop for stop in r["safety_stops"]), r["safety_stops"]
