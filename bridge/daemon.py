@@ -12,7 +12,8 @@ the previous one) and passes the safety layer (velocity, acceleration and tool-s
 the wrench its RDT arrival, the command the controller's put; the command's latency to the robot's
 socket is reported in the health, with cumulative histograms of it and of its parts (put → this
 process's Zenoh callback, callback → the event loop running it) and of the wrench's datagram → put.
-Watchdogs, evaluated every ``watchdog.period_s``, latch a protective stop (:mod:`bridge.stops`):
+Watchdogs, evaluated every ``watchdog.period_s`` by the rules of :mod:`bridge.watchdog` (pure: they
+see only the inputs' times and states), latch a protective stop (:mod:`bridge.stops`):
 ramp to zero within the acceleration limits, then stop sending (the robot's own command timeout
 holds the arm), and say why on ``…/bridge/health``. The causes: a stale wrench or stale joint
 states, commands that stop coming while engaged, the controller's liveliness token gone, |F| over
@@ -31,7 +32,6 @@ import asyncio
 import gc
 import json
 import logging
-import math
 import struct
 import sys
 import time
@@ -45,6 +45,8 @@ from bridge.latency import LatencyHistogram
 from bridge.realtime import enter_realtime
 from bridge.site_config import SiteConfig
 from bridge.stops import ResetReply, StopLatch
+from bridge.watchdog import Cause, InputTimes, WrenchRate, command_cause, stop_cause
+from bridge.watchdog import waiting as waiting_for
 from bridge.zenoh_io import CDR, JSON, Keys, open_session
 from controller.config import SafetyConfig
 from controller.robot_model import ARM_JOINTS, SawyerModel
@@ -81,10 +83,6 @@ class _RecentNs:
         return {"p50": float(p50), "p99": float(p99), "n": int(self.n)}
 
 
-WRENCH_BURST = 2.0
-"""Tokens of the wrench publish-rate bucket: how many samples may pass back to back."""
-
-
 def _attachment_ns(sample: zenoh.Sample) -> int | None:
     att = sample.attachment
     if att is None:
@@ -108,15 +106,8 @@ class BridgeDaemon:
         )
         self.sent = np.zeros(7)
         self.cmd: np.ndarray | None = None
-        self.cmd_t = 0.0
-        self.wrench_t = 0.0
-        self.arm_t = 0.0
-        self.last_force = 0.0
-        self.controller_alive = False
-        self.controller_seen = False
-        """The controller's token has been seen: its loss is a stop from then on."""
-        self.robot_enabled_seen = False
-        """The robot has reported itself enabled: its stop, disable or error is a stop from then on."""
+        self.seen = InputTimes()
+        """When each input last came: what the watchdogs (:mod:`bridge.watchdog`) judge."""
         self.latch = StopLatch("bridge")
         self.connect_back: str | None = None
         """Set when the robot's node has not connected to our command publisher in time: the ROS_IP
@@ -124,9 +115,7 @@ class BridgeDaemon:
         self.bad_commands = 0
         self.forwarded = 0
         self.ramping_after_stale = False
-        self._wrench_rate = config.sensor.publish_rate_hz
-        self._wrench_tokens = WRENCH_BURST
-        self._wrench_tokens_t = 0.0
+        self.wrench_rate = WrenchRate(config.sensor.publish_rate_hz)
         self._wrench_sum = [0.0] * 6
         self._wrench_n = 0
         self._wrench_newest_ns = 0
@@ -148,21 +137,6 @@ class BridgeDaemon:
 
     # --- inputs --------------------------------------------------------------------------------------
 
-    def _wrench_due(self, now: float) -> bool:
-        """The publish-rate limit: a token bucket at ``sensor.publish_rate_hz`` holding
-        ``WRENCH_BURST`` tokens, so a stream at the rate passes whole despite its arrival jitter
-        (a minimum spacing would drop every sample that comes a little early) and a faster one is
-        thinned to the rate."""
-        if self._wrench_rate == 0:
-            return True
-        tokens = min(WRENCH_BURST, self._wrench_tokens + (now - self._wrench_tokens_t) * self._wrench_rate)
-        self._wrench_tokens_t = now
-        if tokens >= 1.0:
-            self._wrench_tokens = tokens - 1.0
-            return True
-        self._wrench_tokens = tokens
-        return False
-
     def _on_wrench(self, s: Sample, now: float | None = None) -> None:
         """Every record: the force watchdog sees it, and it joins the mean that the next put carries.
         The mean over the publish interval is the decimation's anti-alias filter: the controller takes
@@ -171,9 +145,8 @@ class BridgeDaemon:
         so it carries the newest record. ``now``: the monotonic time (s), for tests; the clock's by default."""
         if now is None:
             now = time.monotonic()
-        self.wrench_t = now
         f = s.wrench
-        self.last_force = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        self.seen.wrench(now, f[0], f[1], f[2])
         acc = self._wrench_sum
         for i in range(6):
             acc[i] += f[i]
@@ -186,7 +159,7 @@ class BridgeDaemon:
         """Put the mean of the records since the last put, if the publish rate allows one now."""
         if now is None:
             now = time.monotonic()
-        if self._wrench_n and self._wrench_due(now):
+        if self._wrench_n and self.wrench_rate.due(now):
             n, acc, t_ns = self._wrench_n, self._wrench_sum, self._wrench_newest_ns
             mean = [a / n for a in acc]
             self._wrench_sum, self._wrench_n = [0.0] * 6, 0
@@ -195,7 +168,7 @@ class BridgeDaemon:
             self.wrench_put_hist.add_ns(time.monotonic_ns() - t_ns)
 
     def _on_arm(self, arm: ArmState) -> None:
-        self.arm_t = time.monotonic()
+        self.seen.arm_t = time.monotonic()
         msg = JointStateCdr(Stamp.from_ns(int(arm.stamp * 1e9)), "base", list(ARM_JOINTS),
                             arm.position.tolist(), arm.velocity.tolist(), arm.effort.tolist())
         self.z_joints.put(msg.encode())
@@ -231,8 +204,10 @@ class BridgeDaemon:
             if self.bad_commands == 1:
                 log.warning("bridge: bad command on %s (%s); further ones are only counted", self.keys.cmd, exc)
             return
-        self.cmd, self.cmd_t = dq, time.monotonic()
-        if self.link is not None and self.latch.stop is None and self.waiting(self.cmd_t) is None:
+        now = time.monotonic()
+        self.cmd = dq
+        self.seen.command(now)
+        if self.link is not None and self.latch.stop is None and self.waiting() is None:
             self.latch.engage()
             self._forward(self.link)
             if sent_ns is not None:
@@ -241,51 +216,22 @@ class BridgeDaemon:
                 self.cmd_latency_hist.add_ns(latency)
 
     def _on_alive(self, kind: zenoh.SampleKind) -> None:
-        self.controller_alive = kind == zenoh.SampleKind.PUT
-        self.controller_seen = self.controller_seen or self.controller_alive
+        self.seen.token(kind == zenoh.SampleKind.PUT)
 
     # --- watchdogs ------------------------------------------------------------------------------------
 
-    def _robot_cause(self) -> tuple[str, str] | None:
-        """The robot's own state as a stop cause, once it has been enabled (see :meth:`waiting`)."""
-        state = self.link.state if self.link is not None else None
-        if state is None or not self.robot_enabled_seen:
-            return None
-        if state.estop_button == 1:  # ESTOP_BUTTON_PRESSED
-            return "robot_estop", "the robot's e-stop button is pressed"
-        if state.error:
-            return "robot_error", "the robot reports an error"
-        if state.stopped:
-            return "robot_stopped", f"the robot reports itself stopped (e-stop source {state.estop_source})"
-        if not state.enabled:
-            return "robot_disabled", "the robot reports itself disabled"
-        return None
+    @property
+    def robot_state(self) -> Any:
+        """The robot's latest ``/robot/state`` (None before one came, or without a link)."""
+        return self.link.state if self.link is not None else None
 
-    def _stop_cause(self, now: float) -> tuple[str, str] | None:
-        """The first stop cause present now, as (code, sentence), among the inputs seen so far."""
-        w = self.cfg.watchdog
-        if self.wrench_t and now - self.wrench_t > w.wrench_timeout_s:
-            return "stale_wrench", f"no wrench for {(now - self.wrench_t) * 1e3:.0f} ms (limit {w.wrench_timeout_s * 1e3:.0f} ms)"
-        if self.arm_t and now - self.arm_t > w.joint_state_timeout_s:
-            return "stale_joint_state", f"no joint states for {(now - self.arm_t) * 1e3:.0f} ms"
-        if w.require_controller_alive and self.controller_seen and not self.controller_alive:
-            return "controller_lost", "the controller's liveliness token is gone"
-        if self.last_force > w.force_limit_n:
-            return "force_limit", f"|F| = {self.last_force:.1f} N exceeds {w.force_limit_n:.1f} N"
-        return self._robot_cause()
+    def _stop_cause(self, now: float) -> Cause | None:
+        """The first stop cause present now (:func:`bridge.watchdog.stop_cause`)."""
+        return stop_cause(now, self.seen, self.cfg.watchdog, self.robot_state)
 
-    def waiting(self, now: float) -> str | None:
+    def waiting(self) -> str | None:
         """What the bridge waits for before it forwards a command (idle, not a stop), or None."""
-        link = self.link
-        if not self.wrench_t:
-            return "no wrench yet"
-        if not self.arm_t:
-            return "no joint states yet"
-        if self.cfg.watchdog.require_controller_alive and not self.controller_seen:
-            return "the controller's liveliness token has not appeared yet"
-        if link is not None and link.state is not None and not self.robot_enabled_seen:
-            return "the robot has not reported itself enabled yet"
-        return None
+        return waiting_for(self.seen, self.cfg.watchdog, self.robot_state)
 
     def _send(self, link: SawyerLink, out: np.ndarray) -> None:
         if link.send_velocity(out):
@@ -316,15 +262,10 @@ class BridgeDaemon:
     def _step(self, link: SawyerLink) -> None:
         """The periodic watchdog: latch a stop; ramp to zero while stopped or stale."""
         now = time.monotonic()
-        state = link.state
-        if state is not None and state.enabled and not state.stopped:
-            self.robot_enabled_seen = True  # from now on its stop, disable or error is a stop of ours
-        cause = self._stop_cause(now)
-        stale_cmd = self.cmd is None or now - self.cmd_t > self.cfg.watchdog.command_timeout_s
-        if cause is None and stale_cmd and self.latch.state == "engaged":
-            age = now - self.cmd_t
-            cause = "stale_command", (f"no command for {age * 1e3:.0f} ms "
-                                      f"(limit {self.cfg.watchdog.command_timeout_s * 1e3:.0f} ms)")
+        w, has_command = self.cfg.watchdog, self.cmd is not None
+        self.seen.robot(link.state)  # once enabled, the robot's stop, disable or error is a stop of ours
+        cause = self._stop_cause(now) or command_cause(now, self.seen, w, has_command, self.latch.state == "engaged")
+        stale_cmd = self.seen.command_stale(now, w, has_command)
         if cause is not None and self.latch.latch(cause[0], cause[1], time.time()):
             log.warning("bridge protective stop: %s; latched until `cotrans reset`", cause[1])
         if (self.latch.stop is not None or stale_cmd) and self.sent.any():
@@ -382,12 +323,12 @@ class BridgeDaemon:
             "stop": self.stop_reason,
             "stops": self.stops,
             "latch": self.latch.as_dict(),
-            "waiting": self.waiting(now),
+            "waiting": self.waiting(),
             "connect_back": self.connect_back,
             "watchdogs": {
-                "wrench_age_s": now - self.wrench_t, "joint_state_age_s": now - self.arm_t,
-                "command_age_s": None if self.cmd is None else now - self.cmd_t,
-                "controller_alive": self.controller_alive, "force_n": self.last_force,
+                "wrench_age_s": now - self.seen.wrench_t, "joint_state_age_s": now - self.seen.arm_t,
+                "command_age_s": None if self.cmd is None else now - self.seen.command_t,
+                "controller_alive": self.seen.controller_alive, "force_n": self.seen.force_n,
                 "timeouts_s": {"command": w.command_timeout_s, "wrench": w.wrench_timeout_s,
                                "joint_states": w.joint_state_timeout_s},
             },

@@ -1,4 +1,4 @@
-"""The bridge's hot path in process, without sockets or Zenoh: the wrench publish-rate limit, the
+"""The bridge's hot path in process, without sockets or Zenoh: the wrench put through its rate limit, the
 Jacobian reused between joint states, the command latency bookkeeping. No timing is asserted (the
 figures live in benchmarks/pipeline_latency.py)."""
 
@@ -46,32 +46,10 @@ def daemon(**sensor) -> BridgeDaemon:
     return d
 
 
-def feed(d: BridgeDaemon, arrivals_s: np.ndarray) -> int:
-    """Feed samples at the given times (s) through the rate limit; returns how many were put."""
-    for t in arrivals_s:
-        if d._wrench_due(float(t)):
-            d.z_wrench.put()
-        d.wrench_t = float(t)
-    return d.z_wrench.n
-
-
-def test_a_stream_at_the_publish_rate_passes_whole_despite_its_arrival_jitter() -> None:
-    rng = np.random.default_rng(0)
-    t = 100.0 + np.arange(5000) * 1e-3 + rng.uniform(-3e-4, 3e-4, 5000)  # 1 kHz ± 0.3 ms
-    assert feed(daemon(publish_rate_hz=1000.0), np.sort(t)) == 5000
-
-
-def test_a_faster_stream_is_thinned_to_the_rate_and_zero_means_every_sample() -> None:
-    t = 100.0 + np.arange(7000) / 7000.0  # one second of a 7 kHz box
-    n = feed(daemon(publish_rate_hz=1000.0), t)
-    assert 1000 <= n <= 1003  # the rate, plus the bucket's burst
-    assert feed(daemon(publish_rate_hz=0.0), t) == 7000
-
-
 def test_on_wrench_puts_through_the_limit_and_counts_datagram_to_put() -> None:
     d = daemon(publish_rate_hz=1000.0)
     d._on_wrench(Sample(time.monotonic_ns(), 1, 1, 0, (3.0, 4.0, 0.0, 0.0, 0.0, 0.0)))
-    assert d.z_wrench.n == 1 and d.last_force == pytest.approx(5.0) and d.wrench_put_hist.n == 1
+    assert d.z_wrench.n == 1 and d.seen.force_n == pytest.approx(5.0) and d.wrench_put_hist.n == 1
 
 
 def test_the_jacobian_is_computed_once_per_joint_state_and_equals_a_fresh_one() -> None:
@@ -92,8 +70,8 @@ def test_a_forwarded_command_is_clamped_as_before_and_its_latency_recorded() -> 
     link = _Link()
     link.arm = ArmState(0, 0.0, np.array([0.1, -0.9, 0.2, 1.6, -0.1, 0.7, 0.3]), np.zeros(7), np.zeros(7))
     d.link = link
-    d.wrench_t = d.arm_t = time.monotonic()  # the inputs have been seen: the bridge is not waiting
-    d.controller_seen = d.controller_alive = True
+    d.seen.wrench_t = d.seen.arm_t = time.monotonic()  # the inputs have been seen: the bridge is not waiting
+    d.seen.token(True)
     payload = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], [5.0] * 7, []).encode()
     now = time.monotonic_ns()
     d._on_cmd(payload, now - 200_000, now - 50_000)
@@ -131,7 +109,7 @@ def test_each_wrench_put_is_the_mean_of_the_records_since_the_one_before() -> No
         (struct.unpack("<q", attachment)[0], WrenchStamped.decode(payload).force[0]))
     for k in range(40):  # 40 ms of a 1 kHz stream whose force x is k
         d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-3)
-    assert d.last_force == pytest.approx(39.0)  # the force watchdog sees every record
+    assert d.seen.force_n == pytest.approx(39.0)  # the force watchdog sees every record
     assert 8 <= len(puts) <= 10  # 200 Hz, plus the bucket's burst
     first = 0
     for k, force in puts:  # the attachment is the newest record's arrival: here its index

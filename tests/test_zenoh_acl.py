@@ -218,20 +218,20 @@ def test_a_forged_controller_liveliness_token_does_not_keep_the_robot_going(tmp_
         async with secure_cell(tmp_path, secure_port) as cell:
             viewer = open_session(identity(tmp_path, "viewer", secure_port))
             try:
-                await until(lambda: cell.daemon.controller_alive, 3, "the bridge to see the controller first")
+                await until(lambda: cell.daemon.seen.controller_alive, 3, "the bridge to see the controller first")
                 cell.token.undeclare()
                 cell.token = None
-                await until(lambda: not cell.daemon.controller_alive, 3, "the bridge to see the controller go")
+                await until(lambda: not cell.daemon.seen.controller_alive, 3, "the bridge to see the controller go")
                 forged = [viewer.liveliness().declare_token(k) for k in
                           (KEYS.alive("controller"), "cotrans/sawyer/alive/*", "cotrans/**")]
                 await asyncio.sleep(1.0)
-                assert not cell.daemon.controller_alive
+                assert not cell.daemon.seen.controller_alive
                 assert cell.daemon.stop_reason is not None and cell.daemon.stop_reason["code"] == "controller_lost"
                 for t in forged:
                     t.undeclare()
                 # The controller's own token is seen again: the ACL, not the link, kept the viewer's out.
                 cell.token = cell.session.liveliness().declare_token(KEYS.alive("controller"))
-                await until(lambda: cell.daemon.controller_alive, 3, "the bridge to see the controller's token")
+                await until(lambda: cell.daemon.seen.controller_alive, 3, "the bridge to see the controller's token")
             finally:
                 viewer.close()
 
