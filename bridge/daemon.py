@@ -100,10 +100,8 @@ class BridgeDaemon:
         w = config.watchdog
         model = SawyerModel()
         self.model = model
-        self.safety = SafetyLayer(
-            SafetyConfig(speed_ratio=w.speed_ratio, tool_speed_max_mps=w.tool_speed_max_mps, force_limit_n=w.force_limit_n),
-            model.velocity_limit, model.acceleration_limit, model.lower, model.upper, w.period_s,
-        )
+        self.safety = SafetyLayer(SafetyConfig(**vars(w.limits())), model.velocity_limit, model.acceleration_limit,
+                                  model.lower, model.upper, w.period_s)
         self.sent = np.zeros(7)
         self.cmd: np.ndarray | None = None
         self.seen = InputTimes()

@@ -6,6 +6,7 @@ import ipaddress
 from dataclasses import dataclass, field
 
 from bridge.zenoh_io import ZenohConfig
+from controller.config import SafetyLimits
 from controller.errors import ConfigError
 
 
@@ -177,35 +178,24 @@ class RobotConfig:
 
 
 @dataclass(frozen=True)
-class WatchdogConfig:
-    """The bridge's watchdogs and command limits."""
+class WatchdogConfig(SafetyLimits):
+    """The bridge's watchdogs and command limits: the controller's :class:`SafetyLimits` (velocity,
+    acceleration and tool-speed clamps, the force limit, the input timeouts), and these."""
 
     command_timeout_s: float = 0.1
     """A command older than this is stale: ramp to zero, then stop sending (the robot holds)."""
-    wrench_timeout_s: float = 0.1
-    """Protective stop when the wrench is older than this."""
-    joint_state_timeout_s: float = 0.1
-    """Protective stop when the joint states are older than this."""
     require_controller_alive: bool = True
     """Protective stop when the controller's liveliness token is gone."""
-    force_limit_n: float = 40.0
-    """Protective stop when |F| exceeds this (N)."""
-    speed_ratio: float = 0.5
-    """Velocity and acceleration clamps: URDF limits × this."""
-    tool_speed_max_mps: float = 0.25
-    """Cap on the tool's linear speed (m/s) for every forwarded command."""
     period_s: float = 0.02
     """How often the watchdogs are evaluated and, while stopped or stale, a stop-ramp step is sent (s).
     Commands are forwarded as they arrive, not on this period. 20 ms is the controller's Tₛ, so a stop
     ramps at the rate the robot gets commands; at 5 ms the wake-ups alone cost the daemon 2.7 % of a core."""
 
     def validate(self) -> None:
-        for name in ("command_timeout_s", "wrench_timeout_s", "joint_state_timeout_s", "force_limit_n",
-                     "tool_speed_max_mps", "period_s"):
+        super().validate()
+        for name in ("command_timeout_s", "period_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(name, f"must be positive, got {getattr(self, name)}")
-        if not 0 < self.speed_ratio <= 1:
-            raise ConfigError("speed_ratio", f"must be in (0, 1], got {self.speed_ratio}")
 
 
 @dataclass(frozen=True)

@@ -256,8 +256,9 @@ class Level4Config:
 
 
 @dataclass(frozen=True)
-class SafetyConfig:
-    """The safety layer, always on and outside the paper."""
+class SafetyLimits:
+    """The limits the controller's safety layer and the bridge's watchdogs both enforce: one
+    definition, so the two cannot drift apart (``[safety]`` of a profile, ``[watchdog]`` of a site)."""
 
     speed_ratio: float = 0.5
     """Fraction of the URDF joint velocity and acceleration limits the command may use, in (0, 1]."""
@@ -269,6 +270,25 @@ class SafetyConfig:
     """Protective stop when the joint states are older than this (s)."""
     wrench_timeout_s: float = 0.1
     """Protective stop when the wrench is older than this (s)."""
+
+    def validate(self) -> None:
+        if not 0.0 < self.speed_ratio <= 1.0:
+            raise ConfigError("speed_ratio", f"must be in (0, 1], got {self.speed_ratio}")
+        _positive("tool_speed_max_mps", self.tool_speed_max_mps)
+        _positive("force_limit_n", self.force_limit_n)
+        _positive("joint_state_timeout_s", self.joint_state_timeout_s)
+        _positive("wrench_timeout_s", self.wrench_timeout_s)
+
+    def limits(self) -> SafetyLimits:
+        """These limits alone (to build the other side's configuration from)."""
+        return SafetyLimits(**{f.name: getattr(self, f.name) for f in dataclasses.fields(SafetyLimits)})
+
+
+@dataclass(frozen=True)
+class SafetyConfig(SafetyLimits):
+    """The safety layer, always on and outside the paper; its first five fields are
+    :class:`SafetyLimits`, which the bridge enforces too."""
+
     violation_time_s: float = 0.5
     """Protective stop when a level-1 or guard constraint stays beyond its bound by more than the
     excess below for this long (s): the stack can no longer hold it, so carrying on is blind."""
@@ -301,12 +321,7 @@ class SafetyConfig:
         _positive("guard_excess_deg", self.guard_excess_deg)
         _positive("guard_excess_m", self.guard_excess_m)
         _positive("guard_excess_reach", self.guard_excess_reach)
-        if not 0.0 < self.speed_ratio <= 1.0:
-            raise ConfigError("speed_ratio", f"must be in (0, 1], got {self.speed_ratio}")
-        _positive("tool_speed_max_mps", self.tool_speed_max_mps)
-        _positive("force_limit_n", self.force_limit_n)
-        _positive("joint_state_timeout_s", self.joint_state_timeout_s)
-        _positive("wrench_timeout_s", self.wrench_timeout_s)
+        super().validate()
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from controller.config import PAPER_PROFILE, PROFILES_DIR, ControllerConfig, load_config, parse_override
+from controller.config import PAPER_PROFILE, PROFILES_DIR, ControllerConfig, SafetyConfig, load_config, load_toml, parse_override
 from controller.errors import ConfigError
 
 
@@ -110,3 +110,15 @@ def test_a_joint_state_rate_the_robot_would_ignore_is_refused_naming_the_field()
     for bad in (0, -5, 5000):
         with pytest.raises(ConfigError, match="joint_state_rate_hz"):
             load_toml(SiteConfig, None, {"robot.joint_state_rate_hz": bad})
+
+
+def test_the_bridge_and_the_controller_enforce_one_set_of_safety_limits() -> None:
+    from bridge.site_config import WatchdogConfig
+    from controller.config import SafetyLimits
+
+    assert WatchdogConfig().limits() == SafetyConfig().limits() == SafetyLimits()
+    site = load_toml(WatchdogConfig, None, {"speed_ratio": 0.3, "force_limit_n": 30.0})
+    assert site.limits() == SafetyLimits(speed_ratio=0.3, force_limit_n=30.0)
+    with pytest.raises(ConfigError) as err:
+        load_toml(WatchdogConfig, None, {"speed_ratio": 1.5})  # checked by the one definition, for both
+    assert err.value.field == "speed_ratio"
