@@ -20,7 +20,7 @@ def _ip(host: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:
 
 def is_wildcard(host: str) -> bool:
     """Whether binding ``host`` listens on every interface (0.0.0.0, ::, ``*``, ``0``); no cotrans
-    listener may (issue 7: every listener binds configured interfaces only)."""
+    listener may (every listener binds configured interfaces only)."""
     ip = _ip(host)
     return host.strip() in ("*", "0") or (ip is not None and ip.is_unspecified)
 

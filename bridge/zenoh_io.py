@@ -1,4 +1,4 @@
-"""Zenoh sessions and the cotrans key space (DESIGN.md).
+"""Zenoh sessions and the cotrans key space (``docs/architecture.md``).
 
 Defaults are the safe ones: peer mode, multicast scouting off, listening on loopback only. A json5
 file replaces the defaults (multicast scouting stays off unless the file sets it); ``mode``/``listen``
@@ -76,7 +76,7 @@ def session_config(cfg: ZenohConfig) -> zenoh.Config:
 
 
 class Keys:
-    """The DESIGN key space under ``cotrans/<robot>``."""
+    """The key space under ``cotrans/<robot>`` (``docs/architecture.md`` lists what each key carries)."""
 
     def __init__(self, robot: str = "sawyer") -> None:
         p = f"cotrans/{robot}"

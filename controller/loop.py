@@ -12,7 +12,7 @@ Start-up: wait until both inputs are fresh, bias the sensor through ``…/ft/bia
 then tick — the core pre-positions into the allowed region before the SMC engages. Shutdown: a few
 zero commands, then the token is released.
 
-Timing (issue 8): deadlines are absolute on the monotonic clock (k·Tₛ after the start; a late tick
+Timing: deadlines are absolute on the monotonic clock (k·Tₛ after the start; a late tick
 never shifts the grid). The loop thread wakes ``warm_s`` before a deadline to decode the inputs
 there are and run the tick once on a scratch state (so the real tick finds its caches warm), then
 spins to the deadline, releasing the GIL at every turn so Zenoh's callbacks can still land the

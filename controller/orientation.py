@@ -1,6 +1,6 @@
 """Roll-pitch-yaw helpers.
 
-Convention (DESIGN.md): R = Rz(γ)·Ry(β)·Rx(α), angles in rad. The RPY rates relate to the angular
+Convention (``docs/architecture.md``): R = Rz(γ)·Ry(β)·Rx(α), angles in rad. The RPY rates relate to the angular
 velocity ω expressed in the base frame by ω = E(α, β, γ)·[α̇ β̇ γ̇]ᵀ with
 
     E = [[cγ·cβ, −sγ, 0],

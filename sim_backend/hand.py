@@ -7,8 +7,8 @@ force and yaw torque it applies), and :meth:`Hand.pull` turns that into the forc
 the tool z axis that the hand applies to the handle.
 
 The default hand is a person's: it sees the handle late (reaction delay), trembles a little
-(physiological tremor, 8–12 Hz) and braces and relaxes (grip stiffness that wanders slowly). The
-sources are collected in ``../shared/reference/sawyer-plant-and-human.md`` §4; each field cites its own.
+(physiological tremor, 8–12 Hz) and braces and relaxes (grip stiffness that wanders slowly). Each
+field cites its source; ``docs/plant.md`` has them beside the plant's.
 :meth:`OperatorConfig.ideal` is the hand the emulator had before (an exact spring-damper: no delay, no
 tremor, constant stiffness), for tests that need exact forces.
 

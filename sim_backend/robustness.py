@@ -1,6 +1,6 @@
 """``cotrans robustness``: the paper's claim under a real arm's disturbances, one lockstep run per cell.
 
-Issue 13 §3. Each *cell* is one disturbance at one level on one scenario (``experiment1``,
+Each *cell* is one disturbance at one level on one scenario (``experiment1``,
 ``experiment2``, ``push_release``; constant yaw torque, fast twist and random pushes on their own
 scenarios), run headless in lockstep (:func:`sim_backend.lockstep.run_lockstep`: the controller
 in-process on a simulated clock) on the plant profile (``realistic`` by default) with the cell's

@@ -24,7 +24,7 @@ Top level: ``name``, ``description``, ``payload`` (carry the shot glass), ``star
 applies to the controller it starts.
 
 :func:`scaled` plays a scenario with the hand faster or slower (and its pushes harder or softer), and
-:func:`random_pushes` generates issue 13's seeded random pushes (``load_scenario("random_pushes:SEED")``).
+:func:`random_pushes` generates seeded random pushes (``load_scenario("random_pushes:SEED")``).
 """
 
 from __future__ import annotations
@@ -492,7 +492,7 @@ RANDOM_PUSHES = "random_pushes"
 def random_pushes(seed: int = 0, sigma_n: float = 6.0, period_s: float = 2.0, duration_s: float = 12.0,
                   start_sigma_rad: float = 0.15, home_q: tuple[float, ...] | None = None,
                   margin_rad: float = math.radians(10.0)) -> Scenario:
-    """Issue 13's random pushes: from a start ``start_sigma_rad`` (σ, per joint) from home, the hand pushes
+    """Random pushes into the workspace's edges: from a start ``start_sigma_rad`` (σ, per joint) from home, the hand pushes
     with random constant forces, N(0, ``sigma_n``) N per base axis and no torque, a new one every
     ``period_s`` for ``duration_s``, then lets go.
 

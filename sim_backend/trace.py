@@ -2,7 +2,7 @@
 
 The emulator (or the lockstep loop) appends one :class:`TraceSample` per sample of the tool's true
 pose; the controller contributes counts of ticks with level 1 and level 2 active. :func:`summarize`
-turns them into the figures the demo prints and writes (``--json`` keys of issue 6), and
+turns them into the figures the demo prints and writes (the ``--json`` keys), and
 :func:`format_results` into a table beside the paper's numbers.
 """
 

@@ -1,4 +1,4 @@
-"""Fuzzing the pure decoders and the config loaders with Hypothesis (issue 7).
+"""Fuzzing the pure decoders and the config loaders with Hypothesis.
 
 One property for every target: whatever the bytes or text, the call returns a value or raises the
 target's own error type. Any other exception (IndexError, struct.error, UnicodeDecodeError,

@@ -1,4 +1,4 @@
-"""Every listener binds configured interfaces only, loopback by default (issue 7).
+"""Every listener binds configured interfaces only, loopback by default.
 
 The emulator, the bridge daemon and the controller run as processes with their default bind settings
 on loopback; the kernel's socket tables (``/proc/<pid>/net/{tcp,tcp6,udp,udp6}``), matched to the

@@ -122,7 +122,7 @@ def test_results_count_deviation_from_the_grasp_range_while_held_and_the_stop_af
 def test_push_release_on_the_full_stack_with_faults_on_both_links_still_holds_and_counts_them(tmp_path: Path) -> None:
     # 0.3 s input timeouts: the injected loss comes on top of this VM's whole-machine pauses. On the
     # ideal plant: on the realistic one roll sits at its bound here and passed 2 of 3 clean-clone runs
-    # (the third read 1.198° against 1.006°; see issue 13's closing note).
+    # (the third read 1.198° against 1.006°).
     s, printed = run_demo_process(
         tmp_path, "--scenario", "push_release", "--input-timeout", "0.3", "--plant", "ideal",
         "--faults", "rdt.loss=0.05,joint_states.loss=0.05,joint_command.latency_ms=10,joint_command.jitter_ms=3",

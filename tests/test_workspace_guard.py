@@ -143,7 +143,7 @@ def test_pulling_to_the_edge_stops_the_tool_at_the_guard_and_the_orientation_hol
 
 @pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
 def test_without_the_workspace_guard_the_same_pull_loses_the_orientation(plant: str) -> None:
-    """Issue 9's finding, reproduced: the reason for the guard. (Roll then went 8.6° out in the
+    """Why the guard exists, reproduced without it. (Roll then went 8.6° out in the
     kinematic loop; with the push held back near the bound it is 1.4° now, 12° in PyBullet.)"""
     s, trace = play("pull_to_edge", plant, **NO_WORKSPACE_GUARD)
     assert max(s["max_dev_deg"].values()) > 1.0 + max(s["band_deg"].values())  # out of its bound
