@@ -44,7 +44,7 @@ import numpy as np
 from controller.config import load_config
 from controller.core import CooperativeController, TickInputs
 from controller.reference import PseudoCodeController
-from controller.robot_model import NEUTRAL_POSE
+from contract.robot import NEUTRAL_POSE
 from sim_backend.kinematic import run_push_release
 
 

@@ -78,7 +78,7 @@ def lockstep_rtfs(name: str, repeats: int, world_config: WorldConfig | None = No
 def full_stack(name: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        proc = subprocess.run([sys.executable, "-m", "bridge.cli", "demo", "--scenario", name, "--out", str(out),
+        proc = subprocess.run([sys.executable, "-m", "cotrans.cli", "demo", "--scenario", name, "--out", str(out),
                                "--json", str(out / "r.json")], capture_output=True, text=True, timeout=600)
         if proc.returncode != 0:
             raise SystemExit(f"the full-stack demo failed:\n{proc.stdout[-2000:]}{proc.stderr[-2000:]}")

@@ -43,8 +43,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from bridge.latency import percentile_us, window
-from bridge.zenoh_io import Keys, ZenohConfig, open_session
+from contract.latency import percentile_us, window
+from contract.zenoh_io import Keys, ZenohConfig, open_session
 from sim_backend.launch import cli_process as spawn
 from sim_backend.launch import free_port, start_emulated_ft, start_emulated_robot, start_emulator, stop_process
 
@@ -105,7 +105,7 @@ REFERENCE_KEY = "bench/reference"
 def _reference_child(role: str, port: int, seconds: float, rate_hz: float, priority: int) -> None:
     """One side of the reference, in its own process: ``recv`` listens and prints the put →
     delivery latencies (ns) as JSON when done; ``send`` connects and puts its monotonic clock."""
-    from bridge.realtime import enter_realtime
+    from contract.realtime import enter_realtime
 
     if role == "recv":
         session = open_session(ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",)))

@@ -1,6 +1,6 @@
 """The bridge daemon: Net F/T and Sawyer on one side, Zenoh on the other, watchdogs in between.
 
-Puts (the key space of :class:`bridge.zenoh_io.Keys`): ``…/ft/wrench`` (WrenchStamped, CDR, tool
+Puts (the key space of :class:`contract.zenoh_io.Keys`): ``…/ft/wrench`` (WrenchStamped, CDR, tool
 frame, N and N·m, at ``sensor.publish_rate_hz``, each the mean of the records since the one before),
 ``…/robot/joint_states`` (JointState, CDR, right_j0…6), ``…/robot/state``, ``…/ft/status`` and
 ``…/bridge/health`` (JSON). Serves ``…/ft/bias`` (a query biases the sensor).
@@ -13,7 +13,7 @@ the wrench its RDT arrival, the command the controller's put; the command's late
 socket is reported in the health, with cumulative histograms of it and of its parts (put → this
 process's Zenoh callback, callback → the event loop running it) and of the wrench's datagram → put.
 Watchdogs, evaluated every ``watchdog.period_s`` by the rules of :mod:`bridge.watchdog` (pure: they
-see only the inputs' times and states), latch a protective stop (:mod:`bridge.stops`):
+see only the inputs' times and states), latch a protective stop (:mod:`contract.stops`):
 ramp to zero within the acceleration limits, then stop sending (the robot's own command timeout
 holds the arm), and say why on ``…/bridge/health``. The causes: a stale wrench or stale joint
 states, commands that stop coming while engaged, the controller's liveliness token gone, |F| over
@@ -40,16 +40,17 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
-from bridge.latency import LatencyHistogram
-from bridge.realtime import enter_realtime
+from contract.cdr import JointStateCdr, Stamp, WrenchStamped
+from contract.latency import LatencyHistogram
+from contract.realtime import enter_realtime
 from bridge.site_config import SiteConfig
-from bridge.stops import ResetReply, StopLatch
+from contract.stops import ResetReply, StopLatch
 from bridge.watchdog import Cause, InputTimes, WrenchRate, command_cause, stop_cause
 from bridge.watchdog import waiting as waiting_for
-from bridge.zenoh_io import CDR, JSON, Keys, open_session
+from contract.zenoh_io import CDR, JSON, Keys, open_session
 from controller.config import SafetyConfig
-from controller.robot_model import ARM_JOINTS, SawyerModel
+from contract.robot import ARM_JOINTS
+from controller.robot_model import SawyerModel
 from controller.safety import SafetyLayer
 from drivers.ati_netft.calibration import Calibration, resolve_calibration
 from drivers.ati_netft.client import NetFTClient, Sample
@@ -181,7 +182,7 @@ class BridgeDaemon:
 
     @property
     def stop_reason(self) -> dict[str, Any] | None:
-        """The latched stop (:meth:`bridge.stops.Stop.as_dict`), or None."""
+        """The latched stop (:meth:`contract.stops.Stop.as_dict`), or None."""
         return None if self.latch.stop is None else self.latch.stop.as_dict()
 
     @property

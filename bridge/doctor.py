@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import zenoh
 
 from bridge.site_config import SiteConfig, _endpoint_host
-from bridge.zenoh_io import ZenohConfig, open_session
+from contract.zenoh_io import ZenohConfig, open_session
 from drivers.ati_netft.calibration import Calibration, fetch_calibration
 from drivers.ati_netft.client import NetFTClient
 from drivers.ati_netft.errors import NetFTError

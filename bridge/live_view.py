@@ -12,7 +12,7 @@
   pitch at the tool's position and present yaw) with its allowed cone, half-angle the largest
   level-1 deviation;
 * ``/constraints`` (JSON): level-1 and level-2 φ, the rows in force, the phase, and the stop state
-  of the bridge and of the controller (:mod:`bridge.stops`) with the cell's line from
+  of the bridge and of the controller (:mod:`contract.stops`) with the cell's line from
   :func:`bridge.monitor.cell_state`.
 
 :class:`FoxgloveServer` serves them live over Foxglove's WebSocket protocol (``cotrans monitor
@@ -35,12 +35,13 @@ import numpy as np
 import pinocchio as pin
 from foxglove import messages as fm
 
-from bridge.cdr import JointStateCdr, WrenchStamped
+from contract.cdr import JointStateCdr, WrenchStamped
 from bridge.monitor import cell_state
-from bridge.zenoh_io import Keys
+from contract.zenoh_io import Keys
 from controller.config import AXES, ControllerConfig, load_config
 from controller.orientation import matrix_from_rpy, rpy_from_matrix
-from controller.robot_model import ARM_JOINTS, SAWYER_URDF, model_with_tool
+from contract.robot import ARM_JOINTS, SAWYER_URDF
+from controller.robot_model import model_with_tool
 
 ARROW_M_PER_N = 0.02
 """Length of the force arrow per newton (m/N)."""

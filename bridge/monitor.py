@@ -9,7 +9,7 @@ import time
 
 import zenoh
 
-from bridge.cdr import JointStateCdr, WrenchStamped
+from contract.cdr import JointStateCdr, WrenchStamped
 
 
 class Monitor:
@@ -61,7 +61,7 @@ class Monitor:
 
 def cell_state(snapshot: dict) -> str:
     """One line on the whole cell: stopped (and by whom, why, and what to do), engaged, or idle,
-    from the latches in the bridge's health and the controller's status (:mod:`bridge.stops`)."""
+    from the latches in the bridge's health and the controller's status (:mod:`contract.stops`)."""
     latches = []
     for key in sorted(snapshot):
         latest = snapshot[key]["latest"]

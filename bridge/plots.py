@@ -18,8 +18,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 
-from bridge.cdr import JointStateCdr, WrenchStamped  # noqa: E402
-from bridge.zenoh_io import Keys  # noqa: E402
+from contract.cdr import JointStateCdr, WrenchStamped  # noqa: E402
+from contract.zenoh_io import Keys  # noqa: E402
 from controller.config import ControllerConfig, load_config  # noqa: E402
 from controller.robot_model import SawyerModel  # noqa: E402
 

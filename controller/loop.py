@@ -5,7 +5,7 @@ Zenoh). Subscribes ``…/robot/joint_states`` and ``…/ft/wrench`` as latest va
 recorded on receipt), runs the tick on a drift-free schedule (late and missed ticks counted),
 puts ``…/cmd/joint_velocity`` (JointState CDR with names and velocity) and ``…/controller/status``
 (JSON), and holds the liveliness token ``…/alive/controller``. Answers ``…/controller/reset``: an
-operator's reset of a latched stop (:mod:`bridge.stops`), taken by the loop thread at its next tick,
+operator's reset of a latched stop (:mod:`contract.stops`), taken by the loop thread at its next tick,
 refused while the inputs would stop it again.
 
 Start-up: wait until both inputs are fresh, bias the sensor through ``…/ft/bias`` if configured,
@@ -40,15 +40,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from bridge.cdr import JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
-from bridge.latency import LatencyHistogram, snapshot_of
-from bridge.realtime import enter_realtime, leave_realtime
-from bridge.stops import ResetReply, StopLatch
-from bridge.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
+from contract.cdr import JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
+from contract.latency import LatencyHistogram, snapshot_of
+from contract.realtime import enter_realtime, leave_realtime
+from contract.stops import ResetReply, StopLatch
+from contract.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
 from controller.config import ControllerConfig, load_config
 from controller.core import CooperativeController, Phase, TickInputs
-from controller.errors import ConfigError, ControllerError
-from controller.robot_model import ARM_JOINTS
+from contract.errors import ConfigError
+from controller.errors import ControllerError
+from contract.robot import ARM_JOINTS
 
 log = logging.getLogger(__name__)
 
@@ -227,7 +228,7 @@ class ControllerLoop:
         self.busy_hist = LatencyHistogram()
         """Each tick's own duration, wake-up → command put (µs bins), cumulative."""
         self.scheduling = "normal scheduler"
-        """What :func:`bridge.realtime.enter_realtime` did for the loop thread (reported in the status)."""
+        """What :func:`contract.realtime.enter_realtime` did for the loop thread (reported in the status)."""
         self._session = None
         self._decoded: tuple[object, object, object, object] | None = None
         """(joint payload, wrench payload, their decoded arrays, or None if they did not decode): the
@@ -250,7 +251,7 @@ class ControllerLoop:
 
     def _answer_resets(self, inputs: TickInputs | None, running: bool) -> None:
         """Take the queued resets: clear the core's stop unless :meth:`CooperativeController.reset_refusal`
-        says no; reply to each query with the :class:`bridge.stops.ResetReply`."""
+        says no; reply to each query with the :class:`contract.stops.ResetReply`."""
         with self._reset_lock:
             queries, self._reset_queries = self._reset_queries, []
         for query in queries:

@@ -1,7 +1,7 @@
 """Sawyer kinematics with Pinocchio: tool pose, the RPY Jacobian J and the tool-frame Jacobian J_n.
 
-The one robot description of the project is ``controller/assets/sawyer.urdf`` (also used by the
-emulator's physics). The tool frame is ``right_hand`` composed with the sensor offset and then the
+The one robot description of the project is ``contract/assets/sawyer.urdf`` (:mod:`contract.robot`;
+also used by the emulator's physics). The tool frame is ``right_hand`` composed with the sensor offset and then the
 tool offset, both rigid transforms given in the frame before them.
 
 Frames and units: positions in m in the Sawyer ``base`` frame; angles in rad; joint order
@@ -16,20 +16,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from contract.robot import ACCELERATION_LIMITS, ARM_JOINTS, SAWYER_URDF
 from controller.errors import ModelError
 from controller.orientation import cross3, matrix_from_rpy, rpy_from_matrix, rpy_rate_matrix_inverse
-
-SAWYER_URDF: Path = Path(__file__).resolve().parent / "assets" / "sawyer.urdf"
-"""Path of the project's Sawyer URDF."""
-
-ARM_JOINTS: tuple[str, ...] = tuple(f"right_j{i}" for i in range(7))
-"""Arm joint names in command order."""
-
-NEUTRAL_POSE: tuple[float, ...] = (0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161)
-"""Sawyer's named ``neutral`` pose (rad), from sawyer_description ``named_poses.yaml``."""
-
-ACCELERATION_LIMITS: tuple[float, ...] = (10.0, 8.0, 10.0, 10.0, 12.0, 12.0, 12.0)
-"""Joint acceleration limits (rad/s²): sawyer_gazebo ``acceleration_limits.yaml`` (URDFs carry none)."""
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 import numpy as np
 
 from controller.config import ControllerConfig, load_config, profile_as_toml
-from controller.errors import ConfigError
+from contract.errors import ConfigError
 from sim_backend.scenario import Scenario, ScenarioError, load_scenario
 from sim_backend.trace import (LevelCounts, RunFacts, TraceSample, constrained_angles, format_results, summarize,
                                wrap_deg)

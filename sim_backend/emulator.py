@@ -30,9 +30,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from bridge.realtime import enter_realtime
-from bridge.zenoh_io import JSON, Keys, ZenohConfig, open_session
-from controller.robot_model import ACCELERATION_LIMITS
+from contract.realtime import enter_realtime
+from contract.zenoh_io import JSON, Keys, ZenohConfig, open_session
+from contract.robot import ACCELERATION_LIMITS
 from sim_backend.faults import FaultPlan, FaultSpecError, parse_spec
 from sim_backend.intera_robot import EmulatedSawyer, position_mode_velocity, sawyer_parameters
 from sim_backend.lockstep import is_moving, world_config_for
@@ -81,7 +81,7 @@ class EmulatorSettings:
     RLIMIT_RTPRIO, else a warning and the normal scheduler."""
 
     def validate(self) -> None:
-        from controller.errors import ConfigError
+        from contract.errors import ConfigError
 
         if not 0 <= self.rt_priority <= 99:
             raise ConfigError("rt_priority", f"must be 0 (off) or a SCHED_FIFO priority 1–99, got {self.rt_priority}")
@@ -199,7 +199,7 @@ class Emulator:
         self.killed: dict[str, float] = {}
         """Endpoints taken down, with the wall-clock time (s)."""
         self.scheduling = "normal scheduler"
-        """What :func:`bridge.realtime.enter_realtime` did, for the report."""
+        """What :func:`contract.realtime.enter_realtime` did, for the report."""
 
     async def start(self) -> None:
         s = self.settings

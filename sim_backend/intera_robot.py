@@ -24,7 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.robot_model import ACCELERATION_LIMITS, ARM_JOINTS, NEUTRAL_POSE, SawyerModel
+from contract.robot import ACCELERATION_LIMITS, ARM_JOINTS, NEUTRAL_POSE
+
+from controller.robot_model import SawyerModel
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import Bool, Empty, Float64, Header, JointCommand, JointState, RobotAssemblyState, UInt16
 from sim_backend.faults import FaultyLink

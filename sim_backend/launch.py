@@ -30,7 +30,7 @@ def cli_process(*args: str, drain: bool = False) -> subprocess.Popen:
 
     With ``drain`` a thread reads the output as it comes into ``proc.output_lines`` (so a long run
     never blocks on a full pipe); :func:`stop_process` returns it all the same."""
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", *args], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "cotrans.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     if drain:
         _drain(proc)

@@ -2,7 +2,7 @@
 
 One :class:`SawyerWorld` is one PyBullet DIRECT client stepping at 1 kHz:
 
-* the arm is the project's URDF (``controller/assets/sawyer.urdf``) with a tool plate of
+* the arm is the project's URDF (``contract/assets/sawyer.urdf``) with a tool plate of
   190 × 95 × 3 mm welded to ``right_hand`` through the joint ``ft_sensor`` (the sensor frame is the
   ``right_hand`` frame, like the controller's default tool frame), and optionally a payload welded
   off the plate's centre (the paper's shot glass), so a pitch torque shows in the sensor;
@@ -46,10 +46,10 @@ from pathlib import Path
 import numpy as np
 import pybullet
 
-from controller.config import load_toml
-from controller.errors import ConfigError
+from contract.settings import load_toml
+from contract.errors import ConfigError
 from controller.orientation import cross3, rpy_from_matrix
-from controller.robot_model import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF
+from contract.robot import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF
 from drivers.ati_netft.status import NetFTStatus
 from sim_backend.hand import Hand, OperatorConfig
 from sim_backend.plant import (ElasticityConfig, FrictionConfig, GravityModel, GravityModelConfig, JointStatesConfig,

@@ -38,8 +38,8 @@ import numba
 import numpy as np
 import pinocchio as pin
 
-from controller.errors import ConfigError
-from controller.robot_model import NEUTRAL_POSE, SAWYER_URDF
+from contract.errors import ConfigError
+from contract.robot import NEUTRAL_POSE, SAWYER_URDF
 
 NJ = 7
 """Arm joints."""

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bridge.realtime import realtime_permitted
-from bridge.zenoh_io import Keys, ZenohConfig, open_session
+from contract.realtime import realtime_permitted
+from contract.zenoh_io import Keys, ZenohConfig, open_session
 from sim_backend.launch import CellAddresses, cli_process, free_port, start_emulator, stop_process
 
 PROCESSES = ("controller", "daemon", "emulator", "router")

@@ -71,7 +71,7 @@ class Network:
     def cotrans(self, name: str, *args: str) -> subprocess.Popen:
         """``cotrans <args>`` in namespace ``name``, its output drained into ``proc.output_lines``
         (``ip netns exec`` execs the command, so the PID is cotrans's own)."""
-        proc = subprocess.Popen(["ip", "netns", "exec", self.ns(name), sys.executable, "-m", "bridge.cli", *args],
+        proc = subprocess.Popen(["ip", "netns", "exec", self.ns(name), sys.executable, "-m", "cotrans.cli", *args],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
         _drain(proc)

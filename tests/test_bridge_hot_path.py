@@ -10,12 +10,12 @@ import time
 import numpy as np
 import pytest
 
-from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
+from contract.cdr import JointStateCdr, Stamp, WrenchStamped
 from bridge.daemon import BridgeDaemon, _RecentNs
 from bridge.site_config import SiteConfig
-from controller.config import load_toml
-from controller.errors import ConfigError
-from controller.robot_model import ARM_JOINTS
+from contract.settings import load_toml
+from contract.errors import ConfigError
+from contract.robot import ARM_JOINTS
 from drivers.ati_netft.client import Sample
 from drivers.intera_udp.sawyer import ArmState
 

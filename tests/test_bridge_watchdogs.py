@@ -191,7 +191,7 @@ def test_before_its_inputs_have_been_seen_the_bridge_waits_instead_of_latching_a
 
 def test_a_robot_that_cannot_reach_the_advertised_host_is_named_as_the_ros_ip_failure() -> None:
     from bridge.site_config import RobotConfig, SensorConfig, SiteConfig, WatchdogConfig
-    from bridge.zenoh_io import ZenohConfig
+    from contract.zenoh_io import ZenohConfig
     from drivers.intera_udp.errors import InteraError
     from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
     from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridge.cdr import CdrError, JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
+from contract.cdr import CdrError, JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
 
 rosbags = pytest.importorskip("rosbags.typesys", reason="rosbags is the reference CDR implementation (test extra)")
 TS = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)

@@ -6,8 +6,10 @@ import dataclasses
 
 import pytest
 
-from controller.config import PAPER_PROFILE, PROFILES_DIR, ControllerConfig, SafetyConfig, load_config, load_toml, parse_override
-from controller.errors import ConfigError
+from controller.config import PAPER_PROFILE, PROFILES_DIR, ControllerConfig, SafetyConfig, load_config
+
+from contract.settings import load_toml, parse_override
+from contract.errors import ConfigError
 
 
 def test_paper_profile_is_the_section_8_2_parameter_set() -> None:
@@ -105,7 +107,7 @@ def test_cli_style_override_parses_toml_values() -> None:
 
 def test_a_joint_state_rate_the_robot_would_ignore_is_refused_naming_the_field() -> None:
     from bridge.site_config import SiteConfig
-    from controller.config import load_toml
+    from contract.settings import load_toml
 
     for bad in (0, -5, 5000):
         with pytest.raises(ConfigError, match="joint_state_rate_hz"):

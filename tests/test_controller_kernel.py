@@ -21,7 +21,7 @@ import numpy as np
 
 from controller.config import load_config
 from controller.core import CooperativeController, Phase, TickInputs
-from controller.robot_model import NEUTRAL_POSE
+from contract.robot import NEUTRAL_POSE
 from sim_backend.lockstep import run_lockstep
 from sim_backend.scenario import load_scenario
 

@@ -18,13 +18,13 @@ import time
 import numpy as np
 import pytest
 
-from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
-from bridge.latency import LatencyHistogram, percentile_us, window
-from bridge.realtime import enter_realtime, leave_realtime
-from controller.config import load_toml
-from controller.errors import ConfigError
+from contract.cdr import JointStateCdr, Stamp, WrenchStamped
+from contract.latency import LatencyHistogram, percentile_us, window
+from contract.realtime import enter_realtime, leave_realtime
+from contract.settings import load_toml
+from contract.errors import ConfigError
 from controller.loop import ControllerLoop, LoopConfig, _Latest, _StatusPublisher
-from controller.robot_model import ARM_JOINTS
+from contract.robot import ARM_JOINTS
 
 
 def joint_payload(q: list[float], names: list[str] | None = None) -> bytes:
@@ -184,7 +184,7 @@ def test_real_time_scheduling_is_best_effort_and_left_again() -> None:
 
 
 def _permitted_in_child(*wrap: str) -> list[str]:
-    code = ("from bridge.realtime import enter_realtime, realtime_permitted; "
+    code = ("from contract.realtime import enter_realtime, realtime_permitted; "
             "print(realtime_permitted(50)); print(enter_realtime(50))")
     out = subprocess.run([*wrap, sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from bridge.cli import main
+from cotrans.cli import main
 from sim_backend.dc_motor import PAPER_CASES, REFERENCE_6_1, simulate
 
 

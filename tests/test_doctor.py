@@ -27,7 +27,7 @@ def doctor(cell, zenoh_port: int, *sets: str) -> tuple[int, dict]:
             "--set", f"sensor.http_port={cell.http_port}", "--set", f"robot.master_uri={cell.master_uri}",
             "--set", "robot.advertise_host=127.0.0.1", "--set", "zenoh.listen=[]", "--set", 'zenoh.mode="client"',
             "--set", f'zenoh.connect=["tcp/127.0.0.1:{zenoh_port}"]', *sets]
-    out = subprocess.run([sys.executable, "-m", "bridge.cli", "doctor", "--json", "--sample-s", "1.5", *args],
+    out = subprocess.run([sys.executable, "-m", "cotrans.cli", "doctor", "--json", "--sample-s", "1.5", *args],
                          capture_output=True, text=True, timeout=60)
     return out.returncode, json.loads(out.stdout.strip().splitlines()[-1])
 

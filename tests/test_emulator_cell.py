@@ -14,8 +14,8 @@ import time
 import numpy as np
 import pytest
 
-from bridge.zenoh_io import Keys, ZenohConfig, open_session
-from controller.robot_model import NEUTRAL_POSE
+from contract.zenoh_io import Keys, ZenohConfig, open_session
+from contract.robot import NEUTRAL_POSE
 from drivers.ati_netft.calibration import fetch_calibration
 from drivers.ati_netft.client import NetFTClient
 from drivers.intera_udp.sawyer import SawyerLink
@@ -149,7 +149,7 @@ def test_real_rostopic_reads_the_simulated_joints_from_the_emulated_cell(cell) -
     (["--scenario", "no_such_scenario"], "no scenario named"),
 ])
 def test_a_bad_emulator_setting_stops_start_up_naming_it(args: list[str], words: str) -> None:
-    out = subprocess.run([sys.executable, "-m", "bridge.cli", "emulate", "--rdt-port", "0", "--ros-port", "0",
+    out = subprocess.run([sys.executable, "-m", "cotrans.cli", "emulate", "--rdt-port", "0", "--ros-port", "0",
                           "--http-port", "0", *args], capture_output=True, text=True, timeout=60)
     assert out.returncode != 0
     assert words in out.stderr

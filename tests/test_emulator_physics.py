@@ -11,7 +11,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller.robot_model import NEUTRAL_POSE, SawyerModel
+from contract.robot import NEUTRAL_POSE
+
+from controller.robot_model import SawyerModel
 from sim_backend.hand import OperatorConfig
 from sim_backend.physics import SawyerWorld, ToolConfig, WorldConfig, load_plant
 from sim_backend.scenario import ScenarioError, ScenarioRunner, load_scenario, parse_scenario, scenario_names

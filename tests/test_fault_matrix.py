@@ -108,7 +108,7 @@ def test_the_quick_matrix_on_the_full_stack_passes_every_cell(tmp_path: Path) ->
     # tool still moving 1.45 s after the stop), because the scripted hand goes on pulling the
     # stopped, elastic and torque-limited arm; the fault handling itself passes (see docs/faults.md).
     out = tmp_path / "faults"
-    proc = subprocess.run([sys.executable, "-m", "bridge.cli", "faults", "--quick", "--plant", "ideal", "--out",
+    proc = subprocess.run([sys.executable, "-m", "cotrans.cli", "faults", "--quick", "--plant", "ideal", "--out",
                            str(out), "--json", str(out / "r.json")], capture_output=True, text=True, timeout=400)
     doc = json.loads((out / "r.json").read_text())
     failed = [(c["link"], c["fault"], c) for c in doc["cells"] if not c["pass"]]

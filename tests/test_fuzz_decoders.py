@@ -36,10 +36,11 @@ import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from bridge.cdr import ENCAPSULATION_LE, CdrError, JointStateCdr, Stamp, WrenchStamped
+from contract.cdr import ENCAPSULATION_LE, CdrError, JointStateCdr, Stamp, WrenchStamped
 from bridge.site_config import SiteConfig
-from controller.config import AXES, PROFILES_DIR, ControllerConfig, load_config, load_toml, parse_override
-from controller.errors import ConfigError
+from controller.config import AXES, PROFILES_DIR, ControllerConfig, load_config
+from contract.settings import load_toml, parse_override
+from contract.errors import ConfigError
 from controller.loop import LoopConfig
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import FORCE_UNITS_N, TORQUE_UNITS_NM, Calibration, parse_netftapi2
@@ -406,7 +407,7 @@ def test_ros1_messages_round_trip(msg: ros1_msgs.Message) -> None:
     assert type(msg).decode(msg.encode()) == msg
 
 
-# --- CDR (bridge/cdr.py) ------------------------------------------------------------------------------
+# --- CDR (contract/cdr.py) ------------------------------------------------------------------------------
 
 CDR_TYPES = (WrenchStamped, JointStateCdr)
 

@@ -247,7 +247,7 @@ def test_rostopic_echo_and_pub_work_against_the_emulated_robot(emulator_master) 
 
 
 def test_cli_robot_json_against_the_emulated_robot(emulator_master, capsys) -> None:
-    from bridge.cli import main
+    from cotrans.cli import main
 
     assert main(["robot", "--master", emulator_master, "--enable", "--duration", "1.5", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -289,7 +289,7 @@ def joint_states_only_master():
 
 
 def test_cli_robot_reports_the_joint_states_and_why_the_robot_state_is_missing(joint_states_only_master, capsys) -> None:
-    from bridge.cli import main
+    from cotrans.cli import main
 
     assert main(["robot", "--master", joint_states_only_master, "--duration", "2", "--json"]) == 0
     captured = capsys.readouterr()
@@ -302,7 +302,7 @@ def test_cli_robot_reports_the_joint_states_and_why_the_robot_state_is_missing(j
 
 
 def test_cli_robot_enable_without_a_robot_state_fails_with_the_reason(joint_states_only_master, capsys) -> None:
-    from bridge.cli import main
+    from cotrans.cli import main
 
     assert main(["robot", "--master", joint_states_only_master, "--enable", "--duration", "1", "--json"]) == 1
     captured = capsys.readouterr()
@@ -312,7 +312,7 @@ def test_cli_robot_enable_without_a_robot_state_fails_with_the_reason(joint_stat
 
 
 def test_cli_robot_with_no_master_exits_2_naming_the_master(capsys) -> None:
-    from bridge.cli import main
+    from cotrans.cli import main
 
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))

@@ -19,10 +19,11 @@ import pytest
 import websockets
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from bridge.cdr import JointStateCdr, Stamp, WrenchStamped
+from contract.cdr import JointStateCdr, Stamp, WrenchStamped
 from bridge.live_view import ARROW_M_PER_N, LiveView
-from bridge.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
-from controller.robot_model import ARM_JOINTS, SawyerModel
+from contract.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
+from contract.robot import ARM_JOINTS
+from controller.robot_model import SawyerModel
 from sim_backend.launch import cli_process, free_port, stop_process
 
 KEYS = Keys()

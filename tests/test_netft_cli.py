@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from bridge.cli import main
+from cotrans.cli import main
 from sim_backend.launch import start_emulated_ft, stop_process
 
 

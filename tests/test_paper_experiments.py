@@ -62,7 +62,7 @@ def test_push_release_in_lockstep_follows_the_push_and_stops_within_a_second() -
 
 def run_demo_process(tmp_path: Path, *args: str, timeout_s: float) -> tuple[dict, str]:
     out = tmp_path / "demo"
-    proc = subprocess.run([sys.executable, "-m", "bridge.cli", "demo", "--out", str(out), "--json", str(out / "r.json"),
+    proc = subprocess.run([sys.executable, "-m", "cotrans.cli", "demo", "--out", str(out), "--json", str(out / "r.json"),
                            *args], capture_output=True, text=True, timeout=timeout_s)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return json.loads((out / "r.json").read_text()), proc.stdout

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from bridge.cdr import JointStateCdr
-from bridge.zenoh_io import Keys, ZenohConfig, open_session
+from contract.cdr import JointStateCdr
+from contract.zenoh_io import Keys, ZenohConfig, open_session
 from sim_backend.launch import cli_process as spawn
 from sim_backend.launch import free_port, start_emulated_ft, start_emulated_robot
 from sim_backend.launch import stop_process as end
@@ -101,7 +101,7 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
         rc_rec, out_rec, dt_rec = end(recorder)
         assert rc_rec == 0 and dt_rec < 2.0
         check_recording(mcap_path, keys)
-        from bridge.cli import main
+        from cotrans.cli import main
 
         figs = mcap_path.parent / "figs"
         assert main(["plot", str(mcap_path), "--out", str(figs)]) == 0
@@ -132,7 +132,7 @@ def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigter
     ],
 )
 def test_a_bad_config_stops_start_up_naming_the_field(argv, field) -> None:
-    from bridge.cli import main
+    from cotrans.cli import main
 
     with pytest.raises(SystemExit) as info:
         main(argv)

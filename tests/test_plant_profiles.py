@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller.errors import ConfigError
+from contract.errors import ConfigError
 from sim_backend.hand import OperatorConfig
 from sim_backend.lockstep import world_config_for
 from sim_backend.physics import SawyerWorld, WorldConfig, load_plant, plant_names

@@ -10,7 +10,8 @@ import pytest
 
 from controller.errors import ModelError
 from controller.orientation import wrap_angle
-from controller.robot_model import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF, Offset, SawyerModel
+from contract.robot import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF
+from controller.robot_model import Offset, SawyerModel
 
 RNG = np.random.default_rng(7)
 

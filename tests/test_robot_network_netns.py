@@ -158,7 +158,7 @@ def light_robot(net: netns.Network, rdt_port: int, http_port: int, ros_port: int
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "bridge.cli", *args]
+    return [sys.executable, "-m", "cotrans.cli", *args]
 
 
 def _check_recording(path: Path, scenario) -> None:

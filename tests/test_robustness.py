@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from bridge.cli import main
+from cotrans.cli import main
 from sim_backend import robustness
 from sim_backend.robustness import (Cell, CellResult, RobustnessError, Scale, hand_free_travel, heat_map, matrix,
                                     measure, missing_field, quick_matrix, run_matrix, select_cells, world_for)

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.config import SafetyConfig
-from controller.robot_model import NEUTRAL_POSE, SawyerModel
+from contract.robot import NEUTRAL_POSE
+from controller.robot_model import SawyerModel
 from controller.safety import SafetyLayer
 
 MODEL = SawyerModel()

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from bridge.realtime import realtime_permitted
+from contract.realtime import realtime_permitted
 from sim_backend.scenario import load_scenario
 from sim_backend.soak import MEMORY_GROWTH_TARGET_MB, read_process, soak_scenario
 from sim_backend.stack import RT_PRIORITIES
@@ -35,7 +35,7 @@ def test_process_readings_come_from_proc_and_a_gone_process_reads_none() -> None
 
 def test_a_one_minute_soak_holds_memory_sockets_threads_and_timing(tmp_path: Path) -> None:
     out = tmp_path / "soak"
-    proc = subprocess.run([sys.executable, "-m", "bridge.cli", "soak", "--minutes", "1", "--out", str(out),
+    proc = subprocess.run([sys.executable, "-m", "cotrans.cli", "soak", "--minutes", "1", "--out", str(out),
                            "--json", str(out / "r.json")], capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     r = json.loads((out / "r.json").read_text())

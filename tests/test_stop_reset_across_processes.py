@@ -41,7 +41,7 @@ label = "hold"
 
 def reset(stack: FullStack) -> tuple[int, dict]:
     """`cotrans reset --json` as its own process against the stack's router: (exit code, its JSON)."""
-    out = subprocess.run([sys.executable, "-m", "bridge.cli", "reset", "--connect", stack.hub_endpoint, "--json"],
+    out = subprocess.run([sys.executable, "-m", "cotrans.cli", "reset", "--connect", stack.hub_endpoint, "--json"],
                          capture_output=True, text=True, timeout=30)
     return out.returncode, json.loads(out.stdout.strip().splitlines()[-1])
 

@@ -1,4 +1,4 @@
-"""The stop model (bridge/stops.py): latched until reset, a reset refused while the cause is there,
+"""The stop model (contract/stops.py): latched until reset, a reset refused while the cause is there,
 one JSON shape for both processes, and words for every stop either process can latch."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge.stops import GUIDANCE, ResetReply, StopLatch
+from contract.stops import GUIDANCE, ResetReply, StopLatch
 from controller.config import SafetyConfig
 from controller.core import CooperativeController, TickInputs
 
@@ -49,12 +49,12 @@ def test_reset_replies_round_trip_and_a_bad_one_is_named() -> None:
 
 
 def test_every_stop_code_the_processes_can_latch_has_words_for_the_operator() -> None:
-    sources = [REPO / "bridge/daemon.py", REPO / "controller/safety.py", REPO / "controller/core.py"]
+    sources = [REPO / "bridge/watchdog.py", REPO / "controller/safety.py", REPO / "controller/core.py"]
     codes: set[str] = set()
     for path in sources:
         text = path.read_text(encoding="utf-8")
         codes |= set(re.findall(r'(?:trigger|StopReason)\(\s*"([a-z_]+)"', text))
-        codes |= set(re.findall(r'return "([a-z_]+)", (?:f?")', text))
+        codes |= set(re.findall(r'return "([a-z_]+)", \(?f?"', text))
         codes |= set(re.findall(r'cause = "([a-z_]+)",', text))
     codes |= {"orientation_lost", "guard_violated"}  # named through the violation watches
     assert {"stale_wrench", "force_limit", "robot_estop", "stale_command", "preposition_timeout"} <= codes

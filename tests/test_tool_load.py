@@ -11,7 +11,7 @@ import pytest
 
 from controller.config import load_config
 from controller.core import CooperativeController, Phase, TickInputs
-from controller.errors import ConfigError
+from contract.errors import ConfigError
 from controller.robot_model import SawyerModel
 from controller.tool_load import ToolLoad
 from sim_backend.physics import SawyerWorld, load_plant

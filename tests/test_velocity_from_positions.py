@@ -8,7 +8,7 @@ import pytest
 
 from controller.config import load_config
 from controller.core import CooperativeController
-from controller.errors import ConfigError
+from contract.errors import ConfigError
 from sim_backend.robustness import matrix, run_cell
 
 MS = 1_000_000

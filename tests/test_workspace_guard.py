@@ -11,7 +11,7 @@ import pytest
 
 from controller.config import GuardConfig, load_config
 from controller.core import CooperativeController, guard_constraints
-from controller.errors import ConfigError
+from contract.errors import ConfigError
 from controller.levels import (
     FenceConstraint,
     RadiusConstraint,
@@ -20,7 +20,8 @@ from controller.levels import (
     smallest_singular_value_gradient,
     world_jacobian,
 )
-from controller.robot_model import NEUTRAL_POSE, SawyerModel
+from contract.robot import NEUTRAL_POSE
+from controller.robot_model import SawyerModel
 from scenario_runs import play, within_bounds
 
 MODEL = SawyerModel()

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from bridge.zenoh_io import Keys, ZenohConfig, open_session
+from contract.zenoh_io import Keys, ZenohConfig, open_session
 from cell_harness import Cell, command, free_port
 from sim_backend.launch import start_emulator, stop_process
 from test_zenoh_topologies import _client, _secure_router

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from bridge.zenoh_io import Keys, ZenohConfig, open_session
+from contract.zenoh_io import Keys, ZenohConfig, open_session
 from cell_harness import Cell, command, free_port
 from waiting import until
 
@@ -120,7 +120,7 @@ def test_a_wrong_password_cannot_even_connect(tmp_path) -> None:
 def test_a_json5_file_that_does_not_name_multicast_scouting_gets_it_off(tmp_path) -> None:
     """Zenoh's own default is multicast scouting on (it reaches every host on the network); only a file
     that sets it keeps its choice. A comment that mentions it does not count."""
-    from bridge.zenoh_io import session_config
+    from contract.zenoh_io import session_config
 
     def multicast(text: str) -> bool:
         path = tmp_path / "z.json5"

@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from controller.robot_model import ARM_JOINTS
+from contract.robot import ARM_JOINTS
 from drivers.intera_udp.errors import InteraError
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import (

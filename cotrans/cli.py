@@ -87,8 +87,9 @@ def cmd_paper_dc_motor(args: argparse.Namespace) -> int:
 
 
 def cmd_profile_show(args: argparse.Namespace) -> int:
-    from controller.config import load_config, parse_override, profile_as_toml
-    from controller.errors import ConfigError
+    from controller.config import load_config, profile_as_toml
+    from contract.settings import parse_override
+    from contract.errors import ConfigError
 
     try:
         overrides = dict(parse_override(s) for s in args.set)
@@ -189,7 +190,7 @@ def cmd_ft(args: argparse.Namespace) -> int:
 def _refuse_wildcard(what: str, flag: str, host: str) -> None:
     """Exit with the reason when ``host`` (a command's bind address) would listen on every interface."""
     from bridge.site_config import check_bind_host
-    from controller.errors import ConfigError
+    from contract.errors import ConfigError
 
     try:
         check_bind_host(flag, host)
@@ -254,7 +255,7 @@ async def _run_robot(args: argparse.Namespace) -> int:
     if state_reason is not None:
         print(f"cotrans robot: no /robot/state: {state_reason}", file=sys.stderr)
     if args.json:
-        from controller.robot_model import ARM_JOINTS
+        from contract.robot import ARM_JOINTS
 
         print(json.dumps({"joint_states": stats["joint_states"], "robot_state": stats["robot_state"],
                           "robot_state_missing": state_reason, "names": list(ARM_JOINTS),
@@ -298,7 +299,7 @@ PLANT_HELP = "the emulated robot and sensor: realistic (default), ideal, or a pl
 
 def _plant(name: str, command: str):
     """The plant profile ``name`` as a WorldConfig, or None after saying why it cannot be used."""
-    from controller.errors import ConfigError
+    from contract.errors import ConfigError
     from sim_backend.physics import load_plant
 
     try:
@@ -415,8 +416,8 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 
 def _load(cls, path, sets, what: str):
-    from controller.config import load_toml, parse_override
-    from controller.errors import ConfigError
+    from contract.settings import load_toml, parse_override
+    from contract.errors import ConfigError
 
     try:
         return load_toml(cls, path, dict(parse_override(x) for x in sets))
@@ -475,7 +476,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
 
 
 def _zenoh_from(args: argparse.Namespace):
-    from bridge.zenoh_io import ZenohConfig
+    from contract.zenoh_io import ZenohConfig
 
     return ZenohConfig(mode=args.mode, listen=(), connect=tuple(args.connect or ["tcp/127.0.0.1:7447"]),
                        config_file=getattr(args, "zenoh_config", None) or "")
@@ -483,8 +484,8 @@ def _zenoh_from(args: argparse.Namespace):
 
 def cmd_reset(args: argparse.Namespace) -> int:
     """Ask the bridge and the controller to reset their latched stops; each answers for itself."""
-    from bridge.stops import ResetReply
-    from bridge.zenoh_io import Keys, open_session
+    from contract.stops import ResetReply
+    from contract.zenoh_io import Keys, open_session
 
     keys = Keys(args.robot)
     pending = {role: key for role, key in (("bridge", keys.bridge_reset), ("controller", keys.controller_reset))
@@ -528,7 +529,7 @@ def _live_view(args: argparse.Namespace):
     """The Foxglove view of ``--robot`` with the controller profile of ``--profile`` (the paper's by default)."""
     from bridge.live_view import LiveView
     from controller.config import load_config
-    from controller.errors import ConfigError
+    from contract.errors import ConfigError
 
     try:
         return LiveView(args.robot, load_config(args.profile or None))
@@ -538,7 +539,7 @@ def _live_view(args: argparse.Namespace):
 
 def cmd_record(args: argparse.Namespace) -> int:
     from bridge.record import Recorder
-    from bridge.zenoh_io import Keys, open_session
+    from contract.zenoh_io import Keys, open_session
 
     view = None if args.no_view else _live_view(args)
     stop = _signal_event()
@@ -555,7 +556,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 def cmd_monitor(args: argparse.Namespace) -> int:
     from bridge.monitor import Monitor, render
-    from bridge.zenoh_io import Keys, open_session
+    from contract.zenoh_io import Keys, open_session
 
     stop = _signal_event()
     live = sub = None
@@ -593,11 +594,11 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 def cmd_router(args: argparse.Namespace) -> int:
     from bridge.site_config import check_zenoh_listeners
-    from bridge.zenoh_io import ZenohConfig, open_session
-    from controller.errors import ConfigError
+    from contract.zenoh_io import ZenohConfig, open_session
+    from contract.errors import ConfigError
 
     cfg = ZenohConfig(mode="router", listen=tuple(args.listen), connect=tuple(args.connect), config_file=args.config or "")
-    if args.listen:  # none named: loopback (bridge.zenoh_io.open_session), or what the json5 file says
+    if args.listen:  # none named: loopback (contract.zenoh_io.open_session), or what the json5 file says
         try:
             check_zenoh_listeners(cfg)
         except ConfigError as exc:
@@ -605,7 +606,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     stop = _signal_event()
     session = open_session(cfg)
     if args.rt_priority:  # Zenoh's threads exist now; the router has no others
-        from bridge.realtime import enter_realtime
+        from contract.realtime import enter_realtime
 
         print(f"zenoh router: {enter_realtime(args.rt_priority, whole_process=True)}", flush=True)
     print(f"zenoh router {session.info.zid()} listening on {list(args.listen) or '(config)'}", flush=True)

@@ -36,7 +36,7 @@ class ZenohConfig:
     """A zenoh json5 file used as the base configuration (empty: built-in defaults)."""
 
     def validate(self) -> None:
-        from controller.errors import ConfigError
+        from contract.errors import ConfigError
 
         if self.mode not in ("peer", "client", "router"):
             raise ConfigError("mode", f"must be peer, client or router, got {self.mode!r}")
