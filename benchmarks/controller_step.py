@@ -41,10 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
+from contract.robot import NEUTRAL_POSE
 from controller.config import load_config
 from controller.core import CooperativeController, TickInputs
 from controller.reference import PseudoCodeController
-from contract.robot import NEUTRAL_POSE
 from sim_backend.kinematic import run_push_release
 
 

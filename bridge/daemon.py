@@ -40,16 +40,16 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from bridge.site_config import SiteConfig
+from bridge.watchdog import Cause, InputTimes, WrenchRate, command_cause, stop_cause
+from bridge.watchdog import waiting as waiting_for
 from contract.cdr import JointStateCdr, Stamp, WrenchStamped
 from contract.latency import LatencyHistogram
 from contract.realtime import enter_realtime
-from bridge.site_config import SiteConfig
+from contract.robot import ARM_JOINTS
 from contract.stops import ResetReply, StopLatch
-from bridge.watchdog import Cause, InputTimes, WrenchRate, command_cause, stop_cause
-from bridge.watchdog import waiting as waiting_for
 from contract.zenoh_io import CDR, JSON, Keys, open_session
 from controller.config import SafetyConfig
-from contract.robot import ARM_JOINTS
 from controller.robot_model import SawyerModel
 from controller.safety import SafetyLayer
 from drivers.ati_netft.calibration import Calibration, resolve_calibration

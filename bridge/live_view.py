@@ -35,12 +35,12 @@ import numpy as np
 import pinocchio as pin
 from foxglove import messages as fm
 
-from contract.cdr import JointStateCdr, WrenchStamped
 from bridge.monitor import cell_state
+from contract.cdr import JointStateCdr, WrenchStamped
+from contract.robot import ARM_JOINTS, SAWYER_URDF
 from contract.zenoh_io import Keys
 from controller.config import AXES, ControllerConfig, load_config
 from controller.orientation import matrix_from_rpy, rpy_from_matrix
-from contract.robot import ARM_JOINTS, SAWYER_URDF
 from controller.robot_model import model_with_tool
 
 ARROW_M_PER_N = 0.02

@@ -5,9 +5,9 @@ from __future__ import annotations
 import ipaddress
 from dataclasses import dataclass, field
 
+from contract.errors import ConfigError
 from contract.zenoh_io import ZenohConfig
 from controller.config import SafetyLimits
-from contract.errors import ConfigError
 
 
 def _ip(host: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:

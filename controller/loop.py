@@ -41,15 +41,15 @@ import numpy as np
 import zenoh
 
 from contract.cdr import JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
+from contract.errors import ConfigError
 from contract.latency import LatencyHistogram, snapshot_of
 from contract.realtime import enter_realtime, leave_realtime
+from contract.robot import ARM_JOINTS
 from contract.stops import ResetReply, StopLatch
 from contract.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
 from controller.config import ControllerConfig, load_config
 from controller.core import CooperativeController, Phase, TickInputs
-from contract.errors import ConfigError
 from controller.errors import ControllerError
-from contract.robot import ARM_JOINTS
 
 log = logging.getLogger(__name__)
 

@@ -87,9 +87,9 @@ def cmd_paper_dc_motor(args: argparse.Namespace) -> int:
 
 
 def cmd_profile_show(args: argparse.Namespace) -> int:
-    from controller.config import load_config, profile_as_toml
-    from contract.settings import parse_override
     from contract.errors import ConfigError
+    from contract.settings import parse_override
+    from controller.config import load_config, profile_as_toml
 
     try:
         overrides = dict(parse_override(s) for s in args.set)
@@ -416,8 +416,8 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 
 def _load(cls, path, sets, what: str):
-    from contract.settings import load_toml, parse_override
     from contract.errors import ConfigError
+    from contract.settings import load_toml, parse_override
 
     try:
         return load_toml(cls, path, dict(parse_override(x) for x in sets))
@@ -528,8 +528,8 @@ def cmd_reset(args: argparse.Namespace) -> int:
 def _live_view(args: argparse.Namespace):
     """The Foxglove view of ``--robot`` with the controller profile of ``--profile`` (the paper's by default)."""
     from bridge.live_view import LiveView
-    from controller.config import load_config
     from contract.errors import ConfigError
+    from controller.config import load_config
 
     try:
         return LiveView(args.robot, load_config(args.profile or None))
@@ -594,8 +594,8 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 def cmd_router(args: argparse.Namespace) -> int:
     from bridge.site_config import check_zenoh_listeners
-    from contract.zenoh_io import ZenohConfig, open_session
     from contract.errors import ConfigError
+    from contract.zenoh_io import ZenohConfig, open_session
 
     cfg = ZenohConfig(mode="router", listen=tuple(args.listen), connect=tuple(args.connect), config_file=args.config or "")
     if args.listen:  # none named: loopback (contract.zenoh_io.open_session), or what the json5 file says

@@ -21,8 +21,8 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
-from controller.config import ControllerConfig, load_config, profile_as_toml
 from contract.errors import ConfigError
+from controller.config import ControllerConfig, load_config, profile_as_toml
 from sim_backend.scenario import Scenario, ScenarioError, load_scenario
 from sim_backend.trace import (LevelCounts, RunFacts, TraceSample, constrained_angles, format_results, summarize,
                                wrap_deg)

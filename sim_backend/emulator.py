@@ -31,8 +31,8 @@ from typing import Any, Callable
 import numpy as np
 
 from contract.realtime import enter_realtime
-from contract.zenoh_io import JSON, Keys, ZenohConfig, open_session
 from contract.robot import ACCELERATION_LIMITS
+from contract.zenoh_io import JSON, Keys, ZenohConfig, open_session
 from sim_backend.faults import FaultPlan, FaultSpecError, parse_spec
 from sim_backend.intera_robot import EmulatedSawyer, position_mode_velocity, sawyer_parameters
 from sim_backend.lockstep import is_moving, world_config_for

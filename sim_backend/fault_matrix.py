@@ -34,8 +34,8 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from controller.config import ControllerConfig, profile_as_toml
 from contract.robot import ACCELERATION_LIMITS
+from controller.config import ControllerConfig, profile_as_toml
 from controller.robot_model import SawyerModel
 from sim_backend.demo import INPUT_TIMEOUT_S, SETTLE_ALLOWANCE_S, last_json, run_facts, scenario_config
 from sim_backend.scenario import load_scenario

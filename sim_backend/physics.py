@@ -46,10 +46,10 @@ from pathlib import Path
 import numpy as np
 import pybullet
 
-from contract.settings import load_toml
 from contract.errors import ConfigError
-from controller.orientation import cross3, rpy_from_matrix
 from contract.robot import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF
+from contract.settings import load_toml
+from controller.orientation import cross3, rpy_from_matrix
 from drivers.ati_netft.status import NetFTStatus
 from sim_backend.hand import Hand, OperatorConfig
 from sim_backend.plant import (ElasticityConfig, FrictionConfig, GravityModel, GravityModelConfig, JointStatesConfig,

@@ -228,8 +228,8 @@ def world_for(cell: Cell) -> Any:
     Raises:
         RobustnessError: naming the cell and the field that is unknown, mistyped or out of range.
     """
-    from contract.settings import load_toml
     from contract.errors import ConfigError
+    from contract.settings import load_toml
     from sim_backend.hand import HandConfigError
     from sim_backend.physics import WorldConfig
 

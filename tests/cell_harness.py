@@ -7,11 +7,11 @@ import asyncio
 import json
 import time
 
-from contract.cdr import JointStateCdr, Stamp
 from bridge.daemon import BridgeDaemon
 from bridge.site_config import RobotConfig, SensorConfig, SiteConfig, WatchdogConfig
-from contract.zenoh_io import Keys, ZenohConfig, open_session
+from contract.cdr import JointStateCdr, Stamp
 from contract.robot import ARM_JOINTS
+from contract.zenoh_io import Keys, ZenohConfig, open_session
 from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
 from sim_backend.launch import free_port
 from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig

@@ -10,12 +10,12 @@ import time
 import numpy as np
 import pytest
 
-from contract.cdr import JointStateCdr, Stamp, WrenchStamped
 from bridge.daemon import BridgeDaemon, _RecentNs
 from bridge.site_config import SiteConfig
-from contract.settings import load_toml
+from contract.cdr import JointStateCdr, Stamp, WrenchStamped
 from contract.errors import ConfigError
 from contract.robot import ARM_JOINTS
+from contract.settings import load_toml
 from drivers.ati_netft.client import Sample
 from drivers.intera_udp.sawyer import ArmState
 

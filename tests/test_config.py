@@ -8,8 +8,8 @@ import pytest
 
 from controller.config import PAPER_PROFILE, PROFILES_DIR, ControllerConfig, SafetyConfig, load_config
 
-from contract.settings import load_toml, parse_override
 from contract.errors import ConfigError
+from contract.settings import load_toml, parse_override
 
 
 def test_paper_profile_is_the_section_8_2_parameter_set() -> None:

@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
+from contract.robot import NEUTRAL_POSE
 from controller.config import PROFILES_DIR, load_config
 from controller.core import CooperativeController, Phase, TickInputs
 from controller.errors import InputError
 from controller.reference import PseudoCodeController
-from contract.robot import NEUTRAL_POSE
 from sim_backend.kinematic import KinematicPlant, SpringOperator, run_push_release
 
 Q0 = np.array(NEUTRAL_POSE)

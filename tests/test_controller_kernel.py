@@ -19,9 +19,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from contract.robot import NEUTRAL_POSE
 from controller.config import load_config
 from controller.core import CooperativeController, Phase, TickInputs
-from contract.robot import NEUTRAL_POSE
 from sim_backend.lockstep import run_lockstep
 from sim_backend.scenario import load_scenario
 

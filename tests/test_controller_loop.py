@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 
 from contract.cdr import JointStateCdr, Stamp, WrenchStamped
+from contract.errors import ConfigError
 from contract.latency import LatencyHistogram, percentile_us, window
 from contract.realtime import enter_realtime, leave_realtime
-from contract.settings import load_toml
-from contract.errors import ConfigError
-from controller.loop import ControllerLoop, LoopConfig, _Latest, _StatusPublisher
 from contract.robot import ARM_JOINTS
+from contract.settings import load_toml
+from controller.loop import ControllerLoop, LoopConfig, _Latest, _StatusPublisher
 
 
 def joint_payload(q: list[float], names: list[str] | None = None) -> bytes:

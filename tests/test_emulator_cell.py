@@ -14,8 +14,8 @@ import time
 import numpy as np
 import pytest
 
-from contract.zenoh_io import Keys, ZenohConfig, open_session
 from contract.robot import NEUTRAL_POSE
+from contract.zenoh_io import Keys, ZenohConfig, open_session
 from drivers.ati_netft.calibration import fetch_calibration
 from drivers.ati_netft.client import NetFTClient
 from drivers.intera_udp.sawyer import SawyerLink

@@ -36,11 +36,11 @@ import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from contract.cdr import ENCAPSULATION_LE, CdrError, JointStateCdr, Stamp, WrenchStamped
 from bridge.site_config import SiteConfig
-from controller.config import AXES, PROFILES_DIR, ControllerConfig, load_config
-from contract.settings import load_toml, parse_override
+from contract.cdr import ENCAPSULATION_LE, CdrError, JointStateCdr, Stamp, WrenchStamped
 from contract.errors import ConfigError
+from contract.settings import load_toml, parse_override
+from controller.config import AXES, PROFILES_DIR, ControllerConfig, load_config
 from controller.loop import LoopConfig
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import FORCE_UNITS_N, TORQUE_UNITS_NM, Calibration, parse_netftapi2

@@ -259,8 +259,8 @@ def test_cli_robot_json_against_the_emulated_robot(emulator_master, capsys) -> N
 def _publish_joint_states_only(ready: "queue.Queue[str]", stop: "threading.Event") -> None:
     """A master and one node publishing /robot/joint_states at 100 Hz, and no /robot/state (the
     robot's Intera node half up): the case where ``cotrans robot`` used to blame the master."""
-    from drivers.intera_udp.ros1_msgs import Header
     from controller.robot_model import ARM_JOINTS as NAMES
+    from drivers.intera_udp.ros1_msgs import Header
 
     async def run() -> None:
         async with EmulatedRosMaster(port=0) as master, RosNode("/joint_states_only", master.uri) as node:

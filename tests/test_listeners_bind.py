@@ -21,9 +21,9 @@ from urllib.parse import urlsplit
 import pytest
 
 from bridge.site_config import RobotConfig, SensorConfig, SiteConfig
-from contract.zenoh_io import Keys, ZenohConfig, open_session
-from contract.settings import load_toml
 from contract.errors import ConfigError
+from contract.settings import load_toml
+from contract.zenoh_io import Keys, ZenohConfig, open_session
 from sim_backend.emulator import EmulatorSettings
 from sim_backend.launch import cli_process, free_port, start_emulator, stop_process
 from waiting import wait_for

@@ -19,10 +19,10 @@ import pytest
 import websockets
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from contract.cdr import JointStateCdr, Stamp, WrenchStamped
 from bridge.live_view import ARROW_M_PER_N, LiveView
-from contract.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
+from contract.cdr import JointStateCdr, Stamp, WrenchStamped
 from contract.robot import ARM_JOINTS
+from contract.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
 from controller.robot_model import SawyerModel
 from sim_backend.launch import cli_process, free_port, stop_process
 

@@ -8,9 +8,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from contract.robot import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF
 from controller.errors import ModelError
 from controller.orientation import wrap_angle
-from contract.robot import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF
 from controller.robot_model import Offset, SawyerModel
 
 RNG = np.random.default_rng(7)

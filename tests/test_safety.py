@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.config import SafetyConfig
 from contract.robot import NEUTRAL_POSE
+from controller.config import SafetyConfig
 from controller.robot_model import SawyerModel
 from controller.safety import SafetyLayer
 

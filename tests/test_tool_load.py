@@ -9,9 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from contract.errors import ConfigError
 from controller.config import load_config
 from controller.core import CooperativeController, Phase, TickInputs
-from contract.errors import ConfigError
 from controller.robot_model import SawyerModel
 from controller.tool_load import ToolLoad
 from sim_backend.physics import SawyerWorld, load_plant

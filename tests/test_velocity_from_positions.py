@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from contract.errors import ConfigError
 from controller.config import load_config
 from controller.core import CooperativeController
-from contract.errors import ConfigError
 from sim_backend.robustness import matrix, run_cell
 
 MS = 1_000_000

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
+from contract.errors import ConfigError
 from controller.config import GuardConfig, load_config
 from controller.core import CooperativeController, guard_constraints
-from contract.errors import ConfigError
 from controller.levels import (
     FenceConstraint,
     RadiusConstraint,
