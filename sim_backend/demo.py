@@ -78,7 +78,7 @@ def scenario_config(scenario: Scenario, input_timeout_s: float | None = None,
     overrides set ``tool.*`` themselves."""
     overrides = dict(scenario.controller)
     if not any(name.startswith("tool.") for name in overrides):
-        from sim_backend.lockstep import world_config_for
+        from sim_backend.physics import world_config_for
 
         mass, com = world_config_for(scenario, world).tool.load()
         overrides["tool.load_mass_kg"], overrides["tool.load_com_m"] = mass, list(com)

@@ -35,9 +35,8 @@ from contract.robot import ACCELERATION_LIMITS
 from contract.zenoh_io import JSON, Keys, ZenohConfig, open_session
 from sim_backend.faults import FaultPlan, FaultSpecError, parse_spec
 from sim_backend.intera_robot import EmulatedSawyer, position_mode_velocity, sawyer_parameters
-from sim_backend.lockstep import is_moving, world_config_for
 from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig
-from sim_backend.physics import SawyerWorld, WorldConfig
+from sim_backend.physics import SawyerWorld, WorldConfig, is_moving, world_config_for
 from sim_backend.ros_master import EmulatedRosMaster
 from sim_backend.scenario import Scenario, ScenarioRunner, load_scenario
 from sim_backend.trace import TraceSample

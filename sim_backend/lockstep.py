@@ -10,41 +10,15 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from controller.config import ControllerConfig
 from controller.core import CooperativeController, Phase, TickInputs
-from sim_backend.physics import SawyerWorld, WorldConfig
+from sim_backend.physics import SawyerWorld, WorldConfig, is_moving, world_config_for
 from sim_backend.scenario import Scenario, ScenarioRunner
 from sim_backend.trace import LevelCounts, RunFacts, TraceSample, constrained_angles
-
-MOVING_SPEED_MPS = 0.003
-"""The runner's 'robot is moving' threshold on tool speed (m/s)."""
-MOVING_RATE_RAD_S = 0.02
-"""… and on tool angular speed (rad/s)."""
-
-
-def world_config_for(scenario: Scenario, base: WorldConfig | None = None) -> WorldConfig:
-    """The world a scenario asks for: payload, start posture, velocity-loop disturbances, the hand's spring."""
-    cfg = base or WorldConfig()
-    cfg = replace(cfg, tool=replace(cfg.tool, payload=scenario.payload))
-    if scenario.start_q is not None:
-        cfg = replace(cfg, start_q=scenario.start_q)
-    if scenario.disturbances:
-        cfg = replace(cfg, velocity_loop=replace(cfg.velocity_loop, **scenario.disturbances))
-    if scenario.operator_stiffness_n_m is not None:
-        cfg = replace(cfg, operator=replace(cfg.operator, stiffness_n_m=scenario.operator_stiffness_n_m))
-    if scenario.operator_damping_n_s_m is not None:
-        cfg = replace(cfg, operator=replace(cfg.operator, damping_n_s_m=scenario.operator_damping_n_s_m))
-    return cfg
-
-
-def is_moving(world: SawyerWorld) -> bool:
-    """Whether a person would see the tool move."""
-    return world.tool_speed > MOVING_SPEED_MPS or float(np.linalg.norm(world.angular_velocity)) > MOVING_RATE_RAD_S
-
 
 @dataclass
 class LockstepResult:

@@ -40,8 +40,9 @@ import functools
 import math
 import os
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pybullet
@@ -54,6 +55,7 @@ from drivers.ati_netft.status import NetFTStatus
 from sim_backend.hand import Hand, OperatorConfig
 from sim_backend.plant import (ElasticityConfig, FrictionConfig, GravityModel, GravityModelConfig, JointStatesConfig,
                                SeriesElasticServo, ServoParts, VelocityLoopConfig, encoder_step)
+from sim_backend.scenario import Scenario
 
 PLANTS_DIR: Path = Path(__file__).resolve().parent / "plants"
 """Where the named plant profiles live (``<name>.toml``)."""
@@ -488,3 +490,30 @@ class _Client:
         call = functools.partial(getattr(pybullet, name), physicsClientId=self._client)
         setattr(self, name, call)  # looked up once per name
         return call
+
+
+MOVING_SPEED_MPS = 0.003
+"""The runner's 'robot is moving' threshold on tool speed (m/s)."""
+MOVING_RATE_RAD_S = 0.02
+"""… and on tool angular speed (rad/s)."""
+
+
+def world_config_for(scenario: Scenario, base: WorldConfig | None = None) -> WorldConfig:
+    """The world a scenario asks for: payload, start posture, velocity-loop disturbances, the hand's spring."""
+    cfg = base or WorldConfig()
+    cfg = replace(cfg, tool=replace(cfg.tool, payload=scenario.payload))
+    if scenario.start_q is not None:
+        cfg = replace(cfg, start_q=scenario.start_q)
+    if scenario.disturbances:
+        cfg = replace(cfg, velocity_loop=replace(cfg.velocity_loop, **scenario.disturbances))
+    if scenario.operator_stiffness_n_m is not None:
+        cfg = replace(cfg, operator=replace(cfg.operator, stiffness_n_m=scenario.operator_stiffness_n_m))
+    if scenario.operator_damping_n_s_m is not None:
+        cfg = replace(cfg, operator=replace(cfg.operator, damping_n_s_m=scenario.operator_damping_n_s_m))
+    return cfg
+
+
+def is_moving(world: SawyerWorld | Any) -> bool:
+    """Whether a person would see the tool move (a :class:`SawyerWorld`, or any world with ``tool_speed``
+    and ``angular_velocity``, such as :class:`sim_backend.kinematic.KinematicWorld`)."""
+    return world.tool_speed > MOVING_SPEED_MPS or float(np.linalg.norm(world.angular_velocity)) > MOVING_RATE_RAD_S

@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LINES = 700
 """About the most a module may hold and still be read in one sitting (docs/architecture.md)."""
-OVER_TODAY = {"controller/kernel.py", "controller/core.py", "cotrans/cli.py"}
+OVER_TODAY = {"controller/kernel.py", "controller/core.py"}
 """The modules still over it; the architecture notes say why and what splits them. A module joins
 this set only by a decision written there, and leaves it when it is split."""
 
@@ -20,7 +21,8 @@ def test_the_import_contracts_hold() -> None:
     lint = Path(sys.executable).with_name("lint-imports")
     out = subprocess.run([str(lint)], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
-    assert "0 broken" in out.stdout and "3 kept" in out.stdout, out.stdout[-2000:]
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["importlinter"]["contracts"]
+    assert f"Contracts: {len(contracts)} kept, 0 broken." in out.stdout, out.stdout[-2000:]
 
 
 def test_no_module_grows_past_the_size_the_house_allows() -> None:

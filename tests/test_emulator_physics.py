@@ -191,7 +191,7 @@ def test_the_runner_waits_for_a_still_commanded_robot_then_grasps_moves_and_rele
 
 
 def test_a_scenario_sets_payload_start_posture_and_disturbances_of_the_world() -> None:
-    from sim_backend.lockstep import world_config_for
+    from sim_backend.physics import world_config_for
 
     sc = parse_scenario({"payload": True, "start_q": [0.1, -1.0, 0.0, 2.0, 0.0, 0.5, 3.0],
                          "operator_stiffness_n_m": 500, "operator_damping_n_s_m": 30,

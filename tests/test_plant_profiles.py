@@ -10,8 +10,7 @@ import pytest
 
 from contract.errors import ConfigError
 from sim_backend.hand import OperatorConfig
-from sim_backend.lockstep import world_config_for
-from sim_backend.physics import SawyerWorld, WorldConfig, load_plant, plant_names
+from sim_backend.physics import SawyerWorld, WorldConfig, load_plant, plant_names, world_config_for
 from sim_backend.scenario import parse_scenario
 
 
