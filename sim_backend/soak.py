@@ -4,7 +4,8 @@ The hand grasps the handle and walks it round a square (15 cm a side at 8 cm/s) 
 then lets go. Every few seconds this process reads, for each process of the stack, its resident
 memory, threads and open file descriptors (sockets among them) from ``/proc``, and the controller's
 loop timing from its status. The report compares the start of the motion with its end: memory growth
-(target < 20 MB), sockets and threads (no growth), and the drift of the loop's jitter and tick time.
+(target < 20 MB), sockets and threads (no growth), and the drift of the loop's jitter and tick time,
+with the share of the CPU the host took meanwhile (a virtual machine's steal time).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from contract.host import CpuTimes
 from controller.config import profile_as_toml
 from sim_backend.demo import INPUT_TIMEOUT_S, last_json, run_facts, scenario_config
 from sim_backend.scenario import load_scenario
@@ -99,6 +101,7 @@ def run_soak(minutes: float, out: Path, faults: str = MODERATE_FAULTS, stream: T
     samples: dict[str, list[ProcessSample]] = {}
     timing: list[tuple[float, dict]] = []
     t_motion: float | None = None
+    cpu_at_motion = CpuTimes.now()
     try:
         stack.start()
         say = stream
@@ -112,7 +115,7 @@ def run_soak(minutes: float, out: Path, faults: str = MODERATE_FAULTS, stream: T
                 break
             now = time.monotonic()
             if t_motion is None and doc is not None and doc.get("grasped"):
-                t_motion = now
+                t_motion, cpu_at_motion = now, CpuTimes.now()
             if t_motion is not None and now >= next_sample:
                 next_sample = now + SAMPLE_EVERY_S
                 for name, proc in stack.procs.items():
@@ -132,6 +135,7 @@ def run_soak(minutes: float, out: Path, faults: str = MODERATE_FAULTS, stream: T
     finally:
         stack.stop()
     report = _report(stack, samples, timing, config, minutes, faults)
+    report["host_steal_frac"] = round(CpuTimes.now().steal_since(cpu_at_motion), 4)
     (out / "soak.json").write_text(json.dumps(report, indent=2) + "\n")
     print(format_report(report), file=stream, flush=True)
     return report
@@ -207,7 +211,8 @@ def format_report(r: dict[str, Any]) -> str:
                      f"missed {lp['missed']} of {lp['ticks']} ticks")
     em = r["emulator"]
     lines.append(f"scheduling: controller {r['controller_scheduling']}; emulator {em['scheduling']}, "
-                 f"longest physics stall {1000 * (em['max_physics_gap_s'] or 0):.0f} ms")
+                 f"longest physics stall {1000 * (em['max_physics_gap_s'] or 0):.0f} ms; "
+                 f"the host took {100 * r.get('host_steal_frac', 0.0):.1f} % of the CPU")
     lines.append(f"memory growth < {MEMORY_GROWTH_TARGET_MB:.0f} MB: {'yes' if r['memory_ok'] else 'NO'}; "
                  f"threads and sockets not growing: {'yes' if r['resources_stable'] else 'NO'}; "
                  f"safety stops {len(r['safety_stops'])}; max deviation "

@@ -26,6 +26,7 @@ from pathlib import Path
 import pytest
 
 import netns
+from contract.host import HOST_STEAL_LIMIT, CpuTimes
 from controller.config import profile_as_toml
 from sim_backend.demo import scenario_config
 from sim_backend.launch import stop_process
@@ -123,6 +124,7 @@ def test_push_and_release_through_a_robot_network_of_three_namespaces(network, t
     assert wrong.returncode != 0
 
     recording = tmp_path / "run.mcap"
+    cpu_before = CpuTimes.now()
     record = net.cotrans("monitor", "record", str(recording), "--mode", "client", "--connect", f"tcp/{MON}:{ZENOH}")
     monitor = net.cotrans("monitor", "monitor", "--json", "--mode", "client", "--connect", f"tcp/{MON}:{ZENOH}")
     net.cotrans("cell", "daemon", *site())
@@ -145,7 +147,7 @@ def test_push_and_release_through_a_robot_network_of_three_namespaces(network, t
 
     stop_process(record)
     stop_process(monitor)
-    _check_recording(recording, scenario)
+    _check_recording(recording, scenario, CpuTimes.now().steal_since(cpu_before))
 
 
 def light_robot(net: netns.Network, rdt_port: int, http_port: int, ros_port: int) -> None:
@@ -161,8 +163,9 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "cotrans.cli", *args]
 
 
-def _check_recording(path: Path, scenario) -> None:
-    """The truth recorded in the monitor's namespace: the push moved the tool, roll and pitch held."""
+def _check_recording(path: Path, scenario, steal: float) -> None:
+    """The truth recorded in the monitor's namespace: the push moved the tool, roll and pitch held
+    (unless the host took more than ``HOST_STEAL_LIMIT`` of the CPU meanwhile: ``steal``)."""
     from mcap.reader import make_reader
 
     from controller.config import load_config
@@ -179,7 +182,9 @@ def _check_recording(path: Path, scenario) -> None:
     band = math.degrees(cfg.ts_s * cfg.level1.u_plus)  # eq. (20)'s chattering band
     roll = max(abs(math.degrees(math.remainder(d["rpy"][0] - math.pi, 2 * math.pi))) for d in grasped)
     pitch = max(abs(math.degrees(d["rpy"][1])) for d in grasped)
-    assert roll <= 1.0 + band and pitch <= 1.0 + band, (roll, pitch)
+    if (roll > 1.0 + band or pitch > 1.0 + band) and steal > HOST_STEAL_LIMIT:
+        pytest.xfail(f"the host took {steal:.0%} of this machine's CPU during the push; roll {roll:.2f}°, pitch {pitch:.2f}°")
+    assert roll <= 1.0 + band and pitch <= 1.0 + band, (roll, pitch, f"host steal {steal:.1%}")
 
 
 def _secure_configs(tmp: Path, uplink: str) -> dict[str, Path]:

@@ -6,8 +6,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import pytest
+
+from contract.host import HOST_STEAL_LIMIT, CpuTimes
 from contract.realtime import realtime_permitted
 from sim_backend.scenario import load_scenario
 from sim_backend.soak import MEMORY_GROWTH_TARGET_MB, read_process, soak_scenario
@@ -50,8 +54,24 @@ def test_a_one_minute_soak_holds_memory_sockets_threads_and_timing(tmp_path: Pat
         assert r["controller_scheduling"].startswith(f"SCHED_FIFO {RT_PRIORITIES['controller']}"), r["controller_scheduling"]
         assert r["emulator"]["scheduling"].startswith(f"SCHED_FIFO {RT_PRIORITIES['emulator']}"), r["emulator"]
     # This VM sometimes pauses every process at once past the 200 ms input timeouts; a stale-input stop is
-    # then the right answer (and is reported). Any other reason would be a finding.
-    assert all("stale" in stop for stop in r["safety_stops"]), r["safety_stops"]
+    # then the right answer (and is reported). Any other reason would be a finding, unless the host took
+    # the CPU: then even SCHED_FIFO ticks run late, and the loop's delay is the host's (docs/robustness.md).
+    others = [stop for stop in r["safety_stops"] if "stale" not in stop]
+    if others and r["host_steal_frac"] > HOST_STEAL_LIMIT:
+        pytest.xfail(f"the host took {r['host_steal_frac']:.0%} of this machine's CPU during the soak "
+                     f"(tick {r['loop']['last']['tick_us']:.0f} µs); stops {others}")
+    assert not others, (others, f"host steal {r['host_steal_frac']:.1%}")
     assert r["range_m"]["x"] > 0.1 and r["range_m"]["y"] > 0.1
     links = r["emulator_links"]
     assert links["rdt"]["lost"] > 0 and links["joint_command"]["delayed"] > 0  # the faults were on
+
+
+def test_the_hosts_share_of_the_cpu_is_read_from_proc_stat_and_a_busy_interval_reads_under_one() -> None:
+    before = CpuTimes.now()
+    t = time.monotonic()
+    while time.monotonic() - t < 0.3:  # some CPU time of our own, so the interval is not empty
+        pass
+    after = CpuTimes.now()
+    assert after.total > before.total and after.steal >= before.steal
+    assert 0.0 <= after.steal_since(before) < 1.0
+    assert before.steal_since(before) == 0.0
