@@ -46,11 +46,10 @@ class FtOptions:
 
 @dataclass
 class Report:
-    """What a probe found: the document ``--json`` prints, the errors, and the warnings it gave."""
+    """What a probe found: the document ``--json`` prints, and the errors (warnings went to ``on_warning``)."""
 
     doc: dict[str, Any]
     errors: list[str] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
 
 
 async def probe_ft(o: FtOptions, on_line: Callable[[str], None] | None = None,
@@ -64,7 +63,6 @@ async def probe_ft(o: FtOptions, on_line: Callable[[str], None] | None = None,
 
     cal_missing: str | None = None
     errors: list[str] = []
-    warnings: list[str] = []
     try:
         if o.counts_per_force is not None or o.counts_per_torque is not None:
             if o.counts_per_force is None or o.counts_per_torque is None:
@@ -76,9 +74,8 @@ async def probe_ft(o: FtOptions, on_line: Callable[[str], None] | None = None,
             except NetFTError as exc:
                 cal_missing = f"{exc}; the stream is read in raw counts"
                 cal = Calibration(1.0, 1.0, "N", "Nm", source="none: raw counts")
-                warnings.append(f"no calibration: {cal_missing}")
                 if on_warning is not None:
-                    on_warning(warnings[-1])
+                    on_warning(f"no calibration: {cal_missing}")
         if o.rate_hz is not None:
             try:
                 await asyncio.to_thread(set_rdt_rate, o.host, o.rate_hz, o.http_port)
@@ -114,7 +111,7 @@ async def probe_ft(o: FtOptions, on_line: Callable[[str], None] | None = None,
     doc["calibration_missing"] = cal_missing
     doc["units"] = {"force": "counts", "torque": "counts"} if cal_missing else {"force": "N", "torque": "N·m"}
     doc["errors"] = errors
-    return Report(doc, errors, warnings)
+    return Report(doc, errors)
 
 
 async def probe_robot(master: str, advertise: str, prefer_udp: bool = True, enable: bool = False,
@@ -155,10 +152,9 @@ async def probe_robot(master: str, advertise: str, prefer_udp: bool = True, enab
                  f"({stats['joint_states']['received']} received, {stats['joint_states']['incomplete']} incomplete)")
     doc = {"joint_states": stats["joint_states"], "robot_state": stats["robot_state"],
            "robot_state_missing": state_reason, "names": list(ARM_JOINTS), "last_position": last, "error": error}
-    warnings = [] if state_reason is None else [f"no /robot/state: {state_reason}"]
-    if warnings and on_warning is not None:
-        on_warning(warnings[0])
-    return Report(doc, [] if error is None else [error], warnings)
+    if state_reason is not None and on_warning is not None:
+        on_warning(f"no /robot/state: {state_reason}")
+    return Report(doc, [] if error is None else [error])
 
 
 @dataclass

@@ -513,7 +513,7 @@ def world_config_for(scenario: Scenario, base: WorldConfig | None = None) -> Wor
     return cfg
 
 
-def is_moving(world: SawyerWorld | Any) -> bool:
+def is_moving(world: Any) -> bool:
     """Whether a person would see the tool move (a :class:`SawyerWorld`, or any world with ``tool_speed``
     and ``angular_velocity``, such as :class:`sim_backend.kinematic.KinematicWorld`)."""
     return world.tool_speed > MOVING_SPEED_MPS or float(np.linalg.norm(world.angular_velocity)) > MOVING_RATE_RAD_S

@@ -212,7 +212,7 @@ def format_report(r: dict[str, Any]) -> str:
     em = r["emulator"]
     lines.append(f"scheduling: controller {r['controller_scheduling']}; emulator {em['scheduling']}, "
                  f"longest physics stall {1000 * (em['max_physics_gap_s'] or 0):.0f} ms; "
-                 f"the host took {100 * r.get('host_steal_frac', 0.0):.1f} % of the CPU")
+                 f"the host took {100 * r['host_steal_frac']:.1f} % of the CPU")
     lines.append(f"memory growth < {MEMORY_GROWTH_TARGET_MB:.0f} MB: {'yes' if r['memory_ok'] else 'NO'}; "
                  f"threads and sockets not growing: {'yes' if r['resources_stable'] else 'NO'}; "
                  f"safety stops {len(r['safety_stops'])}; max deviation "
