@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 import pybullet
 
-from sim_backend.demo import scenario_config
-from sim_backend.lockstep import run_lockstep
-from sim_backend.physics import SawyerWorld, WorldConfig, load_plant
-from sim_backend.scenario import load_scenario
+from sim_backend.experiments.demo import scenario_config
+from sim_backend.experiments.lockstep import run_lockstep
+from sim_backend.world.physics import SawyerWorld, WorldConfig, load_plant
+from sim_backend.world.scenario import load_scenario
 
 PLANTS = ("realistic", "ideal")
 

@@ -56,7 +56,7 @@ import numpy as np
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
 from drivers.ati_netft.client import NetFTClient
-from sim_backend.launch import start_emulated_ft, stop_process
+from sim_backend.experiments.launch import start_emulated_ft, stop_process
 
 REFERENCE = struct.Struct(">IIIiiiiii")
 RECEIVERS = ("client", "asyncio_protocol", "add_reader", "blocking_recv")

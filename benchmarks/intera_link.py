@@ -34,7 +34,7 @@ import numpy as np
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import JointState, UInt16
 from drivers.intera_udp.sawyer import SawyerLink
-from sim_backend.launch import start_emulated_robot, stop_process
+from sim_backend.experiments.launch import start_emulated_robot, stop_process
 
 
 def stop_robot(proc: subprocess.Popen) -> dict:

@@ -45,8 +45,9 @@ import numpy as np
 
 from contract.latency import percentile_us, window
 from contract.zenoh_io import Keys, ZenohConfig, open_session
-from sim_backend.launch import cli_process as spawn
-from sim_backend.launch import free_port, start_emulated_ft, start_emulated_robot, start_emulator, stop_process
+from sim_backend.experiments.launch import cli_process as spawn
+from sim_backend.experiments.launch import (free_port, start_emulated_ft, start_emulated_robot, start_emulator,
+                                           stop_process)
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 

@@ -74,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     em.set_defaults(func=commands.cmd_emulate_ft)
 
     ec = sub.add_parser("emulate", help="run the emulated cell (PyBullet Sawyer, Net F/T, ROS master) with a scenario")
-    ec.add_argument("--config", help="emulator settings TOML (fields of sim_backend.emulator.EmulatorSettings)")
+    ec.add_argument("--config", help="emulator settings TOML (fields of sim_backend.devices.emulator.EmulatorSettings)")
     ec.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one settings field")
     ec.add_argument("--scenario", help="scenario name (experiment1, experiment2, push_release) or TOML file")
     ec.add_argument("--faults", help="fault spec, e.g. rdt.loss=0.05,joint_command.latency_ms=20")

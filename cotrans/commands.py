@@ -52,8 +52,8 @@ def format_table(rows: dict[str, dict[str, float]]) -> str:
 
 
 def cmd_paper_dc_motor(args: argparse.Namespace) -> int:
-    from sim_backend.dc_motor import run_paper_cases
-    from sim_backend.paper_figures import write_figures
+    from sim_backend.paper.dc_motor import run_paper_cases
+    from sim_backend.paper.figures import write_figures
 
     traces, table = run_paper_cases(duration_s=args.duration)
     paths = write_figures(traces, Path(args.out))
@@ -140,7 +140,7 @@ def _refuse_wildcard(what: str, flag: str, host: str) -> None:
 
 
 def cmd_emulate_ft(args: argparse.Namespace) -> int:
-    from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig, constant
+    from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig, constant
 
     _refuse_wildcard("emulate-ft", "--host", args.host)
 
@@ -180,8 +180,8 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
 
 def cmd_emulate_robot(args: argparse.Namespace) -> int:
-    from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
-    from sim_backend.ros_master import EmulatedRosMaster
+    from sim_backend.devices.intera_robot import EmulatedSawyer, sawyer_parameters
+    from sim_backend.devices.ros_master import EmulatedRosMaster
 
     _refuse_wildcard("emulate-robot", "--host", args.host)
 
@@ -199,18 +199,18 @@ def cmd_emulate_robot(args: argparse.Namespace) -> int:
     return 0
 
 
-PLANT_HELP = "the emulated robot and sensor: realistic (default), ideal, or a plant TOML file (sim_backend/plants/)"
+PLANT_HELP = "the emulated robot and sensor: realistic (default), ideal, or a plant TOML file (sim_backend/world/plants/)"
 
 
 def _plant(name: str, command: str):
     """The plant profile ``name`` as a WorldConfig, or None after saying why it cannot be used."""
     from contract.errors import ConfigError
-    from sim_backend.physics import load_plant
+    from sim_backend.world.physics import load_plant
 
     try:
         return load_plant(name)
     except (ConfigError, OSError) as exc:
-        from sim_backend.physics import plant_names
+        from sim_backend.world.physics import plant_names
 
         print(f"cotrans {command}: plant {name!r}: {exc} (shipped plants: {', '.join(plant_names())})", file=sys.stderr)
         return None
@@ -219,9 +219,9 @@ def _plant(name: str, command: str):
 def cmd_emulate(args: argparse.Namespace) -> int:
     import logging
 
-    from sim_backend.emulator import Emulator, EmulatorSettings
-    from sim_backend.faults import FaultSpecError
-    from sim_backend.scenario import ScenarioError
+    from sim_backend.devices.emulator import Emulator, EmulatorSettings
+    from sim_backend.devices.faults import FaultSpecError
+    from sim_backend.world.scenario import ScenarioError
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     flags = {"host": args.host, "rdt_port": args.rdt_port, "http_port": args.http_port, "ros_port": args.ros_port,
@@ -252,7 +252,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from sim_backend.demo import DemoError, DemoOptions, run_demo
+    from sim_backend.experiments.demo import DemoError, DemoOptions, run_demo
 
     if _plant(args.plant, "demo") is None:
         return 2
@@ -268,7 +268,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    from sim_backend.fault_matrix import matrix, quick_matrix, run_matrix, update_document
+    from sim_backend.experiments.fault_matrix import matrix, quick_matrix, run_matrix, update_document
 
     cells = quick_matrix() if args.quick else matrix()
     if args.only:
@@ -297,7 +297,7 @@ def _matrix_report(args: argparse.Namespace, doc: dict, update_document) -> int:
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
-    from sim_backend.robustness import RobustnessError, run_matrix, select_cells, update_document
+    from sim_backend.experiments.robustness import RobustnessError, run_matrix, select_cells, update_document
 
     try:
         doc = run_matrix(select_cells(args.quick, args.only, args.plant), Path(args.out), workers=args.workers)
@@ -308,7 +308,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
 
 
 def cmd_soak(args: argparse.Namespace) -> int:
-    from sim_backend.soak import MODERATE_FAULTS, SoakError, run_soak
+    from sim_backend.experiments.soak import MODERATE_FAULTS, SoakError, run_soak
 
     try:
         report = run_soak(args.minutes, Path(args.out), MODERATE_FAULTS if args.faults is None else args.faults)

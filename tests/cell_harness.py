@@ -12,10 +12,10 @@ from bridge.site_config import RobotConfig, SensorConfig, SiteConfig, WatchdogCo
 from contract.cdr import JointStateCdr, Stamp
 from contract.robot import ARM_JOINTS
 from contract.zenoh_io import Keys, ZenohConfig, open_session
-from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
-from sim_backend.launch import free_port
-from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig
-from sim_backend.ros_master import EmulatedRosMaster
+from sim_backend.devices.intera_robot import EmulatedSawyer, sawyer_parameters
+from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig
+from sim_backend.devices.ros_master import EmulatedRosMaster
+from sim_backend.experiments.launch import free_port
 from waiting import until
 
 

@@ -12,7 +12,7 @@ import subprocess
 import sys
 from dataclasses import dataclass, field
 
-from sim_backend.launch import _drain, stop_process
+from sim_backend.experiments.launch import _drain, stop_process
 
 
 def _ip(*args: str) -> None:

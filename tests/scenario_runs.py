@@ -5,10 +5,11 @@ from __future__ import annotations
 from typing import Any
 
 from controller.config import load_config
-from sim_backend.lockstep import run_lockstep
-from sim_backend.physics import load_plant
-from sim_backend.scenario import load_scenario
-from sim_backend.trace import TraceSample, summarize
+from sim_backend.experiments.lockstep import run_lockstep
+from sim_backend.experiments.results import summarize
+from sim_backend.world.physics import load_plant
+from sim_backend.world.scenario import load_scenario
+from sim_backend.world.truth import TraceSample
 
 
 def play(name: str, plant: str = "pybullet", profile: str = "realistic",

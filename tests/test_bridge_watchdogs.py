@@ -15,7 +15,7 @@ import pytest
 
 from bridge.daemon import BridgeDaemon
 from cell_harness import Cell
-from sim_backend.intera_robot import EmulatedSawyer
+from sim_backend.devices.intera_robot import EmulatedSawyer
 from waiting import until
 
 
@@ -193,9 +193,9 @@ def test_a_robot_that_cannot_reach_the_advertised_host_is_named_as_the_ros_ip_fa
     from bridge.site_config import RobotConfig, SensorConfig, SiteConfig, WatchdogConfig
     from contract.zenoh_io import ZenohConfig
     from drivers.intera_udp.errors import InteraError
-    from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
-    from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig
-    from sim_backend.ros_master import EmulatedRosMaster
+    from sim_backend.devices.intera_robot import EmulatedSawyer, sawyer_parameters
+    from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig
+    from sim_backend.devices.ros_master import EmulatedRosMaster
 
     async def run() -> None:
         async with EmulatedRosMaster(port=0, params=sawyer_parameters()) as master:

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from cotrans.cli import main
-from sim_backend.dc_motor import PAPER_CASES, REFERENCE_6_1, simulate
+from sim_backend.paper.dc_motor import PAPER_CASES, REFERENCE_6_1, simulate
 
 
 @pytest.fixture(scope="module")
 def table() -> dict[str, dict[str, float]]:
-    from sim_backend.dc_motor import run_paper_cases
+    from sim_backend.paper.dc_motor import run_paper_cases
 
     return run_paper_cases()[1]
 

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from sim_backend.launch import free_port, start_emulator, stop_process
+from sim_backend.experiments.launch import free_port, start_emulator, stop_process
 
 
 @pytest.fixture(scope="module")

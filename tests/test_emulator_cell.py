@@ -19,7 +19,7 @@ from contract.zenoh_io import Keys, ZenohConfig, open_session
 from drivers.ati_netft.calibration import fetch_calibration
 from drivers.ati_netft.client import NetFTClient
 from drivers.intera_udp.sawyer import SawyerLink
-from sim_backend.launch import free_port, start_emulator, stop_process
+from sim_backend.experiments.launch import free_port, start_emulator, stop_process
 
 
 @pytest.fixture

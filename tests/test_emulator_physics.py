@@ -14,9 +14,9 @@ import pytest
 from contract.robot import NEUTRAL_POSE
 
 from controller.robot_model import SawyerModel
-from sim_backend.hand import OperatorConfig
-from sim_backend.physics import SawyerWorld, ToolConfig, WorldConfig, load_plant
-from sim_backend.scenario import ScenarioError, ScenarioRunner, load_scenario, parse_scenario, scenario_names
+from sim_backend.world.hand import OperatorConfig
+from sim_backend.world.physics import SawyerWorld, ToolConfig, WorldConfig, load_plant
+from sim_backend.world.scenario import ScenarioError, ScenarioRunner, load_scenario, parse_scenario, scenario_names
 
 IDEAL = replace(load_plant("ideal"), operator=OperatorConfig.ideal())
 QUIET = replace(IDEAL.sensor, force_noise_n=(0.0,) * 3, torque_noise_nm=(0.0,) * 3)
@@ -191,7 +191,7 @@ def test_the_runner_waits_for_a_still_commanded_robot_then_grasps_moves_and_rele
 
 
 def test_a_scenario_sets_payload_start_posture_and_disturbances_of_the_world() -> None:
-    from sim_backend.physics import world_config_for
+    from sim_backend.world.physics import world_config_for
 
     sc = parse_scenario({"payload": True, "start_q": [0.1, -1.0, 0.0, 2.0, 0.0, 0.5, 3.0],
                          "operator_stiffness_n_m": 500, "operator_damping_n_s_m": 30,

@@ -7,8 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sim_backend.fault_matrix import QUICK, Cell, CellResult, account, matrix, quick_matrix
-from sim_backend.faults import LINKS, FaultCounters, parse_spec
+from sim_backend.devices.faults import LINKS, FaultCounters, parse_spec
+from sim_backend.experiments.fault_matrix import QUICK, Cell, CellResult, account, matrix, quick_matrix
 
 
 def test_the_matrix_has_every_fault_of_the_issue_on_every_link_and_every_kill() -> None:

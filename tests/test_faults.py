@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from sim_backend.faults import FaultPlan, FaultSpecError, FaultyLink, LinkFaults, describe, parse_spec
+from sim_backend.devices.faults import FaultPlan, FaultSpecError, FaultyLink, LinkFaults, describe, parse_spec
 
 
 def run_link(faults: LinkFaults, n: int = 20_000, seed: int = 1, payload: bytes = b"0123456789abcdef",

@@ -48,8 +48,9 @@ from drivers.ati_netft.errors import CalibrationError, RDTDecodeError
 from drivers.ati_netft.status import Severity, severity, status_flags
 from drivers.intera_udp import ros1_msgs, udpros
 from drivers.intera_udp.errors import RosDecodeError
-from sim_backend.faults import FIELDS, LINKS, FaultSpecError, LinkFaults, describe, parse_spec
-from sim_backend.scenario import ACTIONS, SCENARIO_DIR, Scenario, ScenarioError, Step, load_scenario, parse_scenario
+from sim_backend.devices.faults import FIELDS, LINKS, FaultSpecError, LinkFaults, describe, parse_spec
+from sim_backend.world.scenario import (ACTIONS, SCENARIO_DIR, Scenario, ScenarioError, Step, load_scenario,
+                                        parse_scenario)
 
 FUZZ = settings.get_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 """The profile every test here runs under (registered in tests/conftest.py)."""
@@ -826,7 +827,7 @@ def test_scenario_values_of_the_wrong_type_or_out_of_range_are_scenario_errors(d
         parse_scenario(doc, "bad.toml")
 
 
-# --- fault specs (sim_backend/faults.py) ----------------------------------------------------------
+# --- fault specs (sim_backend/devices/faults.py) ----------------------------------------------------------
 
 
 def _check_fault_spec(spec: str) -> None:

@@ -1,4 +1,4 @@
-"""The person's hand (sim_backend/hand.py): the ideal hand is today's exact spring-damper; the realistic
+"""The person's hand (sim_backend/world/hand.py): the ideal hand is today's exact spring-damper; the realistic
 one sees the handle late, trembles in its band, braces and relaxes repeatably from its seed, and pushes
 with a constant wrench when the scenario says so."""
 
@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from sim_backend.hand import Hand, HandConfigError, OperatorConfig
+from sim_backend.world.hand import Hand, HandConfigError, OperatorConfig
 
 DT = 1e-3
 R0 = np.eye(3)
@@ -173,10 +173,10 @@ def test_a_tremor_band_beyond_the_physics_nyquist_frequency_is_refused() -> None
 
 def test_the_kinematic_world_seeds_its_hand_from_the_world_and_a_run_repeats_exactly() -> None:
     from controller.config import load_config
-    from sim_backend.kinematic import KinematicWorld
-    from sim_backend.lockstep import run_lockstep
-    from sim_backend.physics import WorldConfig
-    from sim_backend.scenario import load_scenario
+    from sim_backend.experiments.lockstep import run_lockstep
+    from sim_backend.world.kinematic import KinematicWorld
+    from sim_backend.world.physics import WorldConfig
+    from sim_backend.world.scenario import load_scenario
 
     world = KinematicWorld(WorldConfig(seed=7))
     assert world.hand.seed == 7 and world.hand.dt_s == world.dt

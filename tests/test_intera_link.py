@@ -21,9 +21,9 @@ from drivers.intera_udp import udpros
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import Float64, JointState
 from drivers.intera_udp.sawyer import SawyerLink
-from sim_backend.intera_robot import EmulatedSawyer, sawyer_parameters
-from sim_backend.launch import start_emulated_robot, stop_process
-from sim_backend.ros_master import EmulatedRosMaster
+from sim_backend.devices.intera_robot import EmulatedSawyer, sawyer_parameters
+from sim_backend.devices.ros_master import EmulatedRosMaster
+from sim_backend.experiments.launch import start_emulated_robot, stop_process
 from waiting import until
 
 

@@ -24,8 +24,8 @@ from bridge.site_config import RobotConfig, SensorConfig, SiteConfig
 from contract.errors import ConfigError
 from contract.settings import load_toml
 from contract.zenoh_io import Keys, ZenohConfig, open_session
-from sim_backend.emulator import EmulatorSettings
-from sim_backend.launch import cli_process, free_port, start_emulator, stop_process
+from sim_backend.devices.emulator import EmulatorSettings
+from sim_backend.experiments.launch import cli_process, free_port, start_emulator, stop_process
 from waiting import wait_for
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads Linux's /proc socket tables")

@@ -24,7 +24,7 @@ from contract.cdr import JointStateCdr, Stamp, WrenchStamped
 from contract.robot import ARM_JOINTS
 from contract.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
 from controller.robot_model import SawyerModel
-from sim_backend.launch import cli_process, free_port, stop_process
+from sim_backend.experiments.launch import cli_process, free_port, stop_process
 
 KEYS = Keys()
 Q = np.radians([10.0, -50.0, 5.0, 110.0, -5.0, 35.0, 20.0])

@@ -17,7 +17,7 @@ from drivers.ati_netft.calibration import (
     set_rdt_rate,
 )
 from drivers.ati_netft.errors import CalibrationError
-from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig
+from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig
 
 
 def xml(cpf: str = "1000000", cpt: str = "1000000", fu: str = "N", tu: str = "Nm", extra: str = "") -> str:

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from cotrans.cli import main
-from sim_backend.launch import start_emulated_ft, stop_process
+from sim_backend.experiments.launch import start_emulated_ft, stop_process
 
 
 @pytest.fixture

@@ -14,7 +14,7 @@ from drivers.ati_netft.calibration import Calibration
 from drivers.ati_netft.client import NetFTClient
 from drivers.ati_netft.errors import NetFTError, NetFTTimeout
 from drivers.ati_netft.status import Severity, severity
-from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig, constant
+from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig, constant
 from waiting import until
 
 CAL = Calibration(1_000_000, 1_000_000)
@@ -331,7 +331,7 @@ def test_a_box_set_to_lbf_and_lbf_in_reads_back_in_newtons_through_its_own_calib
 
 
 def test_scripted_wrench_source_interpolates_and_holds_its_ends() -> None:
-    from sim_backend.netft_emulator import scripted
+    from sim_backend.devices.netft import scripted
 
     src = scripted([(0.0, [0.0] * 6), (1.0, [10.0, 0, 0, 0, 0, 1.0])])
     assert src(-1.0)[0] == 0.0 and src(0.5)[0] == pytest.approx(5.0) and src(0.5)[5] == pytest.approx(0.5)

@@ -24,8 +24,8 @@ def test_the_wheel_carries_the_data_and_runs_a_lockstep_demo_from_a_fresh_enviro
     assert built.returncode == 0, built.stderr[-2000:]
     (wheel,) = (tmp_path / "dist").glob("cotrans-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    for data in ("contract/assets/sawyer.urdf", "controller/profiles/paper.toml", "sim_backend/plants/realistic.toml",
-                 "sim_backend/scenarios/push_release.toml"):
+    for data in ("contract/assets/sawyer.urdf", "controller/profiles/paper.toml",
+                 "sim_backend/world/plants/realistic.toml", "sim_backend/world/scenarios/push_release.toml"):
         assert data in names, data
     assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from scenario_runs import play, within_bounds
-from sim_backend.trace import summarize
+from sim_backend.experiments.results import summarize
 
 
 def lockstep(name: str, profile: str = "ideal") -> dict:
@@ -102,7 +102,8 @@ def test_experiment2_on_the_full_stack_holds_all_three_angles_once_pre_positione
 def test_results_count_deviation_from_the_grasp_range_while_held_and_the_stop_after_the_release() -> None:
     import math
 
-    from sim_backend.trace import RunFacts, TraceSample
+    from sim_backend.experiments.results import RunFacts
+    from sim_backend.world.truth import TraceSample
 
     def sample(t: float, x: float, roll_deg: float, speed: float, held: bool) -> TraceSample:
         return TraceSample(t, (x, 0.0, 0.2), (math.radians(roll_deg), 0.0, 0.0), speed, held, "p")

@@ -12,9 +12,9 @@ import pytest
 
 from contract.cdr import JointStateCdr
 from contract.zenoh_io import Keys, ZenohConfig, open_session
-from sim_backend.launch import cli_process as spawn
-from sim_backend.launch import free_port, start_emulated_ft, start_emulated_robot
-from sim_backend.launch import stop_process as end
+from sim_backend.experiments.launch import cli_process as spawn
+from sim_backend.experiments.launch import free_port, start_emulated_ft, start_emulated_robot
+from sim_backend.experiments.launch import stop_process as end
 from waiting import wait_for
 
 

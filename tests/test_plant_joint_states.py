@@ -9,8 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sim_backend.hand import OperatorConfig
-from sim_backend.physics import SawyerWorld, WorldConfig
+from sim_backend.world.hand import OperatorConfig
+from sim_backend.world.physics import SawyerWorld, WorldConfig
 
 
 @pytest.fixture

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from contract.errors import ConfigError
-from sim_backend.hand import OperatorConfig
-from sim_backend.physics import SawyerWorld, WorldConfig, load_plant, plant_names, world_config_for
-from sim_backend.scenario import parse_scenario
+from sim_backend.world.hand import OperatorConfig
+from sim_backend.world.physics import SawyerWorld, WorldConfig, load_plant, plant_names, world_config_for
+from sim_backend.world.scenario import parse_scenario
 
 
 def test_the_realistic_profile_file_is_the_dataclass_default() -> None:

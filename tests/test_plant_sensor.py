@@ -13,9 +13,9 @@ import pytest
 
 from drivers.ati_netft import rdt
 from drivers.ati_netft.status import NetFTStatus
-from sim_backend.hand import OperatorConfig
-from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig, constant
-from sim_backend.physics import SawyerWorld, WorldConfig
+from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig, constant
+from sim_backend.world.hand import OperatorConfig
+from sim_backend.world.physics import SawyerWorld, WorldConfig
 
 SATURATED = int(NetFTStatus.SATURATION_OR_AD_ERROR | NetFTStatus.ERROR_SUMMARY)
 

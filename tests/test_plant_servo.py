@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sim_backend.hand import OperatorConfig
-from sim_backend.physics import SawyerWorld, ToolConfig, WorldConfig, load_plant
-from sim_backend.plant_response import frequency_response
+from sim_backend.experiments.plant_response import frequency_response
+from sim_backend.world.hand import OperatorConfig
+from sim_backend.world.physics import SawyerWorld, ToolConfig, WorldConfig, load_plant
 
 SWEEP_HZ = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 50.0)
 

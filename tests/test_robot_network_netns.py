@@ -28,9 +28,9 @@ import pytest
 import netns
 from contract.host import HOST_STEAL_LIMIT, CpuTimes
 from controller.config import profile_as_toml
-from sim_backend.demo import scenario_config
-from sim_backend.launch import stop_process
-from sim_backend.scenario import load_scenario
+from sim_backend.experiments.demo import scenario_config
+from sim_backend.experiments.launch import stop_process
+from sim_backend.world.scenario import load_scenario
 
 REASON = netns.unavailable()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")

@@ -1,4 +1,4 @@
-"""The robustness matrix (sim_backend/robustness.py): its table, the overrides it validates, the metrics
+"""The robustness matrix (sim_backend/experiments/robustness.py): its table, the overrides it validates, the metrics
 it computes from the ground truth, its pass rule, and two cells run through the real lockstep runs."""
 
 from __future__ import annotations
@@ -11,11 +11,13 @@ import numpy as np
 import pytest
 
 from cotrans.cli import main
-from sim_backend import robustness
-from sim_backend.robustness import (Cell, CellResult, RobustnessError, Scale, hand_free_travel, heat_map, matrix,
-                                    measure, missing_field, quick_matrix, run_matrix, select_cells, world_for)
-from sim_backend.physics import WorldConfig
-from sim_backend.trace import LevelCounts, RunFacts, TraceSample
+from sim_backend.experiments import robustness
+from sim_backend.experiments.results import LevelCounts, RunFacts
+from sim_backend.experiments.robustness import (Cell, CellResult, RobustnessError, Scale, hand_free_travel, heat_map,
+                                                matrix, measure, missing_field, quick_matrix, run_matrix, select_cells,
+                                                world_for)
+from sim_backend.world.physics import WorldConfig
+from sim_backend.world.truth import TraceSample
 
 DT = 0.02
 

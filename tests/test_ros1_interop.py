@@ -16,7 +16,7 @@ import pytest
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import Float64, JointState, String
 from drivers.intera_udp.xmlrpc_http import call
-from sim_backend.launch import free_port, stop_process
+from sim_backend.experiments.launch import free_port, stop_process
 from waiting import until
 
 PEERS = Path(__file__).parent / "ros_peers"

@@ -23,7 +23,7 @@ from drivers.intera_udp.node import RosNode, ServerLimits
 from drivers.intera_udp.ros1_msgs import Float64, JointState
 from drivers.intera_udp.tcpros import FrameReader, encode_header, encode_header_fields
 from drivers.intera_udp.xmlrpc_http import XmlRpcServer, call
-from sim_backend.ros_master import EmulatedRosMaster
+from sim_backend.devices.ros_master import EmulatedRosMaster
 from waiting import until
 
 HOST = "127.0.0.1"

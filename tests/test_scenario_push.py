@@ -10,8 +10,8 @@ import pytest
 
 from controller.config import Level4Config
 from controller.robot_model import SawyerModel
-from sim_backend.scenario import (ScenarioError, ScenarioRunner, load_scenario, parse_scenario, random_pushes, scaled,
-                                  scenario_names)
+from sim_backend.world.scenario import (ScenarioError, ScenarioRunner, load_scenario, parse_scenario, random_pushes,
+                                        scaled, scenario_names)
 
 HANDLE = np.array([0.6, 0.1, 0.3])
 
@@ -158,7 +158,7 @@ def test_the_fast_twist_scenario_turns_the_wrist_150_degrees_in_5_seconds() -> N
 
 
 def test_the_hand_lets_go_once_the_robot_has_been_out_of_command_for_its_reaction_time() -> None:
-    from sim_backend.scenario import LET_GO_AFTER_S, ScenarioRunner, load_scenario
+    from sim_backend.world.scenario import LET_GO_AFTER_S, ScenarioRunner, load_scenario
 
     def play(gap_s: float) -> ScenarioRunner:
         runner = ScenarioRunner(load_scenario("push_release"))

@@ -13,9 +13,9 @@ import pytest
 
 from contract.host import HOST_STEAL_LIMIT, CpuTimes
 from contract.realtime import realtime_permitted
-from sim_backend.scenario import load_scenario
-from sim_backend.soak import MEMORY_GROWTH_TARGET_MB, read_process, soak_scenario
-from sim_backend.stack import RT_PRIORITIES
+from sim_backend.experiments.soak import MEMORY_GROWTH_TARGET_MB, read_process, soak_scenario
+from sim_backend.experiments.stack import RT_PRIORITIES
+from sim_backend.world.scenario import load_scenario
 
 
 def test_the_soak_scenario_walks_squares_for_the_asked_time(tmp_path: Path) -> None:

@@ -1,5 +1,5 @@
 """One stop model across processes: the emulator, a router, the bridge daemon and the controller each
-a process of their own (sim_backend.stack). A stale sensor latches a stop in the bridge and in the
+a process of their own (sim_backend.experiments.stack). A stale sensor latches a stop in the bridge and in the
 controller; `cotrans reset` (a process too, over Zenoh) is refused by both while the sensor is still
 silent, nothing clears when it comes back, and a second reset clears both and the robot is commanded
 again; the monitor says why the cell is stopped and what to do next."""
@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 from controller.config import profile_as_toml
-from sim_backend.demo import scenario_config
-from sim_backend.launch import cli_process
-from sim_backend.launch import stop_process as end
-from sim_backend.scenario import load_scenario
-from sim_backend.stack import FullStack, StackOptions
+from sim_backend.experiments.demo import scenario_config
+from sim_backend.experiments.launch import cli_process
+from sim_backend.experiments.launch import stop_process as end
+from sim_backend.experiments.stack import FullStack, StackOptions
+from sim_backend.world.scenario import load_scenario
 from waiting import wait_for
 
 HOLD = """name = "hold"

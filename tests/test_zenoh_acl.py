@@ -28,7 +28,7 @@ import zenoh
 
 from contract.zenoh_io import Keys, ZenohConfig, open_session
 from cell_harness import Cell, command, free_port
-from sim_backend.launch import start_emulator, stop_process
+from sim_backend.experiments.launch import start_emulator, stop_process
 from test_zenoh_topologies import _client, _secure_router
 from waiting import until, wait_for
 

@@ -1,9 +1,9 @@
-"""A run's ground truth and its results table: the same for the lockstep mode and the full stack.
+"""A run's results table: the same for the lockstep mode and the full stack.
 
-The emulator (or the lockstep loop) appends one :class:`TraceSample` per sample of the tool's true
-pose; the controller contributes counts of ticks with level 1 and level 2 active. :func:`summarize`
-turns them into the figures the demo prints and writes (the ``--json`` keys), and
-:func:`format_results` into a table beside the paper's numbers.
+The emulator (or the lockstep loop) gives a run's ground truth as a list of
+:class:`~sim_backend.world.truth.TraceSample`; the controller contributes counts of ticks with
+level 1 and level 2 active. :func:`summarize` turns them into the figures the demo prints and writes
+(the ``--json`` keys), and :func:`format_results` into a table beside the paper's numbers.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from controller.config import ControllerConfig
+    from sim_backend.world.truth import TraceSample
 
 STILL_SPEED_MPS = 0.005
 """The tool counts as stopped below this speed (5 mm/s, the acceptance threshold)."""
@@ -24,34 +25,6 @@ STILL_SPEED_MPS = 0.005
 PAPER_EXPERIMENT1 = {"max_dev_deg": {"roll": 0.2, "pitch": 0.5}, "level1_active_frac": 0.10, "level2_active_frac": 0.65}
 """What the paper reports for experiment 1 (§8.3): max deviations ≈ 0.2° and 0.5°, level 1 active ≈ 10 %
 and level 2 ≈ 65 % of the time."""
-
-
-@dataclass(frozen=True)
-class TraceSample:
-    """The true state at one instant (emulator time)."""
-
-    t: float
-    """Scenario time (s)."""
-    position: tuple[float, float, float]
-    """Tool frame origin (m, base frame)."""
-    rpy: tuple[float, float, float]
-    """Tool roll, pitch, yaw (rad)."""
-    tool_speed: float
-    """Tool origin speed (m/s)."""
-    grasped: bool
-    phase: str
-    q: tuple[float, ...] | None = None
-    """Joint positions (rad), where known."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"t": self.t, "position": list(self.position), "rpy": list(self.rpy), "tool_speed": self.tool_speed,
-                "grasped": self.grasped, "phase": self.phase, "q": None if self.q is None else list(self.q)}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "TraceSample":
-        q = d.get("q")
-        return cls(float(d["t"]), tuple(d["position"]), tuple(d["rpy"]), float(d["tool_speed"]), bool(d["grasped"]),
-                   str(d["phase"]), None if q is None else tuple(q))
 
 
 @dataclass

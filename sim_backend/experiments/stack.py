@@ -24,7 +24,7 @@ from typing import Any
 
 from contract.realtime import realtime_permitted
 from contract.zenoh_io import Keys, ZenohConfig, open_session
-from sim_backend.launch import CellAddresses, cli_process, free_port, start_emulator, stop_process
+from sim_backend.experiments.launch import CellAddresses, cli_process, free_port, start_emulator, stop_process
 
 PROCESSES = ("controller", "daemon", "emulator", "router")
 """The order processes are ended in: the controller first (its stop is what a cell sees)."""

@@ -7,13 +7,13 @@ One :class:`SawyerWorld` is one PyBullet DIRECT client stepping at 1 kHz:
   ``right_hand`` frame, like the controller's default tool frame), and optionally a payload welded
   off the plate's centre (the paper's shot glass), so a pitch torque shows in the sensor;
 * each joint is driven as :attr:`VelocityLoopConfig.model` says. ``torque`` (the default, the
-  realistic plant of :mod:`sim_backend.plant`): Intera's velocity loop closing on torque with
+  realistic plant of :mod:`sim_backend.world.plant`): Intera's velocity loop closing on torque with
   gravity compensation from an imperfect model, through a series-elastic actuator with friction, in
   PyBullet's TORQUE_CONTROL on the URDF's inertias. ``lag`` (the ideal plant,
-  ``sim_backend/plants/ideal.toml``): a first-order lag (≈ 30 Hz, the paper's estimate of Sawyer's own
+  ``sim_backend/world/plants/ideal.toml``): a first-order lag (≈ 30 Hz, the paper's estimate of Sawyer's own
   loop) and PyBullet's velocity motors holding the lagged reference within their torque limits.
   Either takes the velocity-level disturbances (a stiction band, a bias and white noise, rad/s);
-* the joint states are what the robot reports (:class:`~sim_backend.plant.JointStatesConfig`):
+* the joint states are what the robot reports (:class:`~sim_backend.world.plant.JointStatesConfig`):
   quantised, noisy encoder positions, a filtered backward-difference velocity, sampled at the
   joint_states rate. :attr:`SawyerWorld.q` / :attr:`SawyerWorld.dq` are those samples (what the
   controller sees); :attr:`SawyerWorld.q_true` / :attr:`SawyerWorld.dq_true` the simulator's;
@@ -27,7 +27,7 @@ One :class:`SawyerWorld` is one PyBullet DIRECT client stepping at 1 kHz:
   moves and applies a torque about the tool z axis (the paper's yaw guidance).
 
 Plant profiles (:func:`load_plant`): ``realistic`` (= ``WorldConfig()``) and ``ideal``, TOML files in
-``sim_backend/plants/`` whose tables mirror :class:`WorldConfig`. ``docs/plant.md`` has the defaults'
+``sim_backend/world/plants/`` whose tables mirror :class:`WorldConfig`. ``docs/plant.md`` has the defaults'
 sources.
 
 Units: SI (m, s, kg, N, N·m, rad); positions in the Sawyer ``base`` frame (the world frame here).
@@ -52,10 +52,10 @@ from contract.robot import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF
 from contract.settings import load_toml
 from controller.orientation import cross3, rpy_from_matrix
 from drivers.ati_netft.status import NetFTStatus
-from sim_backend.hand import Hand, OperatorConfig
-from sim_backend.plant import (ElasticityConfig, FrictionConfig, GravityModel, GravityModelConfig, JointStatesConfig,
-                               SeriesElasticServo, ServoParts, VelocityLoopConfig, encoder_step)
-from sim_backend.scenario import Scenario
+from sim_backend.world.hand import Hand, OperatorConfig
+from sim_backend.world.plant import (ElasticityConfig, FrictionConfig, GravityModel, GravityModelConfig,
+                                     JointStatesConfig, SeriesElasticServo, ServoParts, VelocityLoopConfig, encoder_step)
+from sim_backend.world.scenario import Scenario
 
 PLANTS_DIR: Path = Path(__file__).resolve().parent / "plants"
 """Where the named plant profiles live (``<name>.toml``)."""
@@ -163,7 +163,7 @@ class WorldConfig:
 
 
 def plant_names() -> list[str]:
-    """The named plant profiles in ``sim_backend/plants/``."""
+    """The named plant profiles in ``sim_backend/world/plants/``."""
     return sorted(p.stem for p in PLANTS_DIR.glob("*.toml"))
 
 
@@ -515,5 +515,5 @@ def world_config_for(scenario: Scenario, base: WorldConfig | None = None) -> Wor
 
 def is_moving(world: Any) -> bool:
     """Whether a person would see the tool move (a :class:`SawyerWorld`, or any world with ``tool_speed``
-    and ``angular_velocity``, such as :class:`sim_backend.kinematic.KinematicWorld`)."""
+    and ``angular_velocity``, such as :class:`sim_backend.world.kinematic.KinematicWorld`)."""
     return world.tool_speed > MOVING_SPEED_MPS or float(np.linalg.norm(world.angular_velocity)) > MOVING_RATE_RAD_S

@@ -1,6 +1,6 @@
 """Operator scenarios: what the person's hand does, step by step, read from TOML.
 
-A scenario file (``sim_backend/scenarios/<name>.toml``) has a few top-level settings and an array of
+A scenario file (``sim_backend/world/scenarios/<name>.toml``) has a few top-level settings and an array of
 ``[[steps]]``; each step has an ``action``:
 
 * ``settle`` — wait until the robot is commanded and still (the controller has engaged and finished
@@ -18,7 +18,7 @@ A scenario file (``sim_backend/scenarios/<name>.toml``) has a few top-level sett
 
 Top level: ``name``, ``description``, ``payload`` (carry the shot glass), ``start_q`` (rad, optional),
 ``operator_stiffness_n_m`` and ``operator_damping_n_s_m`` (optional), ``[disturbances]`` (fields of
-:class:`sim_backend.physics.VelocityLoopConfig`: ``stiction_rad_s``, ``bias_rad_s``, ``noise_rad_s``,
+:class:`sim_backend.world.physics.VelocityLoopConfig`: ``stiction_rad_s``, ``bias_rad_s``, ``noise_rad_s``,
 ``bandwidth_hz``, ``command_delay_s``) and ``[controller]`` with profile overrides in the
 ``cotrans profile show --set`` form (``"level1.ref_deg" = [210.0, 0.0, 0.0]``), which the demo
 applies to the controller it starts.

@@ -16,7 +16,7 @@ and v̂ (see :class:`JointStatesConfig`):
   semi-implicitly (the spring and the friction implicit in the new θ̇, so stiff springs and sticking
   are stable at 1 kHz);
 * link: PyBullet integrates ``M(q)·q̈ + c + g = τ_s + Jᵀ·F_hand`` with the spring torque applied
-  in TORQUE_CONTROL (:class:`sim_backend.physics.SawyerWorld`).
+  in TORQUE_CONTROL (:class:`sim_backend.world.physics.SawyerWorld`).
 
 The velocity loop's gains come from its bandwidth target: for a PI loop on an inertia M,
 ``T(s) = (K_v·s + K_i) / (M·s² + K_v·s + K_i)``; with ``K_v = 2ζ·ω_n·M``, ``K_i = ω_n²·M`` its

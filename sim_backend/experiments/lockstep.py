@@ -16,9 +16,10 @@ import numpy as np
 
 from controller.config import ControllerConfig
 from controller.core import CooperativeController, Phase, TickInputs
-from sim_backend.physics import SawyerWorld, WorldConfig, is_moving, world_config_for
-from sim_backend.scenario import Scenario, ScenarioRunner
-from sim_backend.trace import LevelCounts, RunFacts, TraceSample, constrained_angles
+from sim_backend.experiments.results import LevelCounts, RunFacts, constrained_angles
+from sim_backend.world.physics import SawyerWorld, WorldConfig, is_moving, world_config_for
+from sim_backend.world.scenario import Scenario, ScenarioRunner
+from sim_backend.world.truth import TraceSample
 
 @dataclass
 class LockstepResult:
@@ -40,12 +41,12 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
                  record_inputs: list[TickInputs] | None = None) -> LockstepResult:
     """Play ``scenario`` with an in-process controller; stop when it is done (plus ``after_done_s``)
     or after ``max_s`` simulated seconds. ``plant`` is ``pybullet`` (the emulator's physics) or
-    ``kinematic`` (:class:`sim_backend.kinematic.KinematicWorld`: no dynamics, an exact sensor).
+    ``kinematic`` (:class:`sim_backend.world.kinematic.KinematicWorld`: no dynamics, an exact sensor).
     ``record_inputs``, if given, receives every tick's inputs (to replay them into other controllers)."""
     if plant == "pybullet":
         w = SawyerWorld(world_config_for(scenario, world))
     elif plant == "kinematic":
-        from sim_backend.kinematic import KinematicWorld
+        from sim_backend.world.kinematic import KinematicWorld
 
         w = KinematicWorld(world_config_for(scenario, world))
     else:

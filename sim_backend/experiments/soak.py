@@ -23,10 +23,11 @@ import numpy as np
 
 from contract.host import CpuTimes
 from controller.config import profile_as_toml
-from sim_backend.demo import INPUT_TIMEOUT_S, last_json, run_facts, scenario_config
-from sim_backend.scenario import load_scenario
-from sim_backend.stack import FullStack, StackError, StackOptions
-from sim_backend.trace import TraceSample, summarize
+from sim_backend.experiments.demo import INPUT_TIMEOUT_S, last_json, run_facts, scenario_config
+from sim_backend.experiments.results import summarize
+from sim_backend.experiments.stack import FullStack, StackError, StackOptions
+from sim_backend.world.scenario import load_scenario
+from sim_backend.world.truth import TraceSample
 
 MODERATE_FAULTS = ("rdt.loss=0.02,joint_states.loss=0.02,joint_command.loss=0.02,"
                    "joint_states.latency_ms=5,joint_states.jitter_ms=1,joint_command.latency_ms=5,joint_command.jitter_ms=1")

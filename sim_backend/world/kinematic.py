@@ -19,7 +19,7 @@ from controller.core import CooperativeController, TickInputs
 from controller.robot_model import SawyerModel
 
 if TYPE_CHECKING:
-    from sim_backend.physics import WorldConfig
+    from sim_backend.world.physics import WorldConfig
 
 
 @dataclass
@@ -151,16 +151,16 @@ def run_push_release(
 
 
 class KinematicWorld:
-    """The kinematic plant and a hand with the interface of :class:`sim_backend.physics.SawyerWorld`,
+    """The kinematic plant and a hand with the interface of :class:`sim_backend.world.physics.SawyerWorld`,
     so scenarios run in lockstep without physics (``run_lockstep(..., plant="kinematic")``).
 
     No gravity, no inertia: the sensor reads exactly what the hand applies (the spring-damper and the
-    torsional grip of the world's :class:`~sim_backend.hand.OperatorConfig`), in the tool frame.
+    torsional grip of the world's :class:`~sim_backend.world.hand.OperatorConfig`), in the tool frame.
     """
 
     def __init__(self, config: "WorldConfig | None" = None, model: SawyerModel | None = None) -> None:
-        from sim_backend.hand import Hand
-        from sim_backend.physics import WorldConfig
+        from sim_backend.world.hand import Hand
+        from sim_backend.world.physics import WorldConfig
 
         self.config = cfg = config or WorldConfig()
         self.dt = 1.0 / cfg.physics_hz
@@ -196,7 +196,7 @@ class KinematicWorld:
         return self.time_s
 
     def set_command(self, dq_cmd: np.ndarray) -> None:
-        from sim_backend.physics import clip_command
+        from sim_backend.world.physics import clip_command
 
         self.command = clip_command(dq_cmd, self.v_max)
 

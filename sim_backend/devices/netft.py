@@ -5,9 +5,9 @@ record per datagram) or buffered mode (``records_per_datagram`` records per data
 7000 Hz; it honours STOP, sample counts, software bias (0x0042) and the threshold-latch reset
 (0x0041); its status word can be set, and the monitor-condition latch tripped, from a test. Its
 wrench comes from a pluggable source (:func:`constant`, :func:`scripted`, or the PyBullet sensor
-of :mod:`sim_backend.emulator`), given in N and N·m and sent in counts of the configured units;
+of :mod:`sim_backend.devices.emulator`), given in N and N·m and sent in counts of the configured units;
 an optional status source ORs the transducer's own bits (saturation) into the status word.
-Both directions can pass through a :class:`~sim_backend.faults.FaultyLink`.
+Both directions can pass through a :class:`~sim_backend.devices.faults.FaultyLink`.
 
 Timing: in real-time mode the box sends one record every 1/``comrdtrate`` s, evenly spaced, so
 (:attr:`EmulatorConfig.paced`) a sender thread sleeps to each record's due time and spins the last
@@ -34,7 +34,7 @@ from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import FORCE_UNITS_N, TORQUE_UNITS_NM
 from drivers.ati_netft.errors import RDTDecodeError
 from drivers.ati_netft.status import NetFTStatus
-from sim_backend.faults import FaultyLink
+from sim_backend.devices.faults import FaultyLink
 
 WrenchSource = Callable[[float], Sequence[float]]
 """t (s since the emulator started) → [Fx Fy Fz Tx Ty Tz] in N and N·m."""

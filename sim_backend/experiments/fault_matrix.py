@@ -1,7 +1,7 @@
 """``cotrans faults``: the push-and-release scenario once per fault, with measured outcomes.
 
 Each *cell* runs the full stack (router, emulator, bridge, controller as processes; see
-:mod:`sim_backend.stack`) on ``push_release``. When the hand starts pushing, the cell's fault goes
+:mod:`sim_backend.experiments.stack`) on ``push_release``. When the hand starts pushing, the cell's fault goes
 on through the emulator's ``…/emulator/faults`` queryable and stays on to the end — or, for a kill,
 0.5 s into the push one process is SIGKILLed or one emulated endpoint taken down. Then:
 
@@ -37,10 +37,11 @@ import numpy as np
 from contract.robot import ACCELERATION_LIMITS
 from controller.config import ControllerConfig, profile_as_toml
 from controller.robot_model import SawyerModel
-from sim_backend.demo import INPUT_TIMEOUT_S, SETTLE_ALLOWANCE_S, last_json, run_facts, scenario_config
-from sim_backend.scenario import load_scenario
-from sim_backend.stack import FullStack, StackError, StackOptions
-from sim_backend.trace import TraceSample, put_between_markers, summarize
+from sim_backend.experiments.demo import INPUT_TIMEOUT_S, SETTLE_ALLOWANCE_S, last_json, run_facts, scenario_config
+from sim_backend.experiments.results import put_between_markers, summarize
+from sim_backend.experiments.stack import FullStack, StackError, StackOptions
+from sim_backend.world.scenario import load_scenario
+from sim_backend.world.truth import TraceSample
 
 SCENARIO = "push_release"
 STOP_SPEED_MPS = 0.005

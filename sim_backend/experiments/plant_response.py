@@ -1,13 +1,13 @@
 """The joint servo's step and frequency response, measured on the PyBullet plant.
 
-Each measurement builds a :class:`~sim_backend.physics.SawyerWorld` at Sawyer's neutral pose with
+Each measurement builds a :class:`~sim_backend.world.physics.SawyerWorld` at Sawyer's neutral pose with
 nobody on the handle, commands a velocity on one joint (the others held at zero) and records the
 joint's true velocity (rad/s). The frequency response comes from sine sweeps: at each frequency the
 response over whole periods, after the transient, is fitted with a sine of the command's frequency
 (least squares), giving gain and phase; the −3 dB bandwidth is where the gain crosses 1/√2
 (interpolated in log frequency).
 
-``python -m sim_backend.plant_response --out docs/figures/plant_response.png [--json FILE]
+``python -m sim_backend.experiments.plant_response --out docs/figures/plant_response.png [--json FILE]
 [--plant realistic|ideal|FILE]`` measures every joint and draws the step responses and the Bode
 magnitude and phase.
 """
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_backend.physics import SawyerWorld, WorldConfig, load_plant
+from sim_backend.world.physics import SawyerWorld, WorldConfig, load_plant
 
 DEFAULT_FREQUENCIES_HZ: tuple[float, ...] = (1.0, 2.0, 4.0, 7.0, 10.0, 14.0, 18.0, 22.0, 26.0, 30.0, 35.0, 40.0,
                                              50.0, 65.0, 80.0)

@@ -119,7 +119,7 @@ class OperatorConfig:
 class Hand:
     """What the hand does this step (set by the scenario through :meth:`follow`, or directly).
 
-    ``seed`` is the world's seed (:attr:`sim_backend.physics.WorldConfig.seed`) and ``dt_s`` its physics
+    ``seed`` is the world's seed (:attr:`sim_backend.world.physics.WorldConfig.seed`) and ``dt_s`` its physics
     step (s): :meth:`pull` must be called once per physics step, since it keeps the history of the handle
     for the reaction delay and advances the tremor and the stiffness wander by ``dt_s`` each call.
     """
@@ -172,7 +172,7 @@ class Hand:
     # --- what the scenario says ------------------------------------------------------------------
 
     def follow(self, command) -> None:
-        """Take position, velocity, wrist turn and any push from a :class:`sim_backend.scenario.HandCommand`."""
+        """Take position, velocity, wrist turn and any push from a :class:`sim_backend.world.scenario.HandCommand`."""
         self.grasped, self.target, self.velocity = command.grasped, command.target, command.velocity
         self.turn_rad, self.turn_rate = command.turn_rad, command.turn_rate
         push = getattr(command, "push_force", None)

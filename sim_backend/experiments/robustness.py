@@ -2,9 +2,9 @@
 
 Each *cell* is one disturbance at one level on one scenario (``experiment1``,
 ``experiment2``, ``push_release``; constant yaw torque, fast twist and random pushes on their own
-scenarios), run headless in lockstep (:func:`sim_backend.lockstep.run_lockstep`: the controller
+scenarios), run headless in lockstep (:func:`sim_backend.experiments.lockstep.run_lockstep`: the controller
 in-process on a simulated clock) on the plant profile (``realistic`` by default) with the cell's
-dotted overrides on :class:`sim_backend.physics.WorldConfig` (``{"velocity_loop.noise_rad_s": 0.003}``),
+dotted overrides on :class:`sim_backend.world.physics.WorldConfig` (``{"velocity_loop.noise_rad_s": 0.003}``),
 and the scenario played faster, harder or with a payload where the cell says so. After the scenario
 ends the run goes on for :data:`AFTER_S` so the tool's rest can be judged over 10 s with no hand on it.
 
@@ -38,13 +38,15 @@ from typing import Any, Callable, Iterable, TextIO
 
 import numpy as np
 
-from sim_backend.scenario import Scenario, ScenarioError, load_scenario, scaled
-from sim_backend.trace import STILL_SPEED_MPS, RunFacts, TraceSample, put_between_markers, summarize
+from sim_backend.experiments.results import STILL_SPEED_MPS, RunFacts, put_between_markers, summarize
+from sim_backend.world.scenario import Scenario, ScenarioError, load_scenario, scaled
+from sim_backend.world.truth import TraceSample
 
 SCENARIOS = ("experiment1", "experiment2", "push_release")
 """The scenarios every plant and hand disturbance runs on."""
 REST_WITHIN_S = 1.0
-"""The tool must be below 5 mm/s (:data:`sim_backend.trace.STILL_SPEED_MPS`) within this long of release (s)."""
+"""The tool must be below 5 mm/s (:data:`sim_backend.experiments.results.STILL_SPEED_MPS`) within this long of
+release (s)."""
 TRAVEL_LIMIT_M = 0.01
 """Largest travel allowed per :data:`TRAVEL_PER_S` with no hand on the tool (m)."""
 TRAVEL_PER_S = 10.0
@@ -54,7 +56,7 @@ COAST_S = REST_WITHIN_S
 AFTER_S = 10.0
 """Simulated time after the scenario's last step (s), so the hand-free window lasts at least 10 s."""
 DEFAULT_PLANT = "realistic"
-"""The plant profile the cells run on (``sim_backend/plants/<name>.toml``; WorldConfig defaults if absent)."""
+"""The plant profile the cells run on (``sim_backend/world/plants/<name>.toml``; WorldConfig defaults if absent)."""
 WORKERS = 2
 """Worker processes (this machine has two cores)."""
 IDEAL_HAND = {"operator.reaction_delay_s": 0.0, "operator.tremor_force_n": 0.0, "operator.stiffness_variation": 0.0}
@@ -86,11 +88,11 @@ class Cell:
     level: str
     """The level as the report shows it, e.g. ``3 mrad/s``."""
     scenario: str
-    """A scenario name for :func:`sim_backend.scenario.load_scenario`."""
+    """A scenario name for :func:`sim_backend.world.scenario.load_scenario`."""
     world: tuple[tuple[str, Any], ...] = ()
     """Dotted overrides on the plant's WorldConfig (name, value or :class:`Scale`)."""
     speed: float = 1.0
-    """Hand speed scale (:func:`sim_backend.scenario.scaled`)."""
+    """Hand speed scale (:func:`sim_backend.world.scenario.scaled`)."""
     wrench: float = 1.0
     """Push wrench scale."""
     payload: bool | None = None
@@ -153,7 +155,7 @@ def _rows() -> list[tuple[str, list[tuple[str, dict[str, Any]]], tuple[str, ...]
 
 def matrix(plant: str = DEFAULT_PLANT) -> list[Cell]:
     """Every cell of the matrix, in report order; cells naming fields the plant lacks are marked unavailable."""
-    from sim_backend.physics import WorldConfig
+    from sim_backend.world.physics import WorldConfig
 
     cells: list[Cell] = []
     for disturbance, levels, scenarios in _rows():
@@ -211,7 +213,7 @@ def _field_type(cls: type, name: str) -> Any:
 
 
 def _plant_path(plant: str) -> Path | None:
-    from sim_backend import physics
+    from sim_backend.world import physics
 
     directory = getattr(physics, "PLANTS_DIR", Path(physics.__file__).resolve().parent / "plants")
     path = Path(plant) if plant.endswith(".toml") else directory / f"{plant}.toml"
@@ -223,15 +225,15 @@ def _plant_path(plant: str) -> Path | None:
 
 
 def world_for(cell: Cell) -> Any:
-    """The cell's :class:`~sim_backend.physics.WorldConfig`: plant profile + overrides, validated.
+    """The cell's :class:`~sim_backend.world.physics.WorldConfig`: plant profile + overrides, validated.
 
     Raises:
         RobustnessError: naming the cell and the field that is unknown, mistyped or out of range.
     """
     from contract.errors import ConfigError
     from contract.settings import load_toml
-    from sim_backend.hand import HandConfigError
-    from sim_backend.physics import WorldConfig
+    from sim_backend.world.hand import HandConfigError
+    from sim_backend.world.physics import WorldConfig
 
     for name, _ in cell.world:
         why = missing_field(WorldConfig, name)
@@ -410,8 +412,8 @@ def measure(result: CellResult, trace: list[TraceSample], facts: RunFacts) -> Ce
 
 def run_cell(cell: Cell) -> CellResult:
     """Run one cell in lockstep and measure it; never raises for what it measures (errors go in the row)."""
-    from sim_backend.demo import SETTLE_ALLOWANCE_S, scenario_config
-    from sim_backend.lockstep import run_lockstep
+    from sim_backend.experiments.demo import SETTLE_ALLOWANCE_S, scenario_config
+    from sim_backend.experiments.lockstep import run_lockstep
 
     result = CellResult(cell)
     if cell.unavailable:

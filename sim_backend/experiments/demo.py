@@ -6,7 +6,7 @@ behind the Net F/T and Intera endpoints), ``cotrans daemon`` (the bridge) and ``
 it, as in a cell). This process records everything to MCAP, shows progress from the emulator's ground truth
 and, when the scenario is done, ends the processes by PID and summarises the run.
 
-``--lockstep`` runs the same scenario headless instead (:mod:`sim_backend.lockstep`).
+``--lockstep`` runs the same scenario headless instead (:mod:`sim_backend.experiments.lockstep`).
 """
 
 from __future__ import annotations
@@ -23,13 +23,14 @@ import numpy as np
 
 from contract.errors import ConfigError
 from controller.config import ControllerConfig, load_config, profile_as_toml
-from sim_backend.scenario import Scenario, ScenarioError, load_scenario
-from sim_backend.trace import (LevelCounts, RunFacts, TraceSample, constrained_angles, format_results, summarize,
-                               wrap_deg)
+from sim_backend.experiments.results import (LevelCounts, RunFacts, constrained_angles, format_results, summarize,
+                                             wrap_deg)
+from sim_backend.world.scenario import Scenario, ScenarioError, load_scenario
+from sim_backend.world.truth import TraceSample
 
 if TYPE_CHECKING:
-    from sim_backend.physics import WorldConfig
-    from sim_backend.stack import Collected
+    from sim_backend.experiments.stack import Collected
+    from sim_backend.world.physics import WorldConfig
 
 INPUT_TIMEOUT_S = 0.2
 """Stale-input timeout of the controller and the bridge's watchdogs in the demo (s). A cell uses
@@ -78,7 +79,7 @@ def scenario_config(scenario: Scenario, input_timeout_s: float | None = None,
     overrides set ``tool.*`` themselves."""
     overrides = dict(scenario.controller)
     if not any(name.startswith("tool.") for name in overrides):
-        from sim_backend.physics import world_config_for
+        from sim_backend.world.physics import world_config_for
 
         mass, com = world_config_for(scenario, world).tool.load()
         overrides["tool.load_mass_kg"], overrides["tool.load_com_m"] = mass, list(com)
@@ -105,10 +106,10 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     say = opts.stream
     paths: list[Path] = []
     if opts.lockstep:
-        from sim_backend.lockstep import run_lockstep
+        from sim_backend.experiments.lockstep import run_lockstep
 
         print(f"cotrans demo: {scenario.name} in lockstep (controller in-process, simulated clock)", file=say, flush=True)
-        from sim_backend.physics import load_plant
+        from sim_backend.world.physics import load_plant
 
         result = run_lockstep(scenario, config, world=load_plant(opts.plant),
                               max_s=scenario.scripted_duration() + SETTLE_ALLOWANCE_S)
@@ -149,7 +150,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
 
 def _full_stack(opts: DemoOptions, scenario: Scenario, profile_path: Path,
                 config: ControllerConfig) -> tuple[list[TraceSample], RunFacts, dict[str, Any]]:
-    from sim_backend.stack import FullStack, StackError, StackOptions
+    from sim_backend.experiments.stack import FullStack, StackError, StackOptions
 
     mcap = opts.out / "run.mcap"
     # The bridge is the Zenoh hub, as in a cell (the controller connects to it); the emulator and this

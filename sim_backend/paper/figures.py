@@ -9,7 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 
-from sim_backend.dc_motor import Trace  # noqa: E402
+from sim_backend.paper.dc_motor import Trace  # noqa: E402
 
 E_MAX = 2.0
 COLORS = {"fsg_high": "tab:red", "fsg_low": "tab:orange", "asg": "tab:blue", "conventional": "tab:purple", "one_side": "tab:green"}

@@ -9,9 +9,9 @@ When commands stop for longer than the timeout the arm holds its position, as th
 falls back to position mode. Commands while disabled are ignored (and counted).
 
 The motion backend is :class:`KinematicArm` by default (an integrator with velocity and acceleration
-limits); :class:`sim_backend.emulator.PhysicsArm` plugs in the PyBullet world with the same
+limits); :class:`sim_backend.devices.emulator.PhysicsArm` plugs in the PyBullet world with the same
 interface. Joint states out and joint commands in can pass through a
-:class:`~sim_backend.faults.FaultyLink` each (fault injection).
+:class:`~sim_backend.devices.faults.FaultyLink` each (fault injection).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from contract.robot import ACCELERATION_LIMITS, ARM_JOINTS, NEUTRAL_POSE
 from controller.robot_model import SawyerModel
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import Bool, Empty, Float64, Header, JointCommand, JointState, RobotAssemblyState, UInt16
-from sim_backend.faults import FaultyLink
+from sim_backend.devices.faults import FaultyLink
 
 ROBOT_JOINT_NAMES = ["head_pan", *ARM_JOINTS, "torso_t0"]
 """What a real Sawyer sends on /robot/joint_states, in its order."""

@@ -33,13 +33,13 @@ import numpy as np
 from contract.realtime import enter_realtime
 from contract.robot import ACCELERATION_LIMITS
 from contract.zenoh_io import JSON, Keys, ZenohConfig, open_session
-from sim_backend.faults import FaultPlan, FaultSpecError, parse_spec
-from sim_backend.intera_robot import EmulatedSawyer, position_mode_velocity, sawyer_parameters
-from sim_backend.netft_emulator import EmulatedNetFT, EmulatorConfig
-from sim_backend.physics import SawyerWorld, WorldConfig, is_moving, world_config_for
-from sim_backend.ros_master import EmulatedRosMaster
-from sim_backend.scenario import Scenario, ScenarioRunner, load_scenario
-from sim_backend.trace import TraceSample
+from sim_backend.devices.faults import FaultPlan, FaultSpecError, parse_spec
+from sim_backend.devices.intera_robot import EmulatedSawyer, position_mode_velocity, sawyer_parameters
+from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig
+from sim_backend.devices.ros_master import EmulatedRosMaster
+from sim_backend.world.physics import SawyerWorld, WorldConfig, is_moving, world_config_for
+from sim_backend.world.scenario import Scenario, ScenarioRunner, load_scenario
+from sim_backend.world.truth import TraceSample
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ class EmulatorSettings:
     scenario: str = ""
     """Scenario name or file; empty: nobody touches the handle."""
     faults: str = ""
-    """Fault spec applied at start (see :mod:`sim_backend.faults`)."""
+    """Fault spec applied at start (see :mod:`sim_backend.devices.faults`)."""
     seed: int = 0
     """Seed of the sensor noise and of the fault draws."""
     robot_name: str = "sawyer"
