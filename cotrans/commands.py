@@ -140,12 +140,12 @@ def _refuse_wildcard(what: str, flag: str, host: str) -> None:
 
 
 def cmd_emulate_ft(args: argparse.Namespace) -> int:
-    from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig, constant
+    from sim_backend.devices.netft import EmulatedNetFT, NetFTEmulatorConfig, constant
 
     _refuse_wildcard("emulate-ft", "--host", args.host)
 
     async def run() -> None:
-        config = EmulatorConfig(
+        config = NetFTEmulatorConfig(
             host=args.host, port=args.port, http_port=None if args.http_port < 0 else args.http_port,
             rate_hz=args.rate, records_per_datagram=args.records_per_datagram,
         )

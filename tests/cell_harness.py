@@ -13,7 +13,7 @@ from contract.cdr import JointStateCdr, Stamp
 from contract.robot import ARM_JOINTS
 from contract.zenoh_io import Keys, ZenohConfig, open_session
 from sim_backend.devices.intera_robot import EmulatedSawyer, sawyer_parameters
-from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig
+from sim_backend.devices.netft import EmulatedNetFT, NetFTEmulatorConfig
 from sim_backend.devices.ros_master import EmulatedRosMaster
 from sim_backend.experiments.launch import free_port
 from waiting import until
@@ -39,7 +39,7 @@ class Cell:
         await self.master.start()
         self.robot = EmulatedSawyer(self.master.uri)
         await self.robot.start()
-        self.box = EmulatedNetFT(EmulatorConfig(port=0, http_port=0, rate_hz=1000), lambda t: self.wrench)
+        self.box = EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=0, rate_hz=1000), lambda t: self.wrench)
         await self.box.start()
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         zdaemon = self.daemon_zenoh or ZenohConfig(listen=(self.endpoint,))

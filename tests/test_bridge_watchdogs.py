@@ -194,14 +194,14 @@ def test_a_robot_that_cannot_reach_the_advertised_host_is_named_as_the_ros_ip_fa
     from contract.zenoh_io import ZenohConfig
     from drivers.intera_udp.errors import InteraError
     from sim_backend.devices.intera_robot import EmulatedSawyer, sawyer_parameters
-    from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig
+    from sim_backend.devices.netft import EmulatedNetFT, NetFTEmulatorConfig
     from sim_backend.devices.ros_master import EmulatedRosMaster
 
     async def run() -> None:
         async with EmulatedRosMaster(port=0, params=sawyer_parameters()) as master:
             robot = EmulatedSawyer(master.uri)
             await robot.start()
-            box = EmulatedNetFT(EmulatorConfig(port=0, http_port=0, rate_hz=1000), lambda t: [0.0] * 6)
+            box = EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=0, rate_hz=1000), lambda t: [0.0] * 6)
             await box.start()
             try:
                 for enable in (True, False):

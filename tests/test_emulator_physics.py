@@ -15,7 +15,7 @@ from contract.robot import NEUTRAL_POSE
 
 from controller.robot_model import SawyerModel
 from sim_backend.world.hand import OperatorConfig
-from sim_backend.world.physics import SawyerWorld, ToolConfig, WorldConfig, load_plant
+from sim_backend.world.physics import SawyerWorld, ToolBodyConfig, WorldConfig, load_plant
 from sim_backend.world.scenario import ScenarioError, ScenarioRunner, load_scenario, parse_scenario, scenario_names
 
 IDEAL = replace(load_plant("ideal"), operator=OperatorConfig.ideal())
@@ -49,7 +49,7 @@ def test_the_world_tool_frame_is_the_controllers_tool_frame(world) -> None:
 
 
 def test_at_rest_the_sensor_reads_the_weight_of_plate_and_payload_with_the_payloads_pitch_torque(world) -> None:
-    w = world(tool=ToolConfig(payload=True))
+    w = world(tool=ToolBodyConfig(payload=True))
     run(w, 0.2)
     t = w.config.tool
     g = w.rotation.T @ np.array([0.0, 0.0, -9.81])  # gravity in the sensor frame

@@ -23,7 +23,7 @@ from drivers.intera_udp.ros1_msgs import Float64, JointState
 from drivers.intera_udp.sawyer import SawyerLink
 from sim_backend.devices.intera_robot import EmulatedSawyer, sawyer_parameters
 from sim_backend.devices.ros_master import EmulatedRosMaster
-from sim_backend.experiments.launch import start_emulated_robot, stop_process
+from sim_backend.experiments.launch import free_port, start_emulated_robot, stop_process
 from waiting import until
 
 
@@ -314,8 +314,6 @@ def test_cli_robot_enable_without_a_robot_state_fails_with_the_reason(joint_stat
 def test_cli_robot_with_no_master_exits_2_naming_the_master(capsys) -> None:
     from cotrans.cli import main
 
-    with socket.socket() as s:  # a port nobody listens on
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()  # a port nobody listens on
     assert main(["robot", "--master", f"http://127.0.0.1:{port}", "--duration", "0.5", "--json"]) == 2
     assert f"cannot reach the ROS master at http://127.0.0.1:{port}/" in capsys.readouterr().err

@@ -17,7 +17,8 @@ from drivers.ati_netft.calibration import (
     set_rdt_rate,
 )
 from drivers.ati_netft.errors import CalibrationError
-from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig
+from sim_backend.devices.netft import EmulatedNetFT, NetFTEmulatorConfig
+from sim_backend.experiments.launch import free_port
 
 
 def xml(cpf: str = "1000000", cpt: str = "1000000", fu: str = "N", tu: str = "Nm", extra: str = "") -> str:
@@ -62,9 +63,9 @@ def test_bad_or_incomplete_xml_is_refused_saying_what(text: str, message: str) -
 
 def test_without_http_and_without_override_the_driver_refuses_to_start() -> None:
     async def run() -> None:
-        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None)) as box:
+        async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None)) as box:
             with pytest.raises(CalibrationError, match="counts_per_force"):
-                await asyncio.to_thread(resolve_calibration, "127.0.0.1", _free_port(), None, 0.5)
+                await asyncio.to_thread(resolve_calibration, "127.0.0.1", free_port(), None, 0.5)
             override = Calibration(1e6, 1e6)
             assert await asyncio.to_thread(resolve_calibration, "127.0.0.1", 1, override) is override
             assert box.streaming is False
@@ -76,7 +77,7 @@ def test_without_http_and_without_override_the_driver_refuses_to_start() -> None
 
 def test_calibration_is_read_and_the_rate_set_over_the_emulators_http() -> None:
     async def run() -> None:
-        cfg = EmulatorConfig(port=0, http_port=0, counts_per_force=1000, counts_per_torque=1000, torque_unit="Nmm")
+        cfg = NetFTEmulatorConfig(port=0, http_port=0, counts_per_force=1000, counts_per_torque=1000, torque_unit="Nmm")
         async with EmulatedNetFT(cfg) as box:
             cal = await asyncio.to_thread(fetch_calibration, "127.0.0.1", box.http_port)
             assert cal.torque_scale == pytest.approx(1e-6) and cal.source.endswith("/netftapi2.xml")
@@ -86,14 +87,6 @@ def test_calibration_is_read_and_the_rate_set_over_the_emulators_http() -> None:
                 set_rdt_rate("127.0.0.1", 9000, box.http_port)
 
     asyncio.run(run())
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @settings(max_examples=300, deadline=None)

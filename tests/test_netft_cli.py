@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import socket
 import time
 
 import pytest
 
 from cotrans.cli import main
-from sim_backend.experiments.launch import start_emulated_ft, stop_process
+from sim_backend.experiments.launch import free_port, start_emulated_ft, stop_process
 
 
 @pytest.fixture
@@ -54,9 +53,7 @@ def emulator_without_web_page():
 
 
 def test_ft_without_the_web_page_still_reports_the_stream_in_raw_counts(emulator_without_web_page, capsys) -> None:
-    with socket.socket() as s:  # a port nobody serves HTTP on
-        s.bind(("127.0.0.1", 0))
-        no_http = s.getsockname()[1]
+    no_http = free_port()  # a port nobody serves HTTP on
     rc = main(["ft", "--sensor", f"127.0.0.1:{emulator_without_web_page}", "--http-port", str(no_http),
                "--duration", "1.0", "--json"])
     captured = capsys.readouterr()

@@ -14,7 +14,7 @@ from drivers.ati_netft.calibration import Calibration
 from drivers.ati_netft.client import NetFTClient
 from drivers.ati_netft.errors import NetFTError, NetFTTimeout
 from drivers.ati_netft.status import Severity, severity
-from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig, constant
+from sim_backend.devices.netft import EmulatedNetFT, NetFTEmulatorConfig, constant
 from waiting import until
 
 CAL = Calibration(1_000_000, 1_000_000)
@@ -73,7 +73,7 @@ def test_streams_from_the_emulator_without_loss(rate: int, buffered: bool, per: 
 
 def _stream_from_the_emulator(rate: int, buffered: bool, per: int) -> None:
     async def run() -> None:
-        cfg = EmulatorConfig(port=0, http_port=None, rate_hz=rate, records_per_datagram=per)
+        cfg = NetFTEmulatorConfig(port=0, http_port=None, rate_hz=rate, records_per_datagram=per)
         async with EmulatedNetFT(cfg, constant(WRENCH)) as box:
             got = []
             async with NetFTClient("127.0.0.1", box.port, calibration=CAL, buffered=buffered, on_sample=got.append) as ft:
@@ -199,7 +199,7 @@ def test_start_is_retried_then_refused_with_a_clear_error() -> None:
 
 def test_stale_link_is_detected_and_restarted_and_the_outage_counted_with_its_length() -> None:
     async def run() -> None:
-        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
+        async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
             async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stale_timeout_s=0.1) as ft:
                 await until(lambda: ft.stats.good > 50)
                 box.pause(0.5)
@@ -215,7 +215,7 @@ def test_stale_link_is_detected_and_restarted_and_the_outage_counted_with_its_le
 
 def test_a_second_client_taking_the_stream_is_reported() -> None:
     async def run() -> None:
-        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
+        async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
             async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stale_timeout_s=0.1) as first:
                 await until(lambda: first.stats.good > 20)
                 thief = NetFTClient("127.0.0.1", box.port, calibration=CAL, auto_restart=False)
@@ -229,7 +229,7 @@ def test_a_second_client_taking_the_stream_is_reported() -> None:
 
 def test_hardware_bias_and_software_tare_zero_the_reading() -> None:
     async def run() -> None:
-        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None), constant(WRENCH)) as box:
+        async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None), constant(WRENCH)) as box:
             async with NetFTClient("127.0.0.1", box.port, calibration=CAL) as ft:
                 offset = await ft.tare(50)
                 assert offset == pytest.approx(WRENCH, abs=1e-6)
@@ -244,7 +244,7 @@ def test_hardware_bias_and_software_tare_zero_the_reading() -> None:
 
 def test_latched_monitor_condition_is_counted_and_cleared_on_request() -> None:
     async def run() -> None:
-        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None)) as box:
+        async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None)) as box:
             async with NetFTClient("127.0.0.1", box.port, calibration=CAL) as ft:
                 box.trip_monitor_condition()
                 await until(lambda: ft.latest.status == 0x80010000)
@@ -257,7 +257,7 @@ def test_latched_monitor_condition_is_counted_and_cleared_on_request() -> None:
 
 def test_stop_is_sent_on_shutdown_and_on_cancellation() -> None:
     async def run() -> None:
-        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None)) as box:
+        async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None)) as box:
             async with NetFTClient("127.0.0.1", box.port, calibration=CAL):
                 await until(lambda: box.records_sent > 10)
             await until(lambda: not box.streaming, 1.0)
@@ -279,7 +279,7 @@ def test_stop_is_sent_on_shutdown_and_on_cancellation() -> None:
 
 def test_async_iterator_yields_every_sample_in_order() -> None:
     async def run() -> None:
-        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=2000)) as box:
+        async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None, rate_hz=2000)) as box:
             async with NetFTClient("127.0.0.1", box.port, calibration=CAL) as ft:
                 seqs = []
                 async for s in ft.samples():
@@ -293,7 +293,7 @@ def test_async_iterator_yields_every_sample_in_order() -> None:
 
 def test_emulator_honours_a_finite_sample_count_and_survives_garbage() -> None:
     async def run() -> None:
-        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=2000)) as box:
+        async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None, rate_hz=2000)) as box:
             sensor_addr = ("127.0.0.1", box.port)
             loop = asyncio.get_running_loop()
             received: list[bytes] = []
@@ -318,8 +318,8 @@ def test_a_box_set_to_lbf_and_lbf_in_reads_back_in_newtons_through_its_own_calib
     from drivers.ati_netft.calibration import fetch_calibration
 
     async def run() -> None:
-        cfg = EmulatorConfig(port=0, http_port=0, force_unit="lbf", torque_unit="lbf-in",
-                             counts_per_force=1000, counts_per_torque=1000)
+        cfg = NetFTEmulatorConfig(port=0, http_port=0, force_unit="lbf", torque_unit="lbf-in",
+                                  counts_per_force=1000, counts_per_torque=1000)
         async with EmulatedNetFT(cfg, constant(WRENCH)) as box:
             cal = await asyncio.to_thread(fetch_calibration, "127.0.0.1", box.http_port)
             async with NetFTClient("127.0.0.1", box.port, calibration=cal) as ft:
@@ -345,7 +345,7 @@ def test_a_failing_callback_is_counted_and_does_not_cost_records() -> None:
         def broken(sample) -> None:
             raise RuntimeError("consumer bug")
 
-        async with EmulatedNetFT(EmulatorConfig(port=0, http_port=None)) as box:
+        async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None)) as box:
             async with NetFTClient("127.0.0.1", box.port, calibration=CAL, on_sample=broken) as ft:
                 await until(lambda: ft.stats.good > 20)
                 assert ft.stats.callback_errors == ft.stats.good and ft.stats.lost == 0

@@ -13,7 +13,7 @@ import pytest
 
 from drivers.ati_netft import rdt
 from drivers.ati_netft.status import NetFTStatus
-from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig, constant
+from sim_backend.devices.netft import EmulatedNetFT, NetFTEmulatorConfig, constant
 from sim_backend.world.hand import OperatorConfig
 from sim_backend.world.physics import SawyerWorld, WorldConfig
 
@@ -98,7 +98,7 @@ def test_real_time_records_leave_evenly_spaced_and_carry_the_transducers_status(
     """At 2 kHz, the old millisecond loop sends two records back to back every millisecond; the paced
     sender one every 0.5 ms. Compared in the same run, as this shared machine's load moves both."""
     async def main(paced: bool):
-        box = EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=2000, paced=paced),
+        box = EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None, rate_hz=2000, paced=paced),
                             constant((1, 2, 3, 0, 0, 0)), status_source=lambda: SATURATED)
         async with box:
             return await asyncio.to_thread(_receive, box, 1.0)
@@ -118,7 +118,7 @@ def test_real_time_records_leave_evenly_spaced_and_carry_the_transducers_status(
 
 def test_buffered_mode_still_batches_records_per_datagram() -> None:
     async def main():
-        box = EmulatedNetFT(EmulatorConfig(port=0, http_port=None, rate_hz=1000, records_per_datagram=10))
+        box = EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None, rate_hz=1000, records_per_datagram=10))
         async with box:
             return await asyncio.to_thread(_receive, box, 0.5)
 

@@ -10,7 +10,7 @@ import pytest
 
 from sim_backend.experiments.plant_response import frequency_response
 from sim_backend.world.hand import OperatorConfig
-from sim_backend.world.physics import SawyerWorld, ToolConfig, WorldConfig, load_plant
+from sim_backend.world.physics import SawyerWorld, ToolBodyConfig, WorldConfig, load_plant
 
 SWEEP_HZ = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 50.0)
 
@@ -65,7 +65,7 @@ def test_an_unknown_payload_winds_the_springs_and_sags_the_wrist_by_its_torque_o
     """1 kg the gravity model does not know: the springs carry its torque, and the arm sags until the
     velocity loop's integral (a position spring of K_i) holds it: sag ≈ extra torque / K_i."""
     bare = SawyerWorld(realistic())
-    loaded = SawyerWorld(realistic(tool=ToolConfig(payload=True, payload_mass_kg=1.0)))
+    loaded = SawyerWorld(realistic(tool=ToolBodyConfig(payload=True, payload_mass_kg=1.0)))
     try:
         _run(bare, 1.0)
         _run(loaded, 1.0)

@@ -35,7 +35,7 @@ from contract.robot import ACCELERATION_LIMITS
 from contract.zenoh_io import JSON, Keys, ZenohConfig, open_session
 from sim_backend.devices.faults import FaultPlan, FaultSpecError, parse_spec
 from sim_backend.devices.intera_robot import EmulatedSawyer, position_mode_velocity, sawyer_parameters
-from sim_backend.devices.netft import EmulatedNetFT, EmulatorConfig
+from sim_backend.devices.netft import EmulatedNetFT, NetFTEmulatorConfig
 from sim_backend.devices.ros_master import EmulatedRosMaster
 from sim_backend.world.physics import SawyerWorld, WorldConfig, is_moving, world_config_for
 from sim_backend.world.scenario import Scenario, ScenarioRunner, load_scenario
@@ -223,8 +223,8 @@ class Emulator:
         await self.sawyer.start()
         world = self.world
         self.box = EmulatedNetFT(
-            EmulatorConfig(host=s.host, port=s.rdt_port, http_port=None if s.http_port < 0 else s.http_port,
-                           rate_hz=s.rdt_rate_hz),
+            NetFTEmulatorConfig(host=s.host, port=s.rdt_port, http_port=None if s.http_port < 0 else s.http_port,
+                                rate_hz=s.rdt_rate_hz),
             source=lambda t: world.wrench,
             status_source=lambda: world.sensor_status,
         )

@@ -10,8 +10,8 @@ an optional status source ORs the transducer's own bits (saturation) into the st
 Both directions can pass through a :class:`~sim_backend.devices.faults.FaultyLink`.
 
 Timing: in real-time mode the box sends one record every 1/``comrdtrate`` s, evenly spaced, so
-(:attr:`EmulatorConfig.paced`) a sender thread sleeps to each record's due time and spins the last
-:attr:`EmulatorConfig.spin_s` with the GIL released; through a fault link a record is handed to the
+(:attr:`NetFTEmulatorConfig.paced`) a sender thread sleeps to each record's due time and spins the last
+:attr:`NetFTEmulatorConfig.spin_s` with the GIL released; through a fault link a record is handed to the
 event loop at its due time (the link's timers live there). Buffered mode sends a datagram of
 ``comrdtbsiz`` records whenever that many are due, checked every millisecond by the event loop.
 
@@ -70,8 +70,8 @@ def scripted(points: Sequence[tuple[float, Sequence[float]]]) -> WrenchSource:
 
 
 @dataclass
-class EmulatorConfig:
-    """Settings of the emulated box (the web page's values)."""
+class NetFTEmulatorConfig:
+    """Settings of the emulated Net F/T box (the web page's values)."""
 
     host: str = "127.0.0.1"
     """Address to bind (loopback by default)."""
@@ -119,9 +119,9 @@ class EmulatedNetFT:
     ``records_sent``, ``takeovers`` (a START from a new client while streaming to another).
     """
 
-    def __init__(self, config: EmulatorConfig | None = None, source: WrenchSource | None = None,
+    def __init__(self, config: NetFTEmulatorConfig | None = None, source: WrenchSource | None = None,
                  status_source: StatusSource | None = None) -> None:
-        self.config = config or EmulatorConfig()
+        self.config = config or NetFTEmulatorConfig()
         c = self.config
         if not 1 <= c.rate_hz <= 7000:
             raise ValueError(f"rate_hz must be 1–7000, got {c.rate_hz}")

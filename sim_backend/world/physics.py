@@ -62,8 +62,10 @@ PLANTS_DIR: Path = Path(__file__).resolve().parent / "plants"
 
 
 @dataclass(frozen=True)
-class SensorConfig:
-    """The wrist force/torque sensor: an ATI Net F/T with a Gamma SI-65-5 transducer by default."""
+class SensorModelConfig:
+    """How the simulated wrist force/torque sensor measures (``[sensor]``): its low-pass, noise, drift and
+    range, an ATI Net F/T with a Gamma SI-65-5 transducer by default. (Where the bridge finds a sensor is
+    :class:`bridge.site_config.SensorConfig`.)"""
 
     cutoff_hz: float = 73.0
     """First-order low-pass of the sensor's output (§8.2's 73 Hz); 0 = none."""
@@ -94,8 +96,10 @@ class SensorConfig:
 
 
 @dataclass(frozen=True)
-class ToolConfig:
-    """The carried plate and its payload; offsets in the sensor frame (z out of the flange)."""
+class ToolBodyConfig:
+    """The bodies the sensor carries in the world (``[tool]``): the plate and its payload; offsets in the
+    sensor frame (z out of the flange). (The controller's model of that load is
+    :class:`controller.config.ToolConfig`.)"""
 
     plate_size_m: tuple[float, float, float] = (0.19, 0.095, 0.003)
     """Plate length, width, thickness (m), the paper's tool."""
@@ -148,8 +152,8 @@ class WorldConfig:
     elasticity: ElasticityConfig = field(default_factory=ElasticityConfig)
     friction: FrictionConfig = field(default_factory=FrictionConfig)
     joint_states: JointStatesConfig = field(default_factory=JointStatesConfig)
-    sensor: SensorConfig = field(default_factory=SensorConfig)
-    tool: ToolConfig = field(default_factory=ToolConfig)
+    sensor: SensorModelConfig = field(default_factory=SensorModelConfig)
+    tool: ToolBodyConfig = field(default_factory=ToolBodyConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
 
     def validate(self) -> None:
@@ -191,7 +195,7 @@ def _inertial(mass: float, xyz: tuple[float, float, float], ixx: float, iyy: flo
             f'<inertia ixx="{ixx}" ixy="0" ixz="0" iyy="{iyy}" iyz="0" izz="{izz}"/></inertial>')
 
 
-def world_urdf(tool: ToolConfig) -> str:
+def world_urdf(tool: ToolBodyConfig) -> str:
     """The project's Sawyer URDF with the sensor, plate and payload links appended."""
     text = SAWYER_URDF.read_text()
     tiny = _inertial(1e-3, (0, 0, 0), 1e-7, 1e-7, 1e-7)  # PyBullet gives an inertia-less link 1 kg
