@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: install test demo dc-motor bench faults fuzz soak clean
+.PHONY: install test test-fast demo dc-motor bench faults fuzz soak clean
 
 install: $(STAMP)
 
@@ -20,6 +20,12 @@ $(STAMP): pyproject.toml
 
 test: install
 	$(BIN)/python -m pytest -q --durations=20
+
+# The part that needs nothing beyond the checkout and runs in a few minutes: no full stack as processes,
+# no ROS 1, no network namespaces, no test of 20 s or more (the markers are in pyproject.toml).
+FAST := not stack and not ros and not netns and not slow
+test-fast: install
+	$(BIN)/python -m pytest -q --durations=10 -m "$(FAST)"
 
 # The main job: the paper's experiment 1 on the full stack (emulator, bridge, controller as processes).
 demo: install

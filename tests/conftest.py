@@ -36,3 +36,43 @@ def compiled_kernel() -> None:
 
 settings.register_profile("ci", max_examples=300, deadline=None)
 settings.register_profile("fuzz", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "100000")), deadline=None)
+
+
+# --- fixtures shared by several test files ---------------------------------------------------------
+
+
+@pytest.fixture
+def emulator():
+    """``emulator(*args)`` starts ``cotrans emulate`` as a process with every endpoint on a free
+    loopback port (:func:`sim_backend.experiments.launch.start_emulator`) and returns (process,
+    addresses); each is ended by PID at teardown, the last started first."""
+    from sim_backend.experiments.launch import start_emulator, stop_process
+
+    started = []
+
+    def start(*args: str):
+        proc, addresses = start_emulator(*args)
+        started.append(proc)
+        return proc, addresses
+
+    yield start
+    for proc in reversed(started):
+        stop_process(proc)
+
+
+@pytest.fixture
+def sawyer_world():
+    """``sawyer_world(config)`` builds a :class:`sim_backend.world.physics.SawyerWorld` (a PyBullet
+    client of its own) from a ``WorldConfig``; every one is closed at teardown."""
+    from sim_backend.world.physics import SawyerWorld
+
+    worlds = []
+
+    def make(config):
+        world = SawyerWorld(config)
+        worlds.append(world)
+        return world
+
+    yield make
+    for world in worlds:
+        world.close()

@@ -19,25 +19,24 @@ from contract.zenoh_io import Keys, ZenohConfig, open_session
 from drivers.ati_netft.calibration import fetch_calibration
 from drivers.ati_netft.client import NetFTClient
 from drivers.intera_udp.sawyer import SawyerLink
-from sim_backend.experiments.launch import free_port, start_emulator, stop_process
+from sim_backend.experiments.launch import free_port
 
 
 @pytest.fixture
-def cell():
+def cell(emulator):
     """``cotrans emulate`` with no scenario, reachable over Zenoh at a fresh loopback endpoint."""
-    started = []
+    sessions = []
 
     def start(*args: str):
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         session = open_session(ZenohConfig(mode="router", listen=(endpoint,)))
-        proc, addr = start_emulator("--connect", endpoint, *args)
-        started.append((proc, session))
+        sessions.append(session)
+        proc, addr = emulator("--connect", endpoint, *args)
         return proc, addr, session
 
     yield start
-    for proc, session in started:
+    for session in sessions:  # before the emulators stop (the emulator fixture's teardown)
         session.close()
-        stop_process(proc)
 
 
 def query_faults(session, payload: str | None = None) -> dict:
@@ -130,6 +129,7 @@ def test_joint_commands_drive_the_simulated_arm_and_truncated_ones_are_counted_n
     assert report["endpoints"]["robot"]["command_bad_frames"] == truncated
 
 
+@pytest.mark.ros
 @pytest.mark.skipif(shutil.which("rostopic") is None, reason="rostopic missing: apt-get install python3-rostopic")
 def test_real_rostopic_reads_the_simulated_joints_from_the_emulated_cell(cell) -> None:
     proc, addr, session = cell()

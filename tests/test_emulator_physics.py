@@ -23,17 +23,13 @@ QUIET = replace(IDEAL.sensor, force_noise_n=(0.0,) * 3, torque_noise_nm=(0.0,) *
 
 
 @pytest.fixture
-def world():
-    worlds = []
+def world(sawyer_world):
+    """``world(**fields)``: a world on the ideal plant with a noiseless sensor and ``fields`` replaced."""
 
     def make(**kwargs) -> SawyerWorld:
-        w = SawyerWorld(replace(IDEAL, **{"sensor": QUIET, **kwargs}))
-        worlds.append(w)
-        return w
+        return sawyer_world(replace(IDEAL, **{"sensor": QUIET, **kwargs}))
 
-    yield make
-    for w in worlds:
-        w.close()
+    return make
 
 
 def run(w: SawyerWorld, seconds: float) -> None:

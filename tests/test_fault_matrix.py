@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from sim_backend.devices.faults import LINKS, FaultCounters, parse_spec
 from sim_backend.experiments.fault_matrix import QUICK, Cell, CellResult, account, matrix, quick_matrix
 
@@ -103,6 +105,8 @@ def test_a_cell_passes_only_when_it_is_safe_and_accounted() -> None:
     assert not result(ride, crashed=["daemon: Traceback"]).passed
 
 
+@pytest.mark.stack
+@pytest.mark.slow
 def test_the_quick_matrix_on_the_full_stack_passes_every_cell(tmp_path: Path) -> None:
     # On the ideal plant: on the realistic one the two cells that stop the arm fail (roll 9–14°, the
     # tool still moving 1.45 s after the stop), because the scripted hand goes on pulling the

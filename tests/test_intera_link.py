@@ -230,6 +230,7 @@ def _ros_env(uri: str) -> dict[str, str]:
     return {**os.environ, "ROS_MASTER_URI": uri, "ROS_IP": "127.0.0.1", "ROS_HOME": "/tmp/cotrans-ros-home"}
 
 
+@pytest.mark.ros
 @pytest.mark.skipif(shutil.which("rostopic") is None, reason="rostopic missing: apt-get install python3-rostopic python3-sensor-msgs")
 def test_rostopic_echo_and_pub_work_against_the_emulated_robot(emulator_master) -> None:
     out = subprocess.run(["rostopic", "echo", "-n", "1", "/robot/joint_states"], env=_ros_env(emulator_master),

@@ -212,6 +212,7 @@ def cell():
             stop_process(p)
 
 
+@pytest.mark.stack
 def test_every_emulator_endpoint_listens_on_loopback_only(cell: RunningCell) -> None:
     sockets = bound_sockets(cell.emulator.pid)
     ports = {(s.table.rstrip("6"), s.port) for s in sockets}
@@ -220,6 +221,7 @@ def test_every_emulator_endpoint_listens_on_loopback_only(cell: RunningCell) -> 
     assert_loopback_only("the emulator", sockets)
 
 
+@pytest.mark.stack
 def test_every_daemon_socket_binds_loopback_only(cell: RunningCell) -> None:
     sockets = bound_sockets(cell.daemon.pid)
     # Its Zenoh listener and the Net F/T client's socket, connected to the emulated box.
@@ -228,10 +230,12 @@ def test_every_daemon_socket_binds_loopback_only(cell: RunningCell) -> None:
     assert_loopback_only("the bridge daemon", sockets)
 
 
+@pytest.mark.stack
 def test_the_controller_listens_on_loopback_only(cell: RunningCell) -> None:
     assert_loopback_only("the controller", bound_sockets(cell.controller.pid))
 
 
+@pytest.mark.stack
 def test_the_daemon_binds_the_addresses_configured_for_the_sensor_and_robot_networks() -> None:
     """Stand-ins for two robot-network interfaces on loopback: 127.0.0.2 toward the sensor, 127.0.0.3
     toward the robot (Linux routes all of 127.0.0.0/8 to lo)."""

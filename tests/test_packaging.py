@@ -11,6 +11,10 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # builds the wheel, a fresh environment with its dependencies, a demo
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -68,6 +68,8 @@ def run_demo_process(tmp_path: Path, *args: str, timeout_s: float) -> tuple[dict
     return json.loads((out / "r.json").read_text()), proc.stdout
 
 
+@pytest.mark.stack
+@pytest.mark.slow
 def test_experiment1_on_the_full_stack_meets_the_acceptance_and_leaves_figures_and_a_recording(tmp_path: Path) -> None:
     s, printed = run_demo_process(tmp_path, "--plant", "ideal", timeout_s=220)
     experiment1_accepted(s)
@@ -91,6 +93,8 @@ def test_experiment1_on_the_full_stack_meets_the_acceptance_and_leaves_figures_a
     assert report["endpoints"]["robot"]["commands_received"] > 500
 
 
+@pytest.mark.stack
+@pytest.mark.slow
 def test_experiment2_on_the_full_stack_holds_all_three_angles_once_pre_positioned(tmp_path: Path) -> None:
     s, _ = run_demo_process(tmp_path, "--scenario", "experiment2", "--plant", "ideal", timeout_s=220)
     assert set(s["max_dev_deg"]) == {"roll", "pitch", "yaw"}
@@ -120,6 +124,8 @@ def test_results_count_deviation_from_the_grasp_range_while_held_and_the_stop_af
     assert summarize(trace, RunFacts(constrained={"roll": (180.0, 1.0)}))["stop_time_s"] is None
 
 
+@pytest.mark.stack
+@pytest.mark.slow
 def test_push_release_on_the_full_stack_with_faults_on_both_links_still_holds_and_counts_them(tmp_path: Path) -> None:
     # 0.3 s input timeouts: the injected loss comes on top of this VM's whole-machine pauses. On the
     # ideal plant: on the realistic one roll sits at its bound here and passed 2 of 3 clean-clone runs

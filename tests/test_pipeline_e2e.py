@@ -39,6 +39,7 @@ def check_recording(path: Path, keys: Keys) -> None:
         assert seen == {keys.wrench, keys.joint_states}
 
 
+@pytest.mark.stack
 def test_commands_flow_end_to_end_then_a_stale_sensor_stops_the_robot_and_sigterm_is_clean() -> None:
     ft, rdt_port, http_port = start_emulated_ft("--http-port", "0", "--rate", "1000")
     robot, master = start_emulated_robot()

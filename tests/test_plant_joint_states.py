@@ -14,10 +14,8 @@ from sim_backend.world.physics import SawyerWorld, WorldConfig
 
 
 @pytest.fixture
-def world():
-    w = SawyerWorld(replace(WorldConfig(), operator=OperatorConfig.ideal()))
-    yield w
-    w.close()
+def world(sawyer_world) -> SawyerWorld:
+    return sawyer_world(replace(WorldConfig(), operator=OperatorConfig.ideal()))
 
 
 def test_encoder_positions_are_whole_counts_and_differ_from_the_truth(world) -> None:

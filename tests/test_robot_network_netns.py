@@ -33,7 +33,8 @@ from sim_backend.experiments.launch import stop_process
 from sim_backend.world.scenario import load_scenario
 
 REASON = netns.unavailable()
-pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")
+pytestmark = [pytest.mark.skipif(REASON is not None, reason=REASON or ""), pytest.mark.netns, pytest.mark.stack,
+              pytest.mark.slow]
 
 ROBOT, CELL_R, CELL_O, MON = "10.77.1.2", "10.77.1.1", "10.77.2.1", "10.77.2.2"
 ZENOH = 7447

@@ -19,6 +19,8 @@ from drivers.intera_udp.xmlrpc_http import call
 from sim_backend.experiments.launch import free_port, stop_process
 from waiting import until
 
+pytestmark = pytest.mark.ros
+
 PEERS = Path(__file__).parent / "ros_peers"
 SYSTEM_PYTHON = "/usr/bin/python3"
 ROSMASTER = shutil.which("rosmaster")

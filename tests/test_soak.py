@@ -37,6 +37,8 @@ def test_process_readings_come_from_proc_and_a_gone_process_reads_none() -> None
     assert read_process(p.pid, 0.0) is None
 
 
+@pytest.mark.stack
+@pytest.mark.slow
 def test_a_one_minute_soak_holds_memory_sockets_threads_and_timing(tmp_path: Path) -> None:
     out = tmp_path / "soak"
     proc = subprocess.run([sys.executable, "-m", "cotrans.cli", "soak", "--minutes", "1", "--out", str(out),

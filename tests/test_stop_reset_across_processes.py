@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from controller.config import profile_as_toml
 from sim_backend.experiments.demo import scenario_config
 from sim_backend.experiments.launch import cli_process
@@ -19,6 +21,8 @@ from sim_backend.experiments.launch import stop_process as end
 from sim_backend.experiments.stack import FullStack, StackOptions
 from sim_backend.world.scenario import load_scenario
 from waiting import wait_for
+
+pytestmark = pytest.mark.stack
 
 HOLD = """name = "hold"
 description = "Nobody touches the handle: the controller holds the tool while the test stops and resets the cell."

@@ -27,8 +27,8 @@ import pytest
 import zenoh
 
 from contract.zenoh_io import Keys, ZenohConfig, open_session
-from cell_harness import Cell, command, free_port
-from sim_backend.experiments.launch import start_emulator, stop_process
+from cell_harness import Cell, command
+from sim_backend.experiments.launch import free_port
 from test_zenoh_topologies import _client, _secure_router
 from waiting import until, wait_for
 
@@ -66,8 +66,8 @@ def ok_replies(session: zenoh.Session, selector: str, payload: str | None = None
 # --- the emulator's faults --------------------------------------------------------------------------
 
 
-def test_only_the_operator_can_read_or_change_the_emulators_faults(tmp_path, secure_port) -> None:
-    proc, _ = start_emulator(
+def test_only_the_operator_can_read_or_change_the_emulators_faults(tmp_path, secure_port, emulator) -> None:
+    emulator(
         "--connect", f"tcp/127.0.0.1:{secure_port}", "--set", 'zenoh.mode="client"',
         "--set", f'zenoh.config_file="{REPO / "deploy/zenoh/client-emulator.json5"}"')
     sessions: dict[str, zenoh.Session] = {}
@@ -107,7 +107,6 @@ def test_only_the_operator_can_read_or_change_the_emulators_faults(tmp_path, sec
     finally:
         for s in sessions.values():
             s.close()
-        stop_process(proc)
 
 
 # --- the bridge: bias, commands, inputs, the controller's liveliness -----------------------------------

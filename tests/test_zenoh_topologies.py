@@ -14,7 +14,8 @@ import numpy as np
 import zenoh
 
 from contract.zenoh_io import Keys, ZenohConfig, open_session
-from cell_harness import Cell, command, free_port
+from cell_harness import Cell, command
+from sim_backend.experiments.launch import free_port
 from waiting import until
 
 REPO = Path(__file__).resolve().parents[1]
