@@ -5,20 +5,20 @@ so the ticks have the realistic mix of active and inactive constraints. Each con
 the same inputs; every tick of ``CooperativeController.tick`` is timed whole (inputs in, command and
 status out) with ``perf_counter_ns``. Measured in the same run, taking turns pass by pass:
 
-* ``tick``: the cotrans core as it runs, engaged ticks compiled (:mod:`controller.kernel`), with
+* ``tick``: the cotrans controller as it runs (its law compiled, :mod:`controller.law`), with
   the default (paper) profile — guard level (joint limits, reach, radius) and predictive activation on;
-* ``tick_numpy``: the same controller with every tick in numpy (``compiled=False``), the readable
-  statement of the math the kernel is tested against;
+* ``tick_numpy``: the numpy oracle of the same law (``tests/oracle/numpy_controller.py``), the
+  readable statement of the math the law is tested against;
 * ``tick_joint_guard_only`` / ``tick_numpy_joint_guard_only``: both with the guard's workspace rows
   off (joint limits only), so the difference is what reach and radius cost;
 * ``tick_paper_equiv``: compiled, with the guard and predictive activation off (the reference's algorithm);
-* ``naive``: :class:`controller.reference.PseudoCodeController`, the pseudo-code with ``np.linalg.pinv``.
+* ``naive``: the paper's pseudo-code with ``np.linalg.pinv`` (``tests/oracle/reference.py``).
 
 ``tick_p99_us`` comes from a second run of ``tick`` alone (no other controller between its passes);
 the interleaved p99 is reported beside it as ``tick_p99_interleaved_us``.
 
 Allocation in steady state: Numba's runtime counts its allocations (``NUMBA_NRT_STATS``, set below
-before Numba loads); the kernel's per-tick count beyond the wrapping of its array arguments is
+before Numba loads); the law's per-tick count beyond the wrapping of its array arguments is
 reported, and ``tracemalloc`` gives the Python objects a tick leaves (the command and the status).
 
 Prints a table and, with ``--json FILE``, writes ``tick_median_us``, ``tick_p99_us``,
@@ -44,8 +44,11 @@ import numpy as np
 from contract.robot import NEUTRAL_POSE
 from controller.config import load_config
 from controller.core import CooperativeController, TickInputs
-from controller.reference import PseudoCodeController
-from sim_backend.kinematic import run_push_release
+from sim_backend.world.kinematic import run_push_release
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the test oracles
+from oracle.numpy_controller import NumpyController  # noqa: E402
+from oracle.reference import PseudoCodeController  # noqa: E402
 
 
 def record_inputs(seconds: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -81,8 +84,8 @@ def time_interleaved(steps: dict, inputs, repeats: int) -> dict[str, np.ndarray]
     return {name: np.asarray(v, dtype=float) * 1e-3 for name, v in samples.items()}
 
 
-def core_step(config, compiled: bool = True):
-    ctl = CooperativeController(config, compiled=compiled)
+def core_step(config, oracle: bool = False):
+    ctl = NumpyController(config) if oracle else CooperativeController(config)
 
     def step(q, dq, w):
         ctl.tick(TickInputs(q, dq, w, 0, 0, 0))
@@ -91,30 +94,30 @@ def core_step(config, compiled: bool = True):
 
 
 def allocations(config, inputs) -> dict[str, float]:
-    """Per engaged tick: Numba runtime allocations beyond argument wrapping, and the Python memory
+    """Per tick: Numba runtime allocations beyond argument wrapping, and the Python memory
     (bytes) a tick allocates and still holds after its command and status are dropped."""
     import tracemalloc
 
     import numba
     from numba.core.runtime import rtsys
 
-    from controller import kernel
+    from controller.law.tick import tick as law_tick
 
     @numba.njit
-    def nothing(P, S, T, q, dq, w, a, b):
+    def nothing(M, D, T, q, dq, w, a, b):
         return 0
 
     ctl = CooperativeController(config)
     ticks = [TickInputs(q, dq, w, 0, 0, 0) for q, dq, w in inputs]
     for x in ticks[:5]:
         ctl.tick(x)
-    nothing(ctl._P, ctl._S, ctl._T, ticks[0].q, ticks[0].dq, ticks[0].wrench, 0.0, 0.0)
+    nothing(ctl._M, ctl._D, ctl._T, ticks[0].q, ticks[0].dq, ticks[0].wrench, 0.0, 0.0)
     a0 = rtsys.get_allocation_stats().alloc
     for x in ticks[5:]:
-        kernel.engaged_tick(ctl._P, ctl._S, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
+        law_tick(ctl._M, ctl._D, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
     a1 = rtsys.get_allocation_stats().alloc
     for x in ticks[5:]:
-        nothing(ctl._P, ctl._S, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
+        nothing(ctl._M, ctl._D, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
     a2 = rtsys.get_allocation_stats().alloc
     n = len(ticks) - 5
     tracemalloc.start()
@@ -145,9 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     default = load_config()
     equiv = load_config(overrides={"guard.enabled": False, "level1.predictive": False})
     joints_only = load_config(overrides={"guard.reach": False, "guard.max_radius_m": 0.0})
-    steps = {"tick": core_step(default), "tick_numpy": core_step(default, compiled=False),
+    steps = {"tick": core_step(default), "tick_numpy": core_step(default, oracle=True),
              "tick_joint_guard_only": core_step(joints_only),
-             "tick_numpy_joint_guard_only": core_step(joints_only, compiled=False),
+             "tick_numpy_joint_guard_only": core_step(joints_only, oracle=True),
              "tick_paper_equiv": core_step(equiv), "naive": naive_step(equiv)}
     results = {
         name: {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)), "n": int(t.size)}
@@ -198,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"speed-up (naive / tick): {summary['speedup']:.1f}×; compiled over numpy: {summary['compiled_over_numpy']:.1f}×; "
           f"paper-equivalent: {summary['paper_equiv_speedup']:.1f}×; workspace guard (reach + radius) costs "
           f"{summary['workspace_guard_cost_us']:.1f} µs a tick compiled, {summary['workspace_guard_cost_numpy_us']:.1f} in numpy")
-    print(f"allocations per engaged tick: {summary['kernel_allocations_per_tick']:g} inside the kernel "
+    print(f"allocations per tick: {summary['kernel_allocations_per_tick']:g} inside the law "
           f"({summary['argument_wrappers_per_call']:g} argument wrappers per call); Python memory held grows "
           f"{summary['python_bytes_held_growth_per_tick']:.1f} B a tick")
     if args.json:

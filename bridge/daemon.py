@@ -49,9 +49,8 @@ from contract.realtime import enter_realtime
 from contract.robot import ARM_JOINTS
 from contract.stops import ResetReply, StopLatch
 from contract.zenoh_io import CDR, JSON, Keys, open_session
-from controller.config import SafetyConfig
 from controller.robot_model import SawyerModel
-from controller.safety import SafetyLayer
+from controller.safety import CommandClamp
 from drivers.ati_netft.calibration import Calibration, resolve_calibration
 from drivers.ati_netft.client import NetFTClient, Sample
 from drivers.intera_udp.errors import InteraError
@@ -101,8 +100,8 @@ class BridgeDaemon:
         w = config.watchdog
         model = SawyerModel()
         self.model = model
-        self.safety = SafetyLayer(SafetyConfig(**vars(w.limits())), model.velocity_limit, model.acceleration_limit,
-                                  model.lower, model.upper, w.period_s)
+        self.safety = CommandClamp(w.limits(), model.velocity_limit, model.acceleration_limit, model.lower,
+                                   model.upper, w.period_s)
         self.sent = np.zeros(7)
         self.cmd: np.ndarray | None = None
         self.seen = InputTimes()
@@ -256,7 +255,7 @@ class BridgeDaemon:
         """Send the latest command through the clamps, now."""
         self._clamp_over_elapsed()
         q, J = self._tool_jacobian(link.arm)
-        self._send(link, self.safety.filter(self.sent, [(self.cmd - self.sent) / self.safety.ts], q, J))
+        self._send(link, self.safety.limit(self.sent, self.cmd, q, J))
 
     def _step(self, link: SawyerLink) -> None:
         """The periodic watchdog: latch a stop; ramp to zero while stopped or stale."""

@@ -221,7 +221,7 @@ class SiteConfig:
     """Move everything allocated during start-up out of the garbage collector's reach before the
     inputs start (``gc.freeze()``, without a collection first: that would be the stall itself). A full
     collection then scans only what came after: a process that has imported Pinocchio, Zenoh and the
-    compiled kernel (and compiled it, on a fresh install) can otherwise stall its event loop for a
+    compiled control law (and compiled it, on a fresh install) can otherwise stall its event loop for a
     third of a second, longer than the wrench watchdog."""
 
     def validate(self) -> None:

@@ -4,7 +4,7 @@ and how fast the wrench is put on Zenoh.
 Everything here is a plain object or function of monotonic times (s) handed in, so tests drive it
 with timestamps. :class:`bridge.daemon.BridgeDaemon` feeds it from the drivers and Zenoh, latches
 what it finds in a :class:`contract.stops.StopLatch`, and ramps the command down with
-:meth:`controller.safety.SafetyLayer.stop_step`.
+:meth:`controller.safety.CommandClamp.stop_step`.
 """
 
 from __future__ import annotations

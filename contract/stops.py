@@ -56,6 +56,8 @@ GUIDANCE: dict[str, tuple[str, str]] = {
                                f"jog the robot until the tool is inside its bounds, or enable `preposition` in the profile, {_RESET}"),
     "preposition_timeout": ("nothing to wait for: the reset tries the move again",
                             f"make sure nothing holds the arm back, {_RESET}"),
+    "singular_orientation": ("nothing to wait for: the reset pre-positions the tool away from pitch ±90°",
+                             f"jog the tool's pitch away from ±90° if the reset stops again, {_RESET}"),
 }
 """What clears each stop's cause, and the operator's next step; a code not listed gets a generic line."""
 

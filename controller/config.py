@@ -78,7 +78,7 @@ class GuardConfig:
     u_plus: float = 0.2
     """Switching gain u⁺; an active row decelerates at w·u⁺/K in its own units (rad/s² for joints)."""
     predictive: bool = True
-    """Predictive activation (see controller.levels.OneSideLevel): a row about to cross its bound
+    """Predictive activation (see controller.law.one_side): a row about to cross its bound
     within one tick is held on it, a row in force returns at the rate that reaches its bound within
     the tick, and the operator's push is held back by the barrier of ``safety.approach_time_s``."""
     reach: bool = True
@@ -162,7 +162,7 @@ class Level1Config:
     asg_window: int = 1
     """Relaxed commutation: ticks allowed to cross the boundary before W grows (§3.7); 1 = eq. (21)."""
     predictive: bool = True
-    """Predictive activation (not in the paper, see controller.levels.OneSideLevel): rows that the
+    """Predictive activation (not in the paper, see controller.law.one_side): rows that the
     lower levels would push across the boundary within one tick are taken by level 1 first, a row in
     force returns at the rate that reaches the bound within the tick, and the operator's push is
     held back by the barrier of ``safety.approach_time_s``. False gives the paper's level 1."""

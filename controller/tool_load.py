@@ -17,7 +17,7 @@ F_load − m·R_bᵀ·g. The centre of mass's acceleration is the backward diffe
 successive joint-state samples (the measured q̇ through the model's kinematics), low-passed at
 ``tool.load_accel_filter_hz`` (2 Hz): unfiltered, the differenced samples put ±0.3 N of noise on a
 0.75 kg load, and a person's guiding motions are slower than that. The inertia of faster motion (the
-elastic arm ringing at 25 Hz) stays in the wrench; level 2's σ̇ (controller.levels.WrenchThresholds)
+elastic arm ringing at 25 Hz) stays in the wrench; level 2's σ̇ (controller.law.constraints.level2_rows)
 is what keeps it from driving the push. Rotational inertia (I·ω̇) is left out: a plate turned at
 1 rad/s² puts < 1 mN·m on the sensor.
 

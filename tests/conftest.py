@@ -28,11 +28,15 @@ from hypothesis import settings
 
 
 @pytest.fixture(scope="session", autouse=True)
-def compiled_kernel() -> None:
-    """Compile (or load from the cache) the controller's kernel once, before the tests."""
+def compiled_law() -> None:
+    """Compile (or load from the cache) the control law once, before the tests: the controller's
+    tick and the bridge's command clamp."""
     from controller.core import CooperativeController
+    from controller.safety import CommandClamp
 
-    assert CooperativeController().kernel_unavailable is None
+    ctl = CooperativeController()
+    m = ctl.model
+    CommandClamp(ctl.config.safety, m.velocity_limit, m.acceleration_limit, m.lower, m.upper, ctl.ts)
 
 settings.register_profile("ci", max_examples=300, deadline=None)
 settings.register_profile("fuzz", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "100000")), deadline=None)

@@ -12,8 +12,8 @@ from contract.robot import NEUTRAL_POSE
 from controller.config import PROFILES_DIR, load_config
 from controller.core import CooperativeController, Phase, TickInputs
 from controller.errors import InputError
-from controller.reference import PseudoCodeController
-from sim_backend.kinematic import KinematicPlant, SpringOperator, run_push_release
+from oracle.reference import PseudoCodeController
+from sim_backend.world.kinematic import KinematicPlant, SpringOperator, run_push_release
 
 Q0 = np.array(NEUTRAL_POSE)
 
@@ -97,10 +97,9 @@ def test_the_paper_s_level_1_holds_at_the_speed_cap_once_the_push_is_what_the_li
 def test_commands_never_exceed_the_safety_limits_in_closed_loop(paper_push) -> None:
     ctl, log = paper_push
     cmd = log["dq_cmd"]
-    s = ctl.safety
     assert np.isfinite(cmd).all()
-    assert (np.abs(cmd) <= s.v_max + 1e-12).all()
-    assert (np.abs(np.diff(cmd, axis=0)) <= s.dv_max + 1e-12).all()
+    assert (np.abs(cmd) <= ctl.velocity_limit + 1e-12).all()
+    assert (np.abs(np.diff(cmd, axis=0)) <= ctl.acceleration_limit * ctl.ts + 1e-12).all()
     assert log["tool_speed"].max() <= ctl.config.safety.tool_speed_max_mps + 0.02  # measured, 30 Hz lag
 
 
@@ -122,7 +121,7 @@ def test_prepositioning_brings_experiment_2_into_its_bounds_then_engages() -> No
     err = [(rpy[0] - 210.0 + 180.0) % 360.0 - 180.0, rpy[1], rpy[2]]
     assert max(abs(e) for e in err) < 1.0
     acc = np.abs(np.diff(np.array(cmds), axis=0)) / ctl.ts
-    assert (acc <= ctl.safety.a_max + 1e-9).all()
+    assert (acc <= ctl.acceleration_limit + 1e-9).all()
 
 
 def test_prepositioning_disabled_refuses_to_engage_outside_the_bounds() -> None:
@@ -196,9 +195,9 @@ def test_fast_core_gives_the_same_command_as_the_pseudo_code_wherever_no_limit_b
         prev = ref.dq_c_prev.copy()
         a, status = fast.tick(TickInputs(plant.q.copy(), plant.dq.copy(), w, 0, 0, 0))
         b = ref.tick(plant.q.copy(), plant.dq.copy(), w)
-        sf = fast.safety
-        inside = (np.all(np.abs(status.qdd) < sf.a_max - 1e-9) and np.all(np.abs(a) < 0.9 * sf.v_max)
-                  and status.tool_speed_mps < 0.9 * sf.config.tool_speed_max_mps)
+        inside = (np.all(np.abs(status.qdd) < fast.acceleration_limit - 1e-9)
+                  and np.all(np.abs(a) < 0.9 * fast.velocity_limit)
+                  and status.tool_speed_mps < 0.9 * cfg.safety.tool_speed_max_mps)
         if inside and np.allclose(a, prev + fast.ts * status.qdd, rtol=0.0, atol=1e-12):  # no limit bound
             worst = max(worst, float(np.abs(a - b).max()))
             compared += 1

@@ -2,7 +2,7 @@
 wrist into its limit, and the joint velocity the levels use.
 
 The closed loop here is kinematic (joints follow the command through the 30 Hz lag of
-:class:`sim_backend.kinematic.KinematicPlant`) and the operator is a constant force, as a person
+:class:`sim_backend.world.kinematic.KinematicPlant`) and the operator is a constant force, as a person
 leaning on the handle: the controller follows at its speed cap until a limit stops it, so these
 runs spend most of their time with the limits binding.
 """
@@ -16,7 +16,7 @@ import pytest
 
 from controller.config import load_config
 from controller.core import CooperativeController, Phase, TickInputs
-from sim_backend.kinematic import KinematicPlant
+from sim_backend.world.kinematic import KinematicPlant
 
 TS = 0.02
 PUSH_S = 2.0
@@ -115,11 +115,13 @@ def test_a_constant_yaw_torque_keeps_roll_and_pitch_within_bound_and_band(yaw_ru
 def test_the_levels_see_the_last_command_plus_the_low_passed_deviation_of_the_measured_velocity() -> None:
     ctl = CooperativeController(load_config(overrides={"velocity_filter_hz": 5.0}))
     alpha = 1.0 - math.exp(-2.0 * math.pi * 5.0 * TS)
-    sent = np.linspace(-0.1, 0.1, 7)
-    ctl._sent = sent  # as if this had been the last command
-    first = ctl._estimate_velocity(sent + 0.01)
+    sent = np.linspace(-0.1, 0.1, 7)  # as if this had been the last command
+    first = ctl.velocity.filtered(sent + 0.01, sent)
     np.testing.assert_allclose(first, sent + 0.01, atol=1e-15)  # the first reading is taken as it is
-    second = ctl._estimate_velocity(sent + 0.03)
+    np.testing.assert_allclose(ctl.velocity.peek(sent + 0.03, sent), sent + 0.01 + alpha * 0.02, atol=1e-15)
+    second = ctl.velocity.filtered(sent + 0.03, sent)
     np.testing.assert_allclose(second, sent + 0.01 + alpha * 0.02, atol=1e-15)
+    assert np.array_equal(ctl.velocity.filtered(np.full(7, np.nan), sent), np.full(7, np.nan), equal_nan=True)
+    np.testing.assert_allclose(ctl.velocity.deviation, 0.01 + alpha * 0.02, atol=1e-15)  # NaN left out of it
     ctl.reset()
-    assert ctl._velocity_deviation is None
+    assert ctl.velocity.deviation is None

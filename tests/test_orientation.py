@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from controller.levels import OrientationBounds, TickContext
+from oracle.levels import OrientationBounds, TickContext
 from controller.orientation import matrix_from_rpy, rpy_from_matrix, rpy_rate_matrix_inverse, wrap_angle
 from controller.robot_model import KinematicState
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.priority import IDENTITY, PrioritySolver
+from oracle.priority import IDENTITY, PrioritySolver
 
 seeds = st.integers(0, 2**32 - 1)
 

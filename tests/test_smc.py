@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.priority import PrioritySolver
+from oracle.priority import PrioritySolver
 from controller.smc import AdaptiveSwitchingGain, chattering_bound, modified_constraint, pos
 
 

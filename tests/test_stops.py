@@ -12,6 +12,7 @@ import pytest
 from contract.stops import GUIDANCE, ResetReply, StopLatch
 from controller.config import SafetyConfig
 from controller.core import CooperativeController, TickInputs
+from controller.law.records import STOP_WORDS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -49,14 +50,13 @@ def test_reset_replies_round_trip_and_a_bad_one_is_named() -> None:
 
 
 def test_every_stop_code_the_processes_can_latch_has_words_for_the_operator() -> None:
-    sources = [REPO / "bridge/watchdog.py", REPO / "controller/safety.py", REPO / "controller/core.py"]
-    codes: set[str] = set()
+    sources = [REPO / "bridge/watchdog.py", REPO / "bridge/daemon.py"]
+    codes: set[str] = set(STOP_WORDS[1:])  # every stop the control law can latch
     for path in sources:
         text = path.read_text(encoding="utf-8")
         codes |= set(re.findall(r'(?:trigger|StopReason)\(\s*"([a-z_]+)"', text))
         codes |= set(re.findall(r'return "([a-z_]+)", \(?f?"', text))
         codes |= set(re.findall(r'cause = "([a-z_]+)",', text))
-    codes |= {"orientation_lost", "guard_violated"}  # named through the violation watches
     assert {"stale_wrench", "force_limit", "robot_estop", "stale_command", "preposition_timeout"} <= codes
     assert codes <= set(GUIDANCE), f"no guidance for {sorted(codes - set(GUIDANCE))}"
 

@@ -12,10 +12,11 @@ import pytest
 from contract.errors import ConfigError
 from controller.config import load_config
 from controller.core import CooperativeController, Phase, TickInputs
+from oracle.numpy_controller import NumpyController
 from controller.robot_model import SawyerModel
 from controller.tool_load import ToolLoad
-from sim_backend.physics import SawyerWorld, load_plant
-from sim_backend.robustness import matrix, run_cell
+from sim_backend.world.physics import SawyerWorld, load_plant
+from sim_backend.experiments.robustness import matrix, run_cell
 
 TS = 0.02
 
@@ -74,12 +75,12 @@ def test_a_tool_load_that_is_no_mass_is_refused_by_name() -> None:
         load_config(overrides={"tool.load_com_m": [0.0, math.nan, 0.0]})
 
 
-@pytest.mark.parametrize("compiled", [True, False], ids=["kernel", "numpy"])
-def test_a_wrench_that_reverses_every_tick_does_not_read_as_a_growing_force(compiled: bool) -> None:
+@pytest.mark.parametrize("oracle", [False, True], ids=["law", "numpy oracle"])
+def test_a_wrench_that_reverses_every_tick_does_not_read_as_a_growing_force(oracle: bool) -> None:
     """1.5 N along tool x, its sign flipped every tick: ‖F‖ stands below F_l,0 = 2 N. The paper's
     Ḟ·F/‖F‖ of the differenced F read 2‖F‖/Tₛ = 150 N/s here, φ = −0.5 + 0.05·150 > 0, and the force
     row pushed the tool along the shaking."""
-    ctl = CooperativeController(compiled=compiled)
+    ctl = NumpyController() if oracle else CooperativeController()
     q = np.radians(ctl.config.level4.q0_deg)
     for k in range(40):
         wrench = np.array([1.5 if k % 2 else -1.5, 0.0, 0.0, 0.0, 0.0, 0.0])

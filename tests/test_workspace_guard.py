@@ -11,8 +11,9 @@ import pytest
 
 from contract.errors import ConfigError
 from controller.config import GuardConfig, load_config
-from controller.core import CooperativeController, guard_constraints
-from controller.levels import (
+from controller.core import CooperativeController, Phase, TickInputs
+from oracle.numpy_controller import NumpyController, guard_constraints
+from oracle.levels import (
     FenceConstraint,
     RadiusConstraint,
     ReachConstraint,
@@ -108,7 +109,8 @@ def test_workspace_rows_join_the_guard_level_only_when_active() -> None:
                              "guard.fence_planes": [[0.0, 0.0, 1.0, 0.0]]})
     constraints, weights = guard_constraints(cfg.guard, MODEL)
     assert weights.shape == (14 + 3,)
-    ctl = CooperativeController(cfg)
+    assert CooperativeController(cfg).law.names("guard").rows[-3:] == ("reach", "radius", "plane0")
+    ctl = NumpyController(cfg)  # the rows one level gives, in the law's oracle
     guard = ctl.levels[0]
     assert guard.name == "guard" and guard.names[-3:] == ("reach", "radius", "plane0")
     A, b = guard.rows(context(np.array(NEUTRAL_POSE)))
@@ -190,7 +192,7 @@ def test_a_table_fence_is_never_crossed_by_a_downward_push(plant: str) -> None:
 
 def test_an_active_guard_row_is_met_exactly_before_the_transport_rows_get_what_is_left() -> None:
     cfg = load_config(None, {"guard.max_radius_m": 0.7, "level1.max_dev_deg": [0.1, 0.1, 0.1]})
-    ctl = CooperativeController(cfg)
+    ctl = NumpyController(cfg)  # the stack's rows and solve, in the law's oracle
     q = np.array([0.0, -0.45, 0.0, 0.8, 0.0, 1.2, 3.3161])  # 0.74 m from the shoulder: radius active
     kin = MODEL.kinematics(q)
     ctx = TickContext(kin, np.full(7, 0.05), np.array([30.0, 0, 0, 0, 0, 0]), np.zeros(6), kin.J @ np.full(7, 0.05),
@@ -203,13 +205,21 @@ def test_an_active_guard_row_is_met_exactly_before_the_transport_rows_get_what_i
 
 
 def test_a_violation_watch_fires_only_after_a_row_stays_past_its_allowance_for_its_hold_time() -> None:
-    from controller.safety import ViolationWatch
+    ctl = CooperativeController()
+    neutral = np.array(NEUTRAL_POSE)
+    tilted = neutral.copy()
+    tilted[5] += math.radians(4.0)  # roll 3° past level 1's 1° bound, past the 2° allowance
+    k = 0
 
-    watch = ViolationWatch(("roll", "radius"), np.array([math.radians(2.0), 0.03]), ("rad", "m"), 0.5)
+    def tick(q: np.ndarray):
+        nonlocal k
+        k += 1
+        return ctl.tick(TickInputs(q, np.zeros(7), np.zeros(6), k * 20_000_000, k * 20_000_000, k * 20_000_000))[1]
+
+    assert tick(neutral).phase is Phase.ENGAGED
     for _ in range(20):  # chattering across the bound: never continuously past the allowance
-        assert watch.update(np.array([math.radians(2.5), 0.0]), 0.02) is None
-        assert watch.update(np.array([0.0, 0.0]), 0.02) is None
-    message = None
-    for _ in range(30):
-        message = message or watch.update(np.array([0.0, 0.05]), 0.02)
-    assert message is not None and message.startswith("radius has been past its bound by more than 0.03 m")
+        assert tick(tilted).stop is None and tick(neutral).stop is None
+    held = [tick(tilted) for _ in range(30)]
+    first = next(i for i, st in enumerate(held) if st.stop is not None)
+    assert first == round(0.5 / ctl.ts) - 1  # the 25th tick past it: 0.5 s held
+    assert held[first].stop.detail.startswith("level1: roll has been past its bound by more than 2°")

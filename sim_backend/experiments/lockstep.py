@@ -64,7 +64,7 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
     wall0 = time.perf_counter()
     compute: list[float] = []
     guard_ticks: dict[str, int] = {}
-    v_allowed = ctrl.safety.v_max
+    v_allowed = ctrl.velocity_limit
     max_ratio = 0.0
     try:
         while w.time_s < max_s:
@@ -116,8 +116,8 @@ def _band_deg(ctrl: CooperativeController, config: ControllerConfig) -> dict[str
     """Eq. (20)'s chattering band of level 1 per constrained axis, in degrees, at the final gains."""
     from controller.smc import chattering_bound
 
-    for lv in ctrl.one_side:
-        if lv.name == "level1":
-            band = chattering_bound(ctrl.ts, lv.u_plus, lv.gains.gain)
-            return {n: math.degrees(float(b)) for n, b in zip(lv.names, band)}
-    return {}
+    if "level1" not in ctrl.law.levels:
+        return {}
+    lv = ctrl.level_state("level1")
+    band = chattering_bound(ctrl.ts, lv.u_plus, lv.weights)
+    return {n: math.degrees(float(b)) for n, b in zip(lv.names, band)}

@@ -95,12 +95,16 @@ and above the others it would hold back a tick)."""
 
 
 @functools.cache
-def _compile_controller_kernel() -> None:
-    """The controller process loads its compiled kernel from Numba's cache; on a fresh checkout it
-    is compiled here first (once per process), so the controller does not spend its start-up compiling."""
+def _compile_controller_law() -> None:
+    """The controller and the bridge load the compiled control law (the controller's tick, the
+    bridge's command clamp) from Numba's cache; on a fresh checkout it is compiled here first (once
+    per process), so neither spends its start-up compiling."""
     from controller.core import CooperativeController
+    from controller.safety import CommandClamp
 
-    CooperativeController()
+    ctl = CooperativeController()
+    m = ctl.model
+    CommandClamp(ctl.config.safety, m.velocity_limit, m.acceleration_limit, m.lower, m.upper, ctl.ts)
 
 
 @dataclass
@@ -129,7 +133,7 @@ class FullStack:
         """Start every process and the collecting session; raises StackError if one fails to start."""
         o, hub = self.opts, self.hub_endpoint
         loopback = '["tcp/127.0.0.1:0"]'
-        _compile_controller_kernel()
+        _compile_controller_law()
         rt = RT_PRIORITIES if o.realtime and realtime_permitted(max(RT_PRIORITIES.values())) else None
         if o.hub == "router":
             self.procs["router"] = cli_process("router", "--listen", hub,

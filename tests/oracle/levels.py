@@ -1,4 +1,6 @@
-"""The priority levels: each builds the rows (A, b) of its acceleration equality A·q̈_c = b.
+"""Test oracle (the numpy statement of :mod:`controller.law.constraints` and :mod:`controller.law.one_side`).
+
+The priority levels: each builds the rows (A, b) of its acceleration equality A·q̈_c = b.
 
 One-side levels (the joint-limit guard, level 1 orientation bounds, level 2 force guidance) are
 stacks of *constraint objects*; each constraint returns its original constraint values σ, their
@@ -18,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.kernel import BARRIER_SLACK
+from controller.law.records import BARRIER_SLACK
 from controller.orientation import wrap_angle
-from controller.priority import IDENTITY
+from oracle.priority import IDENTITY
 from controller.robot_model import KinematicState
 from controller.smc import AdaptiveSwitchingGain, modified_constraint
 

@@ -1,4 +1,6 @@
-"""Smooth pre-positioning into the allowed region before the SMC engages (paper §3.4, §8.2 vii).
+"""Test oracle (the numpy statement of :mod:`controller.law.preposition`).
+
+Smooth pre-positioning into the allowed region before the SMC engages (paper §3.4, §8.2 vii).
 
 The one-side SMC assumes the state starts inside the allowed region; started 90° away (experiment 2)
 its level-1 gains would be far too aggressive. This move turns the tool toward the level-1
@@ -20,7 +22,7 @@ import numpy as np
 
 from controller.config import PrepositionConfig
 from controller.orientation import wrap_angle
-from controller.priority import IDENTITY, PrioritySolver
+from oracle.priority import IDENTITY, PrioritySolver
 from controller.robot_model import KinematicState
 
 

@@ -4,12 +4,12 @@ It follows lines 1–26 one by one: constraint vectors with zero rows for the in
 ``np.linalg.pinv`` for every pseudoinverse (lines 17–23) and the projectors built as
 N ← N·(I − X⁺X). Two deliberate differences from the printed text, both errata the project fixes
 everywhere: line 16 uses K₄,ₚ (eq. 43) instead of K₄,ᵥ, and the level-2 matrix carries the sign
-derived from F = K_s·(p_hand − p_tool) (see :class:`controller.levels.LinearForceThreshold`).
-The same safety layer filters the command. There is no joint-limit guard and no predictive
+derived from F = K_s·(p_hand − p_tool) (see ``tests/oracle/levels.py``).
+The oracle's safety layer (``tests/oracle/safety.py``) filters the command. There is no joint-limit guard and no predictive
 activation: compare it with a :class:`~controller.core.CooperativeController` configured with
 ``guard.enabled = false`` and ``level1.predictive = false``.
 
-Its uses are the benchmark's baseline and an independent cross-check of the fast core; it is not
+Its uses are the benchmark's baseline and an independent cross-check of the law; it is not
 meant to drive a robot (the projector's truncation is NumPy's, relative to each product's own
 largest singular value).
 """
@@ -23,7 +23,7 @@ import numpy as np
 from controller.config import AXES, ControllerConfig
 from controller.orientation import wrap_angle
 from controller.robot_model import SawyerModel
-from controller.safety import SafetyLayer
+from oracle.safety import SafetyLayer
 
 
 class PseudoCodeController:

@@ -1,4 +1,6 @@
-"""Task-priority redundancy resolution, eqs. (6)–(7) of the paper.
+"""Test oracle (the numpy statement of :mod:`controller.law.stack`).
+
+Task-priority redundancy resolution, eqs. (6)–(7) of the paper.
 
 For levels i = 1…M with equalities Aᵢ·q̈ = bᵢ (highest priority first):
 

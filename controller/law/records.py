@@ -1,0 +1,173 @@
+"""The control law's records: the model (constants), the data (state and workspace) and a tick's status.
+
+As Pinocchio splits ``Model`` from ``Data``, the law keeps what never changes after construction
+apart from what a tick reads and writes:
+
+* :data:`MODEL`: the kinematic chain, the levels' gains and bounds, the safety limits and the
+  pre-positioning move (built from a :class:`controller.config.ControllerConfig` by
+  :func:`controller.law.model.build_model_record`);
+* :data:`DATA`: everything a tick carries to the next (phase, the latched stop, the last command,
+  the filtered wrench, the adaptive gains, the one-side levels' σ, φ and gradients, the violation
+  clocks, the pre-positioning move), the tick's outputs, and the scratch space, so that a tick
+  allocates nothing;
+* :data:`STATUS`: the part of the data a tick's status reports, copied out once per tick.
+
+Each is a NumPy structured dtype used as a one-element array (:func:`new_record`), so that compiled
+functions take it by reference. One-side levels occupy fixed *slots* (:data:`GUARD`, :data:`LEVEL1`,
+:data:`LEVEL2`) of up to :data:`MAX_ROWS` constraint rows each. Units are SI (rad, m, s, N) and
+frames are those of ``docs/architecture.md``.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+NQ = 7
+"""Joints of the arm (the law is specialised to the Sawyer's seven)."""
+
+MAX_ROWS = 32
+"""Constraint rows per one-side level: 14 joint limits, reach, radius and up to 16 fences."""
+
+MAX_FENCES = MAX_ROWS - 2 * NQ - 2
+"""Fence planes the guard takes besides its joint limits, reach and radius rows."""
+
+MAX_LEVELS = 5
+"""Levels of the stack: guard, 1, 2, 3 (speed), 4 (home)."""
+
+GUARD, LEVEL1, LEVEL2 = 0, 1, 2
+"""Slots of the one-side levels."""
+
+ONE_SIDE, SPEED, HOME = 0, 1, 2
+"""Kinds of level in the stack."""
+
+MAX_PREDICTIVE_PASSES = 2
+"""Re-solves allowed per tick for predictive activation (each adds rows; two cover the cases seen)."""
+
+BARRIER_SLACK = 1e-9
+"""Below this, a block's share in a joint (rad/s²) or a push's change of a row's rate does not
+count against a bound: a push in the null space of a row in force, or a block's share in a joint
+that the others hold, is 0 up to round-off, and round-off on either side of 0 must not decide
+between admitting a block and stopping it. Likewise a row is predicted to switch on only when φ̂
+passes this (the barrier brings rows to φ̂ = 0 exactly, where round-off would pick the side), and
+a command passes the limits' fast path up to it (a joint held on its bound sits there exactly)."""
+
+# Phases (DATA.phase).
+NOT_STARTED = -1
+"""No tick since construction or since a reset: the next one decides between the two below."""
+PREPOSITIONING, ENGAGED, STOPPED = 0, 1, 2
+
+# Stop codes (DATA.stop_code; a tick returns the code it latched, or NO_STOP). Their words are
+# STOP_WORDS, in the same order.
+NO_STOP = 0
+NON_FINITE_JOINT_STATE = 1
+NON_FINITE_WRENCH = 2
+STALE_JOINT_STATE = 3
+STALE_WRENCH = 4
+FORCE_LIMIT = 5
+NON_FINITE_COMMAND = 6
+GUARD_VIOLATED = 7
+ORIENTATION_LOST = 8
+OUTSIDE_ALLOWED_REGION = 9
+PREPOSITION_TIMEOUT = 10
+SINGULAR_ORIENTATION = 11
+
+STOP_WORDS = (
+    "", "non_finite_joint_state", "non_finite_wrench", "stale_joint_state", "stale_wrench", "force_limit",
+    "non_finite_command", "guard_violated", "orientation_lost", "outside_allowed_region", "preposition_timeout",
+    "singular_orientation",
+)
+"""The stop codes' words (``StopReason.code``), indexed by code."""
+
+_B = MAX_ROWS * (MAX_PREDICTIVE_PASSES + 1)  # rows of a level with its predicted rows
+_S = 3  # one-side slots
+
+MODEL = np.dtype([
+    # kinematic chain: joint i's placement in its parent (R, p), its axis, the tool in joint 7
+    ("chain_R", "f8", (NQ, 3, 3)), ("chain_p", "f8", (NQ, 3)), ("axis", "f8", (NQ, 3)),
+    ("tool_R", "f8", (3, 3)), ("tool_p", "f8", (3,)),
+    ("ts", "f8"), ("rank_tol", "f8"), ("filter_alpha", "f8"),
+    # the stack, highest first: kind, one-side slot, truncation tolerance
+    ("n_levels", "i8"), ("kind", "i8", (MAX_LEVELS,)), ("slot", "i8", (MAX_LEVELS,)),
+    ("tol", "f8", (MAX_LEVELS,)), ("protected", "i8"),
+    # one-side slots: rows, K, initial W, μ·Tₛ, floor, window, u⁺, predictive, adaptive
+    ("present", "u1", (_S,)), ("m", "i8", (_S,)), ("k", "f8", (_S, MAX_ROWS)),
+    ("w0", "f8", (_S, MAX_ROWS)), ("mu_ts", "f8", (_S, MAX_ROWS)), ("w_floor", "f8", (_S, MAX_ROWS)),
+    ("window", "i8", (_S,)), ("u_plus", "f8", (_S,)), ("predictive", "u1", (_S,)), ("adaptive", "u1", (_S,)),
+    # guard: joint limits with the margin, reach, radius, fences
+    ("jl_upper", "f8", (NQ,)), ("jl_lower", "f8", (NQ,)),
+    ("reach", "b1"), ("reach_floor", "f8"), ("reach_length", "f8"), ("reach_skip", "f8"),
+    ("radius", "b1"), ("max_radius", "f8"), ("shoulder0", "f8", (3,)),
+    ("n_fences", "i8"), ("fence_n", "f8", (MAX_ROWS, 3)), ("fence_d", "f8", (MAX_ROWS,)),
+    # level 1 (axes, references, bounds) and level 2 (thresholds)
+    ("l1_axes", "i8", (3,)), ("l1_ref", "f8", (3,)), ("l1_dev", "f8", (3,)),
+    ("f_threshold", "f8"), ("t_threshold", "f8"), ("guide_yaw", "b1"),
+    # levels 3 and 4
+    ("k3_v", "f8"), ("u3_plus", "f8"), ("q0", "f8", (NQ,)), ("k4_v", "f8"), ("k4_p", "f8"),
+    # safety layer and the input checks
+    ("limits", "f8", (6, NQ)), ("tool_speed_max", "f8"),  # rows: controller.law.limits.V_MAX …
+    ("approach_time", "f8"), ("reserve", "f8"),
+    ("force_limit", "f8"), ("joint_timeout", "f8"), ("wrench_timeout", "f8"),
+    # violation watches (guard and level 1)
+    ("watch", "u1", (_S,)), ("allowance", "f8", (_S, MAX_ROWS)), ("hold_s", "f8"),
+    # pre-positioning (§3.4): per axis whether level 1 constrains it, its reference and bound;
+    # gains, rate and acceleration limits, the done test, the timeout, the pull toward q0
+    ("pp_enabled", "u1"), ("pp_axis", "u1", (3,)), ("pp_ref", "f8", (3,)), ("pp_dev", "f8", (3,)),
+    ("pp_gain", "f8"), ("pp_position_gain", "f8"), ("pp_rate_max", "f8"), ("pp_step_max", "f8"),
+    ("pp_done_fraction", "f8"), ("pp_timeout", "f8"), ("pp_home_gain", "f8"),
+])
+"""The law's constants (one record). Flag arrays are u1: Numba takes no bool sub-arrays."""
+
+DATA = np.dtype([
+    # carried from tick to tick
+    ("phase", "i8"), ("stopped", "u1"), ("stop_code", "i8"), ("stop_count", "i8"),
+    ("dq_cmd", "f8", (NQ,)), ("wrench_prev", "f8", (6,)), ("has_wrench_prev", "b1"),
+    ("gain", "f8", (_S, MAX_ROWS)), ("run", "i8", (_S, MAX_ROWS)), ("since", "f8", (_S, MAX_ROWS)),
+    ("sigma", "f8", (_S, MAX_ROWS)), ("sigma_dot", "f8", (_S, MAX_ROWS)), ("phi", "f8", (_S, MAX_ROWS)),
+    ("active", "u1", (_S, MAX_ROWS)), ("predicted", "u1", (_S, MAX_ROWS)), ("G", "f8", (_S, MAX_ROWS, NQ)),
+    ("rate_prev", "f8", (_S, MAX_ROWS)), ("drift", "f8", (_S, MAX_ROWS)), ("horizon", "f8", (_S, MAX_ROWS)),
+    ("rate_sent", "f8", (_S, MAX_ROWS)), ("has_sent", "u1", (_S,)),
+    # the pre-positioning move: where it holds the tool (m), its RPY target, its RPY rate, its time
+    ("pp_start", "f8", (3,)), ("pp_target", "f8", (3,)), ("pp_rate", "f8", (3,)), ("pp_elapsed", "f8"),
+    # outputs of the tick
+    ("out", "f8", (NQ,)), ("qdd", "f8", (NQ,)), ("contrib", "f8", (MAX_LEVELS, NQ)), ("solved", "u1"),
+    ("rpy", "f8", (3,)), ("tool_speed", "f8"), ("watch_row", "i8"),
+    # kinematics at q
+    ("position", "f8", (3,)), ("R", "f8", (3, 3)), ("J", "f8", (6, NQ)), ("Jn", "f8", (6, NQ)),
+    ("Jw", "f8", (6, NQ)), ("joint_p", "f8", (NQ, 3)), ("joint_z", "f8", (NQ, 3)),
+    ("wrench_f", "f8", (6,)), ("wrench_rate", "f8", (6,)), ("p_dot", "f8", (6,)),
+    # scratch: rows per one-side slot, the solver, the reach constraint, the safety filter
+    ("A", "f8", (_S, _B, NQ)), ("b", "f8", (_S, _B)), ("rows", "i8", (_S,)),
+    ("b3", "f8", (6,)), ("b4", "f8", (NQ,)),
+    ("N", "f8", (NQ, NQ)), ("keep", "f8", (NQ, NQ)), ("Bm", "f8", (_B, NQ)), ("M", "f8", (_B, _B)),
+    ("U", "f8", (_B, _B)), ("lam", "f8", (_B,)), ("res", "f8", (_B,)), ("v7", "f8", (NQ,)),
+    ("A6", "f8", (6, NQ)), ("M6", "f8", (6, 6)), ("U6", "f8", (6, 6)), ("lam6", "f8", (6,)),
+    ("W_reach", "f8", (6, 6)), ("W_speed", "f8", (6, 6)), ("warm", "u1", (2,)),
+    ("grad", "f8", (NQ,)), ("c3", "f8", (NQ, 3)), ("acc3", "f8", (3,)),
+    ("x", "f8", (NQ,)), ("lo", "f8", (NQ,)), ("hi", "f8", (NQ,)), ("v_up", "f8", (NQ,)),
+    ("v_down", "f8", (NQ,)), ("cand", "f8", (NQ,)), ("brake", "f8", (NQ,)), ("delta", "f8", (NQ,)),
+    ("q_safe", "f8", (NQ,)), ("p_dot_d", "f8", (6,)),
+    # the admission blocks
+    ("qdd0", "f8", (NQ,)), ("total", "f8", (NQ,)), ("high", "f8", (NQ,)),
+    ("blk_rest", "f8", (NQ,)), ("blk_push", "f8", (NQ,)), ("lo_t", "f8", (NQ,)), ("hi_t", "f8", (NQ,)),
+    ("v_up_t", "f8", (NQ,)), ("v_down_t", "f8", (NQ,)),
+])
+"""The law's state and workspace (one record): see the module docstring."""
+
+STATUS = np.dtype([
+    ("phi", "f8", (_S, MAX_ROWS)), ("sigma", "f8", (_S, MAX_ROWS)), ("active", "u1", (_S, MAX_ROWS)),
+    ("predicted", "u1", (_S, MAX_ROWS)), ("gain", "f8", (_S, MAX_ROWS)),
+    ("contrib", "f8", (MAX_LEVELS, NQ)), ("qdd", "f8", (NQ,)), ("rpy", "f8", (3,)),
+    ("in_force", "i8", (_S,)), ("solved", "u1"),
+])
+"""What a tick's status reports (one record, copied once per tick): a compact subset of DATA."""
+
+
+def new_record(dtype: np.dtype) -> np.ndarray:
+    """A zeroed record of ``dtype`` as a one-element array (compiled functions take arrays: records
+    passed by value would be copies)."""
+    return np.zeros(1, dtype=dtype)
+
+
+jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+"""How every function of the law is compiled: cached on disk, without the GIL, IEEE arithmetic."""

@@ -1,0 +1,1 @@
+"""Test oracles: other statements of the control law, which the production law is tested against."""
