@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 from contract.errors import ConfigError
 from contract.zenoh_io import ZenohConfig
-from controller.config import SafetyLimits
+from contract.limits import SafetyLimits
 
 
 def _ip(host: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:

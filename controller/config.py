@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from contract.errors import ConfigError
+from contract.limits import SafetyLimits
 from contract.settings import load_toml
 
 PROFILES_DIR: Path = Path(__file__).resolve().parent / "profiles"
@@ -252,35 +253,6 @@ class Level4Config:
         _non_negative("k_p", self.k_p)
         if len(self.q0_deg) != 7:
             raise ConfigError("q0_deg", f"needs 7 joint angles, got {len(self.q0_deg)}")
-
-
-@dataclass(frozen=True)
-class SafetyLimits:
-    """The limits the controller's safety layer and the bridge's watchdogs both enforce: one
-    definition, so the two cannot drift apart (``[safety]`` of a profile, ``[watchdog]`` of a site)."""
-
-    speed_ratio: float = 0.5
-    """Fraction of the URDF joint velocity and acceleration limits the command may use, in (0, 1]."""
-    tool_speed_max_mps: float = 0.25
-    """Cap on the tool's linear speed (m/s); 0.25 is ISO 10218-1's hand-guiding limit."""
-    force_limit_n: float = 40.0
-    """Protective stop when the linear force magnitude exceeds this (N)."""
-    joint_state_timeout_s: float = 0.1
-    """Protective stop when the joint states are older than this (s)."""
-    wrench_timeout_s: float = 0.1
-    """Protective stop when the wrench is older than this (s)."""
-
-    def validate(self) -> None:
-        if not 0.0 < self.speed_ratio <= 1.0:
-            raise ConfigError("speed_ratio", f"must be in (0, 1], got {self.speed_ratio}")
-        _positive("tool_speed_max_mps", self.tool_speed_max_mps)
-        _positive("force_limit_n", self.force_limit_n)
-        _positive("joint_state_timeout_s", self.joint_state_timeout_s)
-        _positive("wrench_timeout_s", self.wrench_timeout_s)
-
-    def limits(self) -> SafetyLimits:
-        """These limits alone (to build the other side's configuration from)."""
-        return SafetyLimits(**{f.name: getattr(self, f.name) for f in dataclasses.fields(SafetyLimits)})
 
 
 @dataclass(frozen=True)

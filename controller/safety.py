@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.config import SafetyLimits
+from contract.limits import SafetyLimits
 from controller.law.limits import A_MAX, V_MAX, clamp, limits_array, ramp_down
 from controller.law.records import NQ
 

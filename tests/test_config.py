@@ -39,9 +39,12 @@ def test_every_field_is_documented_in_the_source() -> None:
     for section in dataclasses.fields(ControllerConfig):
         cls = section.type if isinstance(section.type, type) else getattr(module, str(section.type), None)
         fields = dataclasses.fields(cls) if cls is not None and dataclasses.is_dataclass(cls) else [section]
+        # a field inherited from a base in another module (contract.limits.SafetyLimits) is documented there
+        text = source if cls is None else source + "".join(
+            inspect.getsource(base) for base in cls.__mro__[1:] if dataclasses.is_dataclass(base))
         for f in fields:
-            line = next(ln for ln in source.splitlines() if ln.strip().startswith(f"{f.name}:"))
-            after = source.split(line, 1)[1].lstrip()
+            line = next(ln for ln in text.splitlines() if ln.strip().startswith(f"{f.name}:"))
+            after = text.split(line, 1)[1].lstrip()
             assert after.startswith('"""'), f"{f.name} has no docstring"
 
 
@@ -116,7 +119,7 @@ def test_a_joint_state_rate_the_robot_would_ignore_is_refused_naming_the_field()
 
 def test_the_bridge_and_the_controller_enforce_one_set_of_safety_limits() -> None:
     from bridge.site_config import WatchdogConfig
-    from controller.config import SafetyLimits
+    from contract.limits import SafetyLimits
 
     assert WatchdogConfig().limits() == SafetyConfig().limits() == SafetyLimits()
     site = load_toml(WatchdogConfig, None, {"speed_ratio": 0.3, "force_limit_n": 30.0})
