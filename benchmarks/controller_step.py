@@ -104,20 +104,20 @@ def allocations(config, inputs) -> dict[str, float]:
     from controller.law.tick import tick as law_tick
 
     @numba.njit
-    def nothing(M, D, T, q, dq, w, a, b):
+    def nothing(M, D, T, q, dq, w, a, b, n, raw):
         return 0
 
     ctl = CooperativeController(config)
     ticks = [TickInputs(q, dq, w, 0, 0, 0) for q, dq, w in inputs]
     for x in ticks[:5]:
         ctl.tick(x)
-    nothing(ctl._M, ctl._D, ctl._T, ticks[0].q, ticks[0].dq, ticks[0].wrench, 0.0, 0.0)
+    nothing(ctl._M, ctl._D, ctl._T, ticks[0].q, ticks[0].dq, ticks[0].wrench, 0.0, 0.0, 0, True)
     a0 = rtsys.get_allocation_stats().alloc
     for x in ticks[5:]:
-        law_tick(ctl._M, ctl._D, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
+        law_tick(ctl._M, ctl._D, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0, 0, True)
     a1 = rtsys.get_allocation_stats().alloc
     for x in ticks[5:]:
-        nothing(ctl._M, ctl._D, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0)
+        nothing(ctl._M, ctl._D, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0, 0, True)
     a2 = rtsys.get_allocation_stats().alloc
     n = len(ticks) - 5
     tracemalloc.start()

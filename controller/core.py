@@ -3,11 +3,11 @@
 The law itself (:mod:`controller.law`) is compiled and works on records; this module builds them
 from a configuration, feeds each tick its inputs, and puts what happened in words and arrays:
 
-0. q̇ from the position samples and q̇ for the levels (:mod:`controller.estimation`), and the
-   tool's own weight and inertia out of the wrench (:mod:`controller.tool_load`, if its mass is
-   configured): estimation, before the law;
-1. the law's tick (:func:`controller.law.tick.tick`): the input checks, the kinematics, the phase
-   (pre-positioning, engaged, stopped), the levels, the solve and the safety layer;
+0. the tool's own weight and inertia out of the wrench (:mod:`controller.tool_load`, if its mass is
+   configured), on the velocity differenced from the positions;
+1. the law's tick (:func:`controller.law.tick.tick`): q̇ from the samples, the input checks, the
+   kinematics, the phase (pre-positioning, engaged, stopped), the levels, the solve and the safety
+   layer;
 2. a stop the tick latched, put in words (:class:`controller.safety.StopReason`), and the tick's
    status (:class:`TickStatus`).
 
@@ -27,10 +27,11 @@ import numpy as np
 
 from controller.config import ControllerConfig, default_config
 from controller.errors import InputError
-from controller.estimation import VelocityEstimate
 from controller.law import records
+from controller.law.limits import A_MAX, V_MAX
 from controller.law.model import LawModel, build_law_model, new_data, reset_data, reset_stop
 from controller.law.records import STATUS, new_record
+from controller.law.estimation import velocity_estimate
 from controller.law.tick import inputs_problem, tick as law_tick
 from controller.robot_model import SawyerModel, model_with_tool
 from controller.safety import StopReason
@@ -258,8 +259,6 @@ class CooperativeController:
             (lv.name, lv.rows, lv.slot, len(lv.rows), lv.u_plus) for lv in self.law.one_side))
         t = self.config.tool
         self.tool_load = ToolLoad(self.model, t.load_mass_kg, t.load_com_m, t.load_accel_filter_hz)
-        self.velocity = VelocityEstimate(self.config)
-        """q̇ for the law from the joint-state samples (:mod:`controller.estimation`)."""
         self.stop_reason: StopReason | None = None
         """The latched protective stop in words, or None."""
         self._warm_up()
@@ -273,10 +272,11 @@ class CooperativeController:
         for phase in (records.NOT_STARTED, records.ENGAGED):
             D = new_data(self.law)
             D[0]["phase"] = phase
-            law_tick(self._M, D, new_record(STATUS), home, np.zeros(self.n), np.zeros(6), 0.0, 0.0)
+            law_tick(self._M, D, new_record(STATUS), home, np.zeros(self.n), np.zeros(6), 0.0, 0.0, 0, True)
+        velocity_estimate(self._M, new_data(self.law), home, np.zeros(self.n), 0, True, False)
         inputs_problem(self._M, home, np.zeros(self.n), np.zeros(6), 0.0, 0.0)
-        law_tick.disable_compile()
-        inputs_problem.disable_compile()
+        for fn in (law_tick, velocity_estimate, inputs_problem):
+            fn.disable_compile()
 
     @property
     def phase(self) -> Phase | None:
@@ -296,12 +296,12 @@ class CooperativeController:
     @property
     def velocity_limit(self) -> np.ndarray:
         """The joints' velocity limits the command keeps (rad/s, the speed ratio applied)."""
-        return self._M[0]["limits"][0].copy()
+        return self._M[0]["limits"][V_MAX].copy()
 
     @property
     def acceleration_limit(self) -> np.ndarray:
         """The joints' acceleration limits the command keeps (rad/s², the speed ratio applied)."""
-        return self._M[0]["limits"][1].copy()
+        return self._M[0]["limits"][A_MAX].copy()
 
     def level_state(self, name: str) -> LevelSnapshot:
         """One-side level ``name``'s state as of the last tick (σ, φ, the rows in force, W)."""
@@ -316,8 +316,6 @@ class CooperativeController:
         start, no stop latched, the next tick a first one."""
         reset_data(self.law, self._D)
         self.stop_reason = None
-        self._sent = np.zeros(self.n)  # the last command
-        self.velocity.reset()
         self.tool_load.reset()
 
     def sensor_biased(self, q: np.ndarray) -> None:
@@ -328,16 +326,22 @@ class CooperativeController:
     def tick(self, inputs: TickInputs) -> tuple[np.ndarray, TickStatus]:
         """Run one control period and return (q̇_c to send in rad/s, status)."""
         t0 = time.perf_counter_ns()
-        q = inputs.q
-        dq, wrench = estimate(inputs, self.n, self.velocity, self.tool_load, self._sent)
+        q, dq, wrench = inputs.q, inputs.dq, inputs.wrench
+        if q.shape != (self.n,) or dq.shape != (self.n,) or wrench.shape != (6,):
+            raise InputError(f"tick needs q and dq of shape ({self.n},) and a wrench of shape (6,), "
+                             f"got {q.shape}, {dq.shape}, {wrench.shape}")
+        sample_ns = int(inputs.joint_stamp_ns if inputs.joint_sample_ns is None else inputs.joint_sample_ns)
+        raw = True  # the law differences the reported velocity itself
+        if self.tool_load.enabled:  # on the velocity of the samples, before the filter around the command
+            dq = self._differenced(q, dq, sample_ns)
+            wrench = self.tool_load.operator_wrench(q, dq, wrench, sample_ns)
+            raw = False
         joint_age_s = (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9
         wrench_age_s = (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9
-        code = self._call(self._D, self._T, q, dq, wrench, joint_age_s, wrench_age_s)
+        code = self._call(self._D, q, dq, sample_ns, raw, wrench, joint_age_s, wrench_age_s, self._T)
         if code != records.NO_STOP:
-            self.stop_reason = self._describe(code, q, dq, wrench, joint_age_s, wrench_age_s)
-        out = self._out.copy()
-        self._sent = out
-        return out, _RecordStatus(
+            self.stop_reason = self._describe(code, wrench, joint_age_s, wrench_age_s)
+        return self._out.copy(), _RecordStatus(
             self._T_bytes.copy(), self._meta, self._in_force.tolist(), _PHASES[int(self._D[0]["phase"])],
             float(self._tool_speed[0]), self.stop_reason, self.stop_count, (time.perf_counter_ns() - t0) * 1e-3,
             self.ts,
@@ -352,23 +356,39 @@ class CooperativeController:
         :meth:`tick` returns what it would have returned without it."""
         if self.tool_load.enabled:  # its kinematics too; the model's data is scratch between calls
             self.model.point_velocity(inputs.q, inputs.dq, self.tool_load.com)
-        dq = inputs.dq if self.velocity.alpha == 1.0 else self.velocity.peek(inputs.dq, self._sent)
         np.copyto(self._D_scratch, self._D)
-        self._call(self._D_scratch, self._T_scratch, inputs.q, dq, inputs.wrench,
-                   (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9, (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9)
+        sample_ns = int(inputs.joint_stamp_ns if inputs.joint_sample_ns is None else inputs.joint_sample_ns)
+        self._call(self._D_scratch, inputs.q, inputs.dq, sample_ns, True, inputs.wrench,
+                   (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9, (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9,
+                   self._T_scratch)
 
-    def _call(self, D: np.ndarray, T: np.ndarray, q: np.ndarray, dq: np.ndarray, wrench: np.ndarray,
-              joint_age_s: float, wrench_age_s: float) -> int:
-        """The law's tick on these records; inputs of another dtype or layout (the law is compiled
-        for contiguous float64 only) are converted first."""
+    def differenced_velocity(self, q: np.ndarray, dq: np.ndarray, sample_ns: int) -> np.ndarray:
+        """The velocity from this position sample and the last one (rad/s), as the tick's step 0 takes
+        it (:func:`controller.law.estimation.differenced`; the reported ``dq`` where the profile or the
+        stamps say so). It advances the estimate's memory, as a tick would."""
+        return self._differenced(q, dq, int(sample_ns))
+
+    def _call(self, D: np.ndarray, q: np.ndarray, dq: np.ndarray, sample_ns: int, raw: bool, wrench: np.ndarray,
+              joint_age_s: float, wrench_age_s: float, T: np.ndarray) -> int:
+        """The law's tick over the model record, ``D`` and ``T``; returns its stop code. Inputs of
+        another dtype or layout (the law is compiled for contiguous float64 only) are converted first."""
         try:
-            return law_tick(self._M, D, T, q, dq, wrench, joint_age_s, wrench_age_s)
+            return law_tick(self._M, D, T, q, dq, wrench, joint_age_s, wrench_age_s, sample_ns, raw)
         except TypeError:
             q, dq, wrench = (np.ascontiguousarray(x, dtype=float) for x in (q, dq, wrench))
-            return law_tick(self._M, D, T, q, dq, wrench, float(joint_age_s), float(wrench_age_s))
+            return law_tick(self._M, D, T, q, dq, wrench, float(joint_age_s), float(wrench_age_s), sample_ns, raw)
 
-    def _describe(self, code: int, q: np.ndarray, dq: np.ndarray, wrench: np.ndarray, joint_age_s: float,
-                  wrench_age_s: float) -> StopReason:
+    def _differenced(self, q: np.ndarray, dq: np.ndarray, sample_ns: int) -> np.ndarray:
+        """The estimate's first step alone (differenced, not filtered), a copy; inputs converted as
+        :meth:`_call` does."""
+        try:
+            velocity_estimate(self._M, self._D, q, dq, sample_ns, True, False)
+        except TypeError:
+            q, dq = (np.ascontiguousarray(x, dtype=float) for x in (q, dq))
+            velocity_estimate(self._M, self._D, q, dq, sample_ns, True, False)
+        return self._D[0]["v_est"].copy()
+
+    def _describe(self, code: int, wrench: np.ndarray, joint_age_s: float, wrench_age_s: float) -> StopReason:
         """The stop the law latched with ``code``, in words."""
         word = records.STOP_WORDS[code]
         if code <= records.FORCE_LIMIT:
@@ -416,29 +436,6 @@ class CooperativeController:
         """Clear a latched protective stop; the next tick re-decides between pre-positioning and engaging."""
         reset_stop(self._D)
         self.stop_reason = None
-        self.velocity.deviation = None
-
-
-def estimate(inputs: TickInputs, n: int, velocity: VelocityEstimate, tool_load: ToolLoad,
-             sent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A tick's step 0, before the law: (q̇ for the law in rad/s, the operator's wrench in the tool
-    frame) from the inputs, the estimators' state and the last command ``sent`` (rad/s).
-
-    Raises:
-        InputError: q, dq or the wrench has the wrong shape.
-    """
-    q, dq, wrench = inputs.q, inputs.dq, inputs.wrench
-    if q.shape != (n,) or dq.shape != (n,) or wrench.shape != (6,):
-        raise InputError(f"tick needs q and dq of shape ({n},) and a wrench of shape (6,), "
-                         f"got {q.shape}, {dq.shape}, {wrench.shape}")
-    sample_ns = inputs.joint_stamp_ns if inputs.joint_sample_ns is None else inputs.joint_sample_ns
-    if velocity.from_positions:
-        dq = velocity.differenced(q, dq, sample_ns)
-    if tool_load.enabled:  # on the velocity of the samples, before the filter around the command
-        wrench = tool_load.operator_wrench(q, dq, wrench, sample_ns)
-    if velocity.alpha != 1.0:
-        dq = velocity.filtered(dq, sent)
-    return dq, wrench
 
 
 def _input_detail(code: int, config: ControllerConfig, wrench: np.ndarray, joint_age_s: float,

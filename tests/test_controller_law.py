@@ -246,7 +246,7 @@ def run_random(seed: int, seconds: float = 5.0) -> RandomRun:
     plant = KinematicPlant(q=np.clip(q0, lo, hi), bandwidth_hz=30.0)
     run = RandomRun(stops={}, phases={}, rows={})
     ts_ns = int(round(cfg.ts_s * 1e9))
-    push, next_step = np.zeros(6), 0
+    push, next_step, latched = np.zeros(6), 0, 0
     for k in range(int(seconds / cfg.ts_s)):
         if k >= next_step:  # a step in the push
             push = np.concatenate([rng.normal(0.0, 6.0, 3), rng.normal(0.0, 0.4, 3)])
@@ -278,8 +278,10 @@ def run_random(seed: int, seconds: float = 5.0) -> RandomRun:
         run.phases[st.phase.value] = run.phases.get(st.phase.value, 0) + 1
         for row in st.active:
             run.rows[row] = run.rows.get(row, 0) + 1
+        if st.stop_count > latched:  # a stop latched this tick
+            latched = st.stop_count
+            run.stops[st.stop.code] = run.stops.get(st.stop.code, 0) + 1
         if st.stop is not None:
-            run.stops[st.stop.code] = run.stops.get(st.stop.code, 0) + (st.stop_count > sum(run.stops.values()))
             if rng.random() < 0.25:  # an operator's reset, refused while its cause lasts
                 clean = TickInputs(q, plant.dq.copy(), np.zeros(6), now, now, now, now)
                 asked = clean if rng.random() < 0.7 else x

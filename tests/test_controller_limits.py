@@ -16,6 +16,7 @@ import pytest
 
 from controller.config import load_config
 from controller.core import CooperativeController, Phase, TickInputs
+from controller.law.estimation import velocity_estimate
 from sim_backend.world.kinematic import KinematicPlant
 
 TS = 0.02
@@ -115,13 +116,18 @@ def test_a_constant_yaw_torque_keeps_roll_and_pitch_within_bound_and_band(yaw_ru
 def test_the_levels_see_the_last_command_plus_the_low_passed_deviation_of_the_measured_velocity() -> None:
     ctl = CooperativeController(load_config(overrides={"velocity_filter_hz": 5.0}))
     alpha = 1.0 - math.exp(-2.0 * math.pi * 5.0 * TS)
-    sent = np.linspace(-0.1, 0.1, 7)  # as if this had been the last command
-    first = ctl.velocity.filtered(sent + 0.01, sent)
+    sent = np.linspace(-0.1, 0.1, 7)
+    ctl._D["dq_cmd"][0] = sent  # as if this had been the last command
+
+    def filtered(dq: np.ndarray) -> np.ndarray:
+        velocity_estimate(ctl._M, ctl._D, np.zeros(7), dq, 0, False, True)  # the tick's step 0, filter only
+        return ctl._D["v_est"][0].copy()
+
+    first = filtered(sent + 0.01)
     np.testing.assert_allclose(first, sent + 0.01, atol=1e-15)  # the first reading is taken as it is
-    np.testing.assert_allclose(ctl.velocity.peek(sent + 0.03, sent), sent + 0.01 + alpha * 0.02, atol=1e-15)
-    second = ctl.velocity.filtered(sent + 0.03, sent)
+    second = filtered(sent + 0.03)
     np.testing.assert_allclose(second, sent + 0.01 + alpha * 0.02, atol=1e-15)
-    assert np.array_equal(ctl.velocity.filtered(np.full(7, np.nan), sent), np.full(7, np.nan), equal_nan=True)
-    np.testing.assert_allclose(ctl.velocity.deviation, 0.01 + alpha * 0.02, atol=1e-15)  # NaN left out of it
+    assert np.isnan(filtered(np.full(7, np.nan))).all()
+    np.testing.assert_allclose(ctl._D["deviation"][0], 0.01 + alpha * 0.02, atol=1e-15)  # NaN left out of it
     ctl.reset()
-    assert ctl.velocity.deviation is None
+    assert not ctl._D["has_deviation"][0]

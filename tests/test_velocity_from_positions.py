@@ -20,26 +20,27 @@ def test_the_velocity_is_the_position_difference_over_the_stamps_and_falls_back_
     noisy = np.full(7, 0.3)  # what the robot's differentiated velocity says
     step = np.linspace(-1e-3, 1e-3, 7)
 
-    np.testing.assert_array_equal(ctl.velocity.differenced(q0, noisy, 0), noisy)  # the first sample
-    v = ctl.velocity.differenced(q0 + step, noisy, 10 * MS)
+    np.testing.assert_array_equal(ctl.differenced_velocity(q0, noisy, 0), noisy)  # the first sample
+    v = ctl.differenced_velocity(q0 + step, noisy, 10 * MS)
     np.testing.assert_allclose(v, step / 0.01, rtol=1e-12)
-    assert ctl.velocity.differenced(q0 + step, noisy, 10 * MS) is v  # the same sample, seen again
-    np.testing.assert_array_equal(ctl.velocity.differenced(q0 + 2 * step, noisy, 10 * MS), noisy)  # no new stamp
-    np.testing.assert_array_equal(ctl.velocity.differenced(q0 + 3 * step, noisy, 310 * MS), noisy)  # a 0.3 s gap
-    np.testing.assert_allclose(ctl.velocity.differenced(q0 + 4 * step, noisy, 330 * MS), step / 0.02, rtol=1e-9)
+    np.testing.assert_array_equal(ctl.differenced_velocity(q0 + step, noisy, 10 * MS), v)  # the same sample, seen again
+    np.testing.assert_array_equal(ctl.differenced_velocity(q0 + 2 * step, noisy, 10 * MS), noisy)  # no new stamp
+    np.testing.assert_array_equal(ctl.differenced_velocity(q0 + 3 * step, noisy, 310 * MS), noisy)  # a 0.3 s gap
+    np.testing.assert_allclose(ctl.differenced_velocity(q0 + 4 * step, noisy, 330 * MS), step / 0.02, rtol=1e-9)
     # a burst after a stall: the same positions again, 5 µs later, keep the velocity; the next sample
     # is differenced against the burst's first
-    burst = ctl.velocity.differenced(q0 + 4 * step, noisy, 330 * MS + 5_000)
+    burst = ctl.differenced_velocity(q0 + 4 * step, noisy, 330 * MS + 5_000)
     np.testing.assert_allclose(burst, step / 0.02, rtol=1e-9)
-    np.testing.assert_allclose(ctl.velocity.differenced(q0 + 5 * step, noisy, 340 * MS), step / 0.01, rtol=1e-9)
+    np.testing.assert_allclose(ctl.differenced_velocity(q0 + 5 * step, noisy, 340 * MS), step / 0.01, rtol=1e-9)
     bad = noisy.copy()
     bad[2] = np.nan
-    assert np.isnan(ctl.velocity.differenced(q0, bad, 350 * MS)[2])  # left for the safety layer to stop on
+    assert np.isnan(ctl.differenced_velocity(q0, bad, 350 * MS)[2])  # left for the safety layer to stop on
 
 
 def test_the_reported_velocity_can_still_be_chosen_and_a_misspelt_source_is_refused() -> None:
     ctl = CooperativeController(load_config(overrides={"velocity_source": "reported"}))
-    assert not ctl.velocity.from_positions
+    np.testing.assert_array_equal(ctl.differenced_velocity(np.zeros(7), np.full(7, 0.3), 0), np.full(7, 0.3))
+    np.testing.assert_array_equal(ctl.differenced_velocity(np.full(7, 1e-3), np.full(7, 0.3), 10 * MS), np.full(7, 0.3))
     with pytest.raises(ConfigError, match="velocity_source"):
         load_config(overrides={"velocity_source": "encoder"})
 

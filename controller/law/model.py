@@ -84,6 +84,9 @@ def build_law_model(config: ControllerConfig, model: SawyerModel) -> LawModel:
     p["ts"], p["rank_tol"] = ts, config.rank_tolerance
     fc = config.wrench_filter_hz
     p["filter_alpha"] = 1.0 if fc == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * ts)
+    fv = config.velocity_filter_hz
+    p["from_positions"] = config.velocity_source == "position"
+    p["velocity_alpha"] = 1.0 if fv == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fv * ts)
     one_side: list[OneSideNames] = []
     levels: list[str] = []
 
@@ -243,8 +246,8 @@ def new_data(law: LawModel) -> np.ndarray:
 
 
 def reset_data(law: LawModel, D: np.ndarray) -> None:
-    """Forget all history: zero command, no wrench history, the switching gains back to their
-    start, no stop latched (the count of stops is kept), the phase not started."""
+    """Forget all history: zero command, no wrench or velocity history, the switching gains back to
+    their start, no stop latched (the count of stops is kept), the phase not started."""
     stops = int(D[0]["stop_count"])
     D[...] = np.zeros(1, dtype=DATA)
     d, p = D[0], law.record[0]
@@ -256,9 +259,10 @@ def reset_data(law: LawModel, D: np.ndarray) -> None:
 
 def reset_stop(D: np.ndarray) -> None:
     """Clear a latched stop and the violation clocks; the next tick decides again between
-    pre-positioning and engaging, with no wrench history."""
+    pre-positioning and engaging, with no wrench history and the velocity filter restarted."""
     d = D[0]
     d["stopped"], d["stop_code"] = False, 0
     d["since"] = 0.0
     d["phase"] = NOT_STARTED
     d["has_wrench_prev"] = False
+    d["has_deviation"] = False

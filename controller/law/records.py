@@ -7,7 +7,7 @@ apart from what a tick reads and writes:
   pre-positioning move (built from a :class:`controller.config.ControllerConfig` by
   :func:`controller.law.model.build_model_record`);
 * :data:`DATA`: everything a tick carries to the next (phase, the latched stop, the last command,
-  the filtered wrench, the adaptive gains, the one-side levels' σ, φ and gradients, the violation
+  the velocity estimate's memory, the filtered wrench, the adaptive gains, the one-side levels' σ, φ and gradients, the violation
   clocks, the pre-positioning move), the tick's outputs, and the scratch space, so that a tick
   allocates nothing;
 * :data:`STATUS`: the part of the data a tick's status reports, copied out once per tick.
@@ -87,6 +87,8 @@ MODEL = np.dtype([
     ("chain_R", "f8", (NQ, 3, 3)), ("chain_p", "f8", (NQ, 3)), ("axis", "f8", (NQ, 3)),
     ("tool_R", "f8", (3, 3)), ("tool_p", "f8", (3,)),
     ("ts", "f8"), ("rank_tol", "f8"), ("filter_alpha", "f8"),
+    # step 0: q̇ from the positions, and the filter's step around the command (1: none)
+    ("from_positions", "u1"), ("velocity_alpha", "f8"),
     # the stack, highest first: kind, one-side slot, truncation tolerance
     ("n_levels", "i8"), ("kind", "i8", (MAX_LEVELS,)), ("slot", "i8", (MAX_LEVELS,)),
     ("tol", "f8", (MAX_LEVELS,)), ("protected", "i8"),
@@ -127,6 +129,9 @@ DATA = np.dtype([
     ("active", "u1", (_S, MAX_ROWS)), ("predicted", "u1", (_S, MAX_ROWS)), ("G", "f8", (_S, MAX_ROWS, NQ)),
     ("rate_prev", "f8", (_S, MAX_ROWS)), ("drift", "f8", (_S, MAX_ROWS)), ("horizon", "f8", (_S, MAX_ROWS)),
     ("rate_sent", "f8", (_S, MAX_ROWS)), ("has_sent", "u1", (_S,)),
+    # step 0: the last differenced sample (q, its velocity, its stamp), the filter's deviation, q̇
+    ("last_q", "f8", (NQ,)), ("last_v", "f8", (NQ,)), ("last_ns", "i8"), ("has_last", "u1"),
+    ("deviation", "f8", (NQ,)), ("has_deviation", "u1"), ("v_est", "f8", (NQ,)),
     # the pre-positioning move: where it holds the tool (m), its RPY target, its RPY rate, its time
     ("pp_start", "f8", (3,)), ("pp_target", "f8", (3,)), ("pp_rate", "f8", (3,)), ("pp_elapsed", "f8"),
     # outputs of the tick

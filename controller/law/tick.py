@@ -2,6 +2,7 @@
 
 :func:`tick` runs over the model, data and status records (:mod:`controller.law.records`):
 
+0. q̇ from the joint-state samples (:mod:`controller.law.estimation`);
 1. check the inputs: finite, fresh, |F| under the limit, or a latched protective stop;
 2. kinematics p = l(q), J, J_n (:mod:`controller.law.kinematics`); ṗ = J·q̇; the wrench low-passed
    and its backward difference;
@@ -28,6 +29,7 @@ from __future__ import annotations
 import math
 
 from controller.law.constraints import guard_rows, level1_rows, level2_rows
+from controller.law.estimation import estimate
 from controller.law.kinematics import kinematics
 from controller.law.limits import A_MAX, admit_ordered, bounds, clamp, ramp_down
 from controller.law.one_side import one_side_rows, predicted_rows
@@ -83,20 +85,23 @@ def latch(s, code):
 
 
 @jit
-def tick(M, D, T, q, dq, wrench, joint_age_s, wrench_age_s):
+def tick(M, D, T, q, dq, wrench, joint_age_s, wrench_age_s, sample_ns, raw):
     """One control period over the model, data and status records M, D, T (one-element arrays of
-    ``MODEL``, ``DATA``, ``STATUS``): q (rad), q̇ (rad/s), the operator's wrench on the tool in the
-    tool frame (N, N·m) and the inputs' ages (s). The command goes to ``D.out`` (rad/s); returns
-    the stop code latched this tick, or ``NO_STOP``."""
+    ``MODEL``, ``DATA``, ``STATUS``): q (rad), q̇ (rad/s; the robot's reported velocity if ``raw``,
+    else one already differenced from the positions), the operator's wrench on the tool in the
+    tool frame (N, N·m), the inputs' ages (s) and the joint states' stamp (ns, for the velocity
+    from the positions). The command goes to ``D.out`` (rad/s); returns the stop code latched this
+    tick, or ``NO_STOP``."""
     p, s = M[0], D[0]
-    latched = step(p, s, q, dq, wrench, joint_age_s, wrench_age_s)
+    estimate(p, s, q, dq, sample_ns, raw, True)
+    latched = step(p, s, q, s.v_est, wrench, joint_age_s, wrench_age_s)
     publish(s, T[0])
     return latched
 
 
 @jit
 def step(p, s, q, dq, wrench, joint_age_s, wrench_age_s):
-    """The tick on the records themselves (see :func:`tick`)."""
+    """The tick on the records themselves after step 0 (see :func:`tick`), q̇ estimated."""
     latched = NO_STOP
     if not s.stopped:  # while stopped, the first reason stands
         problem = input_problem(p, q, dq, wrench, joint_age_s, wrench_age_s)

@@ -14,19 +14,19 @@ the readable statement the law is tested against (``tests/test_controller_law.py
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 
 import numpy as np
 
 from controller.config import AXES, ControllerConfig, GuardConfig, default_config
-from controller.core import LevelSnapshot, Phase, TickInputs, TickStatus, build_model, estimate
-from controller.estimation import VelocityEstimate
+from controller.core import LevelSnapshot, Phase, TickInputs, TickStatus, build_model
 from controller.law.records import MAX_PREDICTIVE_PASSES
 from controller.robot_model import SawyerModel
 from controller.safety import StopReason
+from controller.smc import AdaptiveSwitchingGain
 from controller.tool_load import ToolLoad
+from oracle.estimation import VelocityEstimate, estimate
 from oracle.levels import (
     Constraint,
     FenceConstraint,
@@ -44,7 +44,6 @@ from oracle.levels import (
 from oracle.preposition import Prepositioner
 from oracle.priority import PrioritySolution, PrioritySolver
 from oracle.safety import SafetyLayer, ViolationWatch
-from controller.smc import AdaptiveSwitchingGain
 
 
 def _deg(values: tuple[float, ...]) -> np.ndarray:
@@ -166,7 +165,7 @@ class NumpyController:
         self.tool_load = ToolLoad(m, t.load_mass_kg, t.load_com_m, t.load_accel_filter_hz)
         fc = self.config.wrench_filter_hz
         self._filter_alpha = 1.0 if fc == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * self.ts)
-        self.velocity = VelocityEstimate(self.config)  # the controller's estimator: not part of the law
+        self.velocity = VelocityEstimate(self.config)
         self.reset()
 
     @property
@@ -210,7 +209,7 @@ class NumpyController:
         """Run one control period and return (q̇_c to send in rad/s, status)."""
         t0 = time.perf_counter_ns()
         q = inputs.q
-        dq, wrench = estimate(inputs, self.n, self.velocity, self.tool_load, self._sent)  # the controller's own step 0
+        dq, wrench = estimate(inputs, self.n, self.velocity, self.tool_load, self._sent)
         if dq is not inputs.dq or wrench is not inputs.wrench:
             inputs = TickInputs(q, dq, wrench, inputs.now_ns, inputs.joint_stamp_ns, inputs.wrench_stamp_ns,
                                 inputs.joint_sample_ns)
@@ -443,5 +442,7 @@ class NumpyController:
         pp = self.prepositioner
         pp.start_position, pp.target = d["pp_start"].copy(), d["pp_target"].copy()
         pp.rate, pp.elapsed_s = d["pp_rate"].copy(), float(d["pp_elapsed"])
-        self._sent = law._sent.copy()
-        self.velocity = copy.deepcopy(law.velocity)
+        self._sent = d["dq_cmd"].copy()
+        v = self.velocity
+        v.last_sample = (d["last_q"].copy(), int(d["last_ns"]), d["last_v"].copy()) if d["has_last"] else None
+        v.deviation = d["deviation"].copy() if d["has_deviation"] else None

@@ -1,4 +1,5 @@
-"""The joint velocity the law takes, estimated from the joint-state samples (before the law runs).
+"""Test oracle (the numpy statement of :mod:`controller.law.estimation`): the joint velocity the law
+takes, estimated from the joint-state samples.
 
 Two steps, each switched by the profile:
 
@@ -23,6 +24,7 @@ import math
 import numpy as np
 
 from controller.config import ControllerConfig
+from controller.errors import InputError
 
 MAX_SAMPLE_GAP_NS = 100_000_000
 """Positions further apart than this (0.1 s: ten missed samples at 100 Hz) are not differenced."""
@@ -96,3 +98,25 @@ class VelocityEstimate:
         if self.deviation is None:
             return deviation  # the first reading is taken as it is
         return self.deviation + self.alpha * (deviation - self.deviation)
+
+
+def estimate(inputs, n: int, velocity: VelocityEstimate, tool_load, sent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A tick's step 0: (q̇ for the law in rad/s, the operator's wrench in the tool frame) from the
+    inputs (a ``controller.core.TickInputs``), the estimator's state, the tool-load compensation
+    (``controller.tool_load.ToolLoad``) and the last command ``sent`` (rad/s).
+
+    Raises:
+        InputError: q, dq or the wrench has the wrong shape.
+    """
+    q, dq, wrench = inputs.q, inputs.dq, inputs.wrench
+    if q.shape != (n,) or dq.shape != (n,) or wrench.shape != (6,):
+        raise InputError(f"tick needs q and dq of shape ({n},) and a wrench of shape (6,), "
+                         f"got {q.shape}, {dq.shape}, {wrench.shape}")
+    sample_ns = inputs.joint_stamp_ns if inputs.joint_sample_ns is None else inputs.joint_sample_ns
+    if velocity.from_positions:
+        dq = velocity.differenced(q, dq, sample_ns)
+    if tool_load.enabled:  # on the velocity of the samples, before the filter around the command
+        wrench = tool_load.operator_wrench(q, dq, wrench, sample_ns)
+    if velocity.alpha != 1.0:
+        dq = velocity.filtered(dq, sent)
+    return dq, wrench

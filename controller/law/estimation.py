@@ -1,0 +1,101 @@
+"""The joint velocity the law takes, estimated from the joint-state samples (the tick's step 0).
+
+Two steps, each switched by the profile:
+
+1. **From the positions** (``ControllerConfig.velocity_source = "position"``, :func:`differenced`):
+   each sample's positions are differenced against the previous sample's over their header stamps,
+   because the robot's own differentiated velocity carries noise that level 3 chases. The reported
+   velocity stands in for the first sample, after a gap over :data:`MAX_SAMPLE_GAP_NS`, and where
+   the stamps give no interval; a sample within :data:`MIN_SAMPLE_GAP_NS` of the last (a sender's
+   burst after a stall) keeps the last velocity, and the next difference spans the longer interval.
+2. **Low-passed around the command** (``velocity_filter_hz``, :func:`filtered`): q̇ = the last
+   command plus the low-passed deviation of the measured velocity from it, so the command's own
+   steps pass at once and only the plant's deviation is smoothed.
+
+Non-finite samples pass unchanged (the input checks stop on them) and enter neither step's memory.
+The estimate goes to ``data.v_est``. Units: rad, rad/s, ns.
+"""
+
+from __future__ import annotations
+
+import math
+
+from controller.law.records import NQ, jit
+
+MAX_SAMPLE_GAP_NS = 100_000_000
+"""Positions further apart than this (0.1 s: ten missed samples at 100 Hz) are not differenced."""
+
+MIN_SAMPLE_GAP_NS = 4_000_000
+"""A sample closer than this to the last differenced one keeps the last velocity (see the module doc)."""
+
+
+@jit
+def differenced(p, s, q, dq, sample_ns):
+    """The joint velocity from this position sample (q, stamped ``sample_ns``) and the last one into
+    ``s.v_est``; the reported ``dq`` where the stamps give no interval."""
+    finite = True
+    for i in range(NQ):
+        finite = finite and math.isfinite(q[i]) and math.isfinite(dq[i])
+    if not finite:
+        s.has_last = False
+        for i in range(NQ):
+            s.v_est[i] = dq[i]  # for the input checks to report
+        return
+    if s.has_last:
+        gap = sample_ns - s.last_ns
+        same = gap == 0
+        for i in range(NQ):
+            same = same and q[i] == s.last_q[i]
+        if same or 0 < gap < MIN_SAMPLE_GAP_NS:  # the sample the last tick used, or one of a burst
+            for i in range(NQ):
+                s.v_est[i] = s.last_v[i]
+            return
+        between = MIN_SAMPLE_GAP_NS <= gap <= MAX_SAMPLE_GAP_NS
+        for i in range(NQ):
+            s.v_est[i] = (q[i] - s.last_q[i]) / (gap * 1e-9) if between else dq[i]
+    else:
+        for i in range(NQ):
+            s.v_est[i] = dq[i]
+    for i in range(NQ):
+        s.last_q[i] = q[i]
+        s.last_v[i] = s.v_est[i]
+    s.last_ns = sample_ns
+    s.has_last = True
+
+
+@jit
+def filtered(p, s):
+    """``s.v_est`` ← the last command plus the low-passed deviation of ``s.v_est`` from it; a
+    non-finite estimate stays as it is, without entering the filter."""
+    for i in range(NQ):
+        if not math.isfinite(s.v_est[i]):
+            return
+    for i in range(NQ):
+        deviation = s.v_est[i] - s.dq_cmd[i]
+        if s.has_deviation:  # the first reading is taken as it is
+            deviation = s.deviation[i] + p.velocity_alpha * (deviation - s.deviation[i])
+        s.deviation[i] = deviation
+        s.v_est[i] = s.dq_cmd[i] + deviation
+    s.has_deviation = True
+
+
+@jit
+def estimate(p, s, q, dq, sample_ns, difference, filter_):
+    """Step 0 into ``s.v_est``: ``dq`` (rad/s), differenced from the positions q (stamped
+    ``sample_ns``) first when ``difference`` and the profile asks for it, then filtered when
+    ``filter_`` and the profile asks for it."""
+    if difference and p.from_positions:
+        differenced(p, s, q, dq, sample_ns)
+    else:
+        for i in range(NQ):
+            s.v_est[i] = dq[i]
+    if filter_ and p.velocity_alpha != 1.0:
+        filtered(p, s)
+
+
+@jit
+def velocity_estimate(M, D, q, dq, sample_ns, difference, filter_):
+    """:func:`estimate` over the records (one-element arrays), for a caller that needs a step of it
+    apart from the tick (the tool-load compensation takes the differenced velocity before the
+    filter); the estimate is left in ``D.v_est``."""
+    estimate(M[0], D[0], q, dq, sample_ns, difference, filter_)
