@@ -28,10 +28,10 @@ import numpy as np
 from controller.config import ControllerConfig, default_config
 from controller.errors import InputError
 from controller.law import records
+from controller.law.estimation import velocity_estimate
 from controller.law.limits import A_MAX, V_MAX
 from controller.law.model import LawModel, build_law_model, new_data, reset_data, reset_stop
 from controller.law.records import STATUS, new_record
-from controller.law.estimation import velocity_estimate
 from controller.law.tick import inputs_problem, tick as law_tick
 from controller.robot_model import SawyerModel, model_with_tool
 from controller.safety import StopReason

@@ -1,9 +1,9 @@
-"""Session set-up: the compiled controller kernel, and Hypothesis profiles for the fuzz tests.
+"""Session set-up: the compiled control law, shared fixtures, and Hypothesis profiles for the fuzz tests.
 
-The controller's engaged tick is compiled by Numba on first use and cached beside its source; a
-fresh clone compiles it once (about 20 CPU-seconds). :func:`compiled_kernel` does that before any
-test starts a controller process, which would otherwise spend its start-up compiling while the
-test's clock runs.
+The control law (the controller's tick, the bridge's clamp) is compiled by Numba on first use and
+cached beside its source; a fresh clone compiles it once (about 20 CPU-seconds). :func:`compiled_law`
+does that before any test starts a controller or bridge process, which would otherwise spend its
+start-up compiling while the test's clock runs.
 
 Hypothesis profiles (tests/test_fuzz_decoders.py):
 

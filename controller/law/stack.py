@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from controller.law.linalg import eig_2x2, gram, sym_eig, sym_eig_warm
-from controller.law.records import BARRIER_SLACK, HOME, LEVEL2, NQ, ONE_SIDE, SPEED, jit
+from controller.law.records import BARRIER_SLACK, LEVEL2, NQ, ONE_SIDE, SPEED, jit
 
 
 @jit

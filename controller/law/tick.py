@@ -31,9 +31,9 @@ import math
 from controller.law.constraints import guard_rows, level1_rows, level2_rows
 from controller.law.estimation import estimate
 from controller.law.kinematics import kinematics
-from controller.law.limits import A_MAX, admit_ordered, bounds, clamp, ramp_down
-from controller.law.one_side import one_side_rows, predicted_rows
+from controller.law.limits import admit_ordered, bounds, clamp, ramp_down
 from controller.law import preposition
+from controller.law.one_side import one_side_rows, predicted_rows
 from controller.law.records import (
     ENGAGED, FORCE_LIMIT, GUARD, GUARD_VIOLATED, LEVEL1, LEVEL2, MAX_PREDICTIVE_PASSES, MAX_ROWS, NO_STOP,
     NON_FINITE_COMMAND, NON_FINITE_JOINT_STATE, NON_FINITE_WRENCH, NOT_STARTED, NQ, ORIENTATION_LOST,

@@ -28,8 +28,6 @@ joint within its acceleration limit, all joints reaching zero together.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import numpy as np
 
 from controller.config import SafetyConfig
