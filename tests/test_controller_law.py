@@ -445,3 +445,22 @@ def test_priming_the_tick_before_a_deadline_changes_nothing_it_returns() -> None
         engaged += sb.phase is Phase.ENGAGED
         plant.step(b, ts)
     assert engaged > 100
+
+
+def test_the_law_is_cached_under_a_digest_of_all_its_modules(tmp_path) -> None:
+    """Numba keys a function's cache on its own file: a tick cached before a change to a limit in
+    another module of the law ran the old limit (seen while this was written). Every function of the
+    law is cached under one directory named after a digest of all the law's modules, so a change to
+    any of them compiles the law afresh."""
+    import hashlib
+    from pathlib import Path
+
+    from controller.law import limits, records
+    from controller.law.tick import tick
+
+    law_dir = Path(records.__file__).resolve().parent
+    sources = sorted(law_dir.glob("*.py"))
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()[:16]
+    assert records._cache_dir().endswith(f"law-{digest}")
+    for fn in (tick, limits.clamp, limits.ball_scale):
+        assert fn._cache._cache_path.startswith(records._cache_dir())

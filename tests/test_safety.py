@@ -174,3 +174,24 @@ def test_the_clamp_gives_the_oracle_s_command_for_one_block(wish, prev, dq_near)
     ours = clamp().limit(prev, wish * TS, q, J)
     theirs = oracle_layer().filter(prev, [(wish * TS - prev) / TS], q, J)
     np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-12)
+
+
+def test_a_step_that_changes_the_tool_speed_by_round_off_passes_the_speed_ball_whole() -> None:
+    """At |v| = cap, a step whose effect on the tool's velocity is round-off (a null-space motion, as
+    the home posture's) has a·δ of either sign by chance; when it came out positive, and the cap
+    (computed as √(a·a)) a unit in the last place under |v|, the ball admitted none of the step. On a
+    robustness cell this parted the law and the oracle by 0.85 mrad/s. Now it passes whole in both."""
+    import math
+
+    from controller.law.limits import ball_scale
+
+    a = [0.13257964863613814, 0.13943616755677565, 0.10469297933871174]  # √(a·a)² < a·a by one ulp
+    cap = math.sqrt(sum(x * x for x in a))
+    step = [x * 1e-16 for x in a]  # m/s: along a, so a·δ > 0
+    assert SafetyLayer._ball_scale(a, step, cap) == 1.0
+    J = np.hstack((np.eye(3), np.zeros((3, 4))))
+    prev = np.concatenate((a, np.zeros(4)))
+    d = np.concatenate((np.asarray(step) / TS, np.zeros(4)))
+    assert ball_scale(J, prev, TS, np.zeros(7), d, cap) == 1.0
+    # a step that does change the speed is still held to the cap
+    assert ball_scale(J, prev, TS, np.zeros(7), prev * 10.0, cap) < 1e-6

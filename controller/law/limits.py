@@ -67,9 +67,12 @@ def ball_terms(J, prev, ts, x, d):
 
 @jit
 def ball_scale(J, prev, ts, x, d, cap):
-    """Largest t in [0, 1] with |v(x) + t·Tₛ·J_v·d| ≤ cap, for |v(x)| ≤ cap."""
+    """Largest t in [0, 1] with |v(x) + t·Tₛ·J_v·d| ≤ cap, for |v(x)| ≤ cap. A step that changes
+    the tool's velocity by less than BARRIER_SLACK (m/s: a motion in J_v's null space, such as the
+    home posture's, up to round-off) passes whole: at |v(x)| = cap, round-off on the sign of a·δ
+    would otherwise admit all of it or none."""
     aa, ad, dd = ball_terms(J, prev, ts, x, d)
-    if dd == 0.0:
+    if dd <= BARRIER_SLACK * BARRIER_SLACK:
         return 1.0
     if aa + 2.0 * ad + dd <= cap * cap:
         return 1.0

@@ -20,6 +20,10 @@ frames are those of ``docs/architecture.md``.
 
 from __future__ import annotations
 
+import hashlib
+import os
+from pathlib import Path
+
 import numba
 import numpy as np
 
@@ -174,5 +178,29 @@ def new_record(dtype: np.dtype) -> np.ndarray:
     return np.zeros(1, dtype=dtype)
 
 
+def _cache_dir() -> str:
+    """Where Numba caches the law: a directory named after a digest of every module of the law.
+
+    Numba keys a function's cache on its own file only, so a tick cached before a change to a
+    function it calls in another module (a limit in ``limits.py``, say) would go on running the old
+    code. With the digest in the path, any change to the law compiles it afresh. The base is
+    ``NUMBA_CACHE_DIR`` if set, else this package's ``__pycache__``, else (an install that cannot
+    be written to) ``~/.cache/cotrans/numba``."""
+    here = Path(__file__).resolve().parent
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(here.glob("*.py")))).hexdigest()[:16]
+    base = os.environ.get("NUMBA_CACHE_DIR", "")
+    if not base:
+        pycache = here / "__pycache__"
+        try:
+            pycache.mkdir(exist_ok=True)
+        except OSError:
+            pass
+        writable = pycache.is_dir() and os.access(pycache, os.W_OK)
+        base = str(pycache) if writable else str(Path.home() / ".cache" / "cotrans" / "numba")
+    return os.path.join(base, f"law-{digest}")
+
+
+numba.config.CACHE_DIR = _cache_dir()  # read when each function below is decorated
 jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
-"""How every function of the law is compiled: cached on disk, without the GIL, IEEE arithmetic."""
+"""How every function of the law is compiled: cached on disk (see :func:`_cache_dir`), without the
+GIL, IEEE arithmetic."""

@@ -497,9 +497,10 @@ class SafetyLayer:
 
     @staticmethod
     def _ball_scale(a: list[float], d: list[float], cap: float) -> float:
-        """Largest s in [0, 1] with |a + s·d| ≤ cap, for |a| ≤ cap."""
+        """Largest s in [0, 1] with |a + s·d| ≤ cap, for |a| ≤ cap; a d under BARRIER_SLACK (m/s, round-off
+        on a null-space motion) passes whole."""
         dd = sum(x * x for x in d)
-        if dd == 0.0:
+        if dd <= BARRIER_SLACK * BARRIER_SLACK:
             return 1.0
         ad = sum(x * y for x, y in zip(a, d))
         aa = sum(x * x for x in a)
