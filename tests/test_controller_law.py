@@ -447,7 +447,7 @@ def test_priming_the_tick_before_a_deadline_changes_nothing_it_returns() -> None
     assert engaged > 100
 
 
-def test_the_law_is_cached_under_a_digest_of_all_its_modules(tmp_path) -> None:
+def test_the_law_is_cached_under_a_digest_of_all_its_modules() -> None:
     """Numba keys a function's cache on its own file: a tick cached before a change to a limit in
     another module of the law ran the old limit (seen while this was written). Every function of the
     law is cached under one directory named after a digest of all the law's modules, so a change to

@@ -128,7 +128,7 @@ def build_law_model(config: ControllerConfig, model: SawyerModel) -> LawModel:
     add(HOME, "home", None)
     p["n_levels"] = len(levels)
     assert len(levels) <= MAX_LEVELS
-    _pack_safety(p, config, model)
+    _pack_safety(p, config, model, one_side)
     _pack_preposition(p, config)
     return LawModel(M, tuple(levels), tuple(one_side), ts)
 
@@ -203,8 +203,9 @@ def _pack_guard(p: np.void, config: ControllerConfig, model: SawyerModel) -> tup
     return tuple(names), tuple(units)
 
 
-def _pack_safety(p: np.void, config: ControllerConfig, model: SawyerModel) -> None:
-    """The safety layer's limits, the input checks and the violation watches of the guard and level 1."""
+def _pack_safety(p: np.void, config: ControllerConfig, model: SawyerModel, one_side: list[OneSideNames]) -> None:
+    """The safety layer's limits, the input checks and the violation watches of the guard and level 1
+    (each row's allowance by its unit, from ``one_side``)."""
     sc = config.safety
     p["limits"] = limits_array(model.velocity_limit * sc.speed_ratio, model.acceleration_limit * sc.speed_ratio,
                                model.lower, model.upper)
@@ -212,16 +213,16 @@ def _pack_safety(p: np.void, config: ControllerConfig, model: SawyerModel) -> No
     p["approach_time"], p["reserve"] = sc.approach_time_s, sc.reserve_fraction
     p["joint_timeout"], p["wrench_timeout"] = sc.joint_state_timeout_s, sc.wrench_timeout_s
     p["hold_s"] = sc.violation_time_s
-    allowance = {"rad": math.radians(sc.guard_excess_deg), "m/rad": sc.guard_excess_reach, "m": sc.guard_excess_m}
-    if p["present"][GUARD]:
-        p["watch"][GUARD] = True
-        m = p["m"][GUARD]
-        units = ["rad"] * (2 * NQ) + (["m/rad"] if p["reach"] else []) + (["m"] if p["radius"] else []) \
-            + ["m"] * int(p["n_fences"])
-        p["allowance"][GUARD, :m] = [allowance[u] for u in units]
-    if p["present"][LEVEL1]:
-        p["watch"][LEVEL1] = True
-        p["allowance"][LEVEL1, : p["m"][LEVEL1]] = math.radians(sc.level1_excess_deg)
+    guard = {"rad": math.radians(sc.guard_excess_deg), "m/rad": sc.guard_excess_reach, "m": sc.guard_excess_m}
+    for lv in one_side:
+        if lv.slot == GUARD:
+            allowance = [guard[u] for u in lv.units]
+        elif lv.slot == LEVEL1:
+            allowance = [math.radians(sc.level1_excess_deg)] * len(lv.units)
+        else:
+            continue
+        p["watch"][lv.slot] = True
+        p["allowance"][lv.slot, : len(allowance)] = allowance
 
 
 def _pack_preposition(p: np.void, config: ControllerConfig) -> None:

@@ -60,9 +60,7 @@ def step(p, s, q):
         acc = 0.0
         for j in range(NQ):
             acc += N[i, j] * (p.pp_home_gain * (p.q0[j] - q[j]) - v[j])
-        s.v7[i] = v[i] + acc
-    for i in range(NQ):
-        v[i] = 0.0  # s.qdd is the engaged stack's output: none this tick
+        s.v7[i] = v[i] + acc  # (s.qdd, used here as scratch, is zeroed by the tick: no stack was solved)
 
 
 @jit
