@@ -201,33 +201,57 @@ class JointStateCdr:
         return msg
 
 
-class JointVelocityEncoder:
-    """The command's JointState (names and velocity only, frame_id empty) from a template built once:
-    a put costs two ``struct.pack_into`` calls instead of a CDR writer walk (the controller's hot path)."""
+class JointStateEncoder:
+    """JointState payloads of a fixed layout from a template built once: the names, the frame_id and
+    which of position, velocity and effort carry one value per name (the others empty) never change,
+    so an encode patches the stamp and the doubles in with ``struct.pack_into`` instead of walking a
+    CDR writer (a hot path: the bridge's joint states at 100 Hz, the controller's command)."""
 
-    def __init__(self, names: list[str] | tuple[str, ...]) -> None:
+    ARRAYS = ("position", "velocity", "effort")
+
+    def __init__(self, names: list[str] | tuple[str, ...], frame_id: str = "",
+                 arrays: tuple[str, ...] = ARRAYS) -> None:
+        unknown = set(arrays) - set(self.ARRAYS)
+        if unknown:
+            raise ValueError(f"JointState has no array {sorted(unknown)[0]!r}; it has {', '.join(self.ARRAYS)}")
         self.n = len(names)
         w = _Writer()
         w.i32(0)
         w.u32(0)
-        w.string("")
+        w.string(frame_id)
         w.strings(list(names))
-        w.f64_seq([])
-        w.u32(self.n)
-        w._align(8)
-        self._offset = len(w.buf)
-        """Byte offset of the first velocity (float64)."""
-        w.f64s_fixed((0.0,) * self.n)
-        w.f64_seq([])
+        self._offsets: list[int] = []
+        """Byte offset of the first double of each array in ``arrays``, in the order of :data:`ARRAYS`."""
+        for what in self.ARRAYS:
+            if what in arrays:
+                w.u32(self.n)
+                w._align(8)
+                self._offsets.append(len(w.buf))
+                w.f64s_fixed((0.0,) * self.n)
+            else:
+                w.f64_seq([])
         self._template = bytes(w.buf)
         self._format = f"<{self.n}d"
 
-    def encode(self, stamp_ns: int, velocity: list[float] | tuple[float, ...]) -> bytes:
-        """The payload for ``velocity`` (rad/s, in the names' order), stamped ``stamp_ns`` (wall clock, ns)."""
+    def encode_arrays(self, stamp_ns: int, *arrays: list[float] | tuple[float, ...]) -> bytes:
+        """The payload stamped ``stamp_ns`` (ns) with the given arrays, one per array of the layout in
+        the order position, velocity, effort, each in the names' order."""
         buf = bytearray(self._template)
         struct.pack_into("<iI", buf, 4, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
-        struct.pack_into(self._format, buf, self._offset, *velocity)
+        for offset, values in zip(self._offsets, arrays, strict=True):
+            struct.pack_into(self._format, buf, offset, *values)
         return bytes(buf)
+
+
+class JointVelocityEncoder(JointStateEncoder):
+    """The command's JointState: names and velocity only, frame_id empty (the controller's hot path)."""
+
+    def __init__(self, names: list[str] | tuple[str, ...]) -> None:
+        super().__init__(names, "", ("velocity",))
+
+    def encode(self, stamp_ns: int, velocity: list[float] | tuple[float, ...]) -> bytes:
+        """The payload for ``velocity`` (rad/s, in the names' order), stamped ``stamp_ns`` (wall clock, ns)."""
+        return self.encode_arrays(stamp_ns, velocity)
 
 
 class JointStateReader:
@@ -239,11 +263,13 @@ class JointStateReader:
     (frame_id, names, counts) equal it are read at the remembered offsets.
 
     Raises (from :meth:`read`): CdrError for bytes that are not a JointState, KeyError naming a joint
-    the message lacks, ValueError when it has no position or velocity for every name.
+    the message lacks, ValueError when it has no position (unless ``with_position`` is False: a
+    velocity command has none, and its position is then read as ``()``) or velocity for every name.
     """
 
-    def __init__(self, names: list[str] | tuple[str, ...]) -> None:
+    def __init__(self, names: list[str] | tuple[str, ...], with_position: bool = True) -> None:
         self.names = tuple(names)
+        self.with_position = with_position
         self._length = -1
         self._layout = b""
         self._layout_end = 0
@@ -263,8 +289,10 @@ class JointStateReader:
                 struct.unpack_from("<I", data, off)[0] == n for off, n in self._counts):
             sec, nanosec = struct.unpack_from("<iI", data, 4)
             stamp_ns = sec * 1_000_000_000 + nanosec
-            pos = struct.unpack_from(self._format, data, self._pos_offset)
             vel = struct.unpack_from(self._format, data, self._vel_offset)
+            if not self.with_position:
+                return stamp_ns, (), tuple(vel[i] for i in self._index)
+            pos = struct.unpack_from(self._format, data, self._pos_offset)
             return stamp_ns, tuple(pos[i] for i in self._index), tuple(vel[i] for i in self._index)
         return self._learn(data)
 
@@ -274,7 +302,7 @@ class JointStateReader:
         missing = [n for n in self.names if n not in index]
         if missing:
             raise KeyError(f"JointState has no joint {missing[0]!r} (has {msg.name})")
-        if len(msg.position) != len(msg.name) or len(msg.velocity) != len(msg.name):
+        if (self.with_position and len(msg.position) != len(msg.name)) or len(msg.velocity) != len(msg.name):
             raise ValueError(f"JointState has {len(msg.name)} names but {len(msg.position)} positions and "
                              f"{len(msg.velocity)} velocities")
         r = _Reader(data, JointStateCdr.TYPE)  # walk it once more for the offsets
@@ -295,5 +323,5 @@ class JointStateReader:
         self._pos_offset, self._vel_offset = offsets[0], offsets[1]
         self._index = [index[n] for n in self.names]
         self._format = f"<{len(msg.name)}d"
-        return (msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec, tuple(msg.position[i] for i in self._index),
-                tuple(msg.velocity[i] for i in self._index))
+        position = tuple(msg.position[i] for i in self._index) if self.with_position else ()
+        return msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec, position, tuple(msg.velocity[i] for i in self._index)

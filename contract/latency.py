@@ -9,6 +9,8 @@ not over a rolling buffer.
 
 from __future__ import annotations
 
+import json
+import time
 from typing import Any
 
 import numpy as np
@@ -17,6 +19,8 @@ DEFAULT_BIN_US = 2
 """Bin width (µs): fine enough for a 100 µs jitter target, few distinct bins to report."""
 DEFAULT_MAX_US = 100_000
 """Durations at or above this (µs) all land in the last bin (an overflow bin)."""
+REPORT_MAX_AGE_S = 1.0
+"""How old the histograms a 10 Hz status carries may be (s): see :meth:`LatencyHistogram.report`."""
 
 
 class LatencyHistogram:
@@ -35,6 +39,8 @@ class LatencyHistogram:
         self.counts: dict[int, int] = {}
         """Counts per non-empty bin; bin i holds [i·bin_us, (i+1)·bin_us) µs, the last one everything above."""
         self.n = 0
+        self._report: list | None = None
+        """[made at (monotonic s), snapshot, its JSON text or None]: :meth:`report`'s cache."""
 
     def add_ns(self, ns: int) -> None:
         """Count one duration (ns; negative counts as 0)."""
@@ -53,6 +59,27 @@ class LatencyHistogram:
     def snapshot(self) -> dict[str, Any]:
         """``{"bin_us": w, "n": total, "counts": {lower edge µs: count}}``, non-empty bins only (JSON-ready)."""
         return snapshot_of(self.bin_us, *self.copy_counts())
+
+    def report(self, max_age_s: float, now: float | None = None) -> dict[str, Any]:
+        """A :meth:`snapshot` for a periodic status, remade only when the last one is ``max_age_s``
+        old (monotonic s; ``now`` for tests): with µs bins a histogram of a few ms spread has ~1000
+        bins, and its snapshot and JSON cost ≈ 0.6 ms, so at a 10 Hz status they would cost more than
+        everything else the status reports. Cumulative counts make a stale report still exact: a
+        window between two reports holds exactly the samples added between their making."""
+        if now is None:
+            now = time.monotonic()
+        cached = self._report
+        if cached is None or now - cached[0] >= max_age_s:
+            cached = self._report = [now, self.snapshot(), None]
+        return cached[1]
+
+    def report_json(self, max_age_s: float, now: float | None = None) -> str:
+        """The JSON text of :meth:`report`, encoded once per report."""
+        snap = self.report(max_age_s, now)
+        cached = self._report
+        if cached[2] is None:
+            cached[2] = json.dumps(snap)
+        return cached[2]
 
 
 def snapshot_of(bin_us: int, n: int, counts: dict[int, int]) -> dict[str, Any]:

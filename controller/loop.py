@@ -15,7 +15,8 @@ zero commands, then the token is released.
 Timing: deadlines are absolute on the monotonic clock (k·Tₛ after the start; a late tick
 never shifts the grid). The loop thread wakes ``warm_s`` before a deadline to decode the inputs
 there are and run the tick once on a scratch state (so the real tick finds its caches warm), then
-spins to the deadline, releasing the GIL at every turn so Zenoh's callbacks can still land the
+spins to the deadline (under SCHED_FIFO it sleeps again first, to ``spin_s`` before it), releasing
+the GIL at every turn so Zenoh's callbacks can still land the
 inputs (without the warm-up it sleeps to ``spin_s`` before the deadline). Optionally it runs SCHED_FIFO (``rt_priority``; Zenoh's threads
 at ``io_rt_priority``) on chosen CPUs (``cpu_affinity``), and the start-up heap is frozen out of the
 garbage collector (``gc_freeze``). The status JSON is made
@@ -42,7 +43,8 @@ import zenoh
 
 from contract.cdr import JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
 from contract.errors import ConfigError
-from contract.latency import LatencyHistogram, snapshot_of
+from contract import jsontext
+from contract.latency import REPORT_MAX_AGE_S, LatencyHistogram
 from contract.realtime import enter_realtime, leave_realtime
 from contract.robot import ARM_JOINTS
 from contract.stops import ResetReply, StopLatch
@@ -79,8 +81,10 @@ class LoopConfig:
     """Wake this long before each deadline (s) to read the inputs there are and run the tick once on a
     scratch state (:meth:`CooperativeController.prime`), then spin to the deadline. After a 20 ms sleep
     the tick's code and data are out of the caches and wake → put takes 3–5× a warm tick; this costs
-    one more tick of CPU per period and a spin of ``warm_s`` instead of ``spin_s``, and a wake-up late
-    by up to ``warm_s`` still makes the deadline. 0 = off; skipped when longer than half a period."""
+    one more tick of CPU per period and, under the normal scheduler, a spin of ``warm_s`` instead of
+    ``spin_s`` (under SCHED_FIFO, whose sleeps end on time, the loop sleeps again to ``spin_s`` before
+    the deadline), and a wake-up late by up to ``warm_s`` still makes the deadline. 0 = off; skipped
+    when longer than half a period."""
     rt_priority: int = 0
     """SCHED_FIFO priority of the loop thread (1–99; needs CAP_SYS_NICE or an RLIMIT_RTPRIO, else a
     warning and the normal scheduler); 0 keeps the normal scheduler."""
@@ -159,21 +163,25 @@ class _Latest:
 
 class _StatusPublisher:
     """Puts ``…/controller/status`` from its own thread. The loop hands over, in a few tens of µs, what
-    only it can read consistently (the tick's status as a dict, copies of the counters and
-    histograms); the percentiles and the JSON — several hundred µs, more than a 1 kHz tick's slack —
-    are made here while the loop sleeps. If the thread falls behind, the newest status wins."""
+    only it can read consistently (the tick's status as a dict, copies of the counters); the
+    histograms' reports, the lateness percentile and the JSON are made here while the loop sleeps. The
+    histograms and the percentile are remade once every ``REPORT_MAX_AGE_S`` (≈ 0.6 ms a histogram,
+    ~1 ms for the percentile of 5000 ticks: at 10 Hz more than the rest of the status); between
+    times the status carries the last ones. If the thread falls behind, the newest status wins."""
 
     def __init__(self, pub: zenoh.Publisher) -> None:
         self._pub = pub
         self._cv = threading.Condition()
-        self._pending: tuple[dict, list[float], dict[str, tuple[int, int, dict[int, int]]]] | None = None
+        self._pending: tuple[dict, deque[float] | list[float], dict[str, LatencyHistogram]] | None = None
         self._closing = False
+        self._jitter: tuple[float, float | None] | None = None
+        """(made at, monotonic s; the lateness p99, µs): the percentile's cache."""
         self._thread = threading.Thread(target=self._run, name="controller-status", daemon=True)
         self._thread.start()
 
-    def submit(self, doc: dict, jitter_us: list[float], hists: dict[str, tuple[int, int, dict[int, int]]]) -> None:
-        """Queue one status: ``doc`` with a ``loop`` table, the recent lateness (µs), and histograms
-        as (bin µs, total, counts) to be added to ``doc["loop"]`` under their names."""
+    def submit(self, doc: dict, jitter_us: deque[float] | list[float], hists: dict[str, LatencyHistogram]) -> None:
+        """Queue one status: ``doc`` with a ``loop`` table, the recent lateness (µs; copied here
+        when its percentile is due), and the histograms to report in ``doc["loop"]`` under their names."""
         with self._cv:
             self._pending = (doc, jitter_us, hists)
             self._cv.notify()
@@ -185,6 +193,12 @@ class _StatusPublisher:
             self._cv.notify()
         self._thread.join(timeout=2.0)
 
+    def _jitter_p99(self, jitter_us: deque[float] | list[float], now: float) -> float | None:
+        if self._jitter is None or now - self._jitter[0] >= REPORT_MAX_AGE_S:
+            recent = list(jitter_us)  # one C-level copy: the loop thread may append meanwhile
+            self._jitter = (now, float(np.percentile(recent, 99)) if recent else None)
+        return self._jitter[1]
+
     def _run(self) -> None:
         while True:
             with self._cv:
@@ -194,12 +208,15 @@ class _StatusPublisher:
             if item is None:
                 return
             doc, jitter_us, hists = item
+            now = time.monotonic()
             loop = doc["loop"]
-            loop["jitter_p99_us"] = float(np.percentile(jitter_us, 99)) if jitter_us else None
-            for name, (bin_us, n, counts) in hists.items():
-                loop[name] = snapshot_of(bin_us, n, counts)
+            loop["jitter_p99_us"] = self._jitter_p99(jitter_us, now)
+            parts = {}
+            for name, h in hists.items():
+                loop[name] = h.report(REPORT_MAX_AGE_S, now)
+                parts[id(loop[name])] = h.report_json(REPORT_MAX_AGE_S, now)
             try:
-                self._pub.put(json.dumps(doc))
+                self._pub.put(jsontext.dumps(doc, parts))
             except zenoh.ZError as exc:  # the session closing under us at shutdown
                 log.debug("controller: status not put: %s", exc)
 
@@ -362,11 +379,13 @@ class ControllerLoop:
             time.sleep(0.01)
 
     def _wait_until(self, deadline_ns: int, spin_ns: int, stop: threading.Event,
-                    warm: tuple[int, _Latest, _Latest] | None = None) -> int:
+                    warm: tuple[int, _Latest, _Latest] | None = None, resleep: bool = False) -> int:
         """Sleep until ``spin_ns`` before ``deadline_ns`` (monotonic ns), then spin to it; returns
         the wake-up time (monotonic ns). Returns early if ``stop`` is set. With ``warm`` = (warm_ns,
         joints, wrench), wake ``warm_ns`` before the deadline instead, read the inputs and prime the
-        tick, then spin the rest: a second sleep would be woken late as often as the first."""
+        tick, then spin the rest; with ``resleep`` (the thread runs SCHED_FIFO, whose sleeps end
+        on time) sleep again after the warm-up to ``spin_ns`` before the deadline and spin only that:
+        under the normal scheduler a second sleep is woken late as often as the first."""
         lead_ns = spin_ns
         if warm is not None:
             lead_ns = max(spin_ns, warm[0])
@@ -382,6 +401,9 @@ class ControllerLoop:
                 if inputs is not None:
                     self.core.prime(inputs)
             now = time.monotonic_ns()
+            if resleep and deadline_ns - now > spin_ns:
+                time.sleep((deadline_ns - now - spin_ns) * 1e-9)
+                now = time.monotonic_ns()
         while now < deadline_ns and not stop.is_set():
             os.sched_yield()  # releases the GIL: Zenoh's callback threads may land an input meanwhile
             now = time.monotonic_ns()
@@ -417,10 +439,11 @@ class ControllerLoop:
         spin_ns = int(self.cfg.spin_s * 1e9)
         warm_ns = int(self.cfg.warm_s * 1e9)
         warm = (warm_ns, joints, wrench) if 0 < warm_ns <= period_ns // 2 else None
+        resleep = hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) == os.SCHED_FIFO
         next_ns = time.monotonic_ns() + period_ns
         status_every = max(1, int(round(1.0 / (self.cfg.status_rate_hz * ts))))
         while not stop.is_set():
-            now = self._wait_until(next_ns, spin_ns, stop, warm)
+            now = self._wait_until(next_ns, spin_ns, stop, warm, resleep)
             if stop.is_set():
                 break
             lateness = now - next_ns
@@ -468,7 +491,6 @@ class ControllerLoop:
                                "bad_inputs": self.bad_inputs, "scheduling": self.scheduling}
                 doc["latch"] = self.latch.as_dict()
                 doc["wall"] = time.time()
-                hists = {name: (h.bin_us, *h.copy_counts()) for name, h in (
-                    ("lateness_hist", self.lateness_hist), ("wrench_latency_hist", self.wrench_latency_hist),
-                    ("busy_hist", self.busy_hist))}
-                status_pub.submit(doc, list(self.jitter_us), hists)
+                status_pub.submit(doc, self.jitter_us, {"lateness_hist": self.lateness_hist,
+                                                        "wrench_latency_hist": self.wrench_latency_hist,
+                                                        "busy_hist": self.busy_hist})

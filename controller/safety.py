@@ -8,7 +8,9 @@ and the latched stops). This module holds what others need of it:
 * :class:`CommandClamp`: the same limits on a stream of velocity commands, for the bridge's last
   clamp before the robot (velocity, acceleration over the time since the last send, braking room
   before the position limits, tool speed), and the same stop ramp. It runs the law's compiled
-  :func:`controller.law.limits.clamp` and :func:`controller.law.limits.ramp_down`.
+  :func:`controller.law.limits.clamp` and :func:`controller.law.limits.ramp_down`;
+* :class:`ToolJacobian`: the tool's linear Jacobian the tool-speed clamp needs, by the law's
+  compiled kinematics (1 µs where Pinocchio's path takes 20).
 """
 
 from __future__ import annotations
@@ -18,8 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from contract.limits import SafetyLimits
+from controller.law.kinematics import linear_jacobian
 from controller.law.limits import A_MAX, V_MAX, clamp, limits_array, ramp_down
-from controller.law.records import NQ
+from controller.law.model import pack_chain
+from controller.law.records import DATA, MODEL, NQ
+from controller.robot_model import SawyerModel
 
 
 @dataclass(frozen=True)
@@ -89,3 +94,21 @@ class CommandClamp:
         out = np.empty(NQ)
         ramp_down(self._lim, float(self.ts), np.ascontiguousarray(dq_prev, dtype=float), out)
         return out
+
+
+class ToolJacobian:
+    """The tool's linear Jacobian (3 × 7, m/rad, base frame) at joint positions q (rad), for
+    :meth:`CommandClamp.limit`: the law's compiled kinematics on ``model``'s chain and tool frame."""
+
+    def __init__(self, model: SawyerModel) -> None:
+        self._M = np.zeros(1, dtype=MODEL)
+        pack_chain(self._M[0], model)
+        self._D = np.zeros(1, dtype=DATA)
+        self(np.zeros(NQ))  # compile now (or load Numba's cache), not on the first command
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        """A new (3, 7) array: the Jacobian at ``q``."""
+        out = np.empty((3, NQ))
+        linear_jacobian(self._M, self._D, np.ascontiguousarray(q, dtype=float), out)
+        return out
+

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from contract.cdr import CdrError, JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
+from contract.cdr import (CdrError, JointStateCdr, JointStateEncoder, JointStateReader, JointVelocityEncoder, Stamp,
+                          WrenchStamped)
 
 rosbags = pytest.importorskip("rosbags.typesys", reason="rosbags is the reference CDR implementation (test extra)")
 TS = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
@@ -98,6 +100,26 @@ def test_the_command_template_encodes_the_same_bytes_as_the_cdr_writer() -> None
         assert JointVelocityEncoder(NAMES).encode(stamp_ns, velocity) == expected
 
 
+def test_the_joint_state_template_encodes_the_same_bytes_as_the_cdr_writer_for_any_layout() -> None:
+    rng = np.random.default_rng(3)
+    for frame_id in ("", "base", "a frame of odd length"):
+        for arrays in (("position", "velocity", "effort"), ("position", "effort"), ("velocity",), ()):
+            enc = JointStateEncoder(NAMES, frame_id, arrays)
+            for stamp_ns in (0, 1_765_000_000_123_456_789, int(rng.integers(0, 2**40)) * 1000 + 7):
+                values = {k: rng.normal(size=7).tolist() for k in arrays}
+                expected = JointStateCdr(Stamp.from_ns(stamp_ns), frame_id, NAMES, values.get("position", []),
+                                         values.get("velocity", []), values.get("effort", [])).encode()
+                assert enc.encode_arrays(stamp_ns, *values.values()) == expected
+                assert JointStateCdr.decode(expected).name == NAMES
+
+
+def test_a_joint_state_template_refuses_an_array_the_message_does_not_have_and_a_missing_one() -> None:
+    with pytest.raises(ValueError, match="no array 'accel'"):
+        JointStateEncoder(NAMES, "", ("position", "accel"))
+    with pytest.raises(ValueError):  # two arrays in the layout, one given
+        JointStateEncoder(NAMES, "", ("position", "velocity")).encode_arrays(0, [0.0] * 7)
+
+
 def test_the_joint_state_reader_orders_by_name_and_reads_a_repeated_layout_at_its_offsets() -> None:
     reader = JointStateReader(NAMES)
     names = NAMES[::-1] + ["head_pan"]
@@ -126,3 +148,17 @@ def test_the_joint_state_reader_names_what_a_message_lacks() -> None:
     reader.read(good)
     with pytest.raises(CdrError, match="truncated"):  # a layout it knows, cut short, is decoded in full
         reader.read(good[:-8])
+
+
+def test_a_velocity_only_reader_takes_commands_in_any_name_order_and_refuses_a_short_one() -> None:
+    reader = JointStateReader(NAMES, with_position=False)
+    encode = JointVelocityEncoder(NAMES[::-1]).encode
+    for k in range(4):  # learned on the first, at the remembered offsets after
+        velocity = [0.01 * k + 0.1 * i for i in range(7)]
+        stamp_ns, position, got = reader.read_stamped(encode(1_765_000_000_000_000_000 + k, velocity))
+        assert stamp_ns == 1_765_000_000_000_000_000 + k and position == ()
+        assert got == tuple(velocity[::-1])
+    with pytest.raises(ValueError, match="7 names but 0 positions and 6 velocities"):
+        reader.read(JointStateCdr(Stamp(), "", NAMES, [], [0.0] * 6, []).encode())
+    with_positions = JointStateCdr(Stamp(), "", NAMES, [1.0] * 7, [2.0] * 7, []).encode()
+    assert reader.read(with_positions) == ((), (2.0,) * 7)

@@ -145,7 +145,7 @@ def test_the_status_thread_puts_the_newest_status_with_its_histograms_and_ends_o
     status = _StatusPublisher(Pub())
     h = LatencyHistogram()
     h.add_ns(42_000)
-    status.submit({"phase": "engaged", "loop": {"ticks": 7}}, [1.0, 2.0, 300.0], {"lateness_hist": (h.bin_us, *h.copy_counts())})
+    status.submit({"phase": "engaged", "loop": {"ticks": 7}}, [1.0, 2.0, 300.0], {"lateness_hist": h})
     assert done.wait(5.0)
     status.close()
     assert not status._thread.is_alive()

@@ -17,7 +17,7 @@ from contract.robot import NEUTRAL_POSE
 from controller.config import SafetyConfig
 from controller.core import CooperativeController, TickInputs
 from controller.robot_model import SawyerModel
-from controller.safety import CommandClamp
+from controller.safety import CommandClamp, ToolJacobian
 from oracle.safety import SafetyLayer
 
 MODEL = SawyerModel()
@@ -195,3 +195,11 @@ def test_a_step_that_changes_the_tool_speed_by_round_off_passes_the_speed_ball_w
     assert ball_scale(J, prev, TS, np.zeros(7), d, cap) == 1.0
     # a step that does change the speed is still held to the cap
     assert ball_scale(J, prev, TS, np.zeros(7), prev * 10.0, cap) < 1e-6
+
+
+def test_the_compiled_tool_jacobian_is_pinocchios_linear_rows_at_any_posture() -> None:
+    jacobian = ToolJacobian(MODEL)
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        q = rng.uniform(MODEL.lower, MODEL.upper)
+        assert np.allclose(jacobian(q), MODEL.kinematics(q).J[:3], atol=1e-12)

@@ -83,3 +83,13 @@ def kinematics(p, s, q):
     return ok
 
 
+@jit
+def linear_jacobian(M, D, q, out):
+    """The tool's linear Jacobian at q into ``out`` (3 × 7, m/rad, base frame): the bridge's clamp
+    needs it per joint state, and this is the chain of ``M[0]`` with ``D[0]`` as scratch."""
+    p, s = M[0], D[0]
+    kinematics(p, s, q)
+    for i in range(3):
+        for k in range(NQ):
+            out[i, k] = s.J[i, k]
+

@@ -79,7 +79,7 @@ def build_law_model(config: ControllerConfig, model: SawyerModel) -> LawModel:
     config.validate()
     M = new_record(MODEL)
     p = M[0]
-    _pack_chain(p, model)
+    pack_chain(p, model)
     ts = config.ts_s
     p["ts"], p["rank_tol"] = ts, config.rank_tolerance
     fc = config.wrench_filter_hz
@@ -133,7 +133,8 @@ def build_law_model(config: ControllerConfig, model: SawyerModel) -> LawModel:
     return LawModel(M, tuple(levels), tuple(one_side), ts)
 
 
-def _pack_chain(p: np.void, model: SawyerModel) -> None:
+def pack_chain(p: np.void, model: SawyerModel) -> None:
+    """The kinematic chain of ``model`` (joint placements, axes, the tool frame) into the model record ``p``."""
     m = model.model
     if model.nq != NQ:
         raise ConfigError("tool", f"the control law is specialised to {NQ} joints; the model has {model.nq}")
