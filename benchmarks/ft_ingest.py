@@ -13,27 +13,33 @@ settles for 0.5 s and then, for ``--seconds``, divides its process CPU time by t
 share of one core; the emulator's CPU is not in it). Receivers, in rotating order, ``--rounds`` times:
 
 * ``client``: :class:`~drivers.ati_netft.client.NetFTClient` with an ``on_sample`` callback, as the
-  bridge runs it — every record decoded, sequence-checked, scaled and delivered;
+  bridge runs it (its defaults: the receive thread) — every record decoded, sequence-checked, scaled
+  and delivered;
+* ``client_event_loop`` (reference): the same client reading on the event loop instead
+  (``receive_thread=False``: ``loop.add_reader``, one loop wake-up per datagram);
 * ``asyncio_protocol`` (reference): a bare ``asyncio.DatagramProtocol`` that only counts datagrams —
   what any client built on ``create_datagram_endpoint`` pays before doing anything;
 * ``add_reader`` (reference): a bare ``loop.add_reader`` callback that reads into a buffer and counts —
   the floor of any asyncio receiver (one event-loop wake-up per datagram);
 * ``blocking_recv`` (reference): a blocking ``recv`` loop that counts — the floor of Python itself.
 
-Then, once each, ``client``, ``client_drain`` (the client reading on a 1 ms timer, ``drain_period_s``),
-``add_reader`` and ``blocking_recv`` against a paced sender (this script
-with ``--paced-sender``) that spaces the records evenly, one every 1/7000 s, as the real box does in
-real-time mode. The emulator sends what is due every millisecond, 7 records back to back, so a
-receiver wakes about once per 7 records; evenly spaced, it wakes for nearly every one, and that is
-what the CPU share mostly costs (the sender busy-waits: it takes one core while it runs).
+Then, ``--paced-rounds`` times each in rotating order (once by default; each receiver's figures are
+those of its median run), ``client``, ``client_event_loop``, ``client_drain`` (the client in its
+default mode reading every 1 ms, ``drain_period_s``), ``add_reader`` and ``blocking_recv`` against a
+paced sender (this script with ``--paced-sender``) that spaces the records evenly, one every 1/7000 s,
+as the real box does in real-time mode. The emulator sends what is due every millisecond, 7 records
+back to back, so a receiver wakes about once per 7 records; evenly spaced, it wakes for nearly every
+one, and that is what the CPU share mostly costs (the sender busy-waits: it takes one core while it runs).
 
 The figures are the medians over the rounds (a run in which the emulator, starved by others' load,
 fell below 98 % of the rate is repeated; the medians use the runs at rate); ``lost`` (records missing
 from the sequence) is summed over every client run. ``load_avg`` is noted with each round: others' load moves these figures.
 
 Prints a table; ``--json FILE`` writes the figures (``rdt_decode_records_per_s``,
-``ingest_7khz_cpu_frac``, ``ingest_7khz_lost``, ``ingest_7khz_even_cpu_frac`` — the client against the
-evenly spacing sender — and their ``references``, with the detail).
+``ingest_7khz_cpu_frac``, ``ingest_7khz_lost``, ``ingest_7khz_even_cpu_frac`` — the client as the
+bridge runs it against the evenly spacing sender — and their ``references``, among them the
+event-loop client's ``ingest_7khz_cpu_frac_client_event_loop`` and
+``ingest_7khz_even_cpu_frac_client_event_loop``, with the detail).
 """
 
 from __future__ import annotations
@@ -59,7 +65,8 @@ from drivers.ati_netft.client import NetFTClient
 from sim_backend.experiments.launch import start_emulated_ft, stop_process
 
 REFERENCE = struct.Struct(">IIIiiiiii")
-RECEIVERS = ("client", "asyncio_protocol", "add_reader", "blocking_recv")
+RECEIVERS = ("client", "client_event_loop", "asyncio_protocol", "add_reader", "blocking_recv")
+PACED_RECEIVERS = ("client", "client_event_loop", "client_drain", "add_reader", "blocking_recv")
 SETTLE_S = 0.5
 RECEIVE_BUFFER = 4 * 1024 * 1024
 
@@ -138,20 +145,23 @@ DRAIN_PERIOD_S = 0.001
 records a millisecond would be read."""
 
 
-async def receive_client(port: int, seconds: float, drain_period_s: float = 0.0) -> dict:
+async def receive_client(port: int, seconds: float, drain_period_s: float = 0.0,
+                         receive_thread: bool | None = None) -> dict:
+    """The client, with its defaults unless told (``receive_thread`` None: the default mode)."""
     delivered = [0]
 
-    def on_sample(_sample) -> None:
+    def on_sample(_sample) -> None:  # on the receive thread in thread mode
         delivered[0] += 1
 
+    mode = {} if receive_thread is None else {"receive_thread": receive_thread}
     async with NetFTClient("127.0.0.1", port, calibration=Calibration(1e6, 1e6), on_sample=on_sample,
-                           drain_period_s=drain_period_s) as ft:
+                           drain_period_s=drain_period_s, **mode) as ft:
         lost0 = ft.stats.lost
         out = await _measure(lambda: ft.stats.good, seconds)
-        stats = ft.stats
-        out.update(lost=stats.lost - lost0, out_of_order=stats.out_of_order, duplicate=stats.duplicate,
-                   bad_datagrams=stats.bad_datagrams, delivered_all=delivered[0] == stats.good,
-                   receive_buffer_bytes=ft.receive_buffer_bytes)
+    stats = ft.stats  # read once stopped: the receive thread may be between a count and its callback
+    out.update(lost=stats.lost - lost0, out_of_order=stats.out_of_order, duplicate=stats.duplicate,
+               bad_datagrams=stats.bad_datagrams, delivered_all=delivered[0] == stats.good,
+               receive_buffer_bytes=ft.receive_buffer_bytes, receive_thread=ft.receive_thread)
     return out
 
 
@@ -240,27 +250,32 @@ def paced_sender(rate: int, seconds: float) -> None:
     sock.close()
 
 
-def run_paced(rate: int, seconds: float,
-              receivers: tuple[str, ...] = ("client", "client_drain", "add_reader", "blocking_recv")) -> dict:
-    """Each receiver once against the evenly spacing sender."""
+def run_paced(rate: int, seconds: float, receivers: tuple[str, ...] = PACED_RECEIVERS, rounds: int = 1) -> dict:
+    """Each receiver ``rounds`` times (rotating order) against a fresh evenly spacing sender; per
+    receiver, its median run (by CPU share) with every run's share in ``cpu_frac_runs``."""
+    runs: dict[str, list[dict]] = {r: [] for r in receivers}
+    for i in range(rounds):
+        for receiver in receivers[i % len(receivers):] + receivers[: i % len(receivers)]:
+            sender = subprocess.Popen([sys.executable, __file__, "--paced-sender", str(rate), "--seconds", str(seconds + 5)],
+                                      stdout=subprocess.PIPE, text=True)
+            try:
+                port = int(sender.stdout.readline())
+                load = os.getloadavg()[0]
+                r = run_child(receiver, port, seconds)
+                sender.wait(timeout=seconds + 30)
+            finally:
+                if sender.poll() is None:
+                    sender.kill()
+                    sender.wait()
+            r.update(round=i + 1, load_avg_1min=load, sender_kept_rate=r["rate_hz"] >= 0.98 * rate)
+            runs[receiver].append(r)
+            print(f"  evenly spaced {receiver:<17} {r['rate_hz']:>7.0f} Hz  {r['cpu_frac'] * 100:5.1f}% of a core  "
+                  f"{r['us_per_datagram']:6.2f} µs/datagram  {r['wakeups_per_datagram']:4.2f} wake-ups/datagram  load {load:.2f}"
+                  + (f"  lost {r['lost']}" if "lost" in r else ""), flush=True)
     out = {}
-    for receiver in receivers:
-        sender = subprocess.Popen([sys.executable, __file__, "--paced-sender", str(rate), "--seconds", str(seconds + 5)],
-                                  stdout=subprocess.PIPE, text=True)
-        try:
-            port = int(sender.stdout.readline())
-            load = os.getloadavg()[0]
-            r = run_child(receiver, port, seconds)
-            sender.wait(timeout=seconds + 30)
-        finally:
-            if sender.poll() is None:
-                sender.kill()
-                sender.wait()
-        r.update(load_avg_1min=load, sender_kept_rate=r["rate_hz"] >= 0.98 * rate)
-        out[receiver] = r
-        print(f"  evenly spaced {receiver:<14} {r['rate_hz']:>7.0f} Hz  {r['cpu_frac'] * 100:5.1f}% of a core  "
-              f"{r['us_per_datagram']:6.2f} µs/datagram  {r['wakeups_per_datagram']:4.2f} wake-ups/datagram  load {load:.2f}"
-              + (f"  lost {r['lost']}" if "lost" in r else ""), flush=True)
+    for receiver, rs in runs.items():
+        median = sorted(rs, key=lambda r: r["cpu_frac"])[(len(rs) - 1) // 2]
+        out[receiver] = {**median, "cpu_frac_runs": [r["cpu_frac"] for r in rs], "rounds": len(rs)}
     return out
 
 
@@ -269,6 +284,8 @@ def child(receiver: str, port: int, seconds: float) -> dict:
         return receive_blocking(port, seconds)
     if receiver == "client_drain":
         return asyncio.run(receive_client(port, seconds, DRAIN_PERIOD_S))
+    if receiver == "client_event_loop":
+        return asyncio.run(receive_client(port, seconds, receive_thread=False))
     return asyncio.run({"client": receive_client, "asyncio_protocol": receive_asyncio_protocol,
                         "add_reader": receive_add_reader}[receiver](port, seconds))
 
@@ -349,6 +366,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=15, help="runs per decode figure")
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--no-paced", action="store_true", help="skip the evenly spaced runs")
+    parser.add_argument("--paced-rounds", type=int, default=1,
+                        help="rounds of every receiver against the evenly spacing sender (the median run is reported)")
     parser.add_argument("--child", choices=(*RECEIVERS, "client_drain"), help=argparse.SUPPRESS)
     parser.add_argument("--paced-sender", type=int, metavar="RATE", help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, help=argparse.SUPPRESS)
@@ -373,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, s in (("client", c), *refs.items()):
         print(f"{name:<18}{s['cpu_frac_median'] * 100:>12.1f}{s['sys_frac_median'] * 100:>10.1f}"
               f"{s['us_per_datagram_median']:>13.2f}{s['wakeups_per_datagram_median']:>12.2f}{s['rate_hz_median']:>9.0f}")
-    paced = {} if args.no_paced else run_paced(args.rate, args.seconds)
+    paced = {} if args.no_paced else run_paced(args.rate, args.seconds, rounds=args.paced_rounds)
     ing["evenly_spaced"] = paced
     if not c["runs_at_rate"]:
         print(f"WARNING: the emulator never kept {args.rate} Hz in a client run (load): the CPU share is at a lower rate")
@@ -392,12 +411,15 @@ def main(argv: list[str] | None = None) -> int:
             "ingest_7khz_even_cpu_frac_add_reader": paced["add_reader"]["cpu_frac"] if "add_reader" in paced else None,
             "ingest_7khz_even_cpu_frac_client_drained_every_1ms":
                 paced["client_drain"]["cpu_frac"] if "client_drain" in paced else None,
+            "ingest_7khz_even_cpu_frac_client_event_loop":
+                paced["client_event_loop"]["cpu_frac"] if "client_event_loop" in paced else None,
             "rdt_decode_records_per_s": decode["batch"]["reference_records_per_s_median"],
             "rdt_decode_records_per_s_is": "struct.unpack of every 36-byte slice, same capture, same run",
             "ingest_7khz_cpu_frac": refs["asyncio_protocol"]["cpu_frac_median"],
             "ingest_7khz_cpu_frac_is": "a bare asyncio DatagramProtocol that only counts, same emulator, same run",
             "ingest_7khz_cpu_frac_asyncio_floor_add_reader": refs["add_reader"]["cpu_frac_median"],
             "ingest_7khz_cpu_frac_python_floor_blocking_recv": refs["blocking_recv"]["cpu_frac_median"],
+            "ingest_7khz_cpu_frac_client_event_loop": refs["client_event_loop"]["cpu_frac_median"],
             **{f"ingest_7khz_cpu_frac_evenly_spaced_{name}": r["cpu_frac"] for name, r in paced.items()},
         },
         "decode": decode,

@@ -6,12 +6,14 @@ frame, N and N·m, at ``sensor.publish_rate_hz``, each the mean of the records s
 ``…/bridge/health`` (JSON). Serves ``…/ft/bias`` (a query biases the sensor).
 Subscribes ``…/cmd/joint_velocity`` and forwards it as VELOCITY_MODE.
 
-Each command is forwarded as soon as it arrives (the acceleration clamp uses the actual time since
-the previous one) and passes the safety layer (velocity, acceleration and tool-speed clamps at
+Each command is forwarded as soon as it arrives, on Zenoh's callback thread (no hand-off to the
+event loop; a lock keeps it apart from the watchdog's step; the acceleration clamp uses the actual
+time since the previous send), and passes the safety layer (velocity, acceleration and tool-speed clamps at
 ``watchdog.speed_ratio``). Samples carry their origin's monotonic time as an 8-byte attachment:
 the wrench its RDT arrival, the command the controller's put; the command's latency to the robot's
 socket is reported in the health, with cumulative histograms of it and of its parts (put → this
-process's Zenoh callback, callback → the event loop running it) and of the wrench's datagram → put.
+process's Zenoh callback, callback → its forwarding starts, after the lock) and of the wrench's datagram → put,
+remade once a second (:meth:`contract.latency.LatencyHistogram.report`).
 Watchdogs, evaluated every ``watchdog.period_s`` by the rules of :mod:`bridge.watchdog` (pure: they
 see only the inputs' times and states), latch a protective stop (:mod:`contract.stops`):
 ramp to zero within the acceleration limits, then stop sending (the robot's own command timeout
@@ -34,6 +36,7 @@ import json
 import logging
 import struct
 import sys
+import threading
 import time
 from typing import Any
 
@@ -43,14 +46,15 @@ import zenoh
 from bridge.site_config import SiteConfig
 from bridge.watchdog import Cause, InputTimes, WrenchRate, command_cause, stop_cause
 from bridge.watchdog import waiting as waiting_for
-from contract.cdr import JointStateCdr, Stamp, WrenchStamped
-from contract.latency import LatencyHistogram
+from contract.cdr import JointStateCdr, JointStateEncoder, JointStateReader, Stamp, WrenchStamped
+from contract import jsontext
+from contract.latency import REPORT_MAX_AGE_S, LatencyHistogram
 from contract.realtime import enter_realtime
 from contract.robot import ARM_JOINTS
 from contract.stops import ResetReply, StopLatch
 from contract.zenoh_io import CDR, JSON, Keys, open_session
 from controller.robot_model import SawyerModel
-from controller.safety import CommandClamp
+from controller.safety import CommandClamp, ToolJacobian
 from drivers.ati_netft.calibration import Calibration, resolve_calibration
 from drivers.ati_netft.client import NetFTClient, Sample
 from drivers.intera_udp.errors import InteraError
@@ -102,8 +106,15 @@ class BridgeDaemon:
         self.model = model
         self.safety = CommandClamp(w.limits(), model.velocity_limit, model.acceleration_limit, model.lower,
                                    model.upper, w.period_s)
+        self._jacobian_at = ToolJacobian(model)
         self.sent = np.zeros(7)
         self.cmd: np.ndarray | None = None
+        self._lock = threading.Lock()
+        """Held while a command is forwarded (Zenoh's callback thread), the watchdog steps (the event
+        loop), a reset changes the latch, and the link is let go: what they share is the last command,
+        the last send and the latch."""
+        self._cmd_reader = JointStateReader(ARM_JOINTS, with_position=False)
+        self._joint_encoder = JointStateEncoder(ARM_JOINTS, "base")
         self.seen = InputTimes()
         """When each input last came: what the watchdogs (:mod:`bridge.watchdog`) judge."""
         self.latch = StopLatch("bridge")
@@ -129,14 +140,15 @@ class BridgeDaemon:
         self.cmd_delivery_hist = LatencyHistogram()
         """Controller's put → this process's Zenoh callback (the Zenoh hop alone)."""
         self.cmd_handoff_hist = LatencyHistogram()
-        """Zenoh callback → the event loop starts the command (the thread handoff)."""
+        """Zenoh callback → the command's forwarding starts (the wait for the lock; under load, for the GIL)."""
         self.wrench_put_hist = LatencyHistogram()
         """RDT datagram arrival → its wrench put on Zenoh (this process's share of sensor → controller)."""
 
     # --- inputs --------------------------------------------------------------------------------------
 
     def _on_wrench(self, s: Sample, now: float | None = None) -> None:
-        """Every record: the force watchdog sees it, and it joins the mean that the next put carries.
+        """Every record, on the Net F/T client's receive thread (``sensor.receive_thread``; else the
+        event loop): the force watchdog sees it, and it joins the mean that the next put carries.
         The mean over the publish interval is the decimation's anti-alias filter: the controller takes
         one wrench per tick, and at 1 kHz in, 200 Hz out, the put and its delivery cost a fifth.
         With ``sensor.receive_period_s`` the put waits for the end of the drain (:meth:`_on_wrench_batch`),
@@ -167,17 +179,16 @@ class BridgeDaemon:
 
     def _on_arm(self, arm: ArmState) -> None:
         self.seen.arm_t = time.monotonic()
-        msg = JointStateCdr(Stamp.from_ns(int(arm.stamp * 1e9)), "base", list(ARM_JOINTS),
-                            arm.position.tolist(), arm.velocity.tolist(), arm.effort.tolist())
-        self.z_joints.put(msg.encode())
+        self.z_joints.put(self._joint_encoder.encode_arrays(int(arm.stamp * 1e9), arm.position.tolist(),
+                                                            arm.velocity.tolist(), arm.effort.tolist()))
 
-    def _on_cmd_sample(self, loop: asyncio.AbstractEventLoop, sample: zenoh.Sample) -> None:
-        """Zenoh's callback thread: stamp the arrival, hand the command to the event loop."""
+    def _on_cmd_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh's callback thread: stamp the arrival and forward the command (:meth:`_on_cmd`)."""
         now = time.monotonic_ns()
         sent_ns = _attachment_ns(sample)
         if sent_ns is not None:
             self.cmd_delivery_hist.add_ns(now - sent_ns)
-        loop.call_soon_threadsafe(self._on_cmd, sample.payload.to_bytes(), sent_ns, now)
+        self._on_cmd(sample.payload.to_bytes(), sent_ns, now)
 
     @property
     def stop_reason(self) -> dict[str, Any] | None:
@@ -189,12 +200,11 @@ class BridgeDaemon:
         return self.latch.stops
 
     def _on_cmd(self, payload: bytes, sent_ns: int | None = None, received_ns: int | None = None) -> None:
-        if received_ns is not None:
-            self.cmd_handoff_hist.add_ns(time.monotonic_ns() - received_ns)
+        """One command (JointState CDR, velocity by name, rad/s), on whichever thread it arrived: decoded,
+        checked, and forwarded through the clamps now unless the bridge is stopped or waiting.
+        ``sent_ns``: the controller's put and ``received_ns`` this process's receipt (monotonic ns)."""
         try:
-            msg = JointStateCdr.decode(payload)
-            index = {n: i for i, n in enumerate(msg.name)}
-            dq = np.array([msg.velocity[index[n]] for n in ARM_JOINTS])
+            dq = np.array(self._cmd_reader.read_stamped(payload)[2])
             if not np.isfinite(dq).all():
                 raise ValueError("non-finite velocity")
         except (ValueError, KeyError, IndexError) as exc:
@@ -202,16 +212,19 @@ class BridgeDaemon:
             if self.bad_commands == 1:
                 log.warning("bridge: bad command on %s (%s); further ones are only counted", self.keys.cmd, exc)
             return
-        now = time.monotonic()
-        self.cmd = dq
-        self.seen.command(now)
-        if self.link is not None and self.latch.stop is None and self.waiting() is None:
-            self.latch.engage()
-            self._forward(self.link)
-            if sent_ns is not None:
-                latency = time.monotonic_ns() - sent_ns
-                self.cmd_latency_ns.append(latency)
-                self.cmd_latency_hist.add_ns(latency)
+        with self._lock:
+            if received_ns is not None:
+                self.cmd_handoff_hist.add_ns(time.monotonic_ns() - received_ns)
+            self.cmd = dq
+            self.seen.command(time.monotonic())
+            link = self.link
+            if link is not None and self.latch.stop is None and self.waiting() is None:
+                self.latch.engage()
+                self._forward(link)
+                if sent_ns is not None:
+                    latency = time.monotonic_ns() - sent_ns
+                    self.cmd_latency_ns.append(latency)
+                    self.cmd_latency_hist.add_ns(latency)
 
     def _on_alive(self, kind: zenoh.SampleKind) -> None:
         self.seen.token(kind == zenoh.SampleKind.PUT)
@@ -248,7 +261,7 @@ class BridgeDaemon:
         state (they come at ``robot.joint_state_rate_hz``, commands at the controller's rate)."""
         if self._jacobian is None or self._jacobian[0] is not arm:
             q = arm.position if arm is not None else np.zeros(7)
-            self._jacobian = (arm, q, self.model.kinematics(q).J[:3].copy())
+            self._jacobian = (arm, q, self._jacobian_at(q))
         return self._jacobian[1], self._jacobian[2]
 
     def _forward(self, link: SawyerLink) -> None:
@@ -259,6 +272,10 @@ class BridgeDaemon:
 
     def _step(self, link: SawyerLink) -> None:
         """The periodic watchdog: latch a stop; ramp to zero while stopped or stale."""
+        with self._lock:
+            self._step_locked(link)
+
+    def _step_locked(self, link: SawyerLink) -> None:
         now = time.monotonic()
         w, has_command = self.cfg.watchdog, self.cmd is not None
         self.seen.robot(link.state)  # once enabled, the robot's stop, disable or error is a stop of ours
@@ -284,10 +301,12 @@ class BridgeDaemon:
             except InteraError as exc:
                 return self.latch.reset(f"{cause[1]}, and enabling it failed: {exc}")
             cause = self._stop_cause(time.monotonic())
-        had = self.latch.stop is not None
-        reply = self.latch.reset(None if cause is None else cause[1])
-        if had and reply.ok:  # with nothing latched, an engaged bridge keeps its command
-            self.cmd = None  # a command from before the stop is no reason to move; wait for a new one
+        with self._lock:
+            had = self.latch.stop is not None
+            reply = self.latch.reset(None if cause is None else cause[1])
+            if had and reply.ok:  # with nothing latched, an engaged bridge keeps its command
+                self.cmd = None  # a command from before the stop is no reason to move; wait for a new one
+        if had and reply.ok:
             log.warning("bridge: %s", reply.reason)
         return reply
 
@@ -333,11 +352,17 @@ class BridgeDaemon:
             "commands": {"forwarded": self.forwarded, "bad": self.bad_commands,
                          "last_sent": [float(x) for x in self.sent],
                          "latency_us": self.cmd_latency_ns.percentiles_us(),
-                         "latency_hist": self.cmd_latency_hist.snapshot(),
-                         "delivery_hist": self.cmd_delivery_hist.snapshot(),
-                         "handoff_hist": self.cmd_handoff_hist.snapshot()},
-            "wrench_put_hist": self.wrench_put_hist.snapshot(),
+                         "latency_hist": self.cmd_latency_hist.report(REPORT_MAX_AGE_S, now),
+                         "delivery_hist": self.cmd_delivery_hist.report(REPORT_MAX_AGE_S, now),
+                         "handoff_hist": self.cmd_handoff_hist.report(REPORT_MAX_AGE_S, now)},
+            "wrench_put_hist": self.wrench_put_hist.report(REPORT_MAX_AGE_S, now),
         }
+
+    def health_json(self, now: float) -> str:
+        """:meth:`health` as JSON text, the histograms' reports spliced in as they were encoded once."""
+        parts = {id(h.report(REPORT_MAX_AGE_S, now)): h.report_json(REPORT_MAX_AGE_S, now)
+                 for h in (self.cmd_latency_hist, self.cmd_delivery_hist, self.cmd_handoff_hist, self.wrench_put_hist)}
+        return jsontext.dumps(self.health(now), parts)
 
     # --- main -----------------------------------------------------------------------------------------
 
@@ -360,7 +385,7 @@ class BridgeDaemon:
             ft = NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self._on_wrench,
                              drain_period_s=s.receive_period_s,
                              on_batch=self._on_wrench_batch if self._batched else None,
-                             bind_host=s.bind_host or None)
+                             bind_host=s.bind_host or None, receive_thread=s.receive_thread)
             # Declared before the wrench flows: a controller asks for a bias as soon as its inputs are fresh.
             bias_q = session.declare_queryable(
                 keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
@@ -381,7 +406,7 @@ class BridgeDaemon:
                 await link.enable()
             connect_back = asyncio.ensure_future(self._watch_connect_back(link))
 
-            cmd_sub = session.declare_subscriber(keys.cmd, lambda smp: self._on_cmd_sample(loop, smp))
+            cmd_sub = session.declare_subscriber(keys.cmd, self._on_cmd_sample)
             alive_sub = session.liveliness().declare_subscriber(
                 keys.alive("controller"), lambda smp: loop.call_soon_threadsafe(self._on_alive, smp.kind), history=True)
             token = session.liveliness().declare_token(keys.alive("bridge"))
@@ -396,7 +421,7 @@ class BridgeDaemon:
                     now = time.monotonic()
                     if now >= next_report:
                         next_report = now + 0.1
-                        z_health.put(json.dumps(self.health(now)))
+                        z_health.put(self.health_json(now))
                         z_state.put(json.dumps(link.stats()))
                         z_ft.put(json.dumps({**ft.stats.as_dict(), "stale": ft.stale, "units": {"force": "N", "torque": "N·m"},
                                              "status": ft.latest.status if ft.latest else None}))
@@ -404,7 +429,8 @@ class BridgeDaemon:
                     await asyncio.sleep(cfg.watchdog.period_s)
             finally:
                 connect_back.cancel()
-                self.link = None  # a command still queued for the event loop must not follow the zeros
+                with self._lock:  # a command being forwarded now ends first; none follows the zeros
+                    self.link = None
                 for handle in (cmd_sub, alive_sub, bias_q, reset_q, token):
                     handle.undeclare()
                 for _ in range(3):  # zero command, then release: the robot's timeout holds the arm

@@ -118,6 +118,10 @@ class SensorConfig:
     """0 = read each RDT datagram as it arrives (one wake-up per datagram, the least latency). > 0 =
     read what has arrived every this many seconds (s, up to 0.1) and put at most once per read: fewer
     wake-ups at high RDT rates, for up to this much more latency. Arrival times stay the kernel's."""
+    receive_thread: bool = True
+    """Receive RDT on a thread of its own (blocking receive, the records handled there; the event
+    loop does not wake per datagram): about half the CPU of the event loop's reader at 1–7 kHz.
+    False: the event loop receives (``loop.add_reader``)."""
 
     def validate(self) -> None:
         for name in ("rdt_port", "http_port"):

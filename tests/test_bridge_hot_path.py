@@ -138,3 +138,57 @@ def test_with_a_receive_period_the_put_waits_for_the_end_of_the_drain_and_carrie
         d._on_wrench_batch(now=100.0 + (drain * 5 + 4) * 1e-3)
     assert [k for k, _ in puts] == [4, 9, 14, 19]  # each put carries its drain's newest record
     assert [f for _, f in puts] == pytest.approx([2.0, 7.0, 12.0, 17.0])  # and the mean of that drain
+
+
+def test_commands_forwarded_from_another_thread_never_overlap_the_watchdog_and_stop_with_its_latch() -> None:
+    import threading
+
+    class _SlowLink(_Link):
+        """Records each send and whether another one was in progress meanwhile."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.busy = False
+            self.overlaps = 0
+
+        def send_velocity(self, dq: np.ndarray) -> bool:
+            self.overlaps += self.busy
+            self.busy = True
+            time.sleep(0.0002)  # widen the window a race would need
+            self.busy = False
+            return super().send_velocity(dq)
+
+    d = daemon()
+    link = _SlowLink()
+    link.arm = ArmState(0, 0.0, np.array([0.1, -0.9, 0.2, 1.6, -0.1, 0.7, 0.3]), np.zeros(7), np.zeros(7))
+    d.link = link
+    d.seen.token(True)
+    payload = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], [0.3] * 7, []).encode()
+    stop = threading.Event()
+
+    def commands() -> None:  # as Zenoh's callback thread
+        while not stop.is_set():
+            d.seen.wrench_t = d.seen.arm_t = time.monotonic()
+            d._on_cmd(payload)
+
+    thread = threading.Thread(target=commands)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 5.0
+        while len(link.sent) < 50 and time.monotonic() < deadline:
+            d._step(link)
+            time.sleep(0.001)
+        assert len(link.sent) >= 50 and d.latch.stop is None
+        d.seen.force_n = 1e3  # over the force limit: the next step latches a stop
+        d._step(link)
+        assert d.latch.stop is not None
+        at_stop = len(link.sent)
+        for _ in range(20):
+            d._step(link)
+    finally:
+        stop.set()
+        thread.join(timeout=5.0)
+    assert not thread.is_alive() and link.overlaps == 0
+    after = [np.abs(v).max() for v in link.sent[at_stop - 1:]]
+    assert all(b <= a + 1e-12 for a, b in zip(after, after[1:]))  # only the ramp down once latched
+    assert after[-1] < after[0]

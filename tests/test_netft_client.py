@@ -1,4 +1,8 @@
-"""The asyncio RDT client against the emulated Net F/T and against crafted streams, on loopback."""
+"""The asyncio RDT client against the emulated Net F/T and against crafted streams, on loopback.
+
+Every test here runs in both receive modes (the ``receive_mode`` fixture): with the receive thread and
+with the event loop's reader. What only the thread mode has is in test_netft_receive_thread.py.
+"""
 
 from __future__ import annotations
 
@@ -44,6 +48,14 @@ class FakeSensor(asyncio.DatagramProtocol):
     def records(self, *seqs: int) -> None:
         for s in seqs:
             self.send(rdt.encode_record(s, s, 0, (1, 2, 3, 4, 5, 6)))
+
+
+@pytest.fixture(autouse=True, params=[True, False], ids=["thread", "event_loop"])
+def receive_mode(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> bool:
+    """The client's default ``receive_thread``, patched for the test: each test reads as it did and
+    proves its behaviour in both modes."""
+    monkeypatch.setitem(NetFTClient.__init__.__kwdefaults__, "receive_thread", request.param)
+    return request.param
 
 
 def scripted_client(port: int, **kw) -> NetFTClient:

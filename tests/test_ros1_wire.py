@@ -203,3 +203,10 @@ def test_fuzzed_bytes_decode_or_raise_only_the_codec_error(data: bytes) -> None:
     except RosDecodeError:
         pass
     udpros.Reassembler(0).feed(data)
+
+
+def test_a_stamp_whose_fraction_rounds_to_a_whole_second_carries_it() -> None:
+    h = Header.at(1_765_000_000.9999999999)
+    assert (h.stamp_sec, h.stamp_nsec) == (1_765_000_001, 0)
+    h = Header.at(12.25)
+    assert (h.stamp_sec, h.stamp_nsec) == (12, 250_000_000)

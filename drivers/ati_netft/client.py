@@ -32,6 +32,23 @@ into one preallocated buffer until the socket is empty (at most ``MAX_READS_PER_
 place; what remains is about the cost of one event-loop wake-up per datagram (benchmarks/ft_ingest.py).
 With ``drain_period_s`` it reads on a timer instead, one wake-up per period, and takes each record's
 arrival time from the kernel's receive timestamp (SO_TIMESTAMPNS) rather than from when it was read.
+
+That wake-up is still most of the cost at 7 kHz with records evenly spaced, as the box sends them, so
+with ``receive_thread=True`` (the default) the event loop is left out of the per-datagram path: a
+thread of the client's own (:mod:`.receive_thread`) blocks in ``recv_into``, decodes in place, checks
+the sequence, counts, and calls ``on_sample`` (and ``on_batch``) itself, with no per-record hand-off.
+The event loop keeps everything asyncio-bound: START and its retries, the stale watchdog and its
+restarts, bias and tare, ``samples()``, STOP. What crosses from the thread to the loop does so by
+``call_soon_threadsafe`` and only when it is awaited: the first record after a START, a finished tare,
+and, coalesced, the samples for an ``async for`` (nothing when no one iterates).
+
+Threads, in short: with ``receive_thread=True`` ``on_sample`` and ``on_batch`` run on the receive
+thread (:attr:`NetFTClient.receive_thread_ident`), not on the event loop, so what they touch must be
+safe to touch from there; with ``receive_thread=False`` they run on the event loop. ``samples()``
+yields on the event loop in both modes. The counters (:attr:`NetFTClient.stats`, ``latest``,
+``stale``) are written by the thread that receives and may be read from any: each is a whole value
+(plain Python objects under the GIL), but two of them read together may be a datagram apart (``good``
+already counting a record whose gap ``lost`` does not count yet).
 """
 
 from __future__ import annotations
@@ -48,6 +65,7 @@ from typing import AsyncIterator, Callable, NamedTuple
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
 from drivers.ati_netft.errors import NetFTError, NetFTTimeout, RDTDecodeError
+from drivers.ati_netft.receive_thread import JOIN_TIMEOUT_S, LoopHandOff, ReceiveThread, call_now, threadsafe_caller
 from drivers.sequence import SequenceTracker
 
 log = logging.getLogger(__name__)
@@ -76,7 +94,9 @@ class Sample(NamedTuple):
 
 @dataclass
 class LinkStats:
-    """Counters of one client (they are never reset, except the rate window)."""
+    """Counters of one client (they are never reset, except the rate window). Written by the thread
+    that receives, plus the event loop for its own (``starts``, ``restarts``, ``takeovers``,
+    ``queue_overflow``, ``rate_hz``); read them from anywhere (see the module docstring)."""
 
     good: int = 0
     lost: int = 0
@@ -187,19 +207,29 @@ class NetFTClient:
         start_timeout_s: wait for the first record after each START (s).
         stale_timeout_s: no record for this long marks the link stale (s).
         auto_restart: re-send START when stale.
-        on_sample: called with every good :class:`Sample`, in the event loop.
+        on_sample: called with every good :class:`Sample`, in order: on the receive thread with
+            ``receive_thread`` (so off the event loop: what it touches must be thread-safe, and it must
+            not call into asyncio but through ``loop.call_soon_threadsafe``), else on the event loop.
+            Its time is the receive path's: a slow callback delays the records after it.
         queue_size: per-iterator buffer; when a consumer falls behind the oldest samples go (counted).
-        drain_period_s: 0 reads each datagram as it arrives: one event-loop wake-up per datagram, the
-            least latency. > 0 reads whatever has arrived every this many seconds instead: one wake-up per
-            period whatever the rate (at 7 kHz, 1 ms reads 7 records a wake-up), for up to a period of
+        drain_period_s: 0 reads each datagram as it arrives: one wake-up per datagram (of the receive
+            thread, or of the event loop), the least latency. > 0 reads whatever has arrived every this
+            many seconds instead: one wake-up per period whatever the rate (at 7 kHz, 1 ms reads 7 records a wake-up), for up to a period of
             latency. Each sample's ``t_ns`` is then the kernel's receive time (SO_TIMESTAMPNS, taken to
             the monotonic clock), so arrival times stay true; where the kernel gives none, the read time.
         on_batch: called after each drain (only with ``drain_period_s`` > 0) once its samples have been
-            delivered, in the event loop: a consumer that publishes per batch does it here.
+            delivered, on the same thread as ``on_sample``: a consumer that publishes per batch does it here.
         bind_host: the local address to send from and receive on — on a real cell this machine's address
             on the sensor's network. None: the kernel's choice for reaching ``host``; the socket is connected
             to the sensor either way, so it is bound to one address (never every interface) and the kernel
             passes it datagrams from the sensor only.
+        receive_thread: True (the default, as the bridge runs it): a thread of the client's own receives
+            (blocking ``recv_into``, one per datagram, or the drain with ``drain_period_s``) and runs the
+            callbacks; the event loop does not wake per datagram. At 7 kHz evenly spaced that took 5.6–7.9 %
+            of a core against 12.6–15.2 % for the event-loop reader and 4.0–6.5 % for a bare blocking
+            ``recv`` loop (benchmarks/ft_ingest.py, medians of two runs). False: the event loop receives
+            (``loop.add_reader``, or its timer with ``drain_period_s``) and runs the callbacks; nothing but
+            the loop touches the client.
     """
 
     def __init__(
@@ -218,6 +248,7 @@ class NetFTClient:
         bind_host: str | None = None,
         drain_period_s: float = 0.0,
         on_batch: Callable[[], None] | None = None,
+        receive_thread: bool = True,
     ) -> None:
         if calibration is None:
             raise NetFTError("a calibration is required: read it with fetch_calibration() or configure it")
@@ -237,16 +268,27 @@ class NetFTClient:
         self._drain_handle: asyncio.TimerHandle | None = None
         self._drain_next = 0.0
         self.queue_size = queue_size
+        self.receive_thread = receive_thread
+        self._thread: ReceiveThread | None = None
+        self._hand_off: LoopHandOff[Sample] | None = None
+        self._handoff_dropped_seen = 0
+        self._call_in_loop: Callable[[Callable[[], object]], object] = call_now
+        """Runs a callback on the event loop from the receiving thread: at once in event-loop mode,
+        ``call_soon_threadsafe`` with the receive thread."""
         self.stats = LinkStats()
         self.latest: Sample | None = None
         self.stale = True
         self._scales = calibration.scales()
         self._tare = (0.0,) * 6
         self._sequence = SequenceTracker(restart_at=STREAM_FIRST_SEQUENCE)
+        self._reset_sequence = False
+        """Set by a START (the event loop), acted on before the next record by the receiving thread,
+        which alone touches the tracker."""
         self._first = asyncio.Event()
         self._queues: list[deque[Sample]] = []
         self._wakeups: list[asyncio.Event] = []
-        self._taps: list[Callable[[Sample], None]] = []
+        self._taps: tuple[Callable[[Sample], None], ...] = ()
+        """Replaced, never mutated: the receive thread may be iterating the old one."""
         self._sock: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._rx_buffer = bytearray(RECEIVE_CHUNK)
@@ -255,6 +297,8 @@ class NetFTClient:
         self._watchdog: asyncio.Task | None = None
         self._last_rx_ns = 0
         self._rate_count = 0
+        """Records received, ever: written by the receiving thread only (the watchdog keeps its own mark)."""
+        self._rate_mark = 0
         self._rate_t0 = time.monotonic_ns()
         self._closing = False
         self.receive_buffer_bytes = 0
@@ -262,19 +306,30 @@ class NetFTClient:
     # --- life cycle -------------------------------------------------------------------------
 
     async def start(self) -> None:
-        """Open the socket, start streaming (with retries) and the stale watchdog."""
+        """Open the socket, start the receiving (the thread, or the loop's reader or timer), start
+        streaming (with retries) and the stale watchdog. The event loop's; call it once."""
         loop = self._loop = asyncio.get_running_loop()
-        self._sock = await _open_socket(self.host, self.port, self.bind_host)
-        self.receive_buffer_bytes = _enlarge_receive_buffer(self._sock)
+        sock = self._sock = await _open_socket(self.host, self.port, self.bind_host)
+        self.receive_buffer_bytes = _enlarge_receive_buffer(sock)
         if self.drain_period_s > 0:
             try:
-                self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
             except OSError as exc:  # not Linux: samples carry the read time
                 log.warning("Net F/T %s: no kernel receive timestamps (%s); arrival times are read times", self.host, exc)
+        if self.receive_thread:
+            self._call_in_loop = threadsafe_caller(loop)
+            self._hand_off = LoopHandOff(loop, self.queue_size, self._enqueue)
+            drained = self.drain_period_s > 0  # the drained thread keeps the socket non-blocking
+            self._thread = ReceiveThread(
+                sock, self._rx_buffer, on_records=self._on_records, on_datagram=self._on_datagram,
+                on_error=self._socket_error, drain=self._drain if drained else None,
+                period_s=self.drain_period_s, name=f"netft-receive-{self.host}")
+            self._thread.start()
+        elif self.drain_period_s > 0:
             self._drain_next = loop.time() + self.drain_period_s
             self._drain_handle = loop.call_at(self._drain_next, self._on_drain)
         else:
-            loop.add_reader(self._sock.fileno(), self._on_readable)
+            loop.add_reader(sock.fileno(), self._on_readable)
         try:
             await self._start_stream()
         except BaseException:
@@ -282,32 +337,56 @@ class NetFTClient:
             raise
         self._watchdog = asyncio.create_task(self._watch(), name=f"netft-watchdog-{self.host}")
 
+    @property
+    def receive_thread_ident(self) -> int | None:
+        """``threading.get_ident()`` of the thread that runs ``on_sample`` and ``on_batch`` with
+        ``receive_thread`` (None before :meth:`start`, and in event-loop mode: the loop's thread)."""
+        return None if self._thread is None else self._thread.ident
+
     async def stop(self) -> None:
-        """Send STOP (twice: UDP) and close. Safe to call more than once."""
+        """Send STOP (twice: UDP), end the receive thread (waiting for it without blocking the loop,
+        up to ``JOIN_TIMEOUT_S``) and close. Safe to call more than once, and when cancelled."""
         self._closing = True
-        if self._watchdog is not None:
-            self._watchdog.cancel()
-            try:
-                await self._watchdog
-            except asyncio.CancelledError:
-                pass
-            self._watchdog = None
-        if self._sock is not None:
-            stop = rdt.encode_request(rdt.Command.STOP)
-            self._sendto(stop)
-            self._sendto(stop)
+        try:
+            if self._watchdog is not None:
+                self._watchdog.cancel()
+                try:
+                    await self._watchdog
+                except asyncio.CancelledError:
+                    pass
+                self._watchdog = None
+            if self._sock is not None:
+                stop = rdt.encode_request(rdt.Command.STOP)
+                self._sendto(stop)
+                self._sendto(stop)
+            thread = self._thread
+            if thread is not None:
+                thread.request_stop()
+                deadline = time.monotonic() + JOIN_TIMEOUT_S
+                while thread.is_alive() and time.monotonic() < deadline:
+                    await asyncio.sleep(0.001)
+                if thread.is_alive():
+                    log.warning("Net F/T %s: the receive thread did not end in %.1f s (a blocking on_sample?)",
+                                self.host, JOIN_TIMEOUT_S)
+        finally:
             self._close_socket()
-        for event in self._wakeups:
-            event.set()
+            if self._hand_off is not None:
+                self._hand_off.flush()  # what the thread received before it ended reaches the iterators
+            for event in self._wakeups:
+                event.set()
 
     def _close_socket(self) -> None:
+        """Close the socket; a receive thread still running is asked to end (it ends at its next
+        receive: a recv on the closed socket fails and it finds the stop flag)."""
         sock, self._sock = self._sock, None
         if self._drain_handle is not None:
             self._drain_handle.cancel()
             self._drain_handle = None
         if sock is None:
             return
-        if self._loop is not None and not self._loop.is_closed() and not self.drain_period_s:
+        if self._thread is not None:
+            self._thread.request_stop()
+        elif self._loop is not None and not self._loop.is_closed() and not self.drain_period_s:
             self._loop.remove_reader(sock.fileno())
         sock.close()
 
@@ -331,14 +410,15 @@ class NetFTClient:
         except OSError as exc:  # e.g. a pending ICMP port unreachable; keep going, say so
             self._socket_error(exc)
 
-    def _socket_error(self, exc: OSError) -> None:
-        # ICMP port unreachable on a connected socket: RDT disabled, wrong host; keep going, say so.
-        self.stats.last_error = f"socket error: {exc}"
+    def _socket_error(self, exc: Exception) -> None:
+        """Counted, never raised (any thread). An OSError is typically ICMP port unreachable on the
+        connected socket: RDT disabled, wrong host; keep going, say so."""
+        self.stats.last_error = f"socket error: {exc}" if isinstance(exc, OSError) else f"receive error: {exc!r}"
 
     async def _start_stream(self) -> int:
         """START until the first record arrives; returns the number of attempts it took."""
         command = rdt.Command.START_BUFFERED if self.buffered else rdt.Command.START_REALTIME
-        self._sequence.reset()  # the box restarts rdt_sequence at 1
+        self._reset_sequence = True  # the box restarts rdt_sequence at 1
         for attempt in range(1, self.start_retries + 1):
             self._first.clear()
             self._awaiting_first = True
@@ -369,23 +449,31 @@ class NetFTClient:
         self._send(rdt.Command.RESET_THRESHOLD_LATCH)
 
     async def tare(self, samples: int = 100, timeout_s: float = 2.0) -> tuple[float, ...]:
-        """Software tare: the mean of the next ``samples`` readings is subtracted from now on."""
+        """Software tare: the mean of the next ``samples`` readings is subtracted from now on.
+
+        Its tap runs where the samples are delivered (the receive thread, or the loop), collects
+        exactly ``samples`` and completes a future on the event loop."""
         collected: list[tuple[float, ...]] = []
-        done = asyncio.Event()
+        done = asyncio.get_running_loop().create_future()
         old = self._tare
 
-        def tap(s: Sample) -> None:
-            collected.append(tuple(w + o for w, o in zip(s.wrench, old)))  # undo the old tare
-            if len(collected) >= samples:
-                done.set()
+        def finish() -> None:  # the event loop
+            if not done.done():  # a timeout has cancelled it
+                done.set_result(None)
 
-        self._taps.append(tap)
+        def tap(s: Sample) -> None:  # the receiving thread
+            if len(collected) < samples:
+                collected.append(tuple(w + o for w, o in zip(s.wrench, old)))  # undo the old tare
+                if len(collected) == samples:
+                    self._call_in_loop(finish)
+
+        self._taps = (*self._taps, tap)
         try:
-            await asyncio.wait_for(done.wait(), timeout_s)
+            await asyncio.wait_for(done, timeout_s)
         except asyncio.TimeoutError:
             raise NetFTTimeout(f"tare needed {samples} samples but got {len(collected)} in {timeout_s} s") from None
         finally:
-            self._taps.remove(tap)
+            self._taps = tuple(t for t in self._taps if t is not tap)
         n = len(collected)
         self._tare = tuple(sum(c[i] for c in collected) / n for i in range(6))
         return self._tare
@@ -393,7 +481,8 @@ class NetFTClient:
     # --- receive ------------------------------------------------------------------------------
 
     def _on_readable(self) -> None:
-        """The socket is readable: read datagrams into the buffer until it is empty (or the cap)."""
+        """The socket is readable (event-loop mode): read datagrams into the buffer until it is empty
+        (or the cap)."""
         sock, buf = self._sock, self._rx_buffer
         if sock is None:
             return
@@ -415,10 +504,24 @@ class NetFTClient:
                 return
 
     def _on_drain(self) -> None:
-        """The drain timer: read every datagram that has arrived, each with its kernel receive time,
-        then hand the batch over (``on_batch``) and set the next drain on the period's grid."""
-        sock, loop = self._sock, self._loop
-        if sock is None or loop is None:
+        """The drain timer (event-loop mode): drain, then set the next drain on the period's grid."""
+        loop = self._loop
+        if self._sock is None or loop is None:
+            return
+        self._drain()
+        if self._sock is None:  # a consumer stopped the client
+            return
+        self._drain_next += self.drain_period_s
+        now = loop.time()
+        if self._drain_next <= now:  # the loop was held up: skip the missed drains, keep the grid
+            self._drain_next = now + self.drain_period_s - (now - self._drain_next) % self.drain_period_s
+        self._drain_handle = loop.call_at(self._drain_next, self._on_drain)
+
+    def _drain(self) -> None:
+        """Read every datagram that has arrived, each with its kernel receive time, then hand the
+        batch over (``on_batch``). On the loop's timer, or on the receive thread's period grid."""
+        sock = self._sock
+        if sock is None:
             return
         buf, view = self._rx_buffer, self._rx_view
         realtime_to_monotonic = time.time_ns() - time.monotonic_ns()
@@ -450,11 +553,6 @@ class NetFTClient:
             except Exception as exc:  # as for on_sample: a consumer's bug must not stop the stream
                 self.stats.callback_errors += 1
                 self.stats.last_error = f"on_batch raised {exc!r}"
-        self._drain_next += self.drain_period_s
-        now = loop.time()
-        if self._drain_next <= now:  # the loop was held up: skip the missed drains, keep the grid
-            self._drain_next = now + self.drain_period_s - (now - self._drain_next) % self.drain_period_s
-        self._drain_handle = loop.call_at(self._drain_next, self._on_drain)
 
     def _on_datagram(self, data: bytes | memoryview, t_ns: int | None = None) -> None:
         """One datagram (any length: validated here)."""
@@ -469,11 +567,14 @@ class NetFTClient:
         self._on_records(t_ns, records, len(records))
 
     def _on_records(self, t_ns: int, records, count: int) -> None:
-        """The decoded records of one datagram that arrived at ``t_ns``."""
+        """The decoded records of one datagram that arrived at ``t_ns`` (the receiving thread)."""
         stats = self.stats
         sx, sy, sz, tx, ty, tz = self._scales
         o0, o1, o2, o3, o4, o5 = self._tare
         track = self._sequence
+        if self._reset_sequence:
+            self._reset_sequence = False
+            track.reset()
         accept = track.accept
         for seq, ft_seq, status, fx, fy, fz, mx, my, mz in records:
             if not accept(seq):
@@ -498,9 +599,11 @@ class NetFTClient:
         self._rate_count += count
         if self._awaiting_first:
             self._awaiting_first = False
-            self._first.set()
+            self._call_in_loop(self._first.set)
 
     def _deliver(self, sample: Sample) -> None:
+        """One good sample (the receiving thread): ``latest``, ``on_sample``, the taps, and the
+        iterators, if any (with the receive thread through the loop hand-off: nothing when none)."""
         self.latest = sample
         if self.on_sample is not None:
             try:
@@ -514,14 +617,26 @@ class NetFTClient:
             for tap in self._taps:
                 tap(sample)
         if self._queues:
-            for q, wake in zip(self._queues, self._wakeups):
-                if len(q) == q.maxlen:
-                    self.stats.queue_overflow += 1
-                q.append(sample)
-                wake.set()
+            if self._hand_off is None:
+                self._enqueue(sample)
+            else:
+                self._hand_off.put(sample)
+
+    def _enqueue(self, sample: Sample) -> None:
+        """Give one sample to every iterator (the event loop)."""
+        hand_off = self._hand_off
+        if hand_off is not None and hand_off.dropped != self._handoff_dropped_seen:  # the thread's count
+            self.stats.queue_overflow += hand_off.dropped - self._handoff_dropped_seen
+            self._handoff_dropped_seen = hand_off.dropped
+        for q, wake in zip(self._queues, self._wakeups):
+            if len(q) == q.maxlen:
+                self.stats.queue_overflow += 1
+            q.append(sample)
+            wake.set()
 
     async def samples(self) -> AsyncIterator[Sample]:
-        """Every good sample from now on, in order, until the client stops."""
+        """Every good sample from now on, in order, until the client stops; yielded on the event loop
+        in both modes (with the receive thread, handed over in bursts: one loop wake-up per burst)."""
         q: deque[Sample] = deque(maxlen=self.queue_size)
         wake = asyncio.Event()
         self._queues.append(q)
@@ -547,8 +662,9 @@ class NetFTClient:
             now = time.monotonic_ns()
             elapsed = (now - self._rate_t0) * 1e-9
             if elapsed >= 1.0:
-                self.stats.rate_hz = self._rate_count / elapsed
-                self._rate_count, self._rate_t0 = 0, now
+                count = self._rate_count
+                self.stats.rate_hz = (count - self._rate_mark) / elapsed
+                self._rate_mark, self._rate_t0 = count, now
             if (now - self._last_rx_ns) * 1e-9 <= self.stale_timeout_s:
                 continue
             if not self.stale:

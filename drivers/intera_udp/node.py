@@ -28,6 +28,7 @@ from drivers.intera_udp.errors import InteraError, RosDecodeError, short_repr
 from drivers.intera_udp.master import MasterClient, MasterError
 from drivers.intera_udp.publisher import Publisher
 from drivers.intera_udp.ros1_msgs import Message
+from drivers.intera_udp.sockets import bind_udp
 from drivers.intera_udp.subscriber import MessageCallback, Subscriber
 from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, decode_header_fields, encode_header, header_length
 from drivers.intera_udp.xmlrpc_http import XmlRpcServer
@@ -101,6 +102,7 @@ class RosNode:
         self._tcp: asyncio.base_events.Server | None = None
         self.tcp_port = 0
         self._udp: asyncio.DatagramTransport | None = None
+        self._udp_sock: socket.socket | None = None
         self.udp_port = 0
 
     @property
@@ -129,9 +131,12 @@ class RosNode:
         await self._xmlrpc.start()
         self._tcp = await asyncio.start_server(self._accept_tcpros, self.bind_host, 0)
         self.tcp_port = self._tcp.sockets[0].getsockname()[1]
-        loop = asyncio.get_running_loop()
-        self._udp, _ = await loop.create_datagram_endpoint(asyncio.DatagramProtocol, local_addr=(self.bind_host, 0))
-        self.udp_port = self._udp.get_extra_info("sockname")[1]
+        # The transport only reads (and drops) what is sent to this socket; sends go straight to
+        # the socket (send_udp), which is safe from any thread where the transport's are not.
+        sock = await bind_udp(self.bind_host)
+        self._udp, _ = await asyncio.get_running_loop().create_datagram_endpoint(asyncio.DatagramProtocol, sock=sock)
+        self._udp_sock = sock
+        self.udp_port = sock.getsockname()[1]
 
     async def close(self) -> None:
         """Unregister every topic at the master (a crashed node stays registered otherwise), then stop."""
@@ -154,6 +159,7 @@ class RosNode:
             for writer in list(self._tcp_open):
                 writer.close()
         if self._udp is not None:
+            self._udp_sock = None  # the publishers are closed: no thread sends on it any more
             self._udp.close()
         await self._xmlrpc.close()
 
@@ -306,8 +312,16 @@ class RosNode:
                     return [1, "", reply]
         return [0, "no supported protocol implementations", []]
 
-    def send_udp(self, datagrams: list[bytes], addr: tuple[str, int]) -> None:
-        """Send datagrams from the node's UDPROS socket."""
-        if self._udp is not None:
+    def send_udp(self, datagrams: list[bytes], addr: tuple[str, int]) -> bool:
+        """Send datagrams from the node's UDPROS socket; safe from any thread (a ``sendto`` each on a
+        non-blocking socket, never queued). False if the kernel refused one (a full send buffer, an
+        unreachable address: the rest of that message is not sent) or the node is not started."""
+        sock = self._udp_sock
+        if sock is None:
+            return False
+        try:
             for d in datagrams:
-                self._udp.sendto(d, addr)
+                sock.sendto(d, addr)
+        except OSError:
+            return False
+        return True

@@ -16,7 +16,7 @@ import hashlib
 import struct
 from abc import ABC, abstractmethod
 from dataclasses import astuple, dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Sequence
 
 from drivers.intera_udp.errors import RosDecodeError
 
@@ -147,8 +147,16 @@ class Header:
     @classmethod
     def at(cls, t: float, seq: int = 0, frame_id: str = "") -> Header:
         """A header stamped ``t`` seconds (wall clock)."""
-        sec = int(t)
-        return cls(seq, sec, int(round((t - sec) * 1e9)) % 1_000_000_000, frame_id)
+        return cls(seq, *stamp_of(t), frame_id)
+
+
+def stamp_of(t: float) -> tuple[int, int]:
+    """A ROS ``time`` (sec, nsec) from ``t`` seconds, as :meth:`Header.at` stamps it."""
+    sec = int(t)
+    nsec = int(round((t - sec) * 1e9))
+    if nsec >= 1_000_000_000:  # the fraction rounded up to a whole second: carry it
+        return sec + 1, nsec - 1_000_000_000
+    return sec, nsec
 
 
 class Message(ABC):
@@ -248,6 +256,108 @@ class JointCommand(Message):
         )
         r.done()
         return msg
+
+
+class JointStateLayout:
+    """A sensor_msgs/JointState reader for a steady stream, which sends the same names (and the same
+    frame_id length and array lengths) in every message.
+
+    The first message, and any that differs, is read by :meth:`JointState.decode`, and its layout is
+    remembered. A body of the remembered length whose frame_id length, array counts and names block
+    (one bytes comparison) match is then read with one ``struct.unpack_from`` at the known offsets:
+    about a fifth of the full decode for a Sawyer's 9 joints. Whatever it returns is what
+    :meth:`JointState.decode` returns for the same bytes, and it raises what that raises (a
+    :class:`RosDecodeError`). Not thread-safe: one reader per stream.
+
+    Attributes: ``fast_reads`` and ``full_reads``, how many bodies each way read.
+    """
+
+    __slots__ = ("fast_reads", "full_reads", "_struct", "_size", "_frame_len", "_frame_raw", "_frame",
+                 "_names_at", "_names_end", "_names_raw", "_names", "_counts", "_p", "_v", "_e")
+
+    def __init__(self) -> None:
+        self.fast_reads = self.full_reads = 0
+        self._struct: struct.Struct | None = None
+        self._size = -1
+
+    def decode(self, data: bytes | memoryview) -> JointState:
+        """The message in ``data`` (a body without its TCPROS length); RosDecodeError if malformed."""
+        st = self._struct
+        if st is not None and len(data) == self._size:
+            v = st.unpack_from(data)
+            p, vv, e = self._p, self._v, self._e
+            if (v[3] == self._frame_len and (v[p - 1], v[vv - 1], v[e - 1]) == self._counts
+                    and data[self._names_at:self._names_end] == self._names_raw):
+                raw = v[4]
+                frame = self._frame if raw == self._frame_raw else _utf8_or_none(raw)
+                if frame is not None:
+                    self.fast_reads += 1
+                    n_p, n_v, n_e = self._counts
+                    return JointState(Header(v[0], v[1], v[2], frame), list(self._names), list(v[p:p + n_p]),
+                                      list(v[vv:vv + n_v]), list(v[e:e + n_e]))
+        msg = JointState.decode(data)
+        self.full_reads += 1
+        self._learn(msg)
+        return msg
+
+    def _learn(self, msg: JointState) -> None:
+        """Remember the layout of ``msg``, a message that decoded."""
+        frame_raw = msg.header.frame_id.encode("utf-8")
+        names_raw = _strings(msg.name)
+        counts = (len(msg.position), len(msg.velocity), len(msg.effort))
+        n_f, n_n = len(frame_raw), len(names_raw)
+        self._struct = struct.Struct(f"<IIII{n_f}s{n_n}xI{counts[0]}dI{counts[1]}dI{counts[2]}d")
+        self._size = self._struct.size
+        self._frame_len, self._frame_raw, self._frame = n_f, frame_raw, msg.header.frame_id
+        self._names_at = 16 + n_f
+        self._names_end = self._names_at + n_n
+        self._names_raw, self._names = names_raw, tuple(msg.name)
+        self._counts = counts
+        # Indices in the unpacked tuple of the first value of each array (its count sits just before).
+        self._p = 6
+        self._v = self._p + counts[0] + 1
+        self._e = self._v + counts[1] + 1
+
+
+def _utf8_or_none(raw: bytes) -> str | None:
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+
+
+class JointCommandEncoder:
+    """intera_core_msgs/JointCommand from a template, for one mode and one list of joint names: the
+    header's seq and stamp and the values are packed into the constant rest with one
+    ``struct.pack``, about a tenth of building and encoding a :class:`JointCommand`.
+
+    The values go in ``velocity`` in VELOCITY_MODE and in ``position`` in POSITION_MODE, the other
+    arrays empty, frame_id empty; the bytes are those of
+    ``JointCommand(Header.at(t, seq), mode, names, …).encode()``. Stateless after construction, so
+    safe to share between threads.
+    """
+
+    __slots__ = ("mode", "names", "length", "_struct", "_middle", "_tail")
+
+    def __init__(self, mode: int, names: Sequence[str]) -> None:
+        if mode not in (JointCommand.POSITION_MODE, JointCommand.VELOCITY_MODE):
+            raise ValueError(f"a template for JointCommand mode {mode}: only POSITION_MODE and VELOCITY_MODE have one")
+        self.mode = mode
+        self.names = tuple(names)
+        self.length = n = len(self.names)
+        """How many values :meth:`encode` takes (one per name)."""
+        head = _U32.pack(0) + _I32.pack(mode) + _strings(list(self.names))  # frame_id "", mode, names
+        if mode == JointCommand.VELOCITY_MODE:
+            self._middle, self._tail = head + _U32.pack(0) + _U32.pack(n), _U32.pack(0) * 2
+        else:
+            self._middle, self._tail = head + _U32.pack(n), _U32.pack(0) * 3
+        self._struct = struct.Struct(f"<III{len(self._middle)}s{n}d{len(self._tail)}s")
+
+    def encode(self, seq: int, t: float, values: Sequence[float]) -> bytes:
+        """The body of the command numbered ``seq``, stamped ``t`` seconds (wall clock), carrying
+        ``values`` (rad/s or rad, as many as names; struct.error otherwise)."""
+        sec, nsec = stamp_of(t)
+        return self._struct.pack(seq & 0xFFFFFFFF, sec, nsec, self._middle, *values, self._tail)
 
 
 def _scalar(type_name: str, ros_type: str, fmt: str, py: type, doc: str) -> type:

@@ -14,14 +14,21 @@
   AssemblyState; the publisher's reply says which.
 * Commands are only sent once the robot's subscriber is connected (a command published before is
   silently lost); until then :meth:`send_velocity` returns False and counts the command.
+* :meth:`send_velocity` and :meth:`send_position` may be called from any thread (e.g. Zenoh's
+  callback thread), at the same time as from the event loop: the publisher is thread-safe and the
+  command counters and sequence numbers are kept under a lock. Each command's bytes come from a
+  template (:class:`~drivers.intera_udp.ros1_msgs.JointCommandEncoder`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
+import threading
 import time
 from dataclasses import dataclass
-from typing import Callable
+from operator import itemgetter
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -35,6 +42,7 @@ from drivers.intera_udp.ros1_msgs import (
     Float64,
     Header,
     JointCommand,
+    JointCommandEncoder,
     JointState,
     Message,
     RobotAssemblyState,
@@ -42,6 +50,23 @@ from drivers.intera_udp.ros1_msgs import (
 )
 
 _ARM_INDEX = {n: i for i, n in enumerate(ARM_JOINTS)}
+_isfinite = math.isfinite
+
+
+def _arm_getter(names: Sequence[str]) -> tuple[Callable[[Sequence[float]], tuple], int] | None:
+    """For a message whose joints are ``names``: a function taking the arm's 7 values, in
+    right_j0 … right_j6 order, out of one of its arrays, and the array length that function needs;
+    None unless every arm joint is named exactly once."""
+    at = {}
+    for k, name in enumerate(names):
+        if name in _ARM_INDEX:
+            if name in at:
+                return None
+            at[name] = k
+    if len(at) < len(ARM_JOINTS):
+        return None
+    ks = [at[n] for n in ARM_JOINTS]
+    return itemgetter(*ks), max(ks) + 1
 
 
 @dataclass
@@ -73,7 +98,12 @@ class SawyerLink:
         self.state: RobotAssemblyState | AssemblyState | None = None
         self.commands_sent = 0
         self.commands_unsent = 0
+        self._send_lock = threading.Lock()
+        self._encoders = {mode: JointCommandEncoder(mode, ARM_JOINTS)
+                          for mode in (JointCommand.VELOCITY_MODE, JointCommand.POSITION_MODE)}
         self.incomplete_joint_states = 0
+        self._names: list[str] | None = None
+        self._arm_of: tuple[Callable[[Sequence[float]], tuple], int] | None = None
         self._rate_t0 = time.monotonic()
         self._rate_n = 0
         self.joint_state_rate_hz = 0.0
@@ -104,6 +134,38 @@ class SawyerLink:
 
     def _on_joint_states(self, msg: Message, t_ns: int) -> None:
         assert isinstance(msg, JointState)
+        names = msg.name
+        if names != self._names:  # a Sawyer sends the same names every time: this is rare
+            self._names, self._arm_of = list(names), _arm_getter(names)
+        arm_of = self._arm_of
+        p, v, e = msg.position, msg.velocity, msg.effort
+        if arm_of is None or min(len(p), len(v), len(e)) < arm_of[1]:
+            arm = self._arm_by_name(msg, t_ns)
+        else:
+            take = arm_of[0]
+            pos, vel = take(p), take(v)
+            if not all(map(_isfinite, pos)):
+                arm = None
+            else:
+                if not all(map(_isfinite, vel)):
+                    vel = [x if _isfinite(x) else 0.0 for x in vel]
+                arm = ArmState(t_ns, msg.header.stamp, np.array(pos), np.array(vel), np.array(take(e)))
+        if arm is None:
+            self.incomplete_joint_states += 1
+            return
+        self.arm = arm
+        if self.on_arm is not None:
+            self.on_arm(arm)
+        self._rate_n += 1
+        now = time.monotonic()
+        if now - self._rate_t0 >= 1.0:
+            self.joint_state_rate_hz = self._rate_n / (now - self._rate_t0)
+            self._rate_n, self._rate_t0 = 0, now
+
+    @staticmethod
+    def _arm_by_name(msg: JointState, t_ns: int) -> ArmState | None:
+        """The arm's state from any JointState, joint by joint (names repeated, arrays shorter than
+        the names); None if a joint or a finite position of one is missing."""
         pos, vel, eff = np.full(7, np.nan), np.full(7, np.nan), np.zeros(7)
         seen = 0
         for k, name in enumerate(msg.name):
@@ -118,18 +180,10 @@ class SawyerLink:
             if k < len(msg.effort):
                 eff[i] = msg.effort[k]
         if seen < 7 or not np.isfinite(pos).all():
-            self.incomplete_joint_states += 1
-            return
+            return None
         # A velocity the robot did not send (or sent non-finite) reads as 0 rad/s; nan_to_num would turn
         # an inf into 1.8e308, which passes every finiteness check downstream.
-        self.arm = ArmState(t_ns, msg.header.stamp, pos, np.where(np.isfinite(vel), vel, 0.0), eff)
-        if self.on_arm is not None:
-            self.on_arm(self.arm)
-        self._rate_n += 1
-        now = time.monotonic()
-        if now - self._rate_t0 >= 1.0:
-            self.joint_state_rate_hz = self._rate_n / (now - self._rate_t0)
-            self._rate_n, self._rate_t0 = 0, now
+        return ArmState(t_ns, msg.header.stamp, pos, np.where(np.isfinite(vel), vel, 0.0), eff)
 
     def _on_state(self, msg: Message, t_ns: int) -> None:
         if isinstance(msg, (RobotAssemblyState, AssemblyState)):
@@ -213,25 +267,35 @@ class SawyerLink:
         return await self.command_pub.wait_for_subscriber(timeout_s)
 
     def _send(self, mode: int, values: np.ndarray) -> bool:
-        if self.command_pub.subscriber_count == 0:
-            self.commands_unsent += 1
-            return False
-        values = [float(v) for v in values]
-        cmd = JointCommand(Header.at(time.time(), self.commands_sent), mode, list(ARM_JOINTS))
-        if mode == JointCommand.VELOCITY_MODE:
-            cmd.velocity = values
-        else:
-            cmd.position = values
-        self.command_pub.publish(cmd)
-        self.commands_sent += 1
-        return True
+        with self._send_lock:  # seq, counters and the order on the wire agree, whichever thread sends
+            if self.command_pub.subscriber_count == 0:
+                self.commands_unsent += 1
+                return False
+            if type(values) is np.ndarray and values.ndim == 1 and values.dtype.kind == "f":
+                floats = values.tolist()
+            else:
+                floats = [float(v) for v in values]
+            encoder = self._encoders[mode]
+            if len(floats) == encoder.length:
+                body = encoder.encode(self.commands_sent, time.time(), floats)
+            else:  # not one value per arm joint: sent as given, as the robot would get it from rospy
+                cmd = JointCommand(Header.at(time.time(), self.commands_sent), mode, list(ARM_JOINTS))
+                if mode == JointCommand.VELOCITY_MODE:
+                    cmd.velocity = floats
+                else:
+                    cmd.position = floats
+                body = cmd.encode()
+            self.command_pub.publish_bytes(body)
+            self.commands_sent += 1
+            return True
 
     def send_velocity(self, dq: np.ndarray) -> bool:
-        """VELOCITY_MODE command (rad/s); False (and counted) if the robot is not listening yet."""
+        """VELOCITY_MODE command (rad/s, right_j0 … right_j6); False (and counted) if the robot is not
+        listening yet. Safe from any thread; never blocks for the network."""
         return self._send(JointCommand.VELOCITY_MODE, dq)
 
     def send_position(self, q: np.ndarray) -> bool:
-        """POSITION_MODE command (rad), e.g. for pre-positioning."""
+        """POSITION_MODE command (rad), e.g. for pre-positioning. Safe from any thread."""
         return self._send(JointCommand.POSITION_MODE, q)
 
     def stats(self) -> dict:

@@ -7,6 +7,13 @@ counted as refused); over UDPROS the headers travel inside the XML-RPC negotiati
 reassembled per connection. A dropped TCP link is retried with a backoff while the publisher is
 still listed (``reconnects``). With ``msg_type=None`` it subscribes with ``md5sum=*`` and decodes the
 type the publisher announces.
+
+UDPROS is read without asyncio's datagram transport, which reads with ``recvfrom(256 KiB)``: a fresh
+256 KiB allocation per datagram, which glibc serves with mmap + mremap + munmap and a page fault (as
+measured for the Net F/T client, :mod:`drivers.ati_netft.client`). The subscriber owns a
+non-blocking socket on ``loop.add_reader`` and reads each readiness into one preallocated buffer
+until the socket is empty (at most :data:`MAX_READS_PER_WAKEUP`). JointState subscriptions read
+their steady stream with :class:`~drivers.intera_udp.ros1_msgs.JointStateLayout`.
 """
 
 from __future__ import annotations
@@ -21,7 +28,8 @@ from typing import TYPE_CHECKING, Callable
 
 from drivers.intera_udp import udpros
 from drivers.intera_udp.errors import InteraError, RosDecodeError
-from drivers.intera_udp.ros1_msgs import BY_MD5, MESSAGE_TYPES, Message
+from drivers.intera_udp.ros1_msgs import BY_MD5, MESSAGE_TYPES, JointState, JointStateLayout, Message
+from drivers.intera_udp.sockets import bind_udp
 from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, FrameReader, decode_header_fields, encode_header, encode_header_fields
 from drivers.intera_udp.xmlrpc_http import call
 from drivers.sequence import SequenceTracker
@@ -33,6 +41,12 @@ log = logging.getLogger(__name__)
 
 MessageCallback = Callable[[Message, int], None]
 """Called with (message, arrival time in monotonic ns)."""
+
+MAX_READS_PER_WAKEUP = 64
+"""Datagrams read per readiness of the UDPROS socket at most, so that a flood cannot hold the event
+loop (the rest are read on the next wake-up)."""
+RECEIVE_BUFFER_BYTES = 65536
+"""The UDPROS receive buffer: larger than any UDP payload (65 507 bytes over IPv4, 65 527 over IPv6)."""
 
 
 @dataclass
@@ -62,17 +76,61 @@ class SubscriptionStats:
         return asdict(self)
 
 
-class _UdpSink(asyncio.DatagramProtocol):
-    def __init__(self, sub: Subscriber) -> None:
+class _UdpReceiver:
+    """The UDPROS socket of one connection attempt: bound, registered with ``loop.add_reader``,
+    feeding the connection's reassembler (None until ``requestTopic`` names the connection: what
+    arrives before is read and dropped) and the subscriber with each complete message."""
+
+    def __init__(self, sub: Subscriber, sock: socket.socket, loop: asyncio.AbstractEventLoop) -> None:
         self.sub = sub
         self.reassembler: udpros.Reassembler | None = None
+        self._sock: socket.socket | None = sock
+        self._loop = loop
+        self._buffer = bytearray(RECEIVE_BUFFER_BYTES)
+        self._view = memoryview(self._buffer)
+        self.port: int = sock.getsockname()[1]
+        """The bound UDP port, which ``requestTopic`` advertises."""
+        loop.add_reader(sock.fileno(), self._on_readable)
 
-    def datagram_received(self, data: bytes, addr: tuple) -> None:
-        if self.reassembler is None:
+    @classmethod
+    async def open(cls, sub: Subscriber, host: str) -> _UdpReceiver:
+        """A receiver on a fresh socket bound to ``host`` (the node's bind host), port chosen by the kernel."""
+        return cls(sub, await bind_udp(host), asyncio.get_running_loop())
+
+    @property
+    def closed(self) -> bool:
+        return self._sock is None
+
+    def _on_readable(self) -> None:
+        """Read datagrams into the buffer until the socket is empty (or the cap), each fed whole."""
+        sock, buf, view = self._sock, self._buffer, self._view
+        if sock is None:
             return
-        body = self.reassembler.feed(data)
-        if body is not None:
-            self.sub._receive(body)
+        recv_into = sock.recv_into
+        for _ in range(MAX_READS_PER_WAKEUP):
+            try:
+                n = recv_into(buf)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # nothing a UDP socket should raise here; keep reading next time
+                self.sub.stats.last_error = f"UDPROS receive: {exc}"
+                return
+            reassembler = self.reassembler
+            if reassembler is not None:
+                body = reassembler.feed(view[:n])  # copies what it keeps: the buffer is reused
+                if body is not None:
+                    self.sub._receive(body)
+            if self._sock is None:  # the callback closed it
+                return
+
+    def close(self) -> None:
+        """Unregister and close the socket; safe to call more than once."""
+        sock, self._sock = self._sock, None
+        if sock is None:
+            return
+        if not self._loop.is_closed():
+            self._loop.remove_reader(sock.fileno())
+        sock.close()
 
 
 class Subscriber:
@@ -87,6 +145,7 @@ class Subscriber:
         self.prefer_udp = prefer_udp
         self.stats = SubscriptionStats()
         self._decode_as = msg_type
+        self._decode = _decoder(msg_type)
         self._tasks: dict[str, asyncio.Task] = {}
         self._connected: set[str] = set()
         self._sequence = SequenceTracker()
@@ -155,21 +214,19 @@ class Subscriber:
                 "tcp_nodelay": "1"}
 
     async def _connect_once(self, uri: str) -> None:
-        loop = asyncio.get_running_loop()
         protocols: list = [["TCPROS"]]
-        udp = None
+        udp: _UdpReceiver | None = None
         if self.prefer_udp:
-            udp, sink = await loop.create_datagram_endpoint(lambda: _UdpSink(self), local_addr=(self.node.bind_host, 0))
-            port = udp.get_extra_info("sockname")[1]
+            udp = await _UdpReceiver.open(self, self.node.bind_host)
             header = encode_header_fields({k: v for k, v in self._subscriber_fields().items() if k != "tcp_nodelay"})
-            protocols = [["UDPROS", xmlrpc.client.Binary(header), self.node.advertise_host, port, udpros.DEFAULT_MAX_DATAGRAM],
-                         ["TCPROS"]]
+            protocols = [["UDPROS", xmlrpc.client.Binary(header), self.node.advertise_host, udp.port,
+                          udpros.DEFAULT_MAX_DATAGRAM], ["TCPROS"]]
         try:
             code, status, params = await call(uri, "requestTopic", self.node.name, self.topic, protocols)
             if code != 1 or not params:
                 raise InteraError(f"publisher {uri} refused {self.topic}: {status}")
             if params[0] == "UDPROS" and udp is not None:
-                await self._run_udp(uri, udp, sink, params)
+                await self._run_udp(uri, udp, params)
             elif params[0] == "TCPROS":
                 if udp is not None:
                     udp.close()
@@ -192,13 +249,14 @@ class Subscriber:
                     f"{self.topic} carries {header.get('type')} ({header.get('md5sum')}), a type this driver cannot decode"
                 )
             self._decode_as = cls
+            self._decode = _decoder(cls)
         self.stats.resolved_type = header.get("type", self.type_name)
 
-    async def _run_udp(self, uri: str, udp, sink: _UdpSink, params: list) -> None:
+    async def _run_udp(self, uri: str, udp: _UdpReceiver, params: list) -> None:
         _, host, port, connection_id, max_datagram, raw_header = params
         raw = raw_header.data if isinstance(raw_header, xmlrpc.client.Binary) else raw_header
         self._adopt(decode_header_fields(raw))
-        sink.reassembler = udpros.Reassembler(int(connection_id))
+        udp.reassembler = udpros.Reassembler(int(connection_id))
         self.stats.transport = "UDPROS"
         self._connected.add(uri)
         await asyncio.Event().wait()  # UDP has no end-of-stream: run until cancelled or the publisher leaves
@@ -260,11 +318,11 @@ class Subscriber:
         stats = self.stats
         stats.received += 1
         stats.bytes_received += len(body)
-        cls = self._decode_as
-        if cls is None:
+        decode = self._decode
+        if decode is None:
             return
         try:
-            msg = cls.decode(body)
+            msg = decode(body)
         except RosDecodeError as exc:
             stats.bad_frames += 1
             if stats.bad_frames == 1:
@@ -283,3 +341,13 @@ class Subscriber:
             self.callback(msg, t_ns)
         except Exception:  # the consumer's bug must not kill the link
             log.exception("subscriber %s: callback raised", self.topic)
+
+
+def _decoder(cls: type[Message] | None) -> Callable[[bytes], Message] | None:
+    """How a subscription decodes a body of type ``cls``: a JointState stream through a layout reader
+    of its own (the names repeat in every message), any other type by its full decode."""
+    if cls is None:
+        return None
+    if cls is JointState:
+        return JointStateLayout().decode
+    return cls.decode

@@ -16,6 +16,7 @@ from enum import IntEnum
 from drivers.intera_udp.errors import RosDecodeError
 
 HEADER = struct.Struct("<IBBH")
+_U32 = struct.Struct("<I")
 HEADER_SIZE = HEADER.size
 DEFAULT_MAX_DATAGRAM = 1500
 """roscpp substitutes 1500 when a peer asks for 0."""
@@ -75,6 +76,9 @@ class Reassembler:
 
     Attributes: ``messages``, ``dropped`` (incomplete or out-of-order messages abandoned),
     ``bad`` (datagrams that were not UDPROS or not for this connection).
+
+    :meth:`feed` copies what it keeps, so a datagram may be a view of a receive buffer that the next
+    read overwrites.
     """
 
     def __init__(self, connection_id: int) -> None:
@@ -84,8 +88,21 @@ class Reassembler:
         self._expect = 0
         self._msg_id = -1
 
-    def feed(self, data: bytes) -> bytes | None:
+    def feed(self, data: bytes | memoryview) -> bytes | None:
         """A complete message body, or None."""
+        if len(data) >= HEADER_SIZE + 4:  # the steady case first: a whole message in one DATA0
+            conn, op, msg_id, block = HEADER.unpack_from(data)
+            if op == Op.DATA0 and block == 1 and conn == self.connection_id:
+                if self._parts:
+                    self.dropped += 1
+                    self._parts = []
+                self._expect, self._msg_id = 1, msg_id
+                (n,) = _U32.unpack_from(data, HEADER_SIZE)
+                if n != len(data) - HEADER_SIZE - 4:
+                    self.bad += 1
+                    return None
+                self.messages += 1
+                return bytes(data[HEADER_SIZE + 4 :])
         try:
             head, payload = decode_datagram(data)
         except RosDecodeError:
@@ -101,14 +118,14 @@ class Reassembler:
                 self.bad += 1
                 self._parts = []
                 return None
-            self._parts, self._expect, self._msg_id = [payload], head.block, head.message_id
+            self._parts, self._expect, self._msg_id = [bytes(payload)], head.block, head.message_id
         elif head.op is Op.DATAN:
             if not self._parts or head.message_id != self._msg_id or head.block != len(self._parts):
                 if self._parts:
                     self.dropped += 1
                 self._parts = []
                 return None
-            self._parts.append(payload)
+            self._parts.append(bytes(payload))
         else:
             return None  # PING / ERR carry no message
         if len(self._parts) < self._expect:
@@ -118,7 +135,7 @@ class Reassembler:
         if len(stream) < 4:
             self.bad += 1
             return None
-        (n,) = struct.unpack_from("<I", stream)
+        (n,) = _U32.unpack_from(stream)
         if n != len(stream) - 4:
             self.bad += 1
             return None
