@@ -7,7 +7,9 @@ states at 100 Hz, as on a cell. Two runs of the whole emulated cell (``cotrans e
 ``cotrans daemon``, ``cotrans controller``, each its own process; :func:`pipeline_latency.run_cell`):
 
 * **real-time** (``--rt``, default SCHED_FIFO 60 for the controller's loop, 50 for the other threads
-  of the cell): over ``--seconds`` once engaged, each process's CPU time over the wall time
+  of the cell; the emulator stays on the normal scheduler, as a cell PC's other work does — the
+  robot and the sensor it stands in for are machines of their own; ``--emulator-fifo`` puts it at
+  50 too, where its physics bursts, 60 % of a core, hold the cell's threads back): over ``--seconds`` once engaged, each process's CPU time over the wall time
   (``cpu_daemon_frac``, ``cpu_controller_frac``: shares of one core), the controller's tick wake →
   command put (``tick_to_put_p99_us``, from its status histogram), and the two hops' p99 over a bare
   Zenoh hop's p99 measured right after, with the cell still running, at the hop's own rate
@@ -82,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="extra override for cotrans controller in both runs (e.g. status_rate_hz=5)")
     parser.add_argument("--daemon-set", action="append", default=[], metavar="NAME=VALUE",
                         help="extra override for cotrans daemon in both runs")
+    parser.add_argument("--emulator-fifo", dest="emulator_nice", action="store_const", const=None, default=0,
+                        help="in the real-time run, put the emulator under SCHED_FIFO at the cell's I/O priority too "
+                             "(the default leaves it on the normal scheduler, as the cell PC's other work is)")
     parser.add_argument("--only", choices=("realtime", "normal"), help="run one of the two (diagnosis; no --json figures)")
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--sleeper-child", type=float, help=argparse.SUPPRESS)
@@ -94,13 +99,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.only:  # one run, printed: for trying a setting
         r = run_cell(args.seconds, "cell", [f"rt_priority={args.rt}", f"io_rt_priority={io}", *ts] if args.only == "realtime"
                      else ts, [f"rt_priority={io}", *args.daemon_set] if args.only == "realtime" else args.daemon_set,
-                     None, io if args.only == "realtime" else 0, reference_rates_hz=(1.0 / TS_S,),
+                     None, io if args.only == "realtime" else 0, emulator_nice=args.emulator_nice,
+                     reference_rates_hz=(1.0 / TS_S,),
                      during=_Sleeper if args.only == "normal" else None)
         print(json.dumps({k: r[k] for k in ("cpu_frac", "tick_busy", "jitter", "controller_to_robot", "sensor_to_controller",
                                              "during")}, indent=1))
         return 0
     rt = run_cell(args.seconds, "cell", [f"rt_priority={args.rt}", f"io_rt_priority={io}", *ts],
-                  [f"rt_priority={io}", *args.daemon_set], None, io, reference_rates_hz=(WRENCH_RATE_HZ, 1.0 / TS_S))
+                  [f"rt_priority={io}", *args.daemon_set], None, io, emulator_nice=args.emulator_nice,
+                  reference_rates_hz=(WRENCH_RATE_HZ, 1.0 / TS_S))
     normal = run_cell(args.seconds, "cell", ts, list(args.daemon_set), None, 0, reference_rates_hz=(1.0 / TS_S,),
                       during=_Sleeper)
     refs = rt["zenoh_reference_loaded_by_rate"]
@@ -126,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
             "cpu_frac_normal_scheduler": normal["cpu_frac"],
         },
         "ts_s": TS_S, "seconds": args.seconds, "rt_priority": args.rt,
+        "emulator_scheduling": "SCHED_FIFO at the cell's I/O priority" if args.emulator_nice is None
+        else f"normal scheduler, nice {args.emulator_nice}",
         "runs": {"realtime": rt, "normal": normal},
     }
     print(f"CPU share (SCHED_FIFO {args.rt}): daemon {out['cpu_daemon_frac']:.1%}, controller "

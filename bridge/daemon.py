@@ -72,14 +72,21 @@ class _RecentNs:
         self._a = np.zeros(size, dtype=np.int64)
         self._i = 0
         self.n = 0
+        self._made: tuple[float, dict | None] | None = None
 
     def append(self, ns: int) -> None:
         self._a[self._i] = ns
         self._i = (self._i + 1) % self._a.size
         self.n = min(self.n + 1, self._a.size)
 
-    def percentiles_us(self) -> dict | None:
-        """p50 and p99 (µs) of the recent durations and how many there are; None if none."""
+    def percentiles_us(self, max_age_s: float = 0.0, now: float | None = None) -> dict | None:
+        """p50 and p99 (µs) of the recent durations and how many there are; None if none. With
+        ``max_age_s`` the last answer is kept that long (monotonic s; ``now`` for tests)."""
+        if max_age_s > 0:
+            now = time.monotonic() if now is None else now
+            if self._made is None or now - self._made[0] >= max_age_s:
+                self._made = (now, self.percentiles_us())
+            return self._made[1]
         if not self.n:
             return None
         a = self._a[: self.n] if self.n < self._a.size else self._a
@@ -351,7 +358,7 @@ class BridgeDaemon:
             },
             "commands": {"forwarded": self.forwarded, "bad": self.bad_commands,
                          "last_sent": [float(x) for x in self.sent],
-                         "latency_us": self.cmd_latency_ns.percentiles_us(),
+                         "latency_us": self.cmd_latency_ns.percentiles_us(REPORT_MAX_AGE_S, now),
                          "latency_hist": self.cmd_latency_hist.report(REPORT_MAX_AGE_S, now),
                          "delivery_hist": self.cmd_delivery_hist.report(REPORT_MAX_AGE_S, now),
                          "handoff_hist": self.cmd_handoff_hist.report(REPORT_MAX_AGE_S, now)},
@@ -410,6 +417,7 @@ class BridgeDaemon:
             alive_sub = session.liveliness().declare_subscriber(
                 keys.alive("controller"), lambda smp: loop.call_soon_threadsafe(self._on_alive, smp.kind), history=True)
             token = session.liveliness().declare_token(keys.alive("bridge"))
+            switch_interval = sys.getswitchinterval()
             if cfg.gil_switch_interval_s:
                 sys.setswitchinterval(cfg.gil_switch_interval_s)
             if cfg.rt_priority or cfg.cpu_affinity:  # every thread there is now; later ones inherit
@@ -437,6 +445,7 @@ class BridgeDaemon:
                     link.send_velocity(np.zeros(7))
                 await ft.stop()
                 await link.close()
+                sys.setswitchinterval(switch_interval)  # a daemon run in another program's process leaves it as it was
                 if cfg.gc_freeze:
                     gc.unfreeze()
         finally:

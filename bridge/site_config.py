@@ -218,9 +218,10 @@ class SiteConfig:
     CAP_SYS_NICE or an RLIMIT_RTPRIO, else a warning); 0 keeps the normal scheduler."""
     cpu_affinity: tuple[int, ...] = ()
     """CPUs the daemon's threads may run on (empty: any)."""
-    gil_switch_interval_s: float = 0.0
-    """``sys.setswitchinterval`` for the daemon (s): how long the event loop may keep the GIL while
-    Zenoh's callback thread waits with a command; 0 keeps Python's 5 ms."""
+    gil_switch_interval_s: float = 0.0002
+    """``sys.setswitchinterval`` for the daemon (s): how long one thread (the event loop, the Net F/T
+    receive thread) may keep the GIL while another (Zenoh's callback thread with a command, the
+    receive thread with a record) waits for it; 0 keeps Python's 5 ms."""
     gc_freeze: bool = True
     """Move everything allocated during start-up out of the garbage collector's reach before the
     inputs start (``gc.freeze()``, without a collection first: that would be the stall itself). A full

@@ -20,9 +20,10 @@ the GIL at every turn so Zenoh's callbacks can still land the
 inputs (without the warm-up it sleeps to ``spin_s`` before the deadline). Optionally it runs SCHED_FIFO (``rt_priority``; Zenoh's threads
 at ``io_rt_priority``) on chosen CPUs (``cpu_affinity``), and the start-up heap is frozen out of the
 garbage collector (``gc_freeze``). The status JSON is made
-and put by a thread of its own, in the loop's sleep. The status carries cumulative histograms of each
-tick's lateness, of its duration, and of the wrench's latency (RDT datagram at the bridge → here), so
-a benchmark can take exact percentiles over any window.
+and put after the tick's command: by the loop thread itself at periods of 10 ms and more, by a thread
+of its own, in the loop's sleep, at shorter ones. The status carries cumulative histograms of each
+tick's lateness, of its duration, and of the wrench's latency (RDT datagram at the bridge → here),
+remade once a second, so a benchmark can take exact percentiles over any window between two of them.
 """
 
 from __future__ import annotations
@@ -95,9 +96,12 @@ class LoopConfig:
     hold the inputs back."""
     cpu_affinity: tuple[int, ...] = ()
     """CPUs the loop thread may run on (empty: any)."""
-    gil_switch_interval_s: float = 0.0
+    gil_switch_interval_s: float = 0.0002
     """``sys.setswitchinterval`` for the process (s): how long a thread holding the GIL keeps it while
-    another waits — the longest a Zenoh callback can wait behind a tick; 0 keeps Python's 5 ms."""
+    another waits — the longest the loop can wait, on waking, behind a Zenoh callback thread (one
+    the scheduler has set aside mid-callback holds it until it runs again), and a callback behind a
+    tick; 0 keeps Python's 5 ms. At 0.2 ms the loop's lateness p99 at 50 Hz, normal scheduler, was
+    726–764 µs against 824–1056 µs with 5 ms (single runs; ``docs/performance.md``)."""
     gc_freeze: bool = True
     """Move everything allocated during start-up out of the garbage collector's reach before the first
     tick (``gc.freeze()``), so the collections that steady state still triggers stay short."""
@@ -161,33 +165,53 @@ class _Latest:
             return self.payload, self.t_ns
 
 
-class _StatusPublisher:
-    """Puts ``…/controller/status`` from its own thread. The loop hands over, in a few tens of µs, what
-    only it can read consistently (the tick's status as a dict, copies of the counters); the
-    histograms' reports, the lateness percentile and the JSON are made here while the loop sleeps. The
-    histograms and the percentile are remade once every ``REPORT_MAX_AGE_S`` (≈ 0.6 ms a histogram,
-    ~1 ms for the percentile of 5000 ticks: at 10 Hz more than the rest of the status); between
-    times the status carries the last ones. If the thread falls behind, the newest status wins."""
+STATUS_INLINE_MIN_PERIOD_S = 0.01
+"""From this control period up (s), the loop thread makes and puts the status itself, right after a
+tick's command; below it, a thread of its own does (see :class:`_StatusPublisher`)."""
 
-    def __init__(self, pub: zenoh.Publisher) -> None:
+
+class _StatusPublisher:
+    """Puts ``…/controller/status``. The loop hands over, in a few tens of µs, what only it can read
+    consistently (the tick's status as a dict, copies of the counters); the histograms' reports, the
+    lateness percentile and the JSON (≈ 0.6 ms a histogram, ~1 ms for the percentile of 5000 ticks)
+    are made after the tick's command is out. They are remade once every ``REPORT_MAX_AGE_S``;
+    between times the status carries the last ones.
+
+    With ``inline`` (a period of 10 ms or more) the loop thread does that work at once: it has the
+    rest of the period to spare. A thread of its own, woken after the tick, had to be scheduled when
+    the machine was busy, and could then hold the GIL when the loop woke for the next tick (the loop's
+    lateness p99 was 1 ms above a bare sleeper's at 50 Hz, normal scheduler). Without ``inline`` (a
+    1 kHz loop has no such slack) the thread does it while the loop sleeps; if the thread falls
+    behind, the newest status wins."""
+
+    def __init__(self, pub: zenoh.Publisher, inline: bool = False) -> None:
         self._pub = pub
+        self.inline = inline
         self._cv = threading.Condition()
         self._pending: tuple[dict, deque[float] | list[float], dict[str, LatencyHistogram]] | None = None
         self._closing = False
         self._jitter: tuple[float, float | None] | None = None
         """(made at, monotonic s; the lateness p99, µs): the percentile's cache."""
-        self._thread = threading.Thread(target=self._run, name="controller-status", daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if not inline:
+            self._thread = threading.Thread(target=self._run, name="controller-status", daemon=True)
+            self._thread.start()
 
     def submit(self, doc: dict, jitter_us: deque[float] | list[float], hists: dict[str, LatencyHistogram]) -> None:
-        """Queue one status: ``doc`` with a ``loop`` table, the recent lateness (µs; copied here
-        when its percentile is due), and the histograms to report in ``doc["loop"]`` under their names."""
+        """Put one status (``inline``) or queue it: ``doc`` with a ``loop`` table, the recent lateness
+        (µs; copied when its percentile is due), and the histograms to report in ``doc["loop"]``
+        under their names."""
+        if self.inline:
+            self._publish(doc, jitter_us, hists)
+            return
         with self._cv:
             self._pending = (doc, jitter_us, hists)
             self._cv.notify()
 
     def close(self) -> None:
         """Put what is pending, then end the thread."""
+        if self._thread is None:
+            return
         with self._cv:
             self._closing = True
             self._cv.notify()
@@ -207,18 +231,20 @@ class _StatusPublisher:
                 item, self._pending = self._pending, None
             if item is None:
                 return
-            doc, jitter_us, hists = item
-            now = time.monotonic()
-            loop = doc["loop"]
-            loop["jitter_p99_us"] = self._jitter_p99(jitter_us, now)
-            parts = {}
-            for name, h in hists.items():
-                loop[name] = h.report(REPORT_MAX_AGE_S, now)
-                parts[id(loop[name])] = h.report_json(REPORT_MAX_AGE_S, now)
-            try:
-                self._pub.put(jsontext.dumps(doc, parts))
-            except zenoh.ZError as exc:  # the session closing under us at shutdown
-                log.debug("controller: status not put: %s", exc)
+            self._publish(*item)
+
+    def _publish(self, doc: dict, jitter_us: deque[float] | list[float], hists: dict[str, LatencyHistogram]) -> None:
+        now = time.monotonic()
+        loop = doc["loop"]
+        loop["jitter_p99_us"] = self._jitter_p99(jitter_us, now)
+        parts = {}
+        for name, h in hists.items():
+            loop[name] = h.report(REPORT_MAX_AGE_S, now)
+            parts[id(loop[name])] = h.report_json(REPORT_MAX_AGE_S, now)
+        try:
+            self._pub.put(jsontext.dumps(doc, parts))
+        except zenoh.ZError as exc:  # the session closing under us at shutdown
+            log.debug("controller: status not put: %s", exc)
 
 
 class ControllerLoop:
@@ -417,11 +443,12 @@ class ControllerLoop:
             log.info("controller: Zenoh's threads %s", io)
         self.scheduling = enter_realtime(cfg.rt_priority, cfg.cpu_affinity)
         log.info("controller: loop at %.0f Hz, %s, spin %.0f µs", 1.0 / ts, self.scheduling, cfg.spin_s * 1e6)
+        switch_interval = sys.getswitchinterval()
         if cfg.gil_switch_interval_s:
             sys.setswitchinterval(cfg.gil_switch_interval_s)
-        # Started from this thread, the status thread inherits its scheduling: were it below, a
+        # Started from this thread, a status thread inherits its scheduling: were it below, a
         # busy machine could hold it back in mid-JSON, holding the GIL the next tick needs.
-        status = _StatusPublisher(status_pub)
+        status = _StatusPublisher(status_pub, inline=ts >= STATUS_INLINE_MIN_PERIOD_S)
         if cfg.gc_freeze:
             gc.collect()
             gc.freeze()
@@ -431,6 +458,7 @@ class ControllerLoop:
             status.close()
             if cfg.gc_freeze:
                 gc.unfreeze()
+            sys.setswitchinterval(switch_interval)  # a loop run in another program's process leaves it as it was
             leave_realtime()
 
     def _run_ticks(self, joints: _Latest, wrench: _Latest, cmd_pub: zenoh.Publisher, status_pub: _StatusPublisher,

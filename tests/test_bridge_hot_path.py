@@ -90,6 +90,10 @@ def test_recent_durations_keep_the_last_ones_only() -> None:
     for ns in (1_000_000, 1_000_000, 1_000, 1_000, 1_000, 1_000):
         r.append(ns)
     assert r.percentiles_us() == {"p50": 1.0, "p99": 1.0, "n": 4}
+    kept = r.percentiles_us(1.0, now=10.0)
+    r.append(3_000_000)
+    assert r.percentiles_us(1.0, now=10.5) is kept  # the health's 10 Hz reuses it for a second
+    assert r.percentiles_us(1.0, now=11.0)["p99"] > 1.0
 
 
 def test_the_daemon_timing_settings_are_validated() -> None:
