@@ -46,8 +46,8 @@ import zenoh
 from bridge.site_config import SiteConfig
 from bridge.watchdog import Cause, InputTimes, WrenchRate, command_cause, stop_cause
 from bridge.watchdog import waiting as waiting_for
-from contract.cdr import JointStateCdr, JointStateEncoder, JointStateReader, Stamp, WrenchStamped
 from contract import jsontext
+from contract.cdr import JointStateCdr, JointStateEncoder, JointStateReader, Stamp, WrenchStamped
 from contract.latency import REPORT_MAX_AGE_S, LatencyHistogram
 from contract.realtime import enter_realtime
 from contract.robot import ARM_JOINTS

@@ -29,7 +29,6 @@ remade once a second, so a benchmark can take exact percentiles over any window 
 from __future__ import annotations
 
 import gc
-import json
 import logging
 import os
 import struct
@@ -100,8 +99,8 @@ class LoopConfig:
     """``sys.setswitchinterval`` for the process (s): how long a thread holding the GIL keeps it while
     another waits — the longest the loop can wait, on waking, behind a Zenoh callback thread (one
     the scheduler has set aside mid-callback holds it until it runs again), and a callback behind a
-    tick; 0 keeps Python's 5 ms. At 0.2 ms the loop's lateness p99 at 50 Hz, normal scheduler, was
-    726–764 µs against 824–1056 µs with 5 ms (single runs; ``docs/performance.md``)."""
+    tick; 0 keeps Python's 5 ms. The loop's lateness p99 at 50 Hz, normal scheduler, was 726 and
+    764 µs in two runs with 0.2 ms, 824–1276 µs in five with 5 ms (``docs/performance.md``)."""
     gc_freeze: bool = True
     """Move everything allocated during start-up out of the garbage collector's reach before the first
     tick (``gc.freeze()``), so the collections that steady state still triggers stay short."""
