@@ -201,6 +201,32 @@ class JointStateCdr:
         return msg
 
 
+class WrenchReader:
+    """Force (N) and torque (N·m) from WrenchStamped payloads, fast when the layout repeats.
+
+    A publisher sends the same frame_id every time, so the six doubles sit at the same offset. The
+    first payload (and any whose length or bytes before the doubles differ) is decoded in full by
+    :meth:`WrenchStamped.decode`, with all its checks (a :class:`CdrError` for bytes that are not a
+    WrenchStamped); later ones are read at the remembered offset.
+    """
+
+    def __init__(self) -> None:
+        self._length = -1
+        self._layout = b""
+        """The encapsulation header, then frame_id's length, bytes and padding: what must repeat."""
+        self._offset = 0
+
+    def read(self, data: bytes) -> tuple[float, float, float, float, float, float]:
+        """(Fx, Fy, Fz, Tx, Ty, Tz)."""
+        off = self._offset
+        if len(data) == self._length and data[:4] + data[12:off] == self._layout:
+            return struct.unpack_from("<6d", data, off)
+        msg = WrenchStamped.decode(data)
+        off = len(data) - 48  # the doubles end the message
+        self._length, self._offset, self._layout = len(data), off, bytes(data[:4]) + bytes(data[12:off])
+        return (*msg.force, *msg.torque)  # type: ignore[return-value]
+
+
 class JointStateEncoder:
     """JointState payloads of a fixed layout from a template built once: the names, the frame_id and
     which of position, velocity and effort carry one value per name (the others empty) never change,

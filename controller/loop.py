@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from contract.cdr import JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchStamped
+from contract.cdr import JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchReader
 from contract.errors import ConfigError
 from contract import jsontext
 from contract.latency import REPORT_MAX_AGE_S, LatencyHistogram
@@ -278,6 +278,7 @@ class ControllerLoop:
         self._biased_at: np.ndarray | None = None  # where the last bias after pre-positioning was taken
         self._bias_told: np.ndarray | None = None  # the one the core was last told of
         self._joint_reader = JointStateReader(ARM_JOINTS)
+        self._wrench_reader = WrenchReader()
         self._command = JointVelocityEncoder(ARM_JOINTS)
         self.latch = StopLatch("controller")
         """The stop model shared with the bridge, kept in step with the core's latched stop."""
@@ -331,8 +332,7 @@ class ControllerLoop:
             w = cached[3]
         else:
             try:
-                ws = WrenchStamped.decode(wp)
-                w = np.array([*ws.force, *ws.torque])
+                w = np.array(self._wrench_reader.read(wp))
             except (ValueError, KeyError, IndexError):
                 w = None
         self._decoded = (jp, wp, joint_arrays, w)
@@ -460,6 +460,11 @@ class ControllerLoop:
             sys.setswitchinterval(switch_interval)  # a loop run in another program's process leaves it as it was
             leave_realtime()
 
+    def _count_lateness(self, lateness_ns: int) -> None:
+        """One tick's lateness behind its deadline (ns): the rolling window and the histogram."""
+        self.jitter_us.append(max(0, lateness_ns) * 1e-3)
+        self.lateness_hist.add_ns(lateness_ns)
+
     def _run_ticks(self, joints: _Latest, wrench: _Latest, cmd_pub: zenoh.Publisher, status_pub: _StatusPublisher,
                    stop: threading.Event, ts: float) -> None:
         period_ns = int(round(ts * 1e9))
@@ -480,13 +485,12 @@ class ControllerLoop:
                 next_ns += skipped * period_ns
             elif lateness > period_ns // 10:
                 self.late += 1
-            self.jitter_us.append(max(0, lateness) * 1e-3)
-            self.lateness_hist.add_ns(lateness)
             next_ns += period_ns
             inputs = self._inputs(joints, wrench, now)
             if self._reset_queries:
                 self._answer_resets(inputs, running=True)
             if inputs is None:
+                self._count_lateness(lateness)
                 continue
             biased_at = self._biased_at  # written by Zenoh's thread, only read here
             if biased_at is not self._bias_told:
@@ -494,6 +498,12 @@ class ControllerLoop:
                 self._bias_told = biased_at
             before = self.core.phase
             dq, status = self.core.tick(inputs)
+            # The command first: what follows is bookkeeping, and wake → put is the tick's latency.
+            payload = self._command.encode(time.time_ns(), dq.tolist())
+            put_ns = time.monotonic_ns()
+            cmd_pub.put(payload, attachment=struct.pack("<q", put_ns))
+            self.busy_hist.add_ns(put_ns - now)
+            self._count_lateness(lateness)
             self.ticks += 1
             if status.stop is not None:
                 if self.latch.latch(status.stop.code, status.stop.detail, time.time()):
@@ -506,10 +516,6 @@ class ControllerLoop:
                 self.guard_ticks[name] = self.guard_ticks.get(name, 0) + 1
             if before is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED and self.cfg.bias_after_preposition:
                 self._request_bias(inputs.q.copy())
-            payload = self._command.encode(time.time_ns(), dq.tolist())
-            put_ns = time.monotonic_ns()
-            cmd_pub.put(payload, attachment=struct.pack("<q", put_ns))
-            self.busy_hist.add_ns(put_ns - now)
             if self.ticks % status_every == 0:
                 doc = status.to_dict()
                 doc["loop"] = {"ticks": self.ticks, "late": self.late, "missed": self.missed,

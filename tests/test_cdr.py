@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from contract.cdr import (CdrError, JointStateCdr, JointStateEncoder, JointStateReader, JointVelocityEncoder, Stamp,
-                          WrenchStamped)
+                          WrenchReader, WrenchStamped)
 
 rosbags = pytest.importorskip("rosbags.typesys", reason="rosbags is the reference CDR implementation (test extra)")
 TS = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
@@ -162,3 +162,23 @@ def test_a_velocity_only_reader_takes_commands_in_any_name_order_and_refuses_a_s
         reader.read(JointStateCdr(Stamp(), "", NAMES, [], [0.0] * 6, []).encode())
     with_positions = JointStateCdr(Stamp(), "", NAMES, [1.0] * 7, [2.0] * 7, []).encode()
     assert reader.read(with_positions) == ((), (2.0,) * 7)
+
+
+def test_the_wrench_reader_reads_what_the_full_decode_reads_and_relearns_a_changed_frame() -> None:
+    rng = np.random.default_rng(5)
+    reader = WrenchReader()
+    for frame in ("tool", "tool", "a longer frame name", "", "tool"):
+        for _ in range(5):  # learned on the first of each run, at the remembered offset after
+            force, torque = rng.normal(size=3).tolist(), rng.normal(size=3).tolist()
+            data = WrenchStamped(Stamp.from_ns(int(rng.integers(0, 2**60))), frame, force, torque).encode()
+            assert reader.read(data) == (*force, *torque)
+
+
+def test_the_wrench_reader_refuses_what_the_full_decode_refuses() -> None:
+    reader = WrenchReader()
+    good = WrenchStamped(Stamp.from_ns(5), "tool", [1.0, 2.0, 3.0], [4.0, 5.0, 6.0]).encode()
+    reader.read(good)
+    for bad in (good[:-8], good + b"\x00" * 8, b"\x00\x00\x00\x00" + good[4:], b"garbage"):
+        with pytest.raises(CdrError):
+            reader.read(bad)
+    assert reader.read(good) == (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
