@@ -11,8 +11,10 @@ import json
 import os
 from typing import Any
 
-_TOKEN = f"\\u0000part{os.getpid()}:"
-"""What a pre-encoded part is first written as (json.dumps escapes the NUL, so no string of the
+_MARK = f"\x00part{os.getpid()}:"
+"""What a pre-encoded part is first written as, with its number after it."""
+_TOKEN = json.dumps(_MARK)[1:-1]
+"""The mark as it reads in the JSON text (json.dumps escapes the NUL, so no string of the
 document's own can read the same)."""
 
 
@@ -26,7 +28,7 @@ def dumps(doc: dict[str, Any], parts: dict[int, str]) -> str:
         for k, v in d.items():
             text = parts.get(id(v))
             if text is not None:
-                out[k] = f"\x00part{os.getpid()}:{len(found)}"
+                out[k] = f"{_MARK}{len(found)}"
                 found.append(text)
             else:
                 out[k] = swap(v) if isinstance(v, dict) else v
