@@ -41,7 +41,7 @@ from contract.robot import ARM_JOINTS, SAWYER_URDF
 from contract.zenoh_io import Keys
 from controller.config import AXES, ControllerConfig, load_config
 from controller.orientation import matrix_from_rpy, rpy_from_matrix
-from controller.robot_model import model_with_tool
+from controller.robot_model import build_model
 
 ARROW_M_PER_N = 0.02
 """Length of the force arrow per newton (m/N)."""
@@ -105,8 +105,7 @@ class LiveView:
     def __init__(self, robot: str = "sawyer", profile: ControllerConfig | None = None, rate_hz: float = 30.0) -> None:
         self.keys = Keys(robot)
         self.config = profile or load_config()
-        t = self.config.tool  # the controller's own model, without importing the control law (Numba)
-        self.model = model_with_tool(t.sensor_xyz_m, t.sensor_rpy_deg, t.tool_xyz_m, t.tool_rpy_deg)
+        self.model = build_model(self.config)  # the controller's own model, without the control law (Numba)
         self.period_ns = int(1e9 / rate_hz)
         self.undecodable = 0
         """Samples that did not decode (counted, skipped)."""

@@ -33,7 +33,7 @@ from controller.law.limits import A_MAX, V_MAX
 from controller.law.model import LawModel, build_law_model, new_data, reset_data, reset_stop
 from controller.law.records import STATUS, new_record
 from controller.law.tick import inputs_problem, tick as law_tick
-from controller.robot_model import SawyerModel, model_with_tool
+from controller.robot_model import SawyerModel, build_model
 from controller.safety import StopReason
 from controller.smc import chattering_bound
 from controller.tool_load import ToolLoad
@@ -219,12 +219,6 @@ class _StatusMeta(NamedTuple):
 
     stack: tuple[str, ...]
     one_side: tuple[tuple[str, tuple[str, ...], int, int, float], ...]
-
-
-def build_model(config: ControllerConfig) -> SawyerModel:
-    """The Sawyer model with the configured sensor and tool offsets."""
-    t = config.tool
-    return model_with_tool(t.sensor_xyz_m, t.sensor_rpy_deg, t.tool_xyz_m, t.tool_rpy_deg)
 
 
 class CooperativeController:

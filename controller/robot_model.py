@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -19,6 +20,9 @@ import pinocchio as pin
 from contract.robot import ACCELERATION_LIMITS, ARM_JOINTS, SAWYER_URDF
 from controller.errors import ModelError
 from controller.orientation import cross3, matrix_from_rpy, rpy_from_matrix, rpy_rate_matrix_inverse
+
+if TYPE_CHECKING:
+    from controller.config import ControllerConfig
 
 
 @dataclass(frozen=True)
@@ -136,10 +140,17 @@ class SawyerModel:
         return oMf.translation.copy(), oMf.rotation.copy()
 
 
-def model_with_tool(sensor_xyz_m, sensor_rpy_deg, tool_xyz_m, tool_rpy_deg) -> SawyerModel:
-    """The Sawyer model with a sensor and tool offset given as a profile gives them: right_hand →
-    sensor and sensor → tool, positions in m and roll, pitch, yaw in degrees."""
-    def offset(xyz, rpy_deg) -> Offset:
+def build_model(config: ControllerConfig) -> SawyerModel:
+    """The Sawyer model with the profile's sensor and tool offsets (``config.tool``: right_hand →
+    sensor and sensor → tool, positions in m, roll, pitch, yaw in degrees).
+
+    The controller's face and the live view both build their model here; it needs Pinocchio, not the
+    compiled law, so a tool that only draws the arm imports no Numba.
+    """
+    t = config.tool
+
+    def offset(xyz: tuple[float, float, float], rpy_deg: tuple[float, float, float]) -> Offset:
         return Offset(tuple(xyz), tuple(float(np.radians(a)) for a in rpy_deg))
 
-    return SawyerModel(sensor_offset=offset(sensor_xyz_m, sensor_rpy_deg), tool_offset=offset(tool_xyz_m, tool_rpy_deg))
+    return SawyerModel(sensor_offset=offset(t.sensor_xyz_m, t.sensor_rpy_deg),
+                       tool_offset=offset(t.tool_xyz_m, t.tool_rpy_deg))

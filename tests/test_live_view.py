@@ -10,6 +10,8 @@ import base64
 import json
 import re
 import struct
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -181,3 +183,10 @@ def test_samples_that_do_not_decode_are_counted_not_raised() -> None:
     assert topics == [] and view.undecodable == 3
     assert [m.topic for m in view.on_sample(KEYS.controller_status, b"{}", 4 * 10**9)] == \
         ["/robot_description", "/constraints"]  # a good sample afterwards: the view goes on
+
+
+def test_the_live_view_draws_the_controllers_tool_frame_without_importing_the_compiled_law() -> None:
+    code = ("import sys; from bridge.live_view import LiveView; LiveView(); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'numba' or m.startswith('controller.law')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60)
+    assert out.stdout.strip() == "[]"
