@@ -130,7 +130,7 @@ def cmd_ft(args: argparse.Namespace) -> int:
 
 def _refuse_wildcard(what: str, flag: str, host: str) -> None:
     """Exit with the reason when ``host`` (a command's bind address) would listen on every interface."""
-    from bridge.site_config import check_bind_host
+    from contract.addresses import check_bind_host
     from contract.errors import ConfigError
 
     try:
@@ -413,7 +413,7 @@ def _live_view(args: argparse.Namespace):
     try:
         return LiveView(args.robot, load_config(args.profile or None))
     except ConfigError as exc:
-        raise SystemExit(f"cotrans {args.func.__name__.removeprefix('cmd_')}: --profile {exc}") from None
+        raise SystemExit(f"cotrans {args.command}: --profile {exc}") from None
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -472,7 +472,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from bridge.site_config import check_zenoh_listeners
+    from contract.addresses import check_zenoh_listeners
     from contract.errors import ConfigError
     from contract.zenoh_io import ZenohConfig, open_session
 
