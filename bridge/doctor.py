@@ -22,7 +22,8 @@ from dataclasses import asdict, dataclass
 
 import zenoh
 
-from bridge.site_config import SiteConfig, _endpoint_host
+from bridge.site_config import SiteConfig
+from contract.addresses import endpoint_host
 from contract.zenoh_acl import ROLES, put_groups
 from contract.zenoh_io import ZenohConfig, open_session
 from drivers.ati_netft.calibration import Calibration, fetch_calibration
@@ -217,7 +218,7 @@ async def robot_checks(cfg: SiteConfig, sample_s: float) -> list[Check]:
 
 def _free_to_listen(endpoint: str) -> bool | None:
     """True if a TCP listener could bind ``endpoint`` now, False if the port is taken, None if not TCP."""
-    host = _endpoint_host(endpoint)
+    host = endpoint_host(endpoint)
     if not endpoint.startswith("tcp/") or host is None:
         return None
     port = int(endpoint.split("#", 1)[0].rsplit(":", 1)[1])

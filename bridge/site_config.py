@@ -2,83 +2,12 @@
 
 from __future__ import annotations
 
-import ipaddress
 from dataclasses import dataclass, field
 
+from contract.addresses import check_bind_host, check_zenoh_listeners, loopback_cannot_reach
 from contract.errors import ConfigError
 from contract.zenoh_io import ZenohConfig
 from contract.limits import SafetyLimits
-
-
-def _ip(host: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:
-    """``host`` as an IP address, or None for a name (names are not resolved here)."""
-    try:
-        return ipaddress.ip_address(host.strip().strip("[]"))
-    except ValueError:
-        return None
-
-
-def is_wildcard(host: str) -> bool:
-    """Whether binding ``host`` listens on every interface (0.0.0.0, ::, ``*``, ``0``); no cotrans
-    listener may (every listener binds configured interfaces only)."""
-    ip = _ip(host)
-    return host.strip() in ("*", "0") or (ip is not None and ip.is_unspecified)
-
-
-def check_bind_host(name: str, host: str, *, empty_means: str | None = None) -> None:
-    """Refuse a bind address that would listen on every interface, saying what to write instead.
-
-    Args:
-        name: the field, for the error (``bind_host``).
-        host: the configured address.
-        empty_means: what an empty value stands for in this field; None: empty is refused too
-            (asyncio binds every interface for an empty host).
-
-    Raises:
-        ConfigError: ``host`` is a wildcard, or empty where that is not allowed.
-    """
-    instead = "name this machine's address on the network that must reach it (127.0.0.1, or e.g. 192.168.1.10 " \
-              "on the robot network)"
-    if empty_means is not None:
-        instead += f", or leave it empty for {empty_means}"
-    if not host.strip():
-        if empty_means is None:
-            raise ConfigError(name, f"is empty, which binds every interface; {instead}")
-        return
-    if is_wildcard(host):
-        raise ConfigError(name, f"{host!r} binds every interface; {instead}")
-
-
-def _endpoint_host(endpoint: str) -> str | None:
-    """The host of a Zenoh endpoint ``proto/host:port[#…]`` (IPv6 in brackets), None when it has no port."""
-    locator = endpoint.split("#", 1)[0].split("?", 1)[0]
-    if "/" not in locator:
-        return None
-    address = locator.split("/", 1)[1]
-    if ":" not in address:
-        return None
-    return address.rsplit(":", 1)[0]
-
-
-def check_zenoh_listeners(zenoh: ZenohConfig) -> None:
-    """Refuse Zenoh listen settings that bind every interface.
-
-    A peer or router with no listen endpoint (and no json5 file to supply one) gets zenoh's default,
-    ``tcp/[::]:0`` or ``tcp/[::]:7447``: every interface. A client never listens.
-
-    Raises:
-        ConfigError: on field ``listen`` (relative to the zenoh section).
-    """
-    if zenoh.mode == "client":
-        return
-    if not zenoh.listen and not zenoh.config_file:
-        raise ConfigError("listen", f"a {zenoh.mode} with no listen endpoint listens on every interface (zenoh's default "
-                                    "tcp/[::]); list one, e.g. [\"tcp/127.0.0.1:7447\"], or use mode = \"client\"")
-    for endpoint in zenoh.listen:
-        host = _endpoint_host(endpoint)
-        if host is not None and is_wildcard(host):
-            raise ConfigError("listen", f"{endpoint!r} listens on every interface; name the interface's address, "
-                                        "e.g. tcp/127.0.0.1:7447 (use a router to reach other hosts)")
 
 
 @dataclass(frozen=True)
@@ -136,8 +65,7 @@ class SensorConfig:
             if not 1 <= getattr(self, name) <= 65535:
                 raise ConfigError(name, f"must be a port number 1–65535, got {getattr(self, name)}")
         check_bind_host("bind_host", self.bind_host, empty_means="the address the kernel routes to host from")
-        bind, sensor = _ip(self.bind_host), _ip(self.host)
-        if bind is not None and sensor is not None and bind.is_loopback and not sensor.is_loopback:
+        if loopback_cannot_reach(self.bind_host, self.host):
             raise ConfigError("bind_host", f"{self.bind_host} is loopback and cannot reach the sensor at {self.host}; "
                                            "set bind_host to this machine's address on the sensor's network, or leave it empty")
         if not 1 <= self.average_records <= 1000:
@@ -185,8 +113,7 @@ class RobotConfig:
             check_bind_host("bind_host", self.bind_host, empty_means="advertise_host")
         else:
             check_bind_host("advertise_host", self.advertise_host)  # it is also what the node binds
-        bind, advertised = _ip(self.listen_host), _ip(self.advertise_host)
-        if bind is not None and advertised is not None and bind.is_loopback and not advertised.is_loopback:
+        if loopback_cannot_reach(self.listen_host, self.advertise_host):
             raise ConfigError("bind_host", f"{self.bind_host} is loopback but the robot is told to reach this machine "
                                            f"at {self.advertise_host}; set bind_host to that address, or leave it empty")
         if not 0 < self.command_timeout_s <= 1.0:

@@ -130,7 +130,7 @@ def cmd_ft(args: argparse.Namespace) -> int:
 
 def _refuse_wildcard(what: str, flag: str, host: str) -> None:
     """Exit with the reason when ``host`` (a command's bind address) would listen on every interface."""
-    from bridge.site_config import check_bind_host
+    from contract.addresses import check_bind_host
     from contract.errors import ConfigError
 
     try:
@@ -472,7 +472,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from bridge.site_config import check_zenoh_listeners
+    from contract.addresses import check_zenoh_listeners
     from contract.errors import ConfigError
     from contract.zenoh_io import ZenohConfig, open_session
 

@@ -21,6 +21,7 @@ from urllib.parse import urlsplit
 import pytest
 
 from bridge.site_config import RobotConfig, SensorConfig, SiteConfig
+from contract.addresses import endpoint_host, is_wildcard
 from contract.errors import ConfigError
 from contract.settings import load_toml
 from contract.zenoh_io import Keys, ZenohConfig, open_session
@@ -289,6 +290,19 @@ def test_bind_addresses_default_to_following_the_peer_and_accept_an_interface_ad
                                  "sensor.host": "192.168.1.1", "sensor.bind_host": "192.168.1.10"})
     load_toml(SiteConfig, None, {"zenoh.mode": "client", "zenoh.listen": []})  # a client never listens
     assert SensorConfig().bind_host == ""  # the kernel's address toward the sensor; the socket is connected
+
+
+@pytest.mark.parametrize(("endpoint", "host", "wildcard"), [
+    ("tcp/127.0.0.1:7447", "127.0.0.1", False),
+    ("tcp/[::]:7447#iface=lo", "[::]", True),
+    ("udp/0.0.0.0:0?rel=1", "0.0.0.0", True),
+    ("tcp/sawyer.local:7447", "sawyer.local", False),
+    ("unixsock-stream/tmp/zenoh.sock", None, False),
+])
+def test_a_zenoh_endpoints_host_is_read_without_its_options_and_a_wildcard_one_is_known(
+        endpoint: str, host: str | None, wildcard: bool) -> None:
+    assert endpoint_host(endpoint) == host
+    assert (host is not None and is_wildcard(host)) == wildcard
 
 
 @pytest.mark.parametrize(("overrides", "field"), [

@@ -100,7 +100,7 @@ class EmulatorSettings:
                 parse_spec(self.faults)
             except FaultSpecError as exc:
                 raise ConfigError("faults", str(exc)) from None
-        from bridge.site_config import check_bind_host, check_zenoh_listeners
+        from contract.addresses import check_bind_host, check_zenoh_listeners
 
         check_bind_host("host", self.host)
         try:
