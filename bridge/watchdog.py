@@ -14,9 +14,10 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from bridge.site_config import WatchdogConfig
+from contract.stop_codes import StopCode
 
 Cause = tuple[str, str]
-"""A stop cause: (code, what is wrong, in words)."""
+"""A stop cause: (its :attr:`StopCode.word <contract.stop_codes.StopCode.word>`, what is wrong, in words)."""
 
 WRENCH_BURST = 2.0
 """Tokens of the wrench publish-rate bucket: how many samples may pass back to back."""
@@ -73,18 +74,23 @@ class InputTimes:
         return not has_command or now - self.command_t > w.command_timeout_s
 
 
+def cause(code: StopCode, **facts: object) -> Cause:
+    """The bridge's cause ``code``, its detail from ``facts`` (the registry's bridge template)."""
+    return code.word, code.detail("bridge", facts)
+
+
 def robot_cause(state: RobotReport | None, enabled_seen: bool) -> Cause | None:
     """The robot's own state as a stop cause, once it has been enabled (see :func:`waiting`)."""
     if state is None or not enabled_seen:
         return None
     if state.estop_button == 1:  # ESTOP_BUTTON_PRESSED
-        return "robot_estop", "the robot's e-stop button is pressed"
+        return cause(StopCode.ROBOT_ESTOP)
     if state.error:
-        return "robot_error", "the robot reports an error"
+        return cause(StopCode.ROBOT_ERROR)
     if state.stopped:
-        return "robot_stopped", f"the robot reports itself stopped (e-stop source {state.estop_source})"
+        return cause(StopCode.ROBOT_STOPPED, estop_source=state.estop_source)
     if not state.enabled:
-        return "robot_disabled", "the robot reports itself disabled"
+        return cause(StopCode.ROBOT_DISABLED)
     return None
 
 
@@ -92,21 +98,22 @@ def stop_cause(now: float, seen: InputTimes, w: WatchdogConfig, state: RobotRepo
     """The first stop cause present at ``now`` among the inputs seen so far: a stale wrench, stale
     joint states, the controller's token gone, |F| over the limit, the robot's own stop."""
     if seen.wrench_t and now - seen.wrench_t > w.wrench_timeout_s:
-        return "stale_wrench", f"no wrench for {(now - seen.wrench_t) * 1e3:.0f} ms (limit {w.wrench_timeout_s * 1e3:.0f} ms)"
+        return cause(StopCode.STALE_WRENCH, wrench_age_ms=(now - seen.wrench_t) * 1e3,
+                     wrench_timeout_ms=w.wrench_timeout_s * 1e3)
     if seen.arm_t and now - seen.arm_t > w.joint_state_timeout_s:
-        return "stale_joint_state", f"no joint states for {(now - seen.arm_t) * 1e3:.0f} ms"
+        return cause(StopCode.STALE_JOINT_STATE, joint_age_ms=(now - seen.arm_t) * 1e3)
     if w.require_controller_alive and seen.controller_seen and not seen.controller_alive:
-        return "controller_lost", "the controller's liveliness token is gone"
+        return cause(StopCode.CONTROLLER_LOST)
     if seen.force_n > w.force_limit_n:
-        return "force_limit", f"|F| = {seen.force_n:.1f} N exceeds {w.force_limit_n:.1f} N"
+        return cause(StopCode.FORCE_LIMIT, force_n=seen.force_n, force_limit_n=w.force_limit_n)
     return robot_cause(state, seen.robot_enabled_seen)
 
 
 def command_cause(now: float, seen: InputTimes, w: WatchdogConfig, has_command: bool, engaged: bool) -> Cause | None:
     """Commands that stopped coming while the bridge was engaged (before the first, it only waits)."""
     if engaged and seen.command_stale(now, w, has_command):
-        return "stale_command", (f"no command for {(now - seen.command_t) * 1e3:.0f} ms "
-                                 f"(limit {w.command_timeout_s * 1e3:.0f} ms)")
+        return cause(StopCode.STALE_COMMAND, command_age_ms=(now - seen.command_t) * 1e3,
+                     command_timeout_ms=w.command_timeout_s * 1e3)
     return None
 
 

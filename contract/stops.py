@@ -2,10 +2,11 @@
 
 The bridge daemon and the controller process each hold a :class:`StopLatch`. A protective stop
 latches with its code, a sentence, the wall-clock time, and what clears it and what the operator
-does next, in words (:data:`GUIDANCE`). Nothing clears it but an operator's reset (``cotrans reset``
-or a query on ``…/bridge/reset`` and ``…/controller/reset``), and a reset is refused, with the
-reason, while the cause is still there: a reset into stale inputs, a pressed e-stop or a force over
-the limit would only stop again, or worse, not stop.
+does next, in words (the stop's entry in :class:`contract.stop_codes.StopCode`). Nothing clears it
+but an operator's reset (``cotrans reset`` or a query on ``…/bridge/reset`` and
+``…/controller/reset``), and a reset is refused, with the reason, while the cause is still there:
+a reset into stale inputs, a pressed e-stop or a force over the limit would only stop again, or
+worse, not stop.
 
 Both processes report ``StopLatch.as_dict()`` (in ``…/bridge/health`` and ``…/controller/status``
 under ``"latch"``), and answer a reset with :meth:`ResetReply.to_json`, so ``cotrans monitor`` and
@@ -18,56 +19,24 @@ import json
 from dataclasses import dataclass
 from typing import Literal
 
+from contract.stop_codes import StopCode
+
 State = Literal["idle", "engaged", "stopped"]
 """idle: up, not moving the robot (no command yet, or waiting for inputs); engaged: commanding it;
 stopped: a protective stop is latched."""
 
-_RESET = "then `cotrans reset`"
-
-GUIDANCE: dict[str, tuple[str, str]] = {
-    # code: (what clears the cause, what the operator does next)
-    "stale_wrench": ("the wrench arrives again within its timeout",
-                     f"check the Net F/T's power, cable and `cotrans ft`, {_RESET}"),
-    "stale_joint_state": ("the joint states arrive again within their timeout",
-                          f"check the robot's network and `cotrans robot`, {_RESET}"),
-    "stale_command": ("nothing to wait for: after the reset the bridge forwards the next command",
-                      f"check that the controller runs and is not stopped itself (`cotrans monitor`), {_RESET}"),
-    "controller_lost": ("the controller's liveliness token is back",
-                        f"start the controller again (`cotrans controller`), {_RESET}"),
-    "force_limit": ("the force drops back under the limit",
-                    f"let go of the tool and make sure nothing presses on it, {_RESET}"),
-    "robot_estop": ("the robot's e-stop button is released",
-                    f"release the e-stop button, {_RESET} (it resets and enables the arm)"),
-    "robot_stopped": ("the robot is reset (the reset does it, unless its e-stop is pressed)",
-                      f"find out why the robot stopped (its display, its log), {_RESET}"),
-    "robot_error": ("the robot no longer reports an error",
-                    "read the robot's error on its display or log, clear it there, then `cotrans reset`"),
-    "robot_disabled": ("the robot is enabled again (the reset does it)",
-                       f"find out who disabled the arm, {_RESET}"),
-    "non_finite_joint_state": ("the joint states are finite again",
-                               f"check the robot's joint states (`cotrans robot`), {_RESET}"),
-    "non_finite_wrench": ("the wrench is finite again", f"check the sensor (`cotrans ft`), {_RESET}"),
-    "non_finite_command": ("nothing: it is the control law's own", "check the profile's gains, then `cotrans reset`"),
-    "orientation_lost": ("nothing to wait for: the reset pre-positions the tool back into its bounds",
-                         f"make sure the load is held and nothing pulls on it, {_RESET}"),
-    "guard_violated": ("nothing to wait for: the reset pre-positions the tool first",
-                       f"move the cause of the pull away from the arm, {_RESET}"),
-    "outside_allowed_region": ("the tool is inside the level-1 bounds (pre-positioning is off in the profile)",
-                               f"jog the robot until the tool is inside its bounds, or enable `preposition` in the profile, {_RESET}"),
-    "preposition_timeout": ("nothing to wait for: the reset tries the move again",
-                            f"make sure nothing holds the arm back, {_RESET}"),
-    "singular_orientation": ("nothing to wait for: the reset pre-positions the tool away from pitch ±90°",
-                             f"jog the tool's pitch away from ±90° if the reset stops again, {_RESET}"),
-}
-"""What clears each stop's cause, and the operator's next step; a code not listed gets a generic line."""
-
 
 @dataclass(frozen=True)
 class Stop:
-    """A latched protective stop."""
+    """A latched protective stop.
+
+    Raises:
+        StopCodeError: ``code`` is no stop's word (:class:`contract.stop_codes.StopCode`).
+    """
 
     code: str
-    """Short and stable, for programs (``stale_wrench``, ``robot_estop`` …)."""
+    """Short and stable, for programs: a :attr:`StopCode.word <contract.stop_codes.StopCode.word>`
+    (``stale_wrench``, ``robot_estop`` …)."""
     detail: str
     """A sentence for people, with the numbers."""
     source: str
@@ -75,13 +44,18 @@ class Stop:
     t_wall: float
     """When it latched (s since the epoch)."""
 
+    def __post_init__(self) -> None:
+        StopCode.of(self.code)
+
     @property
     def clears(self) -> str:
-        return GUIDANCE.get(self.code, ("its cause goes away", ""))[0]
+        """What clears the stop's cause, in words."""
+        return StopCode.of(self.code).clears
 
     @property
     def next_step(self) -> str:
-        return GUIDANCE.get(self.code, ("", f"find the cause in {self.source}'s log, {_RESET}"))[1]
+        """What the operator does next, in words."""
+        return StopCode.of(self.code).next_step
 
     def as_dict(self) -> dict:
         return {"code": self.code, "detail": self.detail, "source": self.source, "t": self.t_wall,
@@ -139,7 +113,8 @@ class StopLatch:
             self.state = "engaged"
 
     def latch(self, code: str, detail: str, t_wall: float) -> bool:
-        """Latch a stop; True if it is new (a second cause while stopped keeps the first)."""
+        """Latch a stop with the word ``code``; True if it is new (a second cause while stopped keeps
+        the first). :class:`contract.stop_codes.StopCodeError` if no stop has that word."""
         if self.stop is not None:
             return False
         self.stop = Stop(code, detail, self.source, t_wall)

@@ -25,6 +25,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from contract.stop_codes import StopCode
 from controller.config import ControllerConfig, default_config
 from controller.errors import InputError
 from controller.law import records
@@ -383,22 +384,34 @@ class CooperativeController:
         return self._D[0]["v_est"].copy()
 
     def _describe(self, code: int, wrench: np.ndarray, joint_age_s: float, wrench_age_s: float) -> StopReason:
-        """The stop the law latched with ``code``, in words."""
-        word = records.STOP_WORDS[code]
-        if code <= records.FORCE_LIMIT:
-            return StopReason(word, _input_detail(code, self.config, wrench, joint_age_s, wrench_age_s))
-        if code == records.NON_FINITE_COMMAND:
-            return StopReason(word, "the control law produced NaN or inf; check the inputs and gains")
-        if code in (records.GUARD_VIOLATED, records.ORIENTATION_LOST):
-            return StopReason(word, self._violation(records.GUARD if code == records.GUARD_VIOLATED else records.LEVEL1))
-        if code == records.OUTSIDE_ALLOWED_REGION:
-            return StopReason(word, "the tool starts outside the level-1 bounds and pre-positioning is disabled; "
-                                    "enable it or move the robot")
-        if code == records.PREPOSITION_TIMEOUT:
-            return StopReason(word, f"the tool did not reach the level-1 bounds within "
-                                    f"{self.config.preposition.timeout_s:.0f} s")
-        return StopReason(word, "the tool's pitch reached ±90°, where roll and yaw rates are undefined; "
-                                "move the tool away from it before the reset")
+        """The stop the law latched with ``code``, in words: its registry entry's word and controller
+        detail (:class:`contract.stop_codes.StopCode`), from :meth:`_stop_facts`.
+
+        Raises:
+            StopCodeError: the registry has no such code, or its detail needs a fact this face does
+                not give (add it to :meth:`_stop_facts`).
+        """
+        stop = StopCode.of(code)
+        return StopReason(stop.word, stop.detail("controller", self._stop_facts(stop, wrench, joint_age_s,
+                                                                                wrench_age_s)))
+
+    def _stop_facts(self, stop: StopCode, wrench: np.ndarray, joint_age_s: float,
+                    wrench_age_s: float) -> dict[str, object]:
+        """The facts ``stop``'s controller detail names, from the tick's inputs (s, N) and the
+        configuration; the violations from the law's records. Only those it names are computed."""
+        c = self.config.safety
+        known: dict[str, Callable[[], object]] = {
+            "joint_age_ms": lambda: joint_age_s * 1e3,
+            "joint_timeout_ms": lambda: c.joint_state_timeout_s * 1e3,
+            "wrench_age_ms": lambda: wrench_age_s * 1e3,
+            "wrench_timeout_ms": lambda: c.wrench_timeout_s * 1e3,
+            "force_n": lambda: math.sqrt(float(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)),
+            "force_limit_n": lambda: c.force_limit_n,
+            "preposition_timeout_s": lambda: self.config.preposition.timeout_s,
+            "guard_violation": lambda: self._violation(records.GUARD),
+            "level1_violation": lambda: self._violation(records.LEVEL1),
+        }
+        return {name: known[name]() for name in stop.facts("controller") if name in known}
 
     def _violation(self, slot: int) -> str:
         """What the longest-held row's violation clock of ``slot`` says (σ of the tick that stopped)."""
@@ -424,25 +437,11 @@ class CooperativeController:
         code = inputs_problem(self._M, q, dq, wrench, float(joint_age_s), float(wrench_age_s))
         if code == records.NO_STOP:
             return None
-        return f"{records.STOP_WORDS[code]}: {_input_detail(code, self.config, wrench, joint_age_s, wrench_age_s)}"
+        stop = StopCode.of(code)
+        return f"{stop.word}: {stop.detail('controller', self._stop_facts(stop, wrench, joint_age_s, wrench_age_s))}"
 
     def reset_stop(self) -> None:
         """Clear a latched protective stop; the next tick re-decides between pre-positioning and engaging."""
         reset_stop(self._D)
         self.stop_reason = None
 
-
-def _input_detail(code: int, config: ControllerConfig, wrench: np.ndarray, joint_age_s: float,
-                  wrench_age_s: float) -> str:
-    """The words for an input check's stop code (see :func:`controller.law.tick.input_problem`)."""
-    c = config.safety
-    if code == records.NON_FINITE_JOINT_STATE:
-        return "joint positions or velocities contain NaN or inf"
-    if code == records.NON_FINITE_WRENCH:
-        return "the wrench contains NaN or inf"
-    if code == records.STALE_JOINT_STATE:
-        return f"joint states are {joint_age_s * 1e3:.0f} ms old (limit {c.joint_state_timeout_s * 1e3:.0f} ms)"
-    if code == records.STALE_WRENCH:
-        return f"the wrench is {wrench_age_s * 1e3:.0f} ms old (limit {c.wrench_timeout_s * 1e3:.0f} ms)"
-    f = math.sqrt(float(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2))
-    return f"|F| = {f:.1f} N exceeds {c.force_limit_n:.1f} N"

@@ -449,20 +449,25 @@ def test_priming_the_tick_before_a_deadline_changes_nothing_it_returns() -> None
     assert engaged > 100
 
 
-def test_the_law_is_cached_under_a_digest_of_all_its_modules() -> None:
+def test_the_law_is_cached_under_a_digest_of_all_its_modules_and_the_stop_registry() -> None:
     """Numba keys a function's cache on its own file: a tick cached before a change to a limit in
     another module of the law ran the old limit (seen while this was written). Every function of the
-    law is cached under one directory named after a digest of all the law's modules, so a change to
-    any of them compiles the law afresh."""
+    law is cached under one directory named after a digest of all the law's modules and of the stop
+    registry (whose numbers the law freezes), so a change to any of them compiles the law afresh;
+    and the process's own cache setting is left as it was for other compiled code."""
     import hashlib
     from pathlib import Path
 
-    from controller.law import limits, records
+    import numba
+
+    import contract.stop_codes
+    from controller.law import jit, limits
     from controller.law.tick import tick
 
-    law_dir = Path(records.__file__).resolve().parent
-    sources = sorted(law_dir.glob("*.py"))
+    law_dir = Path(jit.__file__).resolve().parent
+    sources = [*sorted(law_dir.glob("*.py")), Path(contract.stop_codes.__file__).resolve()]
     digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()[:16]
-    assert records._cache_dir().endswith(f"law-{digest}")
+    assert jit.cache_dir().endswith(f"law-{digest}")
     for fn in (tick, limits.clamp, limits.ball_scale):
-        assert fn._cache._cache_path.startswith(records._cache_dir())
+        assert fn._cache._cache_path.startswith(jit.cache_dir())
+    assert numba.config.CACHE_DIR == os.environ.get("NUMBA_CACHE_DIR", "")

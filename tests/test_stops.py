@@ -1,20 +1,19 @@
 """The stop model (contract/stops.py): latched until reset, a reset refused while the cause is there,
-one JSON shape for both processes, and words for every stop either process can latch."""
+one JSON shape for both processes; and the registry (contract/stop_codes.py): every stop either
+process can latch has its number, word, guidance and detail there, and nowhere else."""
 
 from __future__ import annotations
-
-import re
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from contract.stops import GUIDANCE, ResetReply, StopLatch
+from bridge.site_config import WatchdogConfig
+from bridge.watchdog import InputTimes, stop_cause
+from contract.stop_codes import NO_STOP, StopCode, StopCodeError, latched_by
+from contract.stops import ResetReply, StopLatch
 from controller.config import SafetyConfig
 from controller.core import CooperativeController, TickInputs
-from controller.law.records import STOP_WORDS
-
-REPO = Path(__file__).resolve().parents[1]
+from controller.law import records
 
 
 def test_a_stop_stays_latched_with_its_first_cause_until_a_reset() -> None:
@@ -49,16 +48,57 @@ def test_reset_replies_round_trip_and_a_bad_one_is_named() -> None:
             ResetReply.from_json(bad)
 
 
-def test_every_stop_code_the_processes_can_latch_has_words_for_the_operator() -> None:
-    sources = [REPO / "bridge/watchdog.py", REPO / "bridge/daemon.py"]
-    codes: set[str] = set(STOP_WORDS[1:])  # every stop the control law can latch
-    for path in sources:
-        text = path.read_text(encoding="utf-8")
-        codes |= set(re.findall(r'(?:trigger|StopReason)\(\s*"([a-z_]+)"', text))
-        codes |= set(re.findall(r'return "([a-z_]+)", \(?f?"', text))
-        codes |= set(re.findall(r'cause = "([a-z_]+)",', text))
-    assert {"stale_wrench", "force_limit", "robot_estop", "stale_command", "preposition_timeout"} <= codes
-    assert codes <= set(GUIDANCE), f"no guidance for {sorted(codes - set(GUIDANCE))}"
+def test_every_stop_in_the_registry_has_a_word_guidance_and_a_detail_for_each_process_that_latches_it() -> None:
+    words = [code.word for code in StopCode]
+    assert len(set(words)) == len(words) and all(w == w.lower() and " " not in w for w in words)
+    assert NO_STOP not in set(StopCode)
+    for code in StopCode:
+        assert code.clears and code.next_step.endswith(("`cotrans reset`", "(it resets and enables the arm)")), code
+        assert code.details and set(code.details) <= {"controller", "bridge"}, code
+        for source in code.details:
+            facts = {name: 1.0 for name in code.facts(source)}
+            assert code.detail(source, facts), (code, source)
+        assert StopCode.of(code.word) is code and StopCode.of(int(code)) is code
+        stop = StopLatch("controller")
+        stop.latch(code.word, "a detail", 1.0)
+        assert stop.as_dict()["stop"]["clears"] == code.clears
+
+
+def test_the_law_latches_the_registry_s_numbers_and_its_face_describes_each_of_them() -> None:
+    """Every stop the controller may latch is one of the law's plain-int constants, with the
+    registry's number, and the controller's face puts each in words from the registry, with every
+    fact its detail names."""
+    ctl = CooperativeController()
+    assert records.NO_STOP == NO_STOP
+    for code in latched_by("controller"):
+        assert getattr(records, code.name) == int(code)
+        reason = ctl._describe(int(code), np.array([30.0, 40.0, 0.0, 0.0, 0.0, 0.0]), 0.25, 0.3)
+        assert reason.code == code.word and reason.detail and "{" not in reason.detail
+    reason = ctl._describe(int(StopCode.FORCE_LIMIT), np.array([30.0, 40.0, 0.0, 0.0, 0.0, 0.0]), 0.0, 0.0)
+    assert reason.detail == "|F| = 50.0 N exceeds 40.0 N"
+
+
+def test_the_bridge_s_causes_are_the_registry_s_words_and_details() -> None:
+    w = WatchdogConfig()
+    seen = InputTimes()
+    seen.wrench(10.0, 0.0, 0.0, 0.0)
+    code, detail = stop_cause(10.2, seen, w, None)
+    assert code == StopCode.STALE_WRENCH.word
+    assert detail == StopCode.STALE_WRENCH.detail("bridge", {"wrench_age_ms": 200.0, "wrench_timeout_ms": 100.0})
+    assert {c.word for c in latched_by("bridge")} >= {"stale_command", "controller_lost", "robot_estop"}
+
+
+def test_an_unknown_stop_code_or_word_is_refused_with_what_to_do() -> None:
+    with pytest.raises(StopCodeError, match="add it to contract.stop_codes.StopCode"):
+        StopCode.of(max(StopCode) + 1)
+    with pytest.raises(StopCodeError, match="unknown stop code 'cosmic_ray'"):
+        StopLatch("bridge").latch("cosmic_ray", "a detail", 1.0)
+    with pytest.raises(StopCodeError, match="no detail for the controller"):
+        StopCode.CONTROLLER_LOST.detail("controller", {})
+    with pytest.raises(StopCodeError, match="needs force_n, force_limit_n"):
+        StopCode.FORCE_LIMIT.detail("bridge", {})
+    with pytest.raises(StopCodeError):
+        CooperativeController()._describe(max(StopCode) + 1, np.zeros(6), 0.0, 0.0)
 
 
 def test_the_controller_refuses_a_reset_into_inputs_that_would_stop_it_again() -> None:

@@ -15,8 +15,9 @@ import math
 
 import numpy as np
 
+from controller.law.jit import jit
 from controller.law.linalg import cross, gram, sym_eig_warm
-from controller.law.records import GUARD, LEVEL1, LEVEL2, NQ, jit
+from controller.law.records import GUARD, LEVEL1, LEVEL2, NQ
 
 
 @jit

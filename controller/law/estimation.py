@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import math
 
-from controller.law.records import NQ, jit
+from controller.law.jit import jit
+from controller.law.records import NQ
 
 MAX_SAMPLE_GAP_NS = 100_000_000
 """Positions further apart than this (0.1 s: ten missed samples at 100 Hz) are not differenced."""

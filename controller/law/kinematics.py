@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import math
 
+from controller.law.jit import jit
 from controller.law.linalg import cross
-from controller.law.records import NQ, jit
+from controller.law.records import NQ
 
 
 @jit

@@ -18,7 +18,8 @@ import math
 
 import numpy as np
 
-from controller.law.records import BARRIER_SLACK, NQ, jit
+from controller.law.jit import jit
+from controller.law.records import BARRIER_SLACK, NQ
 
 V_MAX, A_MAX, LOWER, UPPER, BRAKE_UP, BRAKE_DOWN = range(6)
 """Rows of a limits array (6, NQ): velocity limit (rad/s) and acceleration limit (rad/s²), both

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import math
 
-from controller.law.records import NQ, jit
+from controller.law.jit import jit
+from controller.law.records import NQ
 
 
 @jit

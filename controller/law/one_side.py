@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.law.records import BARRIER_SLACK, NQ, jit
+from controller.law.jit import jit
+from controller.law.records import BARRIER_SLACK, NQ
 
 
 @jit

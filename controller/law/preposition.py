@@ -16,7 +16,8 @@ angle they had when the move began. The move is done when every constrained erro
 from __future__ import annotations
 
 from controller.law.constraints import wrap
-from controller.law.records import NQ, jit
+from controller.law.jit import jit
+from controller.law.records import NQ
 from controller.law.stack import solve_rows
 
 

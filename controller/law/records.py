@@ -5,7 +5,7 @@ apart from what a tick reads and writes:
 
 * :data:`MODEL`: the kinematic chain, the levels' gains and bounds, the safety limits and the
   pre-positioning move (built from a :class:`controller.config.ControllerConfig` by
-  :func:`controller.law.model.build_model_record`);
+  :func:`controller.law.model.build_law_model`);
 * :data:`DATA`: everything a tick carries to the next (phase, the latched stop, the last command,
   the velocity estimate's memory, the filtered wrench, the adaptive gains, the one-side levels' σ, φ and gradients, the violation
   clocks, the pre-positioning move), the tick's outputs, and the scratch space, so that a tick
@@ -20,12 +20,9 @@ frames are those of ``docs/architecture.md``.
 
 from __future__ import annotations
 
-import hashlib
-import os
-from pathlib import Path
-
-import numba
 import numpy as np
+
+from contract.stop_codes import NO_STOP as _NO_STOP, latched_by
 
 NQ = 7
 """Joints of the arm (the law is specialised to the Sawyer's seven)."""
@@ -61,27 +58,11 @@ NOT_STARTED = -1
 """No tick since construction or since a reset: the next one decides between the two below."""
 PREPOSITIONING, ENGAGED, STOPPED = 0, 1, 2
 
-# Stop codes (DATA.stop_code; a tick returns the code it latched, or NO_STOP). Their words are
-# STOP_WORDS, in the same order.
-NO_STOP = 0
-NON_FINITE_JOINT_STATE = 1
-NON_FINITE_WRENCH = 2
-STALE_JOINT_STATE = 3
-STALE_WRENCH = 4
-FORCE_LIMIT = 5
-NON_FINITE_COMMAND = 6
-GUARD_VIOLATED = 7
-ORIENTATION_LOST = 8
-OUTSIDE_ALLOWED_REGION = 9
-PREPOSITION_TIMEOUT = 10
-SINGULAR_ORIENTATION = 11
-
-STOP_WORDS = (
-    "", "non_finite_joint_state", "non_finite_wrench", "stale_joint_state", "stale_wrench", "force_limit",
-    "non_finite_command", "guard_violated", "orientation_lost", "outside_allowed_region", "preposition_timeout",
-    "singular_orientation",
-)
-"""The stop codes' words (``StopReason.code``), indexed by code."""
+# Stop codes (DATA.stop_code; a tick returns the code it latched, or NO_STOP): the registry's
+# (contract.stop_codes.StopCode), each of the law's as a plain int of this module named as its
+# member (FORCE_LIMIT = 5 …), since the compiled code takes module-level ints as constants.
+NO_STOP = _NO_STOP
+globals().update({_code.name: int(_code) for _code in latched_by("controller")})
 
 _B = MAX_ROWS * (MAX_PREDICTIVE_PASSES + 1)  # rows of a level with its predicted rows
 _S = 3  # one-side slots
@@ -176,31 +157,3 @@ def new_record(dtype: np.dtype) -> np.ndarray:
     """A zeroed record of ``dtype`` as a one-element array (compiled functions take arrays: records
     passed by value would be copies)."""
     return np.zeros(1, dtype=dtype)
-
-
-def _cache_dir() -> str:
-    """Where Numba caches the law: a directory named after a digest of every module of the law.
-
-    Numba keys a function's cache on its own file only, so a tick cached before a change to a
-    function it calls in another module (a limit in ``limits.py``, say) would go on running the old
-    code. With the digest in the path, any change to the law compiles it afresh. The base is
-    ``NUMBA_CACHE_DIR`` if set, else this package's ``__pycache__``, else (an install that cannot
-    be written to) ``~/.cache/cotrans/numba``."""
-    here = Path(__file__).resolve().parent
-    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(here.glob("*.py")))).hexdigest()[:16]
-    base = os.environ.get("NUMBA_CACHE_DIR", "")
-    if not base:
-        pycache = here / "__pycache__"
-        try:
-            pycache.mkdir(exist_ok=True)
-        except OSError:
-            pass
-        writable = pycache.is_dir() and os.access(pycache, os.W_OK)
-        base = str(pycache) if writable else str(Path.home() / ".cache" / "cotrans" / "numba")
-    return os.path.join(base, f"law-{digest}")
-
-
-numba.config.CACHE_DIR = _cache_dir()  # read when each function below is decorated
-jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
-"""How every function of the law is compiled: cached on disk (see :func:`_cache_dir`), without the
-GIL, IEEE arithmetic."""

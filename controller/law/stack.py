@@ -16,8 +16,9 @@ import math
 import numpy as np
 
 from controller.law.constraints import wrap
+from controller.law.jit import jit
 from controller.law.linalg import eig_2x2, gram, sym_eig, sym_eig_warm
-from controller.law.records import BARRIER_SLACK, LEVEL1, LEVEL2, NQ, ONE_SIDE, SPEED, jit
+from controller.law.records import BARRIER_SLACK, LEVEL1, LEVEL2, NQ, ONE_SIDE, SPEED
 
 
 @jit

@@ -30,6 +30,7 @@ import math
 
 from controller.law.constraints import guard_rows, level1_rows, level2_rows
 from controller.law.estimation import estimate
+from controller.law.jit import jit
 from controller.law.kinematics import kinematics
 from controller.law.limits import admit_ordered, bounds, clamp, ramp_down
 from controller.law import preposition
@@ -38,7 +39,7 @@ from controller.law.records import (
     ENGAGED, FORCE_LIMIT, GUARD, GUARD_VIOLATED, LEVEL1, LEVEL2, MAX_PREDICTIVE_PASSES, MAX_ROWS, NO_STOP,
     NON_FINITE_COMMAND, NON_FINITE_JOINT_STATE, NON_FINITE_WRENCH, NOT_STARTED, NQ, ORIENTATION_LOST,
     OUTSIDE_ALLOWED_REGION, PREPOSITION_TIMEOUT, PREPOSITIONING, SINGULAR_ORIENTATION, STALE_JOINT_STATE,
-    STALE_WRENCH, STOPPED, jit,
+    STALE_WRENCH, STOPPED,
 )
 from controller.law.stack import solve_blocks
 

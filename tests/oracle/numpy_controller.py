@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from contract.stop_codes import StopCode
 from controller.config import AXES, ControllerConfig, GuardConfig, default_config
 from controller.core import LevelSnapshot, Phase, TickInputs, TickStatus, build_model
 from controller.law.records import MAX_PREDICTIVE_PASSES
@@ -250,10 +251,8 @@ class NumpyController:
                 if self.prepositioner.done(kin.rpy):
                     self.phase = Phase.ENGAGED
                 elif self.prepositioner.timed_out:
-                    safety.trigger(
-                        "preposition_timeout",
-                        f"the tool did not reach the level-1 bounds within {self.config.preposition.timeout_s:.0f} s",
-                    )
+                    safety.trigger(StopCode.PREPOSITION_TIMEOUT,
+                                   preposition_timeout_s=self.config.preposition.timeout_s)
             elif self.phase is Phase.ENGAGED:
                 ctx = TickContext(
                     kin=kin, dq=dq, wrench=wrench_f, wrench_rate=rate, p_dot=kin.J @ dq,
@@ -291,7 +290,7 @@ class NumpyController:
         )
         return out, status
 
-    def _violation_watches(self) -> list[tuple[OneSideLevel, ViolationWatch, str]]:
+    def _violation_watches(self) -> list[tuple[OneSideLevel, ViolationWatch, StopCode]]:
         """One watch per protected level: (level, watch, stop code)."""
         sc = self.config.safety
         out = []
@@ -300,18 +299,18 @@ class NumpyController:
                 units = tuple("rad" if n.startswith("j") else ("m/rad" if n == "reach" else "m") for n in lv.names)
                 per = {"rad": math.radians(sc.guard_excess_deg), "m/rad": sc.guard_excess_reach, "m": sc.guard_excess_m}
                 allowance = np.array([per[u] for u in units])
-                out.append((lv, ViolationWatch(lv.names, allowance, units, sc.violation_time_s), "guard_violated"))
+                out.append((lv, ViolationWatch(lv.names, allowance, units, sc.violation_time_s), StopCode.GUARD_VIOLATED))
             elif lv.name == "level1":
                 units = ("rad",) * len(lv.names)
                 allowance = np.full(len(lv.names), math.radians(sc.level1_excess_deg))
-                out.append((lv, ViolationWatch(lv.names, allowance, units, sc.violation_time_s), "orientation_lost"))
+                out.append((lv, ViolationWatch(lv.names, allowance, units, sc.violation_time_s), StopCode.ORIENTATION_LOST))
         return out
 
     def _watch_violations(self) -> None:
         for level, watch, code in self.watches:
             message = watch.update(level.sigma, self.ts)
             if message is not None:
-                self.safety.trigger(code, f"{level.name}: {message}")
+                self.safety.trigger(code, **{f"{level.name}_violation": f"{level.name}: {message}"})
                 return
 
     def _solve_and_limit(self, ctx: TickContext) -> tuple[PrioritySolution, np.ndarray]:
@@ -380,10 +379,7 @@ class NumpyController:
         if not self.prepositioner.needed(rpy):
             return Phase.ENGAGED
         if not self.config.preposition.enabled:
-            self.safety.trigger(
-                "outside_allowed_region",
-                "the tool starts outside the level-1 bounds and pre-positioning is disabled; enable it or move the robot",
-            )
+            self.safety.trigger(StopCode.OUTSIDE_ALLOWED_REGION)
             return Phase.STOPPED
         return Phase.PREPOSITIONING
 

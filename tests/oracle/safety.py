@@ -30,9 +30,15 @@ from __future__ import annotations
 import math
 import numpy as np
 
+from contract.stop_codes import StopCode
 from controller.config import SafetyConfig
 from controller.law.records import BARRIER_SLACK
 from controller.safety import StopReason
+
+
+def stop_reason(code: StopCode, **facts: object) -> StopReason:
+    """The stop ``code`` in words, as the registry has the controller say it from ``facts``."""
+    return StopReason(code.word, code.detail("controller", facts))
 
 
 class ViolationWatch:
@@ -122,10 +128,11 @@ class SafetyLayer:
     def stopped(self) -> bool:
         return self.stop_reason is not None
 
-    def trigger(self, code: str, detail: str) -> None:
-        """Latch a protective stop (the first reason is kept until :meth:`reset`)."""
+    def trigger(self, code: StopCode, **facts: object) -> None:
+        """Latch a protective stop, in the registry's words from ``facts`` (the first reason is kept
+        until :meth:`reset`)."""
         if self.stop_reason is None:
-            self.stop_reason = StopReason(code, detail)
+            self.stop_reason = stop_reason(code, **facts)
             self.stop_count += 1
 
     def reset(self) -> None:
@@ -152,8 +159,9 @@ class SafetyLayer:
         ):
             return
         problem = self.input_problem(q, dq, wrench, joint_age_s, wrench_age_s)
-        if problem is not None:
-            self.trigger(problem.code, problem.detail)
+        if problem is not None and self.stop_reason is None:
+            self.stop_reason = problem
+            self.stop_count += 1
 
     def input_problem(self, q: np.ndarray, dq: np.ndarray, wrench: np.ndarray, joint_age_s: float,
                       wrench_age_s: float) -> StopReason | None:
@@ -161,18 +169,18 @@ class SafetyLayer:
         Pure: also what an operator's reset is refused for while it lasts."""
         c = self.config
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
-            return StopReason("non_finite_joint_state", "joint positions or velocities contain NaN or inf")
+            return stop_reason(StopCode.NON_FINITE_JOINT_STATE)
         if not np.isfinite(wrench).all():
-            return StopReason("non_finite_wrench", "the wrench contains NaN or inf")
+            return stop_reason(StopCode.NON_FINITE_WRENCH)
         if not joint_age_s <= c.joint_state_timeout_s:
-            return StopReason("stale_joint_state", f"joint states are {joint_age_s * 1e3:.0f} ms old "
-                                                   f"(limit {c.joint_state_timeout_s * 1e3:.0f} ms)")
+            return stop_reason(StopCode.STALE_JOINT_STATE, joint_age_ms=joint_age_s * 1e3,
+                               joint_timeout_ms=c.joint_state_timeout_s * 1e3)
         if not wrench_age_s <= c.wrench_timeout_s:
-            return StopReason("stale_wrench", f"the wrench is {wrench_age_s * 1e3:.0f} ms old "
-                                              f"(limit {c.wrench_timeout_s * 1e3:.0f} ms)")
+            return stop_reason(StopCode.STALE_WRENCH, wrench_age_ms=wrench_age_s * 1e3,
+                               wrench_timeout_ms=c.wrench_timeout_s * 1e3)
         f = math.sqrt(float(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2))
         if f > c.force_limit_n:
-            return StopReason("force_limit", f"|F| = {f:.1f} N exceeds {c.force_limit_n:.1f} N")
+            return stop_reason(StopCode.FORCE_LIMIT, force_n=f, force_limit_n=c.force_limit_n)
         return None
 
     def filter(
@@ -214,7 +222,7 @@ class SafetyLayer:
         qdd = sum(contributions) if total is None else total
         ts = self.ts
         if not math.isfinite(float(qdd @ qdd)):
-            self.trigger("non_finite_command", "the control law produced NaN or inf; check the inputs and gains")
+            self.trigger(StopCode.NON_FINITE_COMMAND)
             return self.stop_step(dq_prev)
         a = self.a_max
         share = 1.0 - self.config.reserve_fraction if ordered_tail else 1.0  # the push's share of the limits
