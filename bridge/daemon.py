@@ -134,7 +134,6 @@ class BridgeDaemon:
         failure, named (a robot that cannot reach ``robot.advertise_host`` never gets a command)."""
         self.bad_commands = 0
         self.forwarded = 0
-        self.ramping_after_stale = False
         self.wrench_rate = WrenchRate(config.sensor.publish_rate_hz)
         self._recent: deque[tuple[int, tuple[float, ...]]] = deque(maxlen=config.sensor.average_records)
         """The newest records (arrival, monotonic ns; wrench): appended on the sensor's thread, read whole
@@ -366,7 +365,7 @@ class BridgeDaemon:
         return reply
 
     def _connect_back_problem(self, link: SawyerLink, within_s: float) -> str:
-        return (f"the robot's node has not connected back to {self.cfg.robot.advertise_host}:{link.node.tcp_port} "
+        return (f"the robot's node has not connected back to {self.cfg.robot.advertise_host}:{link.tcp_port} "
                 f"within {within_s:g} s, so no command can reach it: the robot cannot reach robot.advertise_host "
                 "(the ROS_IP failure); set it to this PC's address on the robot network (`cotrans doctor` checks it)")
 

@@ -162,8 +162,7 @@ async def robot_checks(cfg: SiteConfig, sample_s: float) -> list[Check]:
         return out
     try:
         try:
-            system = await link.node.master.get_system_state()
-            publishers = {str(t): list(n) for t, n in system[0]}
+            publishers = await link.published_topics()
             out.append(Check("robot master", True, f"{r.master_uri} answers getSystemState "
                                                    f"({len(publishers)} published topics)"))
         except InteraError as exc:
@@ -176,14 +175,14 @@ async def robot_checks(cfg: SiteConfig, sample_s: float) -> list[Check]:
                              None if nodes else "is the robot's Intera node up? (restart the robot's software)"))
         await link.set_command_timeout(r.command_timeout_s)
         connected = await link.command_ready(3.0)
-        port = link.node.tcp_port
+        port = link.tcp_port
         out.append(Check("the robot connects back", connected,
                          f"the robot's node connected to our TCPROS server at {r.advertise_host}:{port}" if connected
                          else f"no connection from the robot's node to {r.advertise_host}:{port} within 3 s",
                          None if connected else f"the robot cannot reach {r.advertise_host} (the ROS_IP failure): "
                                                 f"{ros_ip}; and open TCP to this PC from the robot"))
         await asyncio.sleep(sample_s)
-        js = link.joint_sub.stats
+        js = link.joint_state_stats
         rate = link.joint_state_rate_hz or js.received / sample_s
         want = "UDPROS" if r.prefer_udp else "TCPROS"
         ok = js.received > 0 and rate >= 0.8 * r.joint_state_rate_hz
@@ -200,7 +199,7 @@ async def robot_checks(cfg: SiteConfig, sample_s: float) -> list[Check]:
                              None if ok else "synchronise the robot and this PC (chrony or NTP on both)"))
         else:
             out.append(Check("robot clock", False, "no joint states to compare stamps with", "fix the joint states first"))
-        listening = link.timeout_pub.subscriber_count > 0
+        listening = link.robot_takes_command_timeout
         sane = 0.02 <= r.command_timeout_s <= 1.0
         out.append(Check("command timeout", listening and sane,
                          f"robot.command_timeout_s = {r.command_timeout_s:g} s; the robot "

@@ -413,9 +413,9 @@ def slave_api_node() -> tuple[RosNode, list]:
     """A node that publishes /pub and subscribes /sub, never started: its slave API without sockets.
     The subscription records publisherUpdate instead of dialling the URIs it is given."""
     node = RosNode("/fuzzed", "http://127.0.0.1:9/")
-    node.publishers["/pub"] = Publisher(node, "/pub", Float64, False)
+    node.publishers["/pub"] = Publisher(node.endpoint, "/pub", Float64, False)
     updates: list = []
-    sub = Subscriber(node, "/sub", Float64, lambda m, t: None, False)
+    sub = Subscriber(node.endpoint, "/sub", Float64, lambda m, t: None, False)
 
     async def record(uris: list[str]) -> None:
         assert isinstance(uris, list) and all(isinstance(u, str) for u in uris)

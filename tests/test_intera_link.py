@@ -206,7 +206,7 @@ def test_truncated_frames_and_bad_udpros_datagrams_are_counted() -> None:
                 await until(lambda: sub.stats.transport == "UDPROS")
                 link = pub._udp[0]
                 for bad in (b"\x01", udpros.split_message(b"\x01\x02", link.connection_id, 9)[0]):
-                    node.send_udp([bad], link.addr)
+                    node.endpoint.send_udp([bad], link.addr)
                 pub.publish(JointState(name=["a"], position=[1.0]))
                 await until(lambda: sub.stats.received >= 2)
                 assert sub.stats.bad_frames == 1 and sub.stats.received == 2

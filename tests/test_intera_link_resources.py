@@ -53,13 +53,13 @@ def lookups(monkeypatch) -> list[str]:
 def _record_sends(node: RosNode) -> list[tuple]:
     """The addresses the node's UDPROS sends go to, recorded around the real send."""
     sent: list[tuple] = []
-    real = node.send_udp
+    real = node.endpoint.send_udp
 
     def recording(datagrams, addr):
         sent.append(addr)
         return real(datagrams, addr)
 
-    node.send_udp = recording  # type: ignore[method-assign]
+    node.endpoint.send_udp = recording  # type: ignore[method-assign]
     return sent
 
 
@@ -214,7 +214,7 @@ def test_the_nodes_udp_socket_only_sends_has_no_reader_and_closes_with_the_node(
         async with EmulatedRosMaster(port=0) as master:
             node = RosNode("/pub", master.uri)
             await node.start()
-            sock = node._udp_sock
+            sock = node.endpoint._udp_sock
             assert sock is not None and not hasattr(node, "_udp")
             assert not asyncio.get_running_loop().remove_reader(sock.fileno()), "something reads the node's UDP socket"
             assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) <= 8192  # the kernel's minimum, doubled

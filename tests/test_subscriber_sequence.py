@@ -3,14 +3,13 @@ messages dropped and counted, a publisher that starts over taken as such."""
 
 from __future__ import annotations
 
-from drivers.intera_udp.node import RosNode
+from drivers.intera_udp.endpoint import NodeEndpoint
 from drivers.intera_udp.ros1_msgs import Header, JointCommand
 from drivers.intera_udp.subscriber import Subscriber
 
 
 def _subscriber(seen: list[int]) -> Subscriber:
-    node = RosNode("/seq_test", "http://127.0.0.1:1/")  # never started: nothing is sent
-    return Subscriber(node, "/cmd", JointCommand, lambda msg, t_ns: seen.append(msg.header.seq), False)
+    return Subscriber(NodeEndpoint("/seq_test"), "/cmd", JointCommand, lambda msg, t_ns: seen.append(msg.header.seq), False)
 
 
 def _body(seq: int) -> bytes:

@@ -24,12 +24,13 @@ import socket
 from dataclasses import dataclass
 from typing import Any
 
+from drivers.intera_udp.endpoint import NodeEndpoint
 from drivers.intera_udp.errors import InteraError, RosDecodeError, short_repr
 from drivers.intera_udp.master import MasterClient, MasterError
 from drivers.intera_udp.publisher import Publisher
 from drivers.intera_udp.ros1_msgs import Message
 from drivers.intera_udp.sockets import bind_udp
-from drivers.intera_udp.subscriber import MessageCallback, Subscriber
+from drivers.intera_udp.subscriber import MessageCallback, Subscriber, Tap
 from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, decode_header_fields, encode_header, header_length
 from drivers.intera_udp.xmlrpc_http import XmlRpcServer
 
@@ -83,10 +84,9 @@ class RosNode:
 
     def __init__(self, name: str, master_uri: str, advertise_host: str = "127.0.0.1", bind_host: str | None = None,
                  limits: ServerLimits | None = None) -> None:
-        self.name = name if name.startswith("/") else "/" + name
+        self.endpoint = NodeEndpoint(name, advertise_host, bind_host)
+        """Its name, its addresses and its UDPROS send socket: all its publishers and subscribers get of it."""
         self.master_uri = master_uri
-        self.advertise_host = advertise_host
-        self.bind_host = bind_host or advertise_host
         self.master = MasterClient(master_uri, self.name)
         self.publishers: dict[str, Publisher] = {}
         self.subscribers: dict[str, Subscriber] = {}
@@ -102,8 +102,32 @@ class RosNode:
         self._tcp_open: set[asyncio.StreamWriter] = set()
         self._tcp: asyncio.base_events.Server | None = None
         self.tcp_port = 0
-        self._udp_sock: socket.socket | None = None
-        self.udp_port = 0
+
+    @property
+    def name(self) -> str:
+        """The node's name (caller_id), with its leading slash."""
+        return self.endpoint.name
+
+    @property
+    def advertise_host(self) -> str:
+        """The address peers reach this node at (ROS_IP)."""
+        return self.endpoint.advertise_host
+
+    @property
+    def bind_host(self) -> str:
+        """The address the node's sockets listen on."""
+        return self.endpoint.bind_host
+
+    @property
+    def udp_port(self) -> int:
+        """The UDPROS publishers' send socket's port (0 before :meth:`start`)."""
+        return self.endpoint.udp_port
+
+    @property
+    def udp_family(self) -> int | None:
+        """The address family of the node's UDPROS socket, or None before :meth:`start` and after
+        :meth:`close` (:attr:`NodeEndpoint.udp_family`)."""
+        return self.endpoint.udp_family
 
     @property
     def uri(self) -> str:
@@ -136,8 +160,7 @@ class RosNode:
         # minimum (a stray datagram waits there until the buffer is full, then the kernel drops).
         sock = await bind_udp(self.bind_host)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1)
-        self._udp_sock = sock
-        self.udp_port = sock.getsockname()[1]
+        self.endpoint.use_udp(sock)
 
     async def close(self) -> None:
         """Unregister every topic at the master (a crashed node stays registered otherwise), then stop."""
@@ -159,9 +182,7 @@ class RosNode:
             self._tcp.close()
             for writer in list(self._tcp_open):
                 writer.close()
-        sock, self._udp_sock = self._udp_sock, None  # the publishers are closed: no thread sends on it any more
-        if sock is not None:
-            sock.close()
+        self.endpoint.close_udp()  # the publishers are closed: no thread sends on it any more
         await self._xmlrpc.close()
 
     async def __aenter__(self) -> RosNode:
@@ -177,7 +198,7 @@ class RosNode:
         """Advertise ``topic`` and return its publisher (register at the master)."""
         if topic in self.publishers:
             return self.publishers[topic]
-        pub = Publisher(self, topic, msg_type, latch)
+        pub = Publisher(self.endpoint, topic, msg_type, latch)
         self.publishers[topic] = pub
         await self.master.register_publisher(topic, msg_type.TYPE, self.uri)
         return pub
@@ -188,13 +209,14 @@ class RosNode:
         msg_type: type[Message] | None,
         callback: MessageCallback,
         prefer_udp: bool = False,
+        tap: Tap | None = None,
     ) -> Subscriber:
         """Subscribe ``topic``. ``msg_type`` None subscribes with ``md5sum=*`` and decodes whatever
         type the publisher announces (if this module knows it). ``prefer_udp`` asks for UDPROS first
-        and falls back to TCPROS when the publisher refuses."""
+        and falls back to TCPROS when the publisher refuses. ``tap``: see :class:`Subscriber`."""
         if topic in self.subscribers:
             raise InteraError(f"node {self.name} already subscribes {topic}; share that subscription")
-        sub = Subscriber(self, topic, msg_type, callback, prefer_udp)
+        sub = Subscriber(self.endpoint, topic, msg_type, callback, prefer_udp, tap)
         self.subscribers[topic] = sub
         type_name = msg_type.TYPE if msg_type is not None else "*"
         reply = await self.master.register_subscriber(topic, type_name, self.uri)
@@ -312,26 +334,3 @@ class RosNode:
                 if reply is not None:
                     return [1, "", reply]
         return [0, "no supported protocol implementations", []]
-
-    @property
-    def udp_family(self) -> int | None:
-        """The address family of the node's UDPROS socket (what a subscriber's host must resolve to),
-        or None before :meth:`start` and after :meth:`close`."""
-        sock = self._udp_sock
-        return None if sock is None else sock.family
-
-    def send_udp(self, datagrams: list[bytes], addr: tuple) -> bool:
-        """Send datagrams from the node's UDPROS socket; safe from any thread (a ``sendto`` each on a
-        non-blocking socket, never queued). ``addr`` should be a resolved address: a host name here
-        costs a resolver lookup per datagram (the publisher resolves a subscriber's host once per
-        link). False if the kernel refused one (a full send buffer, an unreachable address: the rest
-        of that message is not sent) or the node is not started."""
-        sock = self._udp_sock
-        if sock is None:
-            return False
-        try:
-            for d in datagrams:
-                sock.sendto(d, addr)
-        except OSError:
-            return False
-        return True

@@ -21,7 +21,8 @@ duplicate of the connection's socket (``os.dup``), under the publisher's lock, b
 link's pending buffer: it goes first on the next publish, and the event loop writes it out as the
 socket becomes writable (``add_writer``, armed with ``call_soon_threadsafe``), so frames are never
 cut or interleaved. Only the event loop closes a link, under the same lock. UDPROS sends are plain
-``sendto`` calls on the node's socket (:meth:`RosNode.send_udp`) to the resolved address.
+``sendto`` calls on the node's socket (:meth:`NodeEndpoint.send_udp
+<drivers.intera_udp.endpoint.NodeEndpoint.send_udp>`) to the resolved address.
 
 A subscriber whose connection cannot be duplicated (``os.dup`` fails: the process is out of file
 descriptors) is refused with an ``error=`` header and counted by the node as a bad connection
@@ -40,16 +41,13 @@ import threading
 import time
 import xmlrpc.client
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 from drivers.intera_udp import udpros
+from drivers.intera_udp.endpoint import NodeEndpoint
 from drivers.intera_udp.errors import RosDecodeError, short_repr
 from drivers.intera_udp.ros1_msgs import Message
 from drivers.intera_udp.sockets import dup_nonblocking
 from drivers.intera_udp.tcpros import decode_header_fields, encode_header, encode_header_fields, frame
-
-if TYPE_CHECKING:
-    from drivers.intera_udp.node import RosNode
 
 log = logging.getLogger(__name__)
 
@@ -166,10 +164,17 @@ def md5_matches(ours: str, theirs: str) -> bool:
 
 
 class Publisher:
-    """Created by :meth:`RosNode.publisher`; call :meth:`publish`."""
+    """Created by :meth:`RosNode.publisher <drivers.intera_udp.node.RosNode.publisher>`; call :meth:`publish`.
 
-    def __init__(self, node: RosNode, topic: str, msg_type: type[Message], latch: bool) -> None:
-        self.node = node
+    Args:
+        endpoint: the node's name and addresses, and the UDPROS socket its datagrams leave from.
+        topic: the topic's name.
+        msg_type: the message class it publishes.
+        latch: a subscriber that connects later gets the last message first.
+    """
+
+    def __init__(self, endpoint: NodeEndpoint, topic: str, msg_type: type[Message], latch: bool) -> None:
+        self.endpoint = endpoint
         self.topic = topic
         self.msg_type = msg_type
         self.latch = latch
@@ -217,7 +222,7 @@ class Publisher:
 
     def _reply_fields(self) -> dict[str, str]:
         return {
-            "callerid": self.node.name,
+            "callerid": self.endpoint.name,
             "md5sum": self.msg_type.MD5,
             "type": self.msg_type.TYPE,
             "message_definition": self.msg_type.DEFINITION,
@@ -295,7 +300,7 @@ class Publisher:
             log.error("TCPROS %s: refused the link of %s: its connection could not be duplicated (%s); the process "
                       "is out of file descriptors: raise its limit (ulimit -n, LimitNOFILE=) or find what holds them "
                       "(%d refused so far; the other links go on)", self.topic, caller, exc, self.dup_failures)
-        writer.write(encode_header({"error": f"publisher {self.node.name} cannot take a link on {self.topic} now: "
+        writer.write(encode_header({"error": f"publisher {self.endpoint.name} cannot take a link on {self.topic} now: "
                                              f"out of file descriptors ({exc.strerror or exc})"}))
         try:
             await asyncio.wait_for(writer.drain(), timeout_s)
@@ -321,11 +326,11 @@ class Publisher:
         if self._check(header) is not None:
             self.refused += 1
             return None
-        family = self.node.udp_family
+        family = self.endpoint.udp_family
         if family is None:
             self.refused += 1
             log.warning("UDPROS request from %s for %s refused: node %s has no UDP socket (not started)",
-                        caller_id, self.topic, self.node.name)
+                        caller_id, self.topic, self.endpoint.name)
             return None
         try:
             target, looked_up = await resolve_udp(host, port, family, resolve_timeout_s)
@@ -341,10 +346,10 @@ class Publisher:
             self._udp.append(link)
         self._connected.set()
         reply_header = encode_header_fields(
-            {"callerid": self.node.name, "md5sum": self.msg_type.MD5, "type": self.msg_type.TYPE,
+            {"callerid": self.endpoint.name, "md5sum": self.msg_type.MD5, "type": self.msg_type.TYPE,
              "topic": self.topic, "message_definition": self.msg_type.DEFINITION}
         )
-        return ["UDPROS", self.node.advertise_host, self.node.udp_port, link.connection_id, link.max_datagram,
+        return ["UDPROS", self.endpoint.advertise_host, self.endpoint.udp_port, link.connection_id, link.max_datagram,
                 xmlrpc.client.Binary(reply_header)]
 
     def publish(self, msg: Message) -> None:
@@ -373,7 +378,7 @@ class Publisher:
                 except RosDecodeError:  # too many datagrams at this subscriber's size: its loss alone
                     self.dropped += 1
                     continue
-                if not self.node.send_udp(datagrams, udp.target):
+                if not self.endpoint.send_udp(datagrams, udp.target):
                     self.dropped += 1
                     if udp.by_name:
                         self._resolve_again(udp)
@@ -409,7 +414,7 @@ class Publisher:
         task.add_done_callback(self._lookups.discard)
 
     async def _reresolve(self, udp: _UdpLink) -> None:
-        family = self.node.udp_family
+        family = self.endpoint.udp_family
         try:
             if family is None:
                 return

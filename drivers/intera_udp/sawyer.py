@@ -35,6 +35,7 @@ import numpy as np
 from contract.robot import ARM_JOINTS
 from drivers.intera_udp.errors import InteraError
 from drivers.intera_udp.node import RosNode
+from drivers.intera_udp.subscriber import SubscriptionStats
 from drivers.intera_udp.ros1_msgs import (
     AssemblyState,
     Bool,
@@ -123,6 +124,35 @@ class SawyerLink:
     async def close(self) -> None:
         await self.node.close()
 
+    # --- diagnostics ------------------------------------------------------------------------------
+
+    @property
+    def tcp_port(self) -> int:
+        """The port of this node's TCPROS server, which the robot's node must connect back to (at
+        ``advertise_host``) for every topic this node publishes; 0 before :meth:`start`."""
+        return self.node.tcp_port
+
+    @property
+    def joint_state_stats(self) -> SubscriptionStats:
+        """The ``/robot/joint_states`` subscription's counters: received, transport, gaps, latency."""
+        return self.joint_sub.stats
+
+    @property
+    def robot_takes_command_timeout(self) -> bool:
+        """Whether the robot's node subscribes to ``joint_command_timeout`` (the latched timeout of
+        :meth:`set_command_timeout` reaches it)."""
+        return self.timeout_pub.subscriber_count > 0
+
+    async def published_topics(self) -> dict[str, list[str]]:
+        """What the master says is published: topic → the nodes publishing it.
+
+        Raises:
+            InteraError: the master does not answer (or answers with a failure code).
+            TypeError, ValueError, IndexError: its getSystemState answer is malformed.
+        """
+        system = await self.node.master.get_system_state()
+        return {str(topic): list(nodes) for topic, nodes in system[0]}
+
     async def __aenter__(self) -> SawyerLink:
         await self.start()
         return self
@@ -208,11 +238,10 @@ class SawyerLink:
         does not answer (and says whether the joint states, at least, are there)."""
         if self.state is not None:
             return None
-        joints = (f"the joint states are coming ({self.joint_sub.stats.received} so far)"
-                  if self.joint_sub.stats.received else "no joint states either")
+        received = self.joint_state_stats.received
+        joints = f"the joint states are coming ({received} so far)" if received else "no joint states either"
         try:
-            system = await self.node.master.get_system_state()
-            publishers = {str(topic): list(nodes) for topic, nodes in system[0]}
+            publishers = await self.published_topics()
         except InteraError as exc:
             return f"{exc}; {joints}"
         except (TypeError, ValueError, IndexError):
@@ -303,7 +332,7 @@ class SawyerLink:
         return self._send(JointCommand.POSITION_MODE, q)
 
     def stats(self) -> dict:
-        js = self.joint_sub.stats
+        js = self.joint_state_stats
         return {
             "joint_states": {
                 "received": js.received, "rate_hz": self.joint_state_rate_hz, "transport": js.transport,

@@ -24,9 +24,10 @@ import socket
 import time
 import xmlrpc.client
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 from drivers.intera_udp import udpros
+from drivers.intera_udp.endpoint import NodeEndpoint
 from drivers.intera_udp.errors import InteraError, RosDecodeError
 from drivers.intera_udp.ros1_msgs import BY_MD5, MESSAGE_TYPES, JointState, JointStateLayout, Message
 from drivers.intera_udp.sockets import bind_udp
@@ -34,13 +35,13 @@ from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, FrameReader, decode_head
 from drivers.intera_udp.xmlrpc_http import call
 from drivers.sequence import SequenceTracker
 
-if TYPE_CHECKING:
-    from drivers.intera_udp.node import RosNode
-
 log = logging.getLogger(__name__)
 
 MessageCallback = Callable[[Message, int], None]
 """Called with (message, arrival time in monotonic ns)."""
+Tap = Callable[[bytes, Callable[[bytes], None]], None]
+"""Sees each message body before it is decoded, and calls the function it is given with what should
+be delivered instead (none, the body, a changed one, later): the emulator's fault injection."""
 
 MAX_READS_PER_WAKEUP = 64
 """Datagrams read per readiness of the UDPROS socket at most, so that a flood cannot hold the event
@@ -134,11 +135,20 @@ class _UdpReceiver:
 
 
 class Subscriber:
-    """Created by :meth:`RosNode.subscriber`."""
+    """Created by :meth:`RosNode.subscriber <drivers.intera_udp.node.RosNode.subscriber>`.
 
-    def __init__(self, node: RosNode, topic: str, msg_type: type[Message] | None, callback: MessageCallback,
-                 prefer_udp: bool) -> None:
-        self.node = node
+    Args:
+        endpoint: the node's name and addresses (its UDPROS sockets bind ``endpoint.bind_host``).
+        topic: the topic's name.
+        msg_type: the message class; None subscribes with ``md5sum=*`` and decodes what the publisher announces.
+        callback: called with each message in sequence and its arrival time.
+        prefer_udp: ask for UDPROS first, TCPROS when the publisher refuses.
+        tap: a :data:`Tap` between the link and the decoder; None delivers each body directly.
+    """
+
+    def __init__(self, endpoint: NodeEndpoint, topic: str, msg_type: type[Message] | None, callback: MessageCallback,
+                 prefer_udp: bool, tap: Tap | None = None) -> None:
+        self.endpoint = endpoint
         self.topic = topic
         self.msg_type = msg_type
         self.callback = callback
@@ -150,9 +160,7 @@ class Subscriber:
         self._connected: set[str] = set()
         self._sequence = SequenceTracker()
         self._closed = False
-        self.tap: Callable[[bytes, Callable[[bytes], None]], None] | None = None
-        """An emulator hook: sees each message body before it is decoded and calls the function it
-        is given with what should be delivered (fault injection); None delivers directly."""
+        self._tap = tap
 
     @property
     def type_name(self) -> str:
@@ -210,19 +218,19 @@ class Subscriber:
             backoff = min(2.0, backoff * 2)
 
     def _subscriber_fields(self) -> dict[str, str]:
-        return {"callerid": self.node.name, "topic": self.topic, "md5sum": self.md5, "type": self.type_name,
+        return {"callerid": self.endpoint.name, "topic": self.topic, "md5sum": self.md5, "type": self.type_name,
                 "tcp_nodelay": "1"}
 
     async def _connect_once(self, uri: str) -> None:
         protocols: list = [["TCPROS"]]
         udp: _UdpReceiver | None = None
         if self.prefer_udp:
-            udp = await _UdpReceiver.open(self, self.node.bind_host)
+            udp = await _UdpReceiver.open(self, self.endpoint.bind_host)
             header = encode_header_fields({k: v for k, v in self._subscriber_fields().items() if k != "tcp_nodelay"})
-            protocols = [["UDPROS", xmlrpc.client.Binary(header), self.node.advertise_host, udp.port,
+            protocols = [["UDPROS", xmlrpc.client.Binary(header), self.endpoint.advertise_host, udp.port,
                           udpros.DEFAULT_MAX_DATAGRAM], ["TCPROS"]]
         try:
-            code, status, params = await call(uri, "requestTopic", self.node.name, self.topic, protocols)
+            code, status, params = await call(uri, "requestTopic", self.endpoint.name, self.topic, protocols)
             if code != 1 or not params:
                 raise InteraError(f"publisher {uri} refused {self.topic}: {status}")
             if params[0] == "UDPROS" and udp is not None:
@@ -297,10 +305,10 @@ class Subscriber:
             writer.close()
 
     def _receive(self, body: bytes) -> None:
-        if self.tap is None:
+        if self._tap is None:
             self._deliver(body)
         else:
-            self.tap(body, self._deliver)
+            self._tap(body, self._deliver)
 
     def _in_sequence(self, seq: int) -> bool:
         """Count gaps; drop (and count) repeats and late messages (:mod:`drivers.sequence`). seq 0 is

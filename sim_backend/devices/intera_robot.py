@@ -163,9 +163,8 @@ class EmulatedSawyer:
         await n.start()
         self.js_pub = await n.publisher("/robot/joint_states", JointState)
         self.state_pub = await n.publisher("/robot/state", RobotAssemblyState)
-        self.command_sub = await n.subscriber("/robot/limb/right/joint_command", JointCommand, self._on_command)
-        if self.command_link is not None:
-            self.command_sub.tap = self.command_link.send
+        tap = self.command_link.send if self.command_link is not None else None
+        self.command_sub = await n.subscriber("/robot/limb/right/joint_command", JointCommand, self._on_command, tap=tap)
         await n.subscriber("/robot/limb/right/joint_command_timeout", Float64, self._on_timeout)
         await n.subscriber("/robot/set_super_enable", Bool, self._on_enable)
         await n.subscriber("/robot/set_super_reset", Empty, self._on_reset)
