@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from drivers.ati_netft import rdt
 from drivers.ati_netft.errors import RDTDecodeError
 from drivers.ati_netft.status import Severity, severity, status_flags
+from drivers.sequence import delta
 
 RECORD_HEX = "00000001" "00000002" "80010000" "00000001" "fffffffe" "00000003" "fffffffc" "00000005" "fffffffa"
 
@@ -88,10 +89,10 @@ def test_bad_requests_are_refused_saying_why(data, message) -> None:
         rdt.decode_request(data)
 
 
-def test_sequence_delta_is_wrap_safe_and_signed() -> None:
-    assert rdt.sequence_delta(2, 0xFFFFFFFE) == 4
-    assert rdt.sequence_delta(0xFFFFFFFE, 2) == -4
-    assert rdt.sequence_delta(5, 5) == 0
+def test_the_difference_of_two_rdt_sequence_numbers_is_wrap_safe_and_signed() -> None:
+    assert delta(2, 0xFFFFFFFE) == 4
+    assert delta(0xFFFFFFFE, 2) == -4
+    assert delta(5, 5) == 0
 
 
 def test_status_words_decode_into_named_flags_for_both_products() -> None:

@@ -21,7 +21,6 @@ from enum import IntEnum
 import numpy as np
 
 from drivers.ati_netft.errors import RDTDecodeError
-from drivers.sequence import delta
 
 RDT_PORT = 49152
 """UDP port of RDT on the Net F/T (configurable on the Axia)."""
@@ -32,8 +31,7 @@ MAX_RECORDS_PER_DATAGRAM = 40
 """The box's RDT buffer size range is 1–40 (40 × 36 = 1440 bytes fits one Ethernet frame)."""
 
 _REQUEST = struct.Struct(">HHI")
-_RECORD = struct.Struct(">IIIiiiiii")
-RECORD_STRUCT = _RECORD
+RECORD_STRUCT = struct.Struct(">IIIiiiiii")
 """The record layout as a :class:`struct.Struct` (for decoding in place with ``unpack_from``)."""
 RECORD_DTYPE = np.dtype(
     [
@@ -104,7 +102,7 @@ def encode_record(rdt_sequence: int, ft_sequence: int, status: int, counts: tupl
     if len(counts) != 6:
         raise RDTDecodeError(f"a record carries 6 force/torque values, got {len(counts)}")
     try:
-        return _RECORD.pack(rdt_sequence & 0xFFFFFFFF, ft_sequence & 0xFFFFFFFF, status & 0xFFFFFFFF, *counts)
+        return RECORD_STRUCT.pack(rdt_sequence & 0xFFFFFFFF, ft_sequence & 0xFFFFFFFF, status & 0xFFFFFFFF, *counts)
     except struct.error as exc:
         raise RDTDecodeError(f"record field out of range: {exc}") from None
 
@@ -125,7 +123,7 @@ def decode_record(data: bytes, offset: int = 0) -> Record:
     """One record at ``offset``."""
     if len(data) - offset < RECORD_SIZE:
         raise RDTDecodeError(f"an RDT record is {RECORD_SIZE} bytes, only {len(data) - offset} left at offset {offset}")
-    seq, ft, status, *counts = _RECORD.unpack_from(data, offset)
+    seq, ft, status, *counts = RECORD_STRUCT.unpack_from(data, offset)
     return Record(seq, ft, status, tuple(counts))  # type: ignore[arg-type]
 
 
@@ -139,8 +137,8 @@ def iter_datagram(data: bytes) -> list[tuple[int, ...]]:
     """The records of a datagram as plain 9-tuples (rdt_seq, ft_seq, status, Fx … Tz): the fast path."""
     count = _check_datagram(data)
     if count == 1:
-        return [_RECORD.unpack(data)]
-    return list(_RECORD.iter_unpack(data))
+        return [RECORD_STRUCT.unpack(data)]
+    return list(RECORD_STRUCT.iter_unpack(data))
 
 
 def decode_batch(data: bytes | bytearray | memoryview) -> np.ndarray:
@@ -165,6 +163,3 @@ def encode_batch(rdt_sequence: np.ndarray, ft_sequence: np.ndarray, status: np.n
     out["counts"] = counts
     return out.tobytes()
 
-
-sequence_delta = delta
-"""Wrap-safe signed 32-bit difference new − old of two rdt_sequence values (:func:`drivers.sequence.delta`)."""
