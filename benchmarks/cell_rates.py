@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _output import write_json  # noqa: E402
 from pipeline_latency import run_cell  # noqa: E402
 
 TS_S = 0.02
@@ -151,10 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"50 Hz jitter, normal scheduler: p99 {normal['jitter']['p99_us']:.0f} µs "
           f"(bare sleeper p99 {sleeper['p99_us']:.0f} µs)")
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(out, indent=2) + "\n")
-        print(f"wrote {path}")
+        write_json(args.json, out)
     return 0
 
 

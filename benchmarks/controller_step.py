@@ -33,7 +33,6 @@ os.environ.setdefault("NUMBA_NRT_STATS", "1")  # before Numba is imported
 
 import argparse
 import gc
-import json
 import platform
 import sys
 import time
@@ -49,6 +48,8 @@ from sim_backend.world.kinematic import run_push_release
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the test oracles
 from oracle.numpy_controller import NumpyController  # noqa: E402
 from oracle.reference import PseudoCodeController  # noqa: E402
+
+from _output import write_json  # noqa: E402
 
 
 def record_inputs(seconds: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -205,10 +206,7 @@ def main(argv: list[str] | None = None) -> int:
           f"({summary['argument_wrappers_per_call']:g} argument wrappers per call); Python memory held grows "
           f"{summary['python_bytes_held_growth_per_tick']:.1f} B a tick")
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(summary, indent=2) + "\n")
-        print(f"wrote {path}")
+        write_json(args.json, summary)
     return 0
 
 

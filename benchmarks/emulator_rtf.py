@@ -35,6 +35,8 @@ from sim_backend.experiments.lockstep import run_lockstep
 from sim_backend.world.physics import SawyerWorld, WorldConfig, load_plant
 from sim_backend.world.scenario import load_scenario
 
+from _output import write_json
+
 PLANTS = ("realistic", "ideal")
 
 
@@ -126,9 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in results.items():
         print(f"{k:<{width}}  {v:.3f}" if isinstance(v, float) else f"{k:<{width}}  {v}")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
-        print(f"wrote {args.json}")
+        write_json(args.json, results)
     return 0
 
 

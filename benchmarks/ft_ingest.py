@@ -55,7 +55,6 @@ import struct
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -63,6 +62,8 @@ from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
 from drivers.ati_netft.client import NetFTClient
 from sim_backend.experiments.launch import start_emulated_ft, stop_process
+
+from _output import write_json
 
 REFERENCE = struct.Struct(">IIIiiiiii")
 RECEIVERS = ("client", "client_event_loop", "asyncio_protocol", "add_reader", "blocking_recv")
@@ -429,10 +430,7 @@ def main(argv: list[str] | None = None) -> int:
         "python": sys.version.split()[0],
     }
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(result, indent=2) + "\n")
-        print(f"wrote {path}")
+        write_json(args.json, result)
     return 0
 
 

@@ -27,7 +27,6 @@ import struct
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -35,6 +34,8 @@ from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import JointState, UInt16
 from drivers.intera_udp.sawyer import SawyerLink
 from sim_backend.experiments.launch import start_emulated_robot, stop_process
+
+from _output import write_json
 
 
 def stop_robot(proc: subprocess.Popen) -> dict:
@@ -234,9 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     if udpros["transport"] != "UDPROS":
         print(f"WARNING: the 800 Hz UDPROS run negotiated {udpros['transport']!r}")
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        doc = {
+        write_json(args.json, {
             "udpros_800hz_lost": udpros["lost"] if udpros["transport"] == "UDPROS" else None,
             "udpros_800hz_expected": udpros["expected"],
             "udpros_800hz_received": udpros["received"],
@@ -251,9 +250,7 @@ def main(argv: list[str] | None = None) -> int:
             "loss_800hz": long_runs, "loss_800hz_attempts": attempts,
             "reference_udp": floor, "joint_states": rows, "joint_command": cmd,
             "load_avg_start": load_start, "load_avg_end": os.getloadavg(),
-        }
-        path.write_text(json.dumps(doc, indent=2) + "\n")
-        print(f"wrote {path}")
+        })
     return 0
 
 

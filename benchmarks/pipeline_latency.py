@@ -50,6 +50,8 @@ from sim_backend.experiments.demo import last_json
 from sim_backend.experiments.launch import (free_port, start_emulated_ft, start_emulated_robot, start_emulator,
                                            stop_process)
 
+from _output import write_json
+
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
@@ -419,10 +421,7 @@ def main(argv: list[str] | None = None) -> int:
           f"({r['ticks']} ticks, missed {r['missed']} = {r['missed_frac']:.5f}, late {r['late']}); "
           f"tick wake → put p50 {f(r['tick_busy']['p50_us'])} µs p99 {f(r['tick_busy']['p99_us'])} µs")
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(out, indent=2) + "\n")
-        print(f"wrote {path}")
+        write_json(args.json, out)
     return 0
 
 
