@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 
+from bridge.figure_file import save_figure  # noqa: E402
 from contract.cdr import JointStateCdr, WrenchStamped  # noqa: E402
 from contract.zenoh_io import Keys  # noqa: E402
 from controller.config import ControllerConfig, load_config  # noqa: E402
@@ -55,14 +56,6 @@ def _series(status: list, level: str, field: str) -> tuple[np.ndarray, dict[str,
     return t, out
 
 
-def _save(fig, path: Path, title: str) -> Path:
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
 def write_figures(run: dict, out: Path, cfg: ControllerConfig) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     st = run["status"]
@@ -83,7 +76,7 @@ def write_figures(run: dict, out: Path, cfg: ControllerConfig) -> list[Path]:
         axes[row, 1].legend(fontsize=7)
     axes[1, 0].set_xlabel("time (s)")
     axes[1, 1].set_xlabel("time (s)")
-    paths.append(_save(fig, out / "fig9_constraints.png", "Constraint functions and activation (cf. paper Fig. 9)"))
+    paths.append(save_figure(fig, out / "fig9_constraints.png", "Constraint functions and activation (cf. paper Fig. 9)"))
     # Fig. 10: angles with bounds and references.
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     t = np.array([s[0] for s in st])
@@ -106,7 +99,7 @@ def write_figures(run: dict, out: Path, cfg: ControllerConfig) -> list[Path]:
     for ax in axes:
         ax.legend(fontsize=8)
     axes[1].set_xlabel("time (s)")
-    paths.append(_save(fig, out / "fig10_angles.png", "Tool angles, bounds and references (cf. paper Fig. 10)"))
+    paths.append(save_figure(fig, out / "fig10_angles.png", "Tool angles, bounds and references (cf. paper Fig. 10)"))
     # Fig. 11: switching gains and force/torque magnitudes with thresholds.
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     tw, W = _series(st, "level2", "W")
@@ -122,7 +115,7 @@ def write_figures(run: dict, out: Path, cfg: ControllerConfig) -> list[Path]:
     axes[1].axhline(cfg.level2.f_gamma0_nm, color="gray", ls="--", lw=0.7)
     axes[1].legend(fontsize=8)
     axes[1].set_xlabel("time (s)")
-    paths.append(_save(fig, out / "fig11_gains.png", "Switching gains and force/torque (cf. paper Fig. 11)"))
+    paths.append(save_figure(fig, out / "fig11_gains.png", "Switching gains and force/torque (cf. paper Fig. 11)"))
     # Fig. 12: tool speeds and force magnitude.
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     axes[0].plot(t, [s[1].get("tool_speed_mps", np.nan) for s in st], lw=0.8)
@@ -133,7 +126,7 @@ def write_figures(run: dict, out: Path, cfg: ControllerConfig) -> list[Path]:
     axes[1].axhline(cfg.level2.f_l0_n, color="k", ls="--", lw=0.7)
     axes[1].set_ylabel("|F| (N)")
     axes[1].set_xlabel("time (s)")
-    paths.append(_save(fig, out / "fig12_speeds.png", "Tool speed and force magnitude (cf. paper Fig. 12)"))
+    paths.append(save_figure(fig, out / "fig12_speeds.png", "Tool speed and force magnitude (cf. paper Fig. 12)"))
     # Fig. 13: trajectory, 3D and top view.
     model = SawyerModel()
     xyz = np.array([model.tool_pose(np.asarray(q))[0] for _, q in run["joints"][::5]]) if run["joints"] else np.zeros((0, 3))
@@ -149,7 +142,7 @@ def write_figures(run: dict, out: Path, cfg: ControllerConfig) -> list[Path]:
     ax2.set_xlabel("x (m)")
     ax2.set_ylabel("y (m)")
     ax2.axis("equal")
-    paths.append(_save(fig, out / "fig13_trajectory.png", "Tool trajectory (cf. paper Fig. 13)"))
+    paths.append(save_figure(fig, out / "fig13_trajectory.png", "Tool trajectory (cf. paper Fig. 13)"))
     # Fig. 14: per-level joint accelerations and commanded velocities.
     levels = ["level1", "level2", "speed", "home"]
     fig, axes = plt.subplots(len(levels) + 1, 1, figsize=(10, 11), sharex=True)
@@ -162,7 +155,7 @@ def write_figures(run: dict, out: Path, cfg: ControllerConfig) -> list[Path]:
         axes[-1].plot([x[0] for x in run["cmd"]], [x[1] for x in run["cmd"]], lw=0.6)
     axes[-1].set_ylabel("q̇_c (rad/s)")
     axes[-1].set_xlabel("time (s)")
-    paths.append(_save(fig, out / "fig14_commands.png", "Per-level accelerations and commands (cf. paper Fig. 14)"))
+    paths.append(save_figure(fig, out / "fig14_commands.png", "Per-level accelerations and commands (cf. paper Fig. 14)"))
     return paths
 
 

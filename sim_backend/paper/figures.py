@@ -9,18 +9,15 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 
+from bridge.figure_file import save_figure  # noqa: E402
 from sim_backend.paper.dc_motor import Trace  # noqa: E402
 
 E_MAX = 2.0
 COLORS = {"fsg_high": "tab:red", "fsg_low": "tab:orange", "asg": "tab:blue", "conventional": "tab:purple", "one_side": "tab:green"}
 
 
-def _finish(fig, title: str, path: Path) -> Path:
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+DPI = 110
+"""The figures' resolution (dots per inch)."""
 
 
 def _band(ax) -> None:
@@ -46,7 +43,7 @@ def figure4(traces: dict[str, Trace], path: Path) -> Path:
     ax_r.set_ylabel("speed (deg/s)")
     ax_r.set_xlabel("time (s)")
     ax_r.legend(loc="upper right", fontsize=8)
-    return _finish(fig, "One-side SMC of a DC motor: FSG vs ASG (cf. paper Fig. 4)", path)
+    return save_figure(fig, path, "One-side SMC of a DC motor: FSG vs ASG (cf. paper Fig. 4)", DPI)
 
 
 def figure5(traces: dict[str, Trace], path: Path) -> Path:
@@ -82,7 +79,7 @@ def figure5(traces: dict[str, Trace], path: Path) -> Path:
     ax.legend(fontsize=7)
     for r in (1, 2):
         axes[r, 3].axis("off")
-    return _finish(fig, "Constraint functions, commutation and control (cf. paper Fig. 5)", path)
+    return save_figure(fig, path, "Constraint functions, commutation and control (cf. paper Fig. 5)", DPI)
 
 
 def figure6(traces: dict[str, Trace], path: Path) -> Path:
@@ -108,7 +105,7 @@ def figure6(traces: dict[str, Trace], path: Path) -> Path:
     axes[4].plot(one.t, one.omega_ref, "k", lw=1)
     axes[4].set_ylabel("ω_ref (deg/s)")
     axes[4].set_xlabel("time (s)")
-    return _finish(fig, "Conventional vs one-side SMC (cf. paper Fig. 6)", path)
+    return save_figure(fig, path, "Conventional vs one-side SMC (cf. paper Fig. 6)", DPI)
 
 
 def write_figures(traces: dict[str, Trace], out_dir: Path) -> list[Path]:
