@@ -13,6 +13,7 @@ from drivers.intera_udp import tcpros, udpros
 from drivers.intera_udp.errors import RosDecodeError
 from drivers.intera_udp.ros1_msgs import (
     BY_MD5,
+    HEADER_DEFINITION,
     MESSAGE_TYPES,
     AssemblyState,
     Bool,
@@ -24,6 +25,7 @@ from drivers.intera_udp.ros1_msgs import (
     RobotAssemblyState,
     String,
     UInt16,
+    md5_of_definition,
 )
 
 ARM = [f"right_j{i}" for i in range(7)]
@@ -49,6 +51,34 @@ def le32(n: int) -> str:
 )
 def test_md5_sums_computed_from_the_definitions_match_the_robots(cls, md5) -> None:
     assert cls.MD5 == md5 and BY_MD5[md5] is cls and MESSAGE_TYPES[cls.TYPE] is cls
+
+
+def _full_definition(text: str, embedded: dict[str, str]) -> str:
+    return text + "".join("\n" + "=" * 80 + f"\nMSG: {name}\n{body}" for name, body in embedded.items())
+
+
+POINT, QUATERNION = "float64 x\nfloat64 y\nfloat64 z\n", "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n"
+
+
+@pytest.mark.parametrize(("definition", "md5"), [
+    (HEADER_DEFINITION, "2176decaecbce78abc3b96ef049fabed"),  # std_msgs/Header
+    (_full_definition("Header header\ngeometry_msgs/Pose[] poses\n", {  # geometry_msgs/PoseArray
+        "std_msgs/Header": HEADER_DEFINITION, "geometry_msgs/Pose": "Point position\nQuaternion orientation\n",
+        "geometry_msgs/Point": POINT, "geometry_msgs/Quaternion": QUATERNION}), "916c28c5764443f268b296bb671b9d97"),
+    # Comments, spacing, constants after fields, a string constant with a '#', a fixed array and types named
+    # with and without their package; the sum is genmsg 0.6's (gentools.compute_md5) for the same text.
+    (_full_definition("# a comment\nHeader  header   # the header\n\nint32 mode\nstring[]  names\nint32 X = 3 # three\n"
+                      "string S=a # b\nfloat64[3] fixed\ntest_msgs/B[] bs\nB one\n",
+                      {"std_msgs/Header": HEADER_DEFINITION, "test_msgs/B": "float64 x\nC c\n",
+                       "test_msgs/C": "uint8 K=1\nuint8 k\n"}), "86e183ecd47367562c49ffb6f2afbbe6"),
+])
+def test_an_md5_is_derived_from_a_full_definition_as_genmsg_derives_it(definition: str, md5: str) -> None:
+    assert md5_of_definition(definition) == md5
+
+
+def test_a_definition_that_names_a_type_it_does_not_embed_has_no_md5() -> None:
+    with pytest.raises(RosDecodeError, match="geometry_msgs/Pose, which the definition does not embed"):
+        md5_of_definition("float64 x\ngeometry_msgs/Pose pose\n")
 
 
 def test_joint_command_velocity_vector_is_byte_exact() -> None:

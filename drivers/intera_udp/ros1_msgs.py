@@ -2,9 +2,9 @@
 
 ROS 1 serialization (little-endian): integers and floats as is, ``bool`` as uint8, ``time`` as
 (uint32 sec, uint32 nsec), ``string`` as uint32 length + bytes, variable arrays as uint32 count +
-elements. Each type carries its ROS name, its md5 (computed here from the genmsg md5 text, and
-checked against the sums the robot uses in the tests) and its full definition, as a TCPROS
-connection header wants it.
+elements. Each type carries its ROS name, its full definition as a TCPROS connection header wants
+it, and its md5, derived from that definition as genmsg derives it (:func:`md5_of_definition`;
+the tests check the sums against those the robot uses).
 
 Decoders check every length against the bytes left, so a truncated frame or an absurd count raises
 :class:`~drivers.intera_udp.errors.RosDecodeError` instead of allocating gigabytes.
@@ -26,9 +26,80 @@ _HEADER_FIXED = struct.Struct("<III")
 _F64 = struct.Struct("<d")
 
 
+PRIMITIVE_TYPES = frozenset({"bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
+                             "uint64", "float32", "float64", "string", "time", "duration"})
+"""The ROS 1 built-in field types (an array of one is built in too)."""
+_SEPARATOR = "\n" + "=" * 80 + "\n"
+"""What separates a full definition's own text from each embedded type's (``MSG: pkg/Type``)."""
+
+
 def md5_of(md5_text: str) -> str:
     """The ROS 1 md5 sum of a genmsg md5 text (constants, then fields; subtypes by their md5)."""
     return hashlib.md5(md5_text.encode()).hexdigest()
+
+
+def md5_of_definition(definition: str) -> str:
+    """The md5 sum of a message from its full definition, as genmsg computes it.
+
+    The definition is the message's text, then each type it embeds after a line of 80 ``=`` and a
+    ``MSG: pkg/Type`` line (what a TCPROS header's ``message_definition`` carries). Comments, blank
+    lines and spacing do not count; the md5 text lists the constants (``type NAME=value``) before
+    the fields (``type name``), and a field of an embedded type names that type's md5 instead (its
+    array brackets dropped). ``Header`` is ``std_msgs/Header``; a type named without its package is
+    of the package of the type that names it.
+
+    Raises:
+        RosDecodeError: a line is neither a field nor a constant, or a field's type is neither
+            built in nor embedded in the definition.
+    """
+    own, *embedded = definition.split(_SEPARATOR)
+    texts: dict[str, str] = {}
+    for section in embedded:
+        first, _, text = section.partition("\n")
+        texts[first.removeprefix("MSG:").strip()] = text
+
+    def resolve(base: str, of: str) -> str | None:
+        """The embedded type a field's ``base`` type names, inside type ``of`` ("" for the message)."""
+        if base == "Header":
+            return "std_msgs/Header"
+        if "/" in base:
+            return base if base in texts else None
+        if of:  # a type of the same package
+            full = f"{of.split('/')[0]}/{base}"
+            return full if full in texts else None
+        named = [t for t in texts if t.endswith("/" + base)]  # the message's own package is not written
+        return named[0] if len(named) == 1 else None
+
+    def md5_text(text: str, of: str) -> str:
+        constants: list[str] = []
+        fields: list[str] = []
+        for line in text.splitlines():
+            clean = line.split("#", 1)[0]
+            words = clean.split()
+            if not words:
+                continue
+            ros_type = words[0]
+            if "=" in clean:  # a constant: type NAME=value
+                if ros_type == "string":  # its value is the rest of the line, a '#' in it included
+                    name, value = line.split(maxsplit=1)[1].split("=", 1)
+                else:
+                    name, value = " ".join(words[1:]).split("=", 1)
+                constants.append(f"{ros_type} {name.strip()}={value.strip()}")
+                continue
+            if len(words) != 2:
+                raise RosDecodeError(f"{of or 'the message'}: {line.strip()!r} is neither a field (type name) nor a constant")
+            field_name, base = words[1], ros_type.split("[", 1)[0]
+            if base in PRIMITIVE_TYPES:
+                fields.append(f"{ros_type} {field_name}")
+                continue
+            embedded_type = resolve(base, of)
+            if embedded_type is None:
+                raise RosDecodeError(f"{of or 'the message'}: field {field_name} is of type {base}, which the "
+                                     "definition does not embed")
+            fields.append(f"{md5_of(md5_text(texts[embedded_type], embedded_type))} {field_name}")
+        return "\n".join(constants + fields).strip()
+
+    return md5_of(md5_text(own, ""))
 
 
 class Reader:
@@ -119,8 +190,7 @@ def _f64s(values: list[float]) -> bytes:
 
 
 HEADER_DEFINITION = "uint32 seq\ntime stamp\nstring frame_id\n"
-HEADER_MD5 = md5_of("uint32 seq\ntime stamp\nstring frame_id")
-_SEPARATOR = "\n" + "=" * 80 + "\n"
+"""std_msgs/Header's definition, as the types that embed it carry it."""
 
 
 @dataclass
@@ -187,11 +257,11 @@ class JointState(Message):
     effort: list[float] = field(default_factory=list)
 
     TYPE = "sensor_msgs/JointState"
-    MD5 = md5_of(f"{HEADER_MD5} header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort")
     DEFINITION = (
         "Header header\n\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n"
         + _SEPARATOR + "MSG: std_msgs/Header\n" + HEADER_DEFINITION
     )
+    MD5 = md5_of_definition(DEFINITION)
 
     def encode(self) -> bytes:
         return b"".join(
@@ -223,16 +293,12 @@ class JointCommand(Message):
     TORQUE_MODE: ClassVar[int] = 3
     TRAJECTORY_MODE: ClassVar[int] = 4
     TYPE = "intera_core_msgs/JointCommand"
-    MD5 = md5_of(
-        "int32 POSITION_MODE=1\nint32 VELOCITY_MODE=2\nint32 TORQUE_MODE=3\nint32 TRAJECTORY_MODE=4\n"
-        f"{HEADER_MD5} header\nint32 mode\nstring[] names\nfloat64[] position\nfloat64[] velocity\n"
-        "float64[] acceleration\nfloat64[] effort"
-    )
     DEFINITION = (
         "Header header\n\nint32 mode\n\nstring[]  names\n\nfloat64[] position\nfloat64[] velocity\n"
         "float64[] acceleration\nfloat64[] effort\n\nint32 POSITION_MODE=1\nint32 VELOCITY_MODE=2\n"
         "int32 TORQUE_MODE=3\nint32 TRAJECTORY_MODE=4\n" + _SEPARATOR + "MSG: std_msgs/Header\n" + HEADER_DEFINITION
     )
+    MD5 = md5_of_definition(DEFINITION)
 
     def encode(self) -> bytes:
         return b"".join(
@@ -362,7 +428,8 @@ class JointCommandEncoder:
 
 def _scalar(type_name: str, ros_type: str, fmt: str, py: type, doc: str) -> type:
     st = struct.Struct("<" + fmt)
-    md5 = md5_of(f"{ros_type} data")
+    definition = f"{ros_type} data\n"
+    md5 = md5_of_definition(definition)
 
     @dataclass
     class Scalar(Message):
@@ -370,7 +437,7 @@ def _scalar(type_name: str, ros_type: str, fmt: str, py: type, doc: str) -> type
 
         TYPE = type_name
         MD5 = md5
-        DEFINITION = f"{ros_type} data\n"
+        DEFINITION = definition
 
         def encode(self) -> bytes:
             return st.pack(self.data)
@@ -397,8 +464,8 @@ class Empty(Message):
     """std_msgs/Empty: no bytes."""
 
     TYPE = "std_msgs/Empty"
-    MD5 = md5_of("")
     DEFINITION = ""
+    MD5 = md5_of_definition(DEFINITION)
 
     def encode(self) -> bytes:
         return b""
@@ -417,8 +484,8 @@ class String(Message):
     data: str = ""
 
     TYPE = "std_msgs/String"
-    MD5 = md5_of("string data")
     DEFINITION = "string data\n"
+    MD5 = md5_of_definition(DEFINITION)
 
     def encode(self) -> bytes:
         return _string(self.data)
@@ -470,8 +537,8 @@ class RobotAssemblyState(_PackedState):
     estop_source: int = 0
 
     TYPE = "intera_core_msgs/RobotAssemblyState"
-    MD5 = md5_of(_ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_ENGINE=4\nbool homed\n" + _STATE_FIELDS)
     DEFINITION = _ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_ENGINE=4\nbool homed\n" + _STATE_FIELDS + "\n"
+    MD5 = md5_of_definition(DEFINITION)
     _FMT: ClassVar[struct.Struct] = struct.Struct("<8B")
     _BOOLS: ClassVar[int] = 6
 
@@ -489,8 +556,8 @@ class AssemblyState(_PackedState):
     estop_source: int = 0
 
     TYPE = "intera_core_msgs/AssemblyState"
-    MD5 = md5_of(_ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_BRAIN=4\n" + _STATE_FIELDS)
     DEFINITION = _ESTOP_BUTTON + _ESTOP_SOURCE + "uint8 ESTOP_SOURCE_BRAIN=4\n" + _STATE_FIELDS + "\n"
+    MD5 = md5_of_definition(DEFINITION)
     _FMT: ClassVar[struct.Struct] = struct.Struct("<7B")
     _BOOLS: ClassVar[int] = 5
 
