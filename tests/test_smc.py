@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from oracle.priority import PrioritySolver
+from controller.law.adaptive_gain import adapt_gain
 from controller.smc import AdaptiveSwitchingGain, chattering_bound, modified_constraint, pos
 
 
@@ -31,6 +32,31 @@ def test_asg_steps_up_while_violated_and_down_on_crossing_as_eq_21() -> None:
     seq = [(-1.0, 1.0), (0.5, 1.0), (0.4, 1.0 + step), (0.3, 1.0 + 2 * step), (-0.2, 1.0 + step), (-0.1, 1.0 + step)]
     for phi, expected in seq:
         assert asg.update(np.array([phi]))[0] == pytest.approx(expected)
+
+
+def _law_gains(phis: list[float], initial: float, mu: float, floor: float, ts: float, window: int = 1) -> list[float]:
+    """The gains the law's compiled eq. (21) gives one row over ``phis``."""
+    gain, run, gains = max(initial, floor), 0, []
+    for phi in phis:
+        gain, run = adapt_gain(phi, gain, run, window, floor, ts * mu)
+        gains.append(gain)
+    return gains
+
+
+def test_the_laws_compiled_gain_steps_up_while_violated_and_down_on_crossing_as_eq_21() -> None:
+    phis = [-1.0, 0.5, 0.4, 0.3, -0.2, -0.1, 0.0, 0.0]
+    assert _law_gains(phis, 1.0, 10.0, 0.1, 0.01) == pytest.approx([1.0, 1.0, 1.1, 1.2, 1.1, 1.1, 1.1, 1.2])
+    assert _law_gains([1.0, -1.0] * 5, 0.3, 100.0, 0.25, 0.01)[-1] == pytest.approx(0.25)  # never below the floor
+    assert _law_gains([1.0] * 5 + [-1.0], 1.0, 10.0, 0.1, 0.01, window=3) == pytest.approx([1.0, 1.0, 1.0, 1.1, 1.2, 1.1])
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=60), st.integers(1, 4), st.floats(0.0, 500.0))
+def test_the_laws_compiled_gain_and_the_numpy_statement_of_eq_21_agree_bit_for_bit(
+        phis: list[float], window: int, mu: float) -> None:
+    asg = AdaptiveSwitchingGain(np.array([2.0]), np.array([mu]), np.array([0.5]), ts=0.001, window=window)
+    numpy_gains = [float(asg.update(np.array([phi]))[0]) for phi in phis]
+    assert _law_gains(phis, 2.0, mu, 0.5, 0.001, window) == numpy_gains
 
 
 def test_asg_treats_phi_zero_as_violated_like_pos() -> None:

@@ -8,7 +8,8 @@ Speed tracking with e = ω_ref − ω and the constraint (46), σ = |e| − e_ma
 
 * one-side SMC, eq. (49): u = sign(e)·pos(φ)·u⁺ — acts only when the error is about to leave the band;
 * conventional SMC, eq. (50): u = sign(φ_c)·u⁺ on the equality e = 0, φ_c = e + K_m·ė;
-* switching gain fixed (FSG) or adapted by the ASG law (21) with a positive floor.
+* switching gain fixed (FSG) or adapted by the ASG law (21) with a positive floor: the control law's
+  own statement of it, :func:`controller.law.adaptive_gain.adapt_gain`, on a one-row loop.
 
 The controller runs at Tₛ = 1 ms with a zero-order hold; the plant is integrated with RK4 at Tₛ/10.
 As in the paper's MATLAB study, the controller knows the model, so σ̇ uses ω̇ from (44) at the sampled
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.smc import AdaptiveSwitchingGain, pos
+from controller.law.adaptive_gain import adapt_gain
 
 DEG = math.pi / 180.0
 
@@ -128,7 +129,9 @@ def simulate(
     """Run one case from rest (ω = 0, i = 0) under the §6.1 conditions."""
     n = int(round(duration_s / ts))
     e_max = e_max_deg_s * DEG
-    asg = AdaptiveSwitchingGain(np.array([case.u_plus]), np.array([case.mu]), np.array([gain_floor]), ts)
+    if not gain_floor > 0.0:
+        raise ValueError("the switching-gain floor must be positive")
+    gain, run, step = max(case.u_plus, gain_floor), 0, ts * case.mu
     omega, current = 0.0, 0.0
     h = ts / substeps
     out = {k: np.empty(n) for k in ("t", "omega_ref", "omega", "error", "sigma", "phi", "active", "u", "gain")}
@@ -141,9 +144,10 @@ def simulate(
         s = 1.0 if e >= 0.0 else -1.0
         sigma = abs(e) - e_max
         phi = sigma + k_m * s * e_dot
-        gain = float(asg.update(np.array([phi]))[0])
+        if case.mu != 0.0:
+            gain, run = adapt_gain(phi, gain, run, 1, gain_floor, step)
         if case.law == "one_side":
-            active = float(pos(phi))
+            active = 1.0 if phi >= 0.0 else 0.0  # pos(φ); pos(0) = 1
             u = s * active * gain
         elif case.law == "conventional":
             phi_c = e + k_m * e_dot
