@@ -366,7 +366,7 @@ def test_a_failing_callback_is_counted_and_does_not_cost_records() -> None:
 
 
 def test_a_backlog_longer_than_one_wakeup_reads_is_delivered_whole_and_in_order() -> None:
-    from drivers.ati_netft.client import MAX_READS_PER_WAKEUP
+    from drivers.ati_netft.receive import MAX_READS_PER_WAKEUP
 
     async def run() -> None:
         sensor, port = await fake_sensor()

@@ -139,20 +139,20 @@ def test_stop_ends_the_thread_and_sends_stop_while_streaming_and_while_idle() ->
         async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None, rate_hz=7000)) as box:
             ft = thread_client(box.port)
             await ft.start()
-            thread = ft._thread
+            thread = ft.receiver
             await until(lambda: ft.stats.good > 100, 3.0, "records")
             await asyncio.wait_for(ft.stop(), JOIN_TIMEOUT_S + 1.0)
-            assert not thread.is_alive()  # stop() waits for it up to JOIN_TIMEOUT_S
+            assert not thread.running  # stop() waits for it up to JOIN_TIMEOUT_S
             await until(lambda: not box.streaming, 1.0, "the box to get the STOP")
             await ft.stop()  # twice is fine
 
         sensor, port = await fake_sensor()  # it answers the START with one record, then is silent
         idle = thread_client(port, auto_restart=False, stale_timeout_s=10.0)
         await idle.start()
-        thread = idle._thread
+        thread = idle.receiver
         await asyncio.sleep(0.05)  # the thread is blocked in recv now
         await asyncio.wait_for(idle.stop(), JOIN_TIMEOUT_S + 1.0)
-        assert not thread.is_alive()
+        assert not thread.running
         await until(lambda: [r.command for r in sensor.requests[-2:]] == [rdt.Command.STOP] * 2, 1.0, "two STOPs")
 
     asyncio.run(run())
@@ -170,11 +170,11 @@ def test_cancelling_the_task_that_iterates_ends_the_thread_and_sends_stop() -> N
 
             task = asyncio.create_task(consumer())
             await until(lambda: client.stats.good > 20, 3.0, "records")
-            thread = client._thread
+            thread = client.receiver
             task.cancel()
             with pytest.raises(asyncio.CancelledError):
                 await asyncio.wait_for(task, JOIN_TIMEOUT_S + 1.0)
-            assert not thread.is_alive()
+            assert not thread.running
             await until(lambda: not box.streaming, 1.0, "the box to get the STOP")
 
     asyncio.run(run())
@@ -198,7 +198,7 @@ def test_garbage_wrong_lengths_and_multi_record_datagrams_are_handled_on_the_thr
             sensor.records(4)
             await until(lambda: ft.stats.good >= 4 and ft.stats.bad_datagrams >= 6, 3.0, "the records and the bad ones")
             assert ft.stats.bad_datagrams == 6 and got == [1, 2, 3, 4]
-            assert ft._thread.is_alive()
+            assert ft.receiver.running
 
     asyncio.run(run())
 
@@ -213,7 +213,7 @@ def test_a_refused_port_is_a_counted_socket_error_on_the_thread_and_start_still_
         with pytest.raises(NetFTTimeout, match="after 3 START"):
             await client.start()
         assert client.stats.last_error.startswith("socket error:")
-        assert client._thread.join(JOIN_TIMEOUT_S)  # a failed start leaves no thread behind
+        assert client.receiver.join(JOIN_TIMEOUT_S)  # a failed start leaves no thread behind
 
     asyncio.run(run())
 
@@ -226,7 +226,7 @@ def test_a_failing_callback_on_the_thread_is_counted_and_the_thread_goes_on() ->
         async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None)) as box:
             async with thread_client(box.port, on_sample=broken) as ft:
                 await until(lambda: ft.stats.good > 50, 3.0, "records")
-                assert ft._thread.is_alive() and ft.stats.lost == 0
+                assert ft.receiver.running and ft.stats.lost == 0
                 assert "consumer bug" in ft.stats.last_error
         assert ft.stats.callback_errors == ft.stats.good  # read once stopped: the thread is done
 

@@ -22,25 +22,16 @@ What it does about the ways RDT goes wrong:
   the newest START wins — so the client says so (``takeovers``, a warning) and takes the stream back.
 * STOP is sent on :meth:`stop`, also when the task running the client is cancelled.
 
-The receive path is the client's hot loop (7000 datagrams/s in real-time mode), so it does not go
-through asyncio's datagram transport: that one reads with ``recvfrom(256 KiB)``, a fresh 256 KiB
-allocation per datagram, which glibc serves with mmap + mremap + munmap and a page fault unless an
-earlier large free happened to raise its mmap threshold (strace: 3 extra syscalls a datagram; up to
-2/3 of the CPU time of a bare asyncio receiver at 7 kHz, and the reason that figure swung between runs).
-The client owns a non-blocking socket, registers it with ``loop.add_reader`` and reads each readiness
-into one preallocated buffer until the socket is empty (at most ``MAX_READS_PER_WAKEUP``), decoding in
-place; what remains is about the cost of one event-loop wake-up per datagram (benchmarks/ft_ingest.py).
-With ``drain_period_s`` it reads on a timer instead, one wake-up per period, and takes each record's
-arrival time from the kernel's receive timestamp (SO_TIMESTAMPNS) rather than from when it was read.
-
-That wake-up is still most of the cost at 7 kHz with records evenly spaced, as the box sends them, so
-with ``receive_thread=True`` (the default) the event loop is left out of the per-datagram path: a
-thread of the client's own (:mod:`.receive_thread`) blocks in ``recv_into``, decodes in place, checks
-the sequence, counts, and calls ``on_sample`` (and ``on_batch``) itself, with no per-record hand-off.
-The event loop keeps everything asyncio-bound: START and its retries, the stale watchdog and its
-restarts, bias and tare, ``samples()``, STOP. What crosses from the thread to the loop does so by
-``call_soon_threadsafe`` and only when it is awaited: the first record after a START, a finished tare,
-and, coalesced, the samples for an ``async for`` (nothing when no one iterates).
+Receiving is :mod:`.receive`'s: the client hands its socket to a receiver, which reads it on a
+thread of the client's own (``receive_thread=True``, the default, :mod:`.receive_thread`: the event
+loop does not wake per datagram) or on the event loop (``loop.add_reader``), each datagram as it comes
+or, with ``drain_period_s``, what has come once a period, stamped with the kernel's receive time. Every
+receiver reads through one loop into one preallocated buffer and decodes in place. The event loop keeps
+everything asyncio-bound: START and its retries, the stale watchdog and its restarts, bias and tare,
+``samples()``, STOP. What crosses from the thread to the loop does so by ``call_soon_threadsafe`` and
+only when it is awaited: the first record after a START, a finished tare, and, coalesced, the samples
+for an ``async for`` (nothing when no one iterates). What each mode costs at 7 kHz is in
+docs/performance.md ("Ingest").
 
 Threads, in short: with ``receive_thread=True`` ``on_sample`` and ``on_batch`` run on the receive
 thread (:attr:`NetFTClient.receive_thread_ident`), not on the event loop, so what they touch must be
@@ -56,7 +47,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import socket
-import struct
 import time
 from collections import deque
 from dataclasses import asdict, dataclass
@@ -65,7 +55,9 @@ from typing import AsyncIterator, Callable, NamedTuple
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
 from drivers.ati_netft.errors import NetFTError, NetFTTimeout, RDTDecodeError
-from drivers.ati_netft.receive_thread import JOIN_TIMEOUT_S, LoopHandOff, ReceiveThread, call_now, threadsafe_caller
+from drivers.ati_netft.receive import (DatagramReader, EventLoopReceiver, Receiver, call_now, enlarge_receive_buffer,
+                                       open_socket)
+from drivers.ati_netft.receive_thread import JOIN_TIMEOUT_S, LoopHandOff, ThreadReceiver
 from drivers.sequence import SequenceTracker
 
 log = logging.getLogger(__name__)
@@ -125,74 +117,7 @@ class LinkStats:
         return asdict(self)
 
 
-RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
-"""Socket receive buffer asked for. Each small datagram costs the kernel ~1 KB of buffer, so the
-default (~200 KB) holds only ~30 ms of a 7000 Hz stream: one stall of the event loop and records
-are dropped. The client reads everything as it comes, so a large buffer adds no latency."""
-
-
-def _enlarge_receive_buffer(sock: socket.socket | None) -> int:
-    """Ask for ``RECEIVE_BUFFER_BYTES`` (forcing past rmem_max when privileged); return what we got."""
-    if sock is None:
-        return 0
-    for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-        if option is None:
-            continue
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, option, RECEIVE_BUFFER_BYTES)
-            break
-        except OSError:
-            continue
-    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-
-
-RECEIVE_CHUNK = 65536
-"""The preallocated read buffer: larger than any UDP payload, so no datagram is ever truncated (a bad
-one is reported with its real length)."""
-MAX_READS_PER_WAKEUP = 64
-"""Datagrams read per readiness before the loop gets a turn (a backlog must not starve the loop)."""
-
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
-"""Linux's receive timestamp option (and its control message type): the kernel stamps each datagram
-with CLOCK_REALTIME as it arrives (Python 3.11's socket module does not name it)."""
-_TIMESPEC = struct.Struct("@qq")
-_ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
-MAX_READS_PER_DRAIN = 4096
-"""Datagrams read per drain (at 7 kHz a 5 ms drain finds 35; a backlog must not starve the loop)."""
-
-_RECORD = rdt.RECORD_STRUCT
 _new_tuple = tuple.__new__
-_SINGLE = rdt.RECORD_SIZE
-
-
-async def _resolve(host: str, port: int, family: int = 0) -> list[tuple]:
-    """getaddrinfo for UDP: at once for an address literal, else in the loop's executor."""
-    try:
-        return socket.getaddrinfo(host, port, family, socket.SOCK_DGRAM, socket.IPPROTO_UDP, socket.AI_NUMERICHOST)
-    except socket.gaierror:
-        return await asyncio.get_running_loop().getaddrinfo(
-            host, port, family=family, type=socket.SOCK_DGRAM, proto=socket.IPPROTO_UDP)
-
-
-async def _open_socket(host: str, port: int, bind_host: str | None) -> socket.socket:
-    """A non-blocking UDP socket connected to (host, port), bound to ``bind_host`` if given."""
-    infos = await _resolve(host, port)
-    if not infos:
-        raise OSError(f"getaddrinfo({host!r}) returned nothing")
-    error: OSError | None = None
-    for family, kind, proto, _, address in infos:
-        sock = socket.socket(family, kind, proto)
-        try:
-            sock.setblocking(False)
-            if bind_host:
-                sock.bind((await _resolve(bind_host, 0, family))[0][4])
-            sock.connect(address)
-            return sock
-        except OSError as exc:
-            sock.close()
-            error = exc
-    assert error is not None
-    raise error
 
 
 class NetFTClient:
@@ -214,8 +139,8 @@ class NetFTClient:
         queue_size: per-iterator buffer; when a consumer falls behind the oldest samples go (counted).
         drain_period_s: 0 reads each datagram as it arrives: one wake-up per datagram (of the receive
             thread, or of the event loop), the least latency. > 0 reads whatever has arrived every this
-            many seconds instead: one wake-up per period whatever the rate (at 7 kHz, 1 ms reads 7 records a wake-up), for up to a period of
-            latency. Each sample's ``t_ns`` is then the kernel's receive time (SO_TIMESTAMPNS, taken to
+            many seconds instead: one wake-up per period whatever the rate (at 7 kHz, 1 ms reads 7 records
+            a wake-up), for up to a period of latency. Each sample's ``t_ns`` is then the kernel's receive time (SO_TIMESTAMPNS, taken to
             the monotonic clock), so arrival times stay true; where the kernel gives none, the read time.
         on_batch: called after each drain (only with ``drain_period_s`` > 0) once its samples have been
             delivered, on the same thread as ``on_sample``: a consumer that publishes per batch does it here.
@@ -224,12 +149,11 @@ class NetFTClient:
             to the sensor either way, so it is bound to one address (never every interface) and the kernel
             passes it datagrams from the sensor only.
         receive_thread: True (the default, as the bridge runs it): a thread of the client's own receives
-            (blocking ``recv_into``, one per datagram, or the drain with ``drain_period_s``) and runs the
-            callbacks; the event loop does not wake per datagram. At 7 kHz evenly spaced that took 5.6–7.9 %
-            of a core against 12.6–15.2 % for the event-loop reader and 4.0–6.5 % for a bare blocking
-            ``recv`` loop (benchmarks/ft_ingest.py, medians of two runs). False: the event loop receives
-            (``loop.add_reader``, or its timer with ``drain_period_s``) and runs the callbacks; nothing but
-            the loop touches the client.
+            (:class:`~.receive_thread.ThreadReceiver`: blocking ``recv_into``, one per datagram, or the drain
+            with ``drain_period_s``) and runs the callbacks; the event loop does not wake per datagram
+            (about half the CPU of the event loop's reader at 7 kHz, docs/performance.md). False: the event
+            loop receives (:class:`~.receive.EventLoopReceiver`: ``loop.add_reader``, or its timer with
+            ``drain_period_s``) and runs the callbacks; nothing but the loop touches the client.
     """
 
     def __init__(
@@ -265,16 +189,13 @@ class NetFTClient:
         self.on_sample = on_sample
         self.on_batch = on_batch
         self.drain_period_s = drain_period_s
-        self._drain_handle: asyncio.TimerHandle | None = None
-        self._drain_next = 0.0
         self.queue_size = queue_size
         self.receive_thread = receive_thread
-        self._thread: ReceiveThread | None = None
+        self._receiver: Receiver | None = None
         self._hand_off: LoopHandOff[Sample] | None = None
         self._handoff_dropped_seen = 0
         self._call_in_loop: Callable[[Callable[[], object]], object] = call_now
-        """Runs a callback on the event loop from the receiving thread: at once in event-loop mode,
-        ``call_soon_threadsafe`` with the receive thread."""
+        """Runs a callback on the event loop from the receiving thread (the receiver's ``call_in_loop``)."""
         self.stats = LinkStats()
         self.latest: Sample | None = None
         self.stale = True
@@ -290,9 +211,6 @@ class NetFTClient:
         self._taps: tuple[Callable[[Sample], None], ...] = ()
         """Replaced, never mutated: the receive thread may be iterating the old one."""
         self._sock: socket.socket | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._rx_buffer = bytearray(RECEIVE_CHUNK)
-        self._rx_view = memoryview(self._rx_buffer)
         self._awaiting_first = False
         self._watchdog: asyncio.Task | None = None
         self._last_rx_ns = 0
@@ -306,30 +224,20 @@ class NetFTClient:
     # --- life cycle -------------------------------------------------------------------------
 
     async def start(self) -> None:
-        """Open the socket, start the receiving (the thread, or the loop's reader or timer), start
+        """Open the socket, start the receiver (the thread, or the loop's reader or timer), start
         streaming (with retries) and the stale watchdog. The event loop's; call it once."""
-        loop = self._loop = asyncio.get_running_loop()
-        sock = self._sock = await _open_socket(self.host, self.port, self.bind_host)
-        self.receive_buffer_bytes = _enlarge_receive_buffer(sock)
-        if self.drain_period_s > 0:
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-            except OSError as exc:  # not Linux: samples carry the read time
-                log.warning("Net F/T %s: no kernel receive timestamps (%s); arrival times are read times", self.host, exc)
-        if self.receive_thread:
-            self._call_in_loop = threadsafe_caller(loop)
+        loop = asyncio.get_running_loop()
+        sock = self._sock = await open_socket(self.host, self.port, self.bind_host)
+        self.receive_buffer_bytes = enlarge_receive_buffer(sock)
+        reader = DatagramReader(sock, on_records=self._on_records, on_datagram=self._on_datagram,
+                                on_error=self._socket_error, on_batch=self._on_batch if self.on_batch else None,
+                                kernel_stamps=self.drain_period_s > 0, name=self.host)
+        receiver: Receiver = (ThreadReceiver(loop, reader, self.drain_period_s, name=f"netft-receive-{self.host}")
+                              if self.receive_thread else EventLoopReceiver(loop, reader, self.drain_period_s))
+        if receiver.off_loop:  # the samples for an ``async for`` cross to the loop in bursts
             self._hand_off = LoopHandOff(loop, self.queue_size, self._enqueue)
-            drained = self.drain_period_s > 0  # the drained thread keeps the socket non-blocking
-            self._thread = ReceiveThread(
-                sock, self._rx_buffer, on_records=self._on_records, on_datagram=self._on_datagram,
-                on_error=self._socket_error, drain=self._drain if drained else None,
-                period_s=self.drain_period_s, name=f"netft-receive-{self.host}")
-            self._thread.start()
-        elif self.drain_period_s > 0:
-            self._drain_next = loop.time() + self.drain_period_s
-            self._drain_handle = loop.call_at(self._drain_next, self._on_drain)
-        else:
-            loop.add_reader(sock.fileno(), self._on_readable)
+        self._receiver, self._call_in_loop = receiver, receiver.call_in_loop
+        receiver.start()
         try:
             await self._start_stream()
         except BaseException:
@@ -338,10 +246,15 @@ class NetFTClient:
         self._watchdog = asyncio.create_task(self._watch(), name=f"netft-watchdog-{self.host}")
 
     @property
+    def receiver(self) -> Receiver | None:
+        """What reads the socket (:mod:`.receive`), None before :meth:`start`."""
+        return self._receiver
+
+    @property
     def receive_thread_ident(self) -> int | None:
         """``threading.get_ident()`` of the thread that runs ``on_sample`` and ``on_batch`` with
         ``receive_thread`` (None before :meth:`start`, and in event-loop mode: the loop's thread)."""
-        return None if self._thread is None else self._thread.ident
+        return None if self._receiver is None else self._receiver.thread_ident
 
     async def stop(self) -> None:
         """Send STOP (twice: UDP), end the receive thread (waiting for it without blocking the loop,
@@ -359,15 +272,10 @@ class NetFTClient:
                 stop = rdt.encode_request(rdt.Command.STOP)
                 self._sendto(stop)
                 self._sendto(stop)
-            thread = self._thread
-            if thread is not None:
-                thread.request_stop()
-                deadline = time.monotonic() + JOIN_TIMEOUT_S
-                while thread.is_alive() and time.monotonic() < deadline:
-                    await asyncio.sleep(0.001)
-                if thread.is_alive():
-                    log.warning("Net F/T %s: the receive thread did not end in %.1f s (a blocking on_sample?)",
-                                self.host, JOIN_TIMEOUT_S)
+            receiver = self._receiver
+            if receiver is not None and not await receiver.stop(JOIN_TIMEOUT_S):
+                log.warning("Net F/T %s: the receive thread did not end in %.1f s (a blocking on_sample?)",
+                            self.host, JOIN_TIMEOUT_S)
         finally:
             self._close_socket()
             if self._hand_off is not None:
@@ -376,18 +284,13 @@ class NetFTClient:
                 event.set()
 
     def _close_socket(self) -> None:
-        """Close the socket; a receive thread still running is asked to end (it ends at its next
-        receive: a recv on the closed socket fails and it finds the stop flag)."""
+        """Stop the receiver and close the socket; a receive thread still running ends at its next
+        receive (a recv on the closed socket fails and it finds the stop flag)."""
         sock, self._sock = self._sock, None
-        if self._drain_handle is not None:
-            self._drain_handle.cancel()
-            self._drain_handle = None
         if sock is None:
             return
-        if self._thread is not None:
-            self._thread.request_stop()
-        elif self._loop is not None and not self._loop.is_closed() and not self.drain_period_s:
-            self._loop.remove_reader(sock.fileno())
+        if self._receiver is not None:
+            self._receiver.request_stop()
         sock.close()
 
     async def __aenter__(self) -> NetFTClient:
@@ -480,79 +383,13 @@ class NetFTClient:
 
     # --- receive ------------------------------------------------------------------------------
 
-    def _on_readable(self) -> None:
-        """The socket is readable (event-loop mode): read datagrams into the buffer until it is empty
-        (or the cap)."""
-        sock, buf = self._sock, self._rx_buffer
-        if sock is None:
-            return
-        recv_into, monotonic_ns, on_records = sock.recv_into, time.monotonic_ns, self._on_records
-        for _ in range(MAX_READS_PER_WAKEUP):
-            try:
-                n = recv_into(buf)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as exc:
-                self._socket_error(exc)
-                return
-            t_ns = monotonic_ns()
-            if n == _SINGLE:  # real-time mode: one record, the common case
-                on_records(t_ns, (_RECORD.unpack_from(buf),), 1)
-            else:
-                self._on_datagram(self._rx_view[:n], t_ns)
-            if self._sock is None:  # a consumer stopped the client
-                return
-
-    def _on_drain(self) -> None:
-        """The drain timer (event-loop mode): drain, then set the next drain on the period's grid."""
-        loop = self._loop
-        if self._sock is None or loop is None:
-            return
-        self._drain()
-        if self._sock is None:  # a consumer stopped the client
-            return
-        self._drain_next += self.drain_period_s
-        now = loop.time()
-        if self._drain_next <= now:  # the loop was held up: skip the missed drains, keep the grid
-            self._drain_next = now + self.drain_period_s - (now - self._drain_next) % self.drain_period_s
-        self._drain_handle = loop.call_at(self._drain_next, self._on_drain)
-
-    def _drain(self) -> None:
-        """Read every datagram that has arrived, each with its kernel receive time, then hand the
-        batch over (``on_batch``). On the loop's timer, or on the receive thread's period grid."""
-        sock = self._sock
-        if sock is None:
-            return
-        buf, view = self._rx_buffer, self._rx_view
-        realtime_to_monotonic = time.time_ns() - time.monotonic_ns()
-        recvmsg_into, on_records, unpack_ts = sock.recvmsg_into, self._on_records, _TIMESPEC.unpack_from
-        read = 0
-        for _ in range(MAX_READS_PER_DRAIN):
-            try:
-                n, ancillary, _flags, _addr = recvmsg_into([buf], _ANCILLARY_BYTES)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:
-                self._socket_error(exc)
-                break
-            if ancillary and ancillary[0][1] == SO_TIMESTAMPNS:  # the only control message asked for
-                sec, nsec = unpack_ts(ancillary[0][2])
-                t_ns = sec * 1_000_000_000 + nsec - realtime_to_monotonic
-            else:
-                t_ns = time.monotonic_ns()
-            read += 1
-            if n == _SINGLE:
-                on_records(t_ns, (_RECORD.unpack_from(buf),), 1)
-            else:
-                self._on_datagram(view[:n], t_ns)
-            if self._sock is None:
-                return
-        if read and self.on_batch is not None:
-            try:
-                self.on_batch()
-            except Exception as exc:  # as for on_sample: a consumer's bug must not stop the stream
-                self.stats.callback_errors += 1
-                self.stats.last_error = f"on_batch raised {exc!r}"
+    def _on_batch(self) -> None:
+        """After a drain that read something (``drain_period_s``), on the receiving thread."""
+        try:
+            self.on_batch()
+        except Exception as exc:  # as for on_sample: a consumer's bug must not stop the stream
+            self.stats.callback_errors += 1
+            self.stats.last_error = f"on_batch raised {exc!r}"
 
     def _on_datagram(self, data: bytes | memoryview, t_ns: int | None = None) -> None:
         """One datagram (any length: validated here)."""

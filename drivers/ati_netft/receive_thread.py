@@ -1,18 +1,18 @@
-"""The receive thread of :class:`~drivers.ati_netft.client.NetFTClient` (``receive_thread=True``).
+"""The receive thread of :class:`~drivers.ati_netft.client.NetFTClient` (``receive_thread=True``, the default).
 
 At 7000 datagrams/s one event-loop wake-up per datagram costs more than everything the client does
-with the record (benchmarks/ft_ingest.py: a bare ``add_reader`` loop takes 2–4× the CPU of a bare
-blocking ``recv`` loop). So in this mode a thread of its own owns the receive: a blocking ``recv_into``
-into the client's one preallocated buffer, the arrival stamp from ``time.monotonic_ns()`` right after
-it returns, and the client's decode, sequence check, stats and callbacks, all on this thread. Nothing
-crosses to the event loop per record; what the loop must learn (the first record after a START, a
-finished tare, samples for an ``async for``) crosses by ``loop.call_soon_threadsafe``, and only when
-it is wanted.
+with the record (docs/performance.md, "Ingest"). So in this mode a thread of its own reads the socket
+(:class:`~drivers.ati_netft.receive.DatagramReader`: a blocking ``recv_into`` into the one preallocated
+buffer, the arrival stamp from ``time.monotonic_ns()`` right after it returns) and runs the client's
+decode, sequence check, stats and callbacks, all on this thread. Nothing crosses to the event loop per
+record; what the loop must learn (the first record after a START, a finished tare, samples for an
+``async for``) crosses by ``loop.call_soon_threadsafe`` (:func:`threadsafe_caller`, :class:`LoopHandOff`),
+and only when it is wanted.
 
-Stopping: :meth:`ReceiveThread.request_stop` sets a flag and shuts the socket down for reading, which
-wakes a blocked ``recv`` at once on Linux; the socket's receive timeout (``RECEIVE_TIMEOUT_S``) bounds
-the wait where it does not. With a drain period the thread sleeps on the period's grid instead and a
-:class:`threading.Event` wakes it.
+Stopping: :meth:`ThreadReceiver.request_stop` sets the reader's flag and shuts the socket down for
+reading, which wakes a blocked ``recv`` at once on Linux; the socket's receive timeout
+(``RECEIVE_TIMEOUT_S``) bounds the wait where it does not. With a drain period the thread sleeps on the
+period's grid instead and a :class:`threading.Event` wakes it.
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ import struct
 import threading
 import time
 from collections import deque
-from typing import Any, Callable, Generic, TypeVar
+from typing import Callable, Generic, TypeVar
 
-from drivers.ati_netft import rdt
+from drivers.ati_netft.receive import MAX_READS_PER_DRAIN, DatagramReader, next_on_grid
 
 log = logging.getLogger(__name__)
 
@@ -38,9 +38,6 @@ JOIN_TIMEOUT_S = 1.0
 thread only takes that long when an ``on_sample`` callback blocks (it then ends at its next receive)."""
 ERROR_BACKOFF_S = 0.001
 """Pause after a socket error other than the timeout (s), so a persistent one cannot spin a core."""
-
-_RECORD = rdt.RECORD_STRUCT
-_SINGLE = rdt.RECORD_SIZE
 
 T = TypeVar("T")
 
@@ -59,11 +56,6 @@ def set_receive_timeout(sock: socket.socket, seconds: float) -> None:
         sock.settimeout(seconds)
 
 
-def call_now(callback: Callable[[], object]) -> None:
-    """How the event-loop mode "calls on the loop": the receiving thread is the loop's."""
-    callback()
-
-
 def threadsafe_caller(loop: asyncio.AbstractEventLoop) -> Callable[[Callable[[], object]], None]:
     """How the receive thread calls on the loop: ``call_soon_threadsafe``, silent once the loop is
     closed (a client never stopped: nobody is left to tell)."""
@@ -75,56 +67,55 @@ def threadsafe_caller(loop: asyncio.AbstractEventLoop) -> Callable[[Callable[[],
     return call
 
 
-class ReceiveThread:
-    """A daemon thread that reads one socket until :meth:`request_stop`.
+class ThreadReceiver:
+    """A daemon thread that reads through ``reader`` until :meth:`request_stop` (a
+    :class:`~drivers.ati_netft.receive.Receiver`).
 
-    Per datagram (``drain`` None): blocking ``recv_into(buffer)``; a 36-byte datagram (real-time mode)
-    is unpacked in place and given to ``on_records(t_ns, records, count)``, any other length to
-    ``on_datagram(view, t_ns)``, which validates it. ``on_error(exc)`` gets the socket errors (they are
-    counted, never raised). Drained (``drain`` given): ``drain()`` every ``period_s`` on a fixed grid.
-    Every callback runs on this thread.
+    ``period_s`` 0: the socket is made blocking (with ``RECEIVE_TIMEOUT_S``) and each datagram is read
+    as it comes. > 0: the socket stays non-blocking and the thread drains it every ``period_s`` on a
+    fixed grid. Every callback of the reader runs on this thread; an unexpected error in one is logged,
+    given to the reader's ``on_error``, and the reading goes on.
     """
 
-    def __init__(
-        self,
-        sock: socket.socket,
-        buffer: bytearray,
-        *,
-        on_records: Callable[[int, Any, int], None],
-        on_datagram: Callable[[memoryview, int], None],
-        on_error: Callable[[Exception], None],
-        drain: Callable[[], None] | None = None,
-        period_s: float = 0.0,
-        name: str = "netft-receive",
-    ) -> None:
-        self._sock, self._buffer = sock, buffer
-        self._on_records, self._on_datagram, self._on_error = on_records, on_datagram, on_error
-        self._drain, self._period_s = drain, period_s
-        self._stopping = False
+    off_loop = True
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, reader: DatagramReader, period_s: float = 0.0,
+                 name: str = "netft-receive") -> None:
+        self._reader, self._period_s = reader, period_s
+        self.call_in_loop = threadsafe_caller(loop)
         self._wake = threading.Event()
-        if drain is None:
-            set_receive_timeout(sock, RECEIVE_TIMEOUT_S)
+        if not period_s:
+            set_receive_timeout(reader.sock, RECEIVE_TIMEOUT_S)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> None:
         self._thread.start()
 
     @property
-    def ident(self) -> int | None:
+    def thread_ident(self) -> int | None:
         """The thread's ``threading.get_ident()`` once started: the thread every callback runs on."""
         return self._thread.ident
 
-    def is_alive(self) -> bool:
+    @property
+    def running(self) -> bool:
         return self._thread.is_alive()
 
     def request_stop(self) -> None:
         """Ask the thread to end (from any thread; it does not wait). The socket is shut for reading."""
-        self._stopping = True
+        self._reader.stopping = True
         self._wake.set()
         try:
-            self._sock.shutdown(socket.SHUT_RD)  # wakes a blocked recv (Linux); the timeout bounds it elsewhere
+            self._reader.sock.shutdown(socket.SHUT_RD)  # wakes a blocked recv (Linux); the timeout bounds it elsewhere
         except OSError:
             pass
+
+    async def stop(self, timeout_s: float = JOIN_TIMEOUT_S) -> bool:
+        """:meth:`request_stop`, then poll for the thread's end every millisecond (the loop goes on)."""
+        self.request_stop()
+        deadline = time.monotonic() + timeout_s
+        while self._thread.is_alive() and time.monotonic() < deadline:
+            await asyncio.sleep(0.001)
+        return not self._thread.is_alive()
 
     def join(self, timeout_s: float = JOIN_TIMEOUT_S) -> bool:
         """Block until the thread ends or ``timeout_s`` passes; True if it ended."""
@@ -133,49 +124,34 @@ class ReceiveThread:
         return not self._thread.is_alive()
 
     def _run(self) -> None:
-        body = self._receive_each if self._drain is None else self._drain_on_grid
-        while not self._stopping:
+        body = self._each if not self._period_s else self._on_grid
+        reader = self._reader
+        while not reader.stopping:
             try:
                 body()
             except Exception as exc:  # a bug below must not end the receive silently: say so, go on
                 log.exception("Net F/T receive thread: unexpected error; receiving goes on")
-                self._on_error(exc)
+                reader.on_error(exc)
                 time.sleep(ERROR_BACKOFF_S)
 
-    def _receive_each(self) -> None:
-        buf = self._buffer
-        view = memoryview(buf)
-        recv_into, monotonic_ns, unpack = self._sock.recv_into, time.monotonic_ns, _RECORD.unpack_from
-        on_records, on_datagram = self._on_records, self._on_datagram
-        while not self._stopping:
-            try:
-                n = recv_into(buf)
-            except (BlockingIOError, InterruptedError, TimeoutError):  # the receive timeout: look at the flag
-                continue
-            except OSError as exc:
-                if self._stopping:  # the socket was closed under us
-                    return
-                self._on_error(exc)
+    def _each(self) -> None:
+        reader = self._reader
+        read = reader.read_until_empty
+        while not reader.stopping:
+            errors = reader.socket_errors
+            read(MAX_READS_PER_DRAIN)  # returns at the receive timeout, an error, the stop or the cap
+            if reader.socket_errors != errors:
                 time.sleep(ERROR_BACKOFF_S)
-                continue
-            t_ns = monotonic_ns()
-            if n == _SINGLE:  # real-time mode: one record, the common case
-                on_records(t_ns, (unpack(buf),), 1)
-            elif n or not self._stopping:  # 0 bytes once stopping is the shutdown, not a datagram
-                on_datagram(view[:n], t_ns)
 
-    def _drain_on_grid(self) -> None:
-        period, wait, drain, monotonic = self._period_s, self._wake.wait, self._drain, time.monotonic
+    def _on_grid(self) -> None:
+        reader, period, wait, monotonic = self._reader, self._period_s, self._wake.wait, time.monotonic
         due = monotonic() + period
-        while not self._stopping:
+        while not reader.stopping:
             delay = due - monotonic()
             if delay > 0 and wait(delay):
                 return
-            drain()
-            due += period
-            now = monotonic()
-            if due <= now:  # held up (a slow callback, the GIL): skip the missed drains, keep the grid
-                due = now + period - (now - due) % period
+            reader.drain()
+            due = next_on_grid(due + period, monotonic(), period)  # held up (a slow callback, the GIL): skip
 
 
 class LoopHandOff(Generic[T]):
