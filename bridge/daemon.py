@@ -39,7 +39,8 @@ import sys
 import threading
 import time
 from collections import deque
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 import zenoh
@@ -103,10 +104,44 @@ def _attachment_ns(sample: zenoh.Sample) -> int | None:
     return struct.unpack("<q", raw)[0] if len(raw) == 8 else None
 
 
+class _Publisher(Protocol):
+    def put(self, payload: bytes | str, **options: Any) -> None: ...
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """What the bridge puts on Zenoh (the keys of :class:`contract.zenoh_io.Keys`), one publisher each."""
+
+    wrench: _Publisher
+    """``…/ft/wrench``: WrenchStamped (CDR), with the newest record's arrival as the attachment."""
+    joint_states: _Publisher
+    """``…/robot/joint_states``: JointState (CDR)."""
+    robot_state: _Publisher
+    """``…/robot/state``: the link's statistics (JSON, 10 Hz)."""
+    ft_status: _Publisher
+    """``…/ft/status``: the sensor's counters (JSON, 10 Hz)."""
+    health: _Publisher
+    """``…/bridge/health``: :meth:`BridgeDaemon.health` (JSON, 10 Hz)."""
+
+    @classmethod
+    def declare(cls, session: zenoh.Session, keys: Keys) -> Outputs:
+        """Declare them on ``session``: the wrench and the joint states express, the wrench dropped
+        rather than queued under congestion."""
+        return cls(
+            wrench=session.declare_publisher(keys.wrench, encoding=CDR.with_schema(WrenchStamped.TYPE),
+                                             congestion_control=zenoh.CongestionControl.DROP, express=True),
+            joint_states=session.declare_publisher(keys.joint_states, encoding=CDR.with_schema(JointStateCdr.TYPE),
+                                                   express=True),
+            robot_state=session.declare_publisher(keys.robot_state, encoding=JSON),
+            ft_status=session.declare_publisher(keys.ft_status, encoding=JSON),
+            health=session.declare_publisher(keys.health, encoding=JSON),
+        )
+
+
 class BridgeDaemon:
     """One robot cell's bridge; ``await run(stop_event)``."""
 
-    def __init__(self, config: SiteConfig) -> None:
+    def __init__(self, config: SiteConfig, outputs: Outputs | None = None) -> None:
         self.cfg = config
         self.keys = Keys(config.robot_name)
         w = config.watchdog
@@ -152,6 +187,8 @@ class BridgeDaemon:
         """The stamp the last forwarded command came with (its joint state's), before any advance."""
         self._jacobian: tuple[ArmState | None, np.ndarray, np.ndarray] | None = None
         self.link: SawyerLink | None = None
+        self.out = outputs
+        """The publishers the inputs' callbacks put on: given (tests), or declared by :meth:`run`."""
         self.cmd_latency_ns = _RecentNs(5000)
         """The last 5000 commands' latency to the robot's socket (the health's ``latency_us``)."""
         self.cmd_latency_hist = LatencyHistogram()
@@ -198,7 +235,7 @@ class BridgeDaemon:
         mean = [sum(f[i] for _, f in recent) / n for i in range(6)]
         t_ns = recent[-1][0]
         msg = WrenchStamped(Stamp.from_ns(time.time_ns()), self.cfg.sensor.frame_id, mean[:3], mean[3:])
-        self.z_wrench.put(msg.encode(), attachment=struct.pack("<q", t_ns))
+        self.out.wrench.put(msg.encode(), attachment=struct.pack("<q", t_ns))
         self.wrench_put_hist.add_ns(time.monotonic_ns() - t_ns)
 
     def _on_arm(self, arm: ArmState) -> None:
@@ -210,7 +247,7 @@ class BridgeDaemon:
             self._joint_states_until = now + 3.0 / self.cfg.robot.joint_state_rate_hz
             if self._unsent:  # only records that came since the last put: a silent sensor must look stale
                 self._put_wrench()
-        self.z_joints.put(self._joint_encoder.encode_arrays(int(arm.stamp * 1e9), arm.position.tolist(),
+        self.out.joint_states.put(self._joint_encoder.encode_arrays(int(arm.stamp * 1e9), arm.position.tolist(),
                                                             arm.velocity.tolist(), arm.effort.tolist()))
 
     def _on_cmd_sample(self, sample: zenoh.Sample) -> None:
@@ -421,67 +458,29 @@ class BridgeDaemon:
     # --- main -----------------------------------------------------------------------------------------
 
     async def run(self, stop: asyncio.Event) -> None:
-        cfg, keys = self.cfg, self.keys
+        """Open the Zenoh session, the sensor and the robot link, serve until ``stop`` is set, then stop
+        sending (zeros, then release: the robot's timeout holds the arm) and close everything."""
+        cfg = self.cfg
         loop = asyncio.get_running_loop()
         session = await asyncio.to_thread(open_session, cfg.zenoh)
         try:
-            self.z_wrench = session.declare_publisher(keys.wrench, encoding=CDR.with_schema(WrenchStamped.TYPE),
-                                                      congestion_control=zenoh.CongestionControl.DROP, express=True)
-            self.z_joints = session.declare_publisher(keys.joint_states, encoding=CDR.with_schema(JointStateCdr.TYPE),
-                                                      express=True)
-            z_state = session.declare_publisher(keys.robot_state, encoding=JSON)
-            z_ft = session.declare_publisher(keys.ft_status, encoding=JSON)
-            z_health = session.declare_publisher(keys.health, encoding=JSON)
-            s = cfg.sensor
-            override = Calibration(s.counts_per_force, s.counts_per_torque, s.force_unit, s.torque_unit) \
-                if s.counts_per_force > 0 else None
-            cal = await asyncio.to_thread(resolve_calibration, s.host, s.http_port, override)
-            ft = NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self._on_wrench,
-                             drain_period_s=s.receive_period_s,
-                             on_batch=self._on_wrench_batch if self._batched else None,
-                             bind_host=s.bind_host or None, receive_thread=s.receive_thread)
+            self.out = Outputs.declare(session, self.keys)
+            ft = await self._sensor()
             # Declared before the wrench flows: a controller asks for a bias as soon as its inputs are fresh.
-            bias_q = session.declare_queryable(
-                keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
-            reset_q = session.declare_queryable(
-                keys.bridge_reset, lambda q: loop.call_soon_threadsafe(self._on_reset_query, q))
+            bias_q = session.declare_queryable(self.keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
+            reset_q = session.declare_queryable(self.keys.bridge_reset,
+                                                lambda q: loop.call_soon_threadsafe(self._on_reset_query, q))
             link = SawyerLink(cfg.robot.master_uri, cfg.robot.advertise_host, prefer_udp=cfg.robot.prefer_udp,
                               on_arm=self._on_arm, bind_host=cfg.robot.bind_host or None)
             if cfg.gc_freeze:  # before the inputs flow: a full collection first would stall them (≈ 0.3 s)
                 gc.freeze()
             await ft.start()
-            await link.start()
-            self.link = link
-            await link.set_command_timeout(cfg.robot.command_timeout_s)
-            await link.set_joint_state_rate(cfg.robot.joint_state_rate_hz)
-            if cfg.robot.enable_on_start:
-                if not await link.command_ready(5.0):  # else the enable below would blame the e-stop
-                    raise InteraError(self._connect_back_problem(link, 5.0))
-                await link.enable()
+            await self._connect(link)
             connect_back = asyncio.ensure_future(self._watch_connect_back(link))
-
-            cmd_sub = session.declare_subscriber(keys.cmd, self._on_cmd_sample)
-            alive_sub = session.liveliness().declare_subscriber(
-                keys.alive("controller"), lambda smp: loop.call_soon_threadsafe(self._on_alive, smp.kind), history=True)
-            token = session.liveliness().declare_token(keys.alive("bridge"))
-            switch_interval = sys.getswitchinterval()
-            if cfg.gil_switch_interval_s:
-                sys.setswitchinterval(cfg.gil_switch_interval_s)
-            if cfg.rt_priority or cfg.cpu_affinity:  # every thread there is now; later ones inherit
-                log.info("bridge: %s", enter_realtime(cfg.rt_priority, cfg.cpu_affinity, whole_process=True))
-            next_report = 0.0
+            cmd_sub, alive_sub, token = self._subscribe(session, loop)
+            switch_interval = self._tune_process()
             try:
-                while not stop.is_set():
-                    self._step(link)
-                    now = time.monotonic()
-                    if now >= next_report:
-                        next_report = now + 0.1
-                        z_health.put(self.health_json(now))
-                        z_state.put(json.dumps(link.stats()))
-                        z_ft.put(json.dumps({**ft.stats.as_dict(), "stale": ft.stale, "units": {"force": "N", "torque": "N·m"},
-                                             "status": ft.latest.status if ft.latest else None}))
-                    # A plain sleep: wait_for(stop.wait(), …) would build and cancel a task every period.
-                    await asyncio.sleep(cfg.watchdog.period_s)
+                await self._serve(stop, link, ft)
             finally:
                 connect_back.cancel()
                 with self._lock:  # a command being forwarded now ends first; none follows the zeros
@@ -497,6 +496,70 @@ class BridgeDaemon:
                     gc.unfreeze()
         finally:
             session.close()
+
+    async def _sensor(self) -> NetFTClient:
+        """The Net F/T client of ``sensor`` (not started), with the calibration read from the box or configured."""
+        s = self.cfg.sensor
+        override = Calibration(s.counts_per_force, s.counts_per_torque, s.force_unit, s.torque_unit) \
+            if s.counts_per_force > 0 else None
+        cal = await asyncio.to_thread(resolve_calibration, s.host, s.http_port, override)
+        return NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self._on_wrench,
+                           drain_period_s=s.receive_period_s,
+                           on_batch=self._on_wrench_batch if self._batched else None,
+                           bind_host=s.bind_host or None, receive_thread=s.receive_thread)
+
+    async def _connect(self, link: SawyerLink) -> None:
+        """Start the robot link, hand it to the command path, set the robot's command timeout and joint
+        state rate, and enable the arm (``robot.enable_on_start``) once its node has connected back."""
+        r = self.cfg.robot
+        await link.start()
+        self.link = link
+        await link.set_command_timeout(r.command_timeout_s)
+        await link.set_joint_state_rate(r.joint_state_rate_hz)
+        if r.enable_on_start:
+            if not await link.command_ready(5.0):  # else the enable below would blame the e-stop
+                raise InteraError(self._connect_back_problem(link, 5.0))
+            await link.enable()
+
+    def _subscribe(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop) -> tuple[Any, Any, Any]:
+        """The commands (forwarded on Zenoh's callback thread), the controller's liveliness (on the
+        loop) and the bridge's own token: (command subscriber, liveliness subscriber, token)."""
+        cmd_sub = session.declare_subscriber(self.keys.cmd, self._on_cmd_sample)
+        alive_sub = session.liveliness().declare_subscriber(
+            self.keys.alive("controller"), lambda smp: loop.call_soon_threadsafe(self._on_alive, smp.kind), history=True)
+        token = session.liveliness().declare_token(self.keys.alive("bridge"))
+        return cmd_sub, alive_sub, token
+
+    def _tune_process(self) -> float:
+        """The site's GIL switch interval and real-time priority and CPU affinity; returns the switch
+        interval to restore."""
+        cfg = self.cfg
+        switch_interval = sys.getswitchinterval()
+        if cfg.gil_switch_interval_s:
+            sys.setswitchinterval(cfg.gil_switch_interval_s)
+        if cfg.rt_priority or cfg.cpu_affinity:  # every thread there is now; later ones inherit
+            log.info("bridge: %s", enter_realtime(cfg.rt_priority, cfg.cpu_affinity, whole_process=True))
+        return switch_interval
+
+    async def _serve(self, stop: asyncio.Event, link: SawyerLink, ft: NetFTClient) -> None:
+        """The watchdog's step every ``watchdog.period_s`` and the reports at 10 Hz, until ``stop``."""
+        next_report = 0.0
+        while not stop.is_set():
+            self._step(link)
+            now = time.monotonic()
+            if now >= next_report:
+                next_report = now + 0.1
+                self._report(now, link, ft)
+            # A plain sleep: wait_for(stop.wait(), …) would build and cancel a task every period.
+            await asyncio.sleep(self.cfg.watchdog.period_s)
+
+    def _report(self, now: float, link: SawyerLink, ft: NetFTClient) -> None:
+        """Put the health, the robot's state and the sensor's status (JSON)."""
+        out = self.out
+        out.health.put(self.health_json(now))
+        out.robot_state.put(json.dumps(link.stats()))
+        out.ft_status.put(json.dumps({**ft.stats.as_dict(), "stale": ft.stale, "units": {"force": "N", "torque": "N·m"},
+                                      "status": ft.latest.status if ft.latest else None}))
 
     def _bias(self, ft: NetFTClient, query: zenoh.Query) -> None:
         asyncio.ensure_future(ft.bias())

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from bridge.daemon import BridgeDaemon, _RecentNs
+from bridge.daemon import BridgeDaemon, Outputs, _RecentNs
 from bridge.site_config import SiteConfig
 from contract.cdr import JointStateCdr, Stamp, WrenchStamped
 from contract.errors import ConfigError
@@ -43,15 +43,14 @@ class _Link:
 
 def daemon(**sensor) -> BridgeDaemon:
     cfg = load_toml(SiteConfig, None, {f"sensor.{k}": v for k, v in sensor.items()})
-    d = BridgeDaemon(cfg)
-    d.z_wrench = _Pub()
-    return d
+    return BridgeDaemon(cfg, Outputs(wrench=_Pub(), joint_states=_Pub(), robot_state=_Pub(), ft_status=_Pub(),
+                                     health=_Pub()))
 
 
 def test_on_wrench_puts_through_the_limit_and_counts_datagram_to_put() -> None:
     d = daemon(publish_rate_hz=1000.0)
     d._on_wrench(Sample(time.monotonic_ns(), 1, 1, 0, (3.0, 4.0, 0.0, 0.0, 0.0, 0.0)))
-    assert d.z_wrench.n == 1 and d.seen.force_n == pytest.approx(5.0) and d.wrench_put_hist.n == 1
+    assert d.out.wrench.n == 1 and d.seen.force_n == pytest.approx(5.0) and d.wrench_put_hist.n == 1
 
 
 def test_the_jacobian_is_computed_once_per_joint_state_and_equals_a_fresh_one() -> None:
@@ -111,7 +110,7 @@ def test_the_daemon_timing_settings_are_validated() -> None:
 def test_each_wrench_put_is_the_mean_of_the_newest_records() -> None:
     d = daemon(publish_rate_hz=200.0, average_records=3)
     puts: list[tuple[int, float]] = []
-    d.z_wrench.put = lambda payload, attachment: puts.append(
+    d.out.wrench.put = lambda payload, attachment: puts.append(
         (struct.unpack("<q", attachment)[0], WrenchStamped.decode(payload).force[0]))
     for k in range(40):  # 40 ms of a 1 kHz stream whose force x is k
         d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-3)
@@ -124,7 +123,7 @@ def test_each_wrench_put_is_the_mean_of_the_newest_records() -> None:
 def test_a_zero_publish_rate_puts_every_record_as_it_is() -> None:
     d = daemon(publish_rate_hz=0.0, average_records=1)
     forces: list[float] = []
-    d.z_wrench.put = lambda payload, attachment: forces.append(WrenchStamped.decode(payload).force[0])
+    d.out.wrench.put = lambda payload, attachment: forces.append(WrenchStamped.decode(payload).force[0])
     for k in range(10):
         d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-4)
     assert forces == [float(k) for k in range(10)]
@@ -133,7 +132,7 @@ def test_a_zero_publish_rate_puts_every_record_as_it_is() -> None:
 def test_with_a_receive_period_the_put_waits_for_the_end_of_the_drain_and_carries_its_newest_record() -> None:
     d = daemon(publish_rate_hz=200.0, receive_period_s=0.005)
     puts: list[tuple[int, float]] = []
-    d.z_wrench.put = lambda payload, attachment: puts.append(
+    d.out.wrench.put = lambda payload, attachment: puts.append(
         (struct.unpack("<q", attachment)[0], WrenchStamped.decode(payload).force[0]))
     for drain in range(4):  # four drains of five records (1 kHz read every 5 ms); force x = record index
         for k in range(drain * 5, drain * 5 + 5):
@@ -201,9 +200,8 @@ def test_commands_forwarded_from_another_thread_never_overlap_the_watchdog_and_s
 def test_with_joint_states_the_wrench_goes_out_just_before_each_of_them_and_the_rate_resumes_when_they_stop() -> None:
     d = daemon(publish_rate_hz=200.0, average_records=2)
     order: list[tuple[str, float]] = []
-    d.z_wrench.put = lambda payload, attachment: order.append(("wrench", WrenchStamped.decode(payload).force[0]))
-    d.z_joints = _Pub()
-    d.z_joints.put = lambda payload: order.append(("joints", 0.0))
+    d.out.wrench.put = lambda payload, attachment: order.append(("wrench", WrenchStamped.decode(payload).force[0]))
+    d.out.joint_states.put = lambda payload: order.append(("joints", 0.0))
     arm = ArmState(0, time.time(), np.zeros(7), np.zeros(7), np.zeros(7))
     for k in range(30):  # 30 ms of 1 kHz records, a joint state every 10 ms
         d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)))
@@ -271,8 +269,7 @@ def test_a_command_that_waited_in_the_network_changes_no_more_than_its_stamps_in
 def test_a_silent_sensor_is_not_put_again_with_each_joint_state() -> None:
     d = daemon(average_records=2)
     puts: list[float] = []
-    d.z_wrench.put = lambda payload, attachment: puts.append(WrenchStamped.decode(payload).force[0])
-    d.z_joints = _Pub()
+    d.out.wrench.put = lambda payload, attachment: puts.append(WrenchStamped.decode(payload).force[0])
     arm = ArmState(0, time.time(), np.zeros(7), np.zeros(7), np.zeros(7))
     d._on_wrench(Sample(0, 1, 1, 0, (5.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
     d._on_arm(arm)
