@@ -31,7 +31,7 @@ def test_sensor_noise_is_the_gamma_resolution_per_axis() -> None:
         samples = []
         for _ in range(3000):
             w.step()
-            samples.append(w.wrench - w._filtered)  # what the electronics add to the load
+            samples.append(w.wrench - w.ft_sensor.filtered)  # what the electronics add to the load
         sigma = np.std(np.asarray(samples), axis=0)
         expected = np.array([*w.config.sensor.force_noise_n, *w.config.sensor.torque_noise_nm])
         assert sigma == pytest.approx(expected, rel=0.1)

@@ -51,11 +51,10 @@ from contract.errors import ConfigError
 from contract.robot import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF
 from contract.settings import load_toml
 from controller.orientation import cross3, rpy_from_matrix
-from drivers.ati_netft.status import NetFTStatus
 from sim_backend.world.hand import Hand, OperatorConfig
+from sim_backend.world.instruments import JointEncoders, WristSensorModel
 from sim_backend.world.plant import (ElasticityConfig, FrictionConfig, GravityModel, GravityModelConfig,
-                                     JointStatesConfig, SeriesElasticServo, ServoParts, VelocityLoopConfig, encoder_step,
-                                     hold_gain)
+                                     JointStatesConfig, SeriesElasticServo, ServoParts, VelocityLoopConfig, hold_gain)
 from sim_backend.world.scenario import Scenario
 
 PLANTS_DIR: Path = Path(__file__).resolve().parent / "plants"
@@ -243,6 +242,34 @@ class SawyerWorld:
         self.dt = 1.0 / cfg.physics_hz
         self.time_s = 0.0
         self.steps = 0
+        self._load_arm()
+        self.hand = Hand(seed=cfg.seed, dt_s=self.dt)
+        self._init_command_path()
+        self._rng = np.random.default_rng(cfg.seed)
+        self._normals = np.empty((0, 26))
+        self._row = 0
+        self.ft_sensor = WristSensorModel(cfg.sensor, self.dt)
+        """The wrist F/T sensor's model (:mod:`sim_backend.world.instruments`)."""
+        self.operator_wrench = np.zeros(6)
+        """What the hand applies to the tool this step, in the sensor frame (N, N·m): ground truth."""
+        self.q_true = np.array(cfg.start_q, dtype=float)
+        self.dq_true = np.zeros(7)
+        self.encoders = JointEncoders(cfg.joint_states, self.q_true, self.dt)
+        """The joint encoders and the joint_states sampling (:mod:`sim_backend.world.instruments`)."""
+        self.servo: SeriesElasticServo | None = None
+        """The ``torque`` model's loops and motors (None for ``lag``)."""
+        if cfg.velocity_loop.model == "torque":
+            self._start_torque_servo()
+        self._update_tool()
+        for _ in range(int(round(self.SETTLE_S / self.dt))):  # let the joints and the sensor take the load
+            self.step()
+        self.steps, self.time_s = 0, 0.0
+        self.encoders.sample(0.0)
+
+    def _load_arm(self) -> None:
+        """A PyBullet DIRECT client with the arm, its tool plate and payload (:func:`world_urdf`) at
+        ``start_q``, the joints' limits read from the URDF, the F/T joint's sensing on."""
+        cfg = self.config
         self.client = pybullet.connect(pybullet.DIRECT)
         p = self._p = _Client(self.client)
         p.setGravity(0, 0, -cfg.gravity_m_s2)
@@ -264,14 +291,17 @@ class SawyerWorld:
         self.v_max = np.array([i[11] for i in infos])
         self.effort = np.array([i[10] for i in infos])
         """URDF effort limits (N·m)."""
-        vl = cfg.velocity_loop
-        self.max_torque = self.effort * vl.torque_scale
+        self.max_torque = self.effort * cfg.velocity_loop.torque_scale
         for j, q in zip(self.arm, cfg.start_q):
             p.resetJointState(self.body, j, q)
         p.enableJointForceTorqueSensor(self.body, self.sensor_joint, True)
         self.plate_com = np.array([0.0, 0.0, cfg.tool.plate_offset_m])
         """Plate centre of mass = handle, in the sensor frame (m)."""
-        self.hand = Hand(seed=cfg.seed, dt_s=self.dt)
+
+    def _init_command_path(self) -> None:
+        """The robot's command path: the command in force, those on their way, the timeout's hold, and
+        the velocity loop's reference with its lag and bias."""
+        vl = self.config.velocity_loop
         self.command = np.zeros(7)
         """The command the joints' loops track now (rad/s): the latest one given ``command_delay_s +
         robot_path_delay_s`` ago (unless :attr:`holding`)."""
@@ -287,58 +317,55 @@ class SawyerWorld:
         """The encoder angles the hold keeps (rad), latched at the instant it began."""
         self._hold_at: float | None = None
         """World time (s) a hold asked for is due to begin (None: none pending)."""
-        self._hold_gain = hold_gain(cfg.velocity_loop, self.dt)
+        self._hold_gain = hold_gain(vl, self.dt)
         self.reference = np.zeros(7)
         """The velocity reference the joints' loops track (rad/s): the command lagged (``lag``) or as
         given (``torque``), with the disturbances."""
-        self._rng = np.random.default_rng(cfg.seed)
-        self._normals = np.empty((0, 26))
-        self._row = 0
-        fc = cfg.sensor.cutoff_hz
-        self._sensor_alpha = 1.0 - math.exp(-2.0 * math.pi * fc * self.dt) if fc > 0 else 1.0
         bw = vl.bandwidth_hz
         self._loop_alpha = 1.0 - math.exp(-2.0 * math.pi * bw * self.dt) if math.isfinite(bw) else 1.0
         self._bias = np.asarray(vl.bias_rad_s, dtype=float)
-        s = cfg.sensor
-        self._sensor_sigma = np.array([*s.force_noise_n, *s.torque_noise_nm], dtype=float)
-        per_step = math.sqrt(self.dt / 600.0)
-        self._drift_sigma = np.array([s.force_drift_n_10min] * 3 + [s.torque_drift_nm_10min] * 3) * per_step
-        rng_ = np.array([*s.force_range_n, *s.torque_range_nm], dtype=float)
-        self._range = np.where(rng_ > 0, rng_, np.inf)
-        self._filtered = np.zeros(6)
-        self.sensor_drift = np.zeros(6)
-        """The sensor's bias drift now (N, N·m): a random walk from zero at construction."""
-        self.sensor_status = 0
-        """The status word's bits the transducer sets now (:class:`NetFTStatus`): saturation."""
-        self.wrench = np.zeros(6)
-        """The sensor's output: [Fx Fy Fz Tx Ty Tz] (N, N·m) in the sensor frame, filtered, with noise."""
-        self.operator_wrench = np.zeros(6)
-        """What the hand applies to the tool this step, in the sensor frame (N, N·m): ground truth."""
-        js = cfg.joint_states
-        self._measured = js.measured
-        self._resolution = 2.0 * math.pi / js.encoder_counts_per_rev if js.encoder_counts_per_rev else 0.0
-        fv = js.velocity_filter_hz
-        self._velocity_beta = 1.0 - math.exp(-2.0 * math.pi * fv * self.dt) if fv > 0 else 1.0
-        self._sample_per_step = js.publish_hz * self.dt
-        self._sample_acc = 0.0
-        self.q_true = np.array(cfg.start_q, dtype=float)
-        self.dq_true = np.zeros(7)
-        self.q_measured = self.q_true.copy()
-        self.dq_measured = np.zeros(7)
-        self.q = self.q_true.copy()
-        self.dq = np.zeros(7)
-        self.joint_states_time_s = 0.0
+
+    # What the robot and the sensor report, kept by their models (:mod:`sim_backend.world.instruments`).
+
+    @property
+    def q_measured(self) -> np.ndarray:
+        """The encoders' angles this physics step (rad)."""
+        return self.encoders.q_measured
+
+    @property
+    def dq_measured(self) -> np.ndarray:
+        """The encoders' velocity this physics step (rad/s)."""
+        return self.encoders.dq_measured
+
+    @property
+    def q(self) -> np.ndarray:
+        """The latest joint_states sample (rad)."""
+        return self.encoders.q
+
+    @property
+    def dq(self) -> np.ndarray:
+        """The latest joint_states sample's velocity (rad/s)."""
+        return self.encoders.dq
+
+    @property
+    def joint_states_time_s(self) -> float:
         """When the joint_states sample in :attr:`q`, :attr:`dq` was taken (s, world time)."""
-        self._encoder_noise = np.zeros(7)
-        self.servo: SeriesElasticServo | None = None
-        """The ``torque`` model's loops and motors (None for ``lag``)."""
-        if vl.model == "torque":
-            self._start_torque_servo()
-        self._update_tool()
-        for _ in range(int(round(self.SETTLE_S / self.dt))):  # let the joints and the sensor take the load
-            self.step()
-        self.steps, self.time_s = 0, 0.0
-        self._sample()
+        return self.encoders.time_s
+
+    @property
+    def wrench(self) -> np.ndarray:
+        """The sensor's output: [Fx Fy Fz Tx Ty Tz] (N, N·m) in the sensor frame, filtered, with noise."""
+        return self.ft_sensor.wrench
+
+    @property
+    def sensor_status(self) -> int:
+        """The status word's bits the transducer sets now (saturation; :mod:`drivers.ati_netft.status`)."""
+        return self.ft_sensor.status
+
+    @property
+    def sensor_drift(self) -> np.ndarray:
+        """The sensor's bias drift now (N, N·m): a random walk from zero at construction."""
+        return self.ft_sensor.drift
 
     SETTLE_S = 0.3
     """Physics time run at construction, before t = 0, so the sensor starts loaded like a real one."""
@@ -458,34 +485,9 @@ class SawyerWorld:
         states = p.getJointStates(self.body, self.arm)
         self.q_true = np.array([s[0] for s in states])
         self.dq_true = np.array([s[1] for s in states])
-        if self._measured:
-            noise = self._encoder_noise
-            noise[:] = normals[7:14]
-            noise *= self.config.joint_states.position_noise_rad
-            encoder_step(self.q_true, noise, self._resolution, self._velocity_beta, self.dt, self.q_measured,
-                         self.dq_measured)
-        else:
-            self.q_measured, self.dq_measured = self.q_true, self.dq_true
-        self._sample_acc += self._sample_per_step
-        if self._sample_acc >= 1.0 - 1e-9:
-            self._sample_acc -= 1.0
-            self._sample()
+        self.encoders.step(self.q_true, self.dq_true, normals[7:14], self.time_s)
         self._update_tool()
-        self._update_sensor(normals[14:20], normals[20:26])
-
-    def _sample(self) -> None:
-        """Take a joint_states sample of the encoder readings."""
-        self.q, self.dq = self.q_measured.copy(), self.dq_measured.copy()
-        self.joint_states_time_s = self.time_s
-
-    def _update_sensor(self, noise: np.ndarray, walk: np.ndarray) -> None:
-        load = self._sensor_load()
-        clipped = np.clip(load, -self._range, self._range)
-        saturated = bool((clipped != load).any())
-        self.sensor_status = int(NetFTStatus.SATURATION_OR_AD_ERROR | NetFTStatus.ERROR_SUMMARY) if saturated else 0
-        self._filtered += self._sensor_alpha * (clipped - self._filtered)
-        self.sensor_drift += self._drift_sigma * walk
-        self.wrench = self._filtered + self.sensor_drift + self._sensor_sigma * noise
+        self.ft_sensor.step(self._sensor_load(), normals[14:20], normals[20:26])
 
     def _update_tool(self) -> None:
         ls = self._p.getLinkState(self.body, self.plate_link, computeLinkVelocity=1, computeForwardKinematics=1)
