@@ -21,8 +21,9 @@ $(STAMP): pyproject.toml
 test: install
 	$(BIN)/python -m pytest -q --durations=20
 
-# The part that needs nothing beyond the checkout and runs in a few minutes: no full stack as processes,
-# no ROS 1, no network namespaces, no test of 20 s or more (the markers are in pyproject.toml).
+# The part that needs nothing beyond the checkout and runs in about two minutes on two cores: every
+# unit-level test; no full stack as processes, no ROS 1, no network namespaces, no whole scenario run
+# or replay through the oracle (the markers are in pyproject.toml).
 FAST := not stack and not ros and not netns and not slow
 test-fast: install
 	$(BIN)/python -m pytest -q --durations=10 -m "$(FAST)"

@@ -1,53 +1,48 @@
-"""The controller process: the core at Tₛ on a monotonic schedule, fed and heard over Zenoh.
+"""The controller process: the core at Tₛ, fed and heard over Zenoh.
 
 A thin shell around :class:`controller.core.CooperativeController` (the core itself never imports
-Zenoh). Subscribes ``…/robot/joint_states`` and ``…/ft/wrench`` as latest values (arrival time
-recorded on receipt), runs the tick on a drift-free schedule (late and missed ticks counted),
-puts ``…/cmd/joint_velocity`` (JointState CDR with names and velocity) and ``…/controller/status``
-(JSON), and holds the liveliness token ``…/alive/controller``. Answers ``…/controller/reset``: an
-operator's reset of a latched stop (:mod:`contract.stops`), taken by the loop thread at its next tick,
-refused while the inputs would stop it again.
+Zenoh). :class:`ControllerLoop` does the wiring: it subscribes ``…/robot/joint_states`` and
+``…/ft/wrench`` into :class:`controller.inputs.LatestPayload` (arrival time recorded on receipt),
+puts ``…/cmd/joint_velocity`` (JointState CDR with names and velocity, stamped with the joint state
+the tick computed on) and ``…/controller/status`` (JSON), and holds the liveliness token
+``…/alive/controller``. It answers ``…/controller/reset``, an operator's reset of a latched stop
+(:mod:`contract.stops`): the query is queued, and the loop thread takes it at its next tick and
+refuses it while the inputs would stop the robot again.
+
+The loop's other jobs are modules of their own: when a tick starts (``trigger``, the warm-up) is
+:mod:`controller.schedule`; the inputs' decode, once per payload, :class:`controller.inputs.InputCache`;
+what a run counts (the levels' activity, shared with the lockstep runs, and the timing histograms)
+:mod:`controller.counters`.
 
 Start-up: wait until both inputs are fresh, bias the sensor through ``…/ft/bias`` if configured,
-then tick — the core pre-positions into the allowed region before the SMC engages. Shutdown: a few
+then tick; the core pre-positions into the allowed region before the SMC engages. Shutdown: a few
 zero commands, then the token is released.
 
-Timing (``trigger``): by default a tick starts when the joint state stamped one period after the
-last tick's arrives (the bridge puts the wrench of that instant just before it), so the tick computes
-on inputs as new as the network makes them and its command carries that state's stamp, which the
-robot reads as the loop's delay; the robot's clock paces the loop, and a state that has not come
-``trigger_wait_s`` after it was due lets the tick run on what there is. The loop sleeps to half the
-states' spacing before the tick is due and primes the tick there. With ``trigger = "timer"``,
-deadlines are absolute on the monotonic clock (k·Tₛ after the start; a late tick
-never shifts the grid). The loop thread wakes ``warm_s`` before a deadline to decode the inputs
-there are and run the tick once on a scratch state (so the real tick finds its caches warm), then
-spins to the deadline (under SCHED_FIFO it sleeps again first, to ``spin_s`` before it), releasing
-the GIL at every turn so Zenoh's callbacks can still land the
-inputs (without the warm-up it sleeps to ``spin_s`` before the deadline). Optionally it runs SCHED_FIFO (``rt_priority``; Zenoh's threads
-at ``io_rt_priority``) on chosen CPUs (``cpu_affinity``), and the start-up heap is frozen out of the
-garbage collector (``gc_freeze``). The status JSON is made
-and put after the tick's command: by the loop thread itself at periods of 10 ms and more, by a thread
-of its own, in the loop's sleep, at shorter ones. The status carries cumulative histograms of each
-tick's lateness, of its duration, and of the wrench's latency (RDT datagram at the bridge → here),
-remade once a second, so a benchmark can take exact percentiles over any window between two of them.
+Optionally the loop thread runs SCHED_FIFO (``rt_priority``; Zenoh's threads at
+``io_rt_priority``) on chosen CPUs (``cpu_affinity``), and the start-up heap is frozen out of the
+garbage collector (``gc_freeze``). The status is made and put after the tick's command: by the loop
+thread itself at periods of 10 ms and more, by a thread of its own, in the loop's sleep, at shorter
+ones (:class:`StatusPublisher`). It carries cumulative histograms of each tick's lateness, of its
+duration, and of the wrench's latency (RDT datagram at the bridge → here), remade once a second, so a
+benchmark can take exact percentiles over any window between two of them.
 """
 
 from __future__ import annotations
 
 import gc
 import logging
-import os
 import struct
 import sys
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 import zenoh
 
-from contract.cdr import JointStateCdr, JointStateReader, JointVelocityEncoder, Stamp, WrenchReader
+from contract.cdr import JointStateCdr, JointVelocityEncoder, Stamp
 from contract.errors import ConfigError
 from contract import jsontext
 from contract.latency import REPORT_MAX_AGE_S, LatencyHistogram
@@ -57,7 +52,10 @@ from contract.stops import ResetReply, StopLatch
 from contract.zenoh_io import CDR, JSON, Keys, ZenohConfig, open_session
 from controller.config import ControllerConfig, load_config
 from controller.core import CooperativeController, Phase, TickInputs
+from controller.counters import ActivityCounts, TickTimings
 from controller.errors import ControllerError
+from controller.inputs import InputCache, LatestPayload
+from controller.schedule import SampleSchedule, TimerSchedule, schedule_for
 
 log = logging.getLogger(__name__)
 
@@ -85,8 +83,8 @@ class LoopConfig:
     hundreds of µs, a spin is exact. Costs up to this much CPU per period; 0 sleeps to the deadline."""
     warm_s: float = 0.0005
     """Wake this long before each deadline (s) to read the inputs there are and run the tick once on a
-    scratch state (:meth:`CooperativeController.prime`), then spin to the deadline. After a 20 ms sleep
-    the tick's code and data are out of the caches and wake → put takes 3–5× a warm tick; this costs
+    scratch state (:meth:`CooperativeController.prime`), then spin to the deadline. After a sleep of a
+    period the tick's code and data are out of the caches (``docs/performance.md``); this costs
     one more tick of CPU per period and, under the normal scheduler, a spin of ``warm_s`` instead of
     ``spin_s`` (under SCHED_FIFO, whose sleeps end on time, the loop sleeps again to ``spin_s`` before
     the deadline), and a wake-up late by up to ``warm_s`` still makes the deadline. 0 = off; skipped
@@ -116,8 +114,7 @@ class LoopConfig:
     """``sys.setswitchinterval`` for the process (s): how long a thread holding the GIL keeps it while
     another waits — the longest the loop can wait, on waking, behind a Zenoh callback thread (one
     the scheduler has set aside mid-callback holds it until it runs again), and a callback behind a
-    tick; 0 keeps Python's 5 ms. The loop's lateness p99 at 50 Hz, normal scheduler, was 726 and
-    764 µs in two runs with 0.2 ms, 824–1276 µs in five with 5 ms (``docs/performance.md``)."""
+    tick; 0 keeps Python's 5 ms (what each did to the loop's lateness: ``docs/performance.md``)."""
     gc_freeze: bool = True
     """Move everything allocated during start-up out of the garbage collector's reach before the first
     tick (``gc.freeze()``), so the collections that steady state still triggers stay short."""
@@ -152,93 +149,23 @@ class LoopConfig:
             raise ConfigError(f"zenoh.{exc.field}", exc.problem) from None
 
 
-class _Latest:
-    """The newest payload of a key and its monotonic arrival time, written from Zenoh's thread.
-
-    With ``latency`` the sample's 8-byte attachment (its origin's ``monotonic_ns``) is read too and
-    origin → arrival counted there (same host: the bridge stamps the RDT datagram's arrival)."""
-
-    def __init__(self, latency: LatencyHistogram | None = None) -> None:
-        self.lock = threading.Lock()
-        self.arrived = threading.Condition(self.lock)
-        """Notified at every payload (the loop waits on it for the sample that starts a tick)."""
-        self.payload: bytes | None = None
-        self.t_ns = 0
-        self.stamp_ns = 0
-        """The payload's header stamp (ns, the sender's wall clock; 0 if it has none that reads)."""
-        self.spacing_ns: deque[int] = deque(maxlen=9)
-        """The last few stamp-to-stamp spacings (ns): the stream's period, by their median."""
-        self.count = 0
-        self.latency = latency
-        self.origin_ns = 0
-        """The latest payload's origin (its 8-byte attachment: the sender's monotonic ns), 0 if none."""
-
-    def put(self, payload: bytes, t_ns: int | None = None) -> None:
-        # A CDR header's stamp sits right after the 4-byte encapsulation: int32 s, uint32 ns.
-        stamp = 0
-        if len(payload) >= 12:
-            sec, nanosec = struct.unpack_from("<iI", payload, 4)
-            stamp = sec * 1_000_000_000 + nanosec
-        with self.lock:
-            if stamp > self.stamp_ns > 0:
-                self.spacing_ns.append(stamp - self.stamp_ns)
-            self.payload, self.t_ns = payload, time.monotonic_ns() if t_ns is None else t_ns
-            self.stamp_ns = stamp
-            self.count += 1
-            self.arrived.notify_all()
-
-    def spacing(self) -> int:
-        """The stream's period (ns) from its stamps, 0 until two have come."""
-        with self.lock:
-            gaps = sorted(self.spacing_ns)
-        return gaps[len(gaps) // 2] if gaps else 0
-
-    def wait_stamped(self, at_least_ns: int, deadline_ns: int, stop: threading.Event) -> bool:
-        """Wait until a payload stamped ``at_least_ns`` or later is here, or ``deadline_ns`` (monotonic)
-        passes, or ``stop`` is set; True when the payload is there."""
-        with self.lock:
-            while self.stamp_ns < at_least_ns and not stop.is_set():
-                remaining = deadline_ns - time.monotonic_ns()
-                if remaining <= 0:
-                    return False
-                self.arrived.wait(min(remaining * 1e-9, 0.05))
-            return self.stamp_ns >= at_least_ns
-
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        """The Zenoh callback: keep the payload; with a histogram, count the latency."""
-        now = time.monotonic_ns()
-        self.put(bytes(sample.payload.to_bytes()), now)
-        if self.latency is not None:
-            att = sample.attachment
-            if att is not None:
-                raw = att.to_bytes()
-                if len(raw) == 8:
-                    self.origin_ns = struct.unpack("<q", raw)[0]
-                    self.latency.add_ns(now - self.origin_ns)
-
-    def get(self) -> tuple[bytes | None, int]:
-        with self.lock:
-            return self.payload, self.t_ns
-
-
 STATUS_INLINE_MIN_PERIOD_S = 0.01
 """From this control period up (s), the loop thread makes and puts the status itself, right after a
-tick's command; below it, a thread of its own does (see :class:`_StatusPublisher`)."""
+tick's command; below it, a thread of its own does (see :class:`StatusPublisher`)."""
 
 
-class _StatusPublisher:
+class StatusPublisher:
     """Puts ``…/controller/status``. The loop hands over, in a few tens of µs, what only it can read
     consistently (the tick's status as a dict, copies of the counters); the histograms' reports, the
-    lateness percentile and the JSON (≈ 0.6 ms a histogram, ~1 ms for the percentile of 5000 ticks)
+    lateness percentile and the JSON, each of them costlier than the tick (``docs/performance.md``),
     are made after the tick's command is out. They are remade once every ``REPORT_MAX_AGE_S``;
     between times the status carries the last ones.
 
     With ``inline`` (a period of 10 ms or more) the loop thread does that work at once: it has the
     rest of the period to spare. A thread of its own, woken after the tick, had to be scheduled when
-    the machine was busy, and could then hold the GIL when the loop woke for the next tick (the loop's
-    lateness p99 was 1 ms above a bare sleeper's at 50 Hz, normal scheduler). Without ``inline`` (a
-    1 kHz loop has no such slack) the thread does it while the loop sleeps; if the thread falls
-    behind, the newest status wins."""
+    the machine was busy, and could then hold the GIL when the loop woke for the next tick. Without
+    ``inline`` (a 1 kHz loop has no such slack) the thread does it while the loop sleeps; if the
+    thread falls behind, the newest status wins."""
 
     def __init__(self, pub: zenoh.Publisher, inline: bool = False) -> None:
         self._pub = pub
@@ -303,6 +230,12 @@ class _StatusPublisher:
             log.debug("controller: status not put: %s", exc)
 
 
+class CommandSink(Protocol):
+    """Where a tick's command goes: a ``zenoh.Publisher``, or a test's recorder."""
+
+    def put(self, payload: bytes, *, attachment: bytes | None = None) -> None: ...
+
+
 class ControllerLoop:
     """Run with :meth:`run` until ``stop`` is set (a threading.Event)."""
 
@@ -313,38 +246,20 @@ class ControllerLoop:
             controller_config = load_config(cfg.profile or None, overrides)
         self.core = CooperativeController(controller_config)
         self.keys = Keys(cfg.robot_name)
-        self.ticks = self.late = self.missed = self.bad_inputs = 0
-        self.jitter_us: deque[float] = deque(maxlen=5000)
-        """Lateness of the most recent ticks (µs): the status reports their p99, so a long run shows drift."""
-        self.active_ticks = {"level1": 0, "level2": 0}
-        """Ticks with a row of level 1 / level 2 active (reported in status, for the demo's fractions)."""
-        self.guard_ticks: dict[str, int] = {}
-        """Ticks each guard constraint was active (status reports them as seconds)."""
-        self.lateness_hist = LatencyHistogram()
-        """Every tick's lateness behind its deadline (µs bins), cumulative: the status carries it."""
-        self.wrench_latency_hist = LatencyHistogram()
-        """RDT datagram arrival at the bridge → the wrench's arrival here (µs bins), cumulative."""
-        self.busy_hist = LatencyHistogram()
-        """Each tick's own duration, wake-up → command put (µs bins), cumulative."""
-        self.joint_age_hist = LatencyHistogram()
-        """The joint state's age when the tick's command is put: the robot's stamp → the put (µs bins,
-        wall clock; robot and controller on one host, or on clocks kept together by PTP or NTP)."""
-        self.wrench_age_hist = LatencyHistogram()
-        """The wrench's age when the tick's command is put: its newest record's arrival at the bridge
-        → the put (µs bins; the bridge's monotonic clock, so bridge and controller on one host)."""
-        self.sample_timeouts = 0
-        """Ticks that ran without their joint state (``trigger = "joint_states"``: it had not come
-        ``trigger_wait_s`` after it was due)."""
+        self.inputs = InputCache()
+        """The inputs' decode, once per payload; its ``bad`` is the status's ``bad_inputs``."""
+        self.counts = ActivityCounts()
+        """Ticks, and ticks with each level and guard constraint in force (the status, the demo's fractions)."""
+        self.timings = TickTimings()
+        """The ticks' lateness, duration and inputs' ages, cumulative: the status carries them."""
+        self.schedule: TimerSchedule | SampleSchedule | None = None
+        """What starts each tick (``trigger``), from :meth:`run_ticks` on; its late, missed and
+        timed-out ticks go into the status."""
         self.scheduling = "normal scheduler"
         """What :func:`contract.realtime.enter_realtime` did for the loop thread (reported in the status)."""
         self._session = None
-        self._decoded: tuple[object, object, object, object] | None = None
-        """(joint payload, wrench payload, their decoded arrays, or None if they did not decode): the
-        joint states come at 100 Hz, the loop at up to 1 kHz, so most ticks reuse the decode."""
         self._biased_at: np.ndarray | None = None  # where the last bias after pre-positioning was taken
         self._bias_told: np.ndarray | None = None  # the one the core was last told of
-        self._joint_reader = JointStateReader(ARM_JOINTS)
-        self._wrench_reader = WrenchReader()
         self._command = JointVelocityEncoder(ARM_JOINTS)
         self.latch = StopLatch("controller")
         """The stop model shared with the bridge, kept in step with the core's latched stop."""
@@ -378,41 +293,10 @@ class ControllerLoop:
             except zenoh.ZError as exc:  # the querier gave up
                 log.info("controller: reset reply not sent: %s", exc)
 
-    def _inputs(self, joints: _Latest, wrench: _Latest, now_ns: int, count_bad: bool = True) -> TickInputs | None:
-        """This tick's inputs from the latest payloads (a payload seen before is not decoded again);
-        None, counted in ``bad_inputs`` if ``count_bad``, when there are none yet or they do not decode."""
-        jp, jt = joints.get()
-        wp, wt = wrench.get()
-        if jp is None or wp is None:
-            return None
-        cached = self._decoded
-        if cached is not None and cached[0] is jp:
-            joint_arrays = cached[2]
-        else:
-            try:
-                stamp_ns, position, velocity = self._joint_reader.read_stamped(jp)
-                joint_arrays = (np.array(position), np.array(velocity), stamp_ns)
-            except (ValueError, KeyError, IndexError):
-                joint_arrays = None
-        if cached is not None and cached[1] is wp:
-            w = cached[3]
-        else:
-            try:
-                w = np.array(self._wrench_reader.read(wp))
-            except (ValueError, KeyError, IndexError):
-                w = None
-        self._decoded = (jp, wp, joint_arrays, w)
-        if joint_arrays is None or w is None:
-            self.bad_inputs += count_bad  # every tick that has only a bad payload to go on, as before the cache
-            return None
-        q, dq, sample_ns = joint_arrays
-        # Copies: the core may keep or modify its inputs; the cache must stay what was decoded.
-        return TickInputs(q.copy(), dq.copy(), w.copy(), now_ns, jt, wt, sample_ns)
-
     def run(self, stop: threading.Event) -> None:
-        cfg, keys, ts = self.cfg, self.keys, self.core.ts
+        cfg, keys = self.cfg, self.keys
         session = self._session = open_session(cfg.zenoh)
-        joints, wrench = _Latest(), _Latest(self.wrench_latency_hist)
+        joints, wrench = LatestPayload(), LatestPayload(self.timings.wrench_latency_hist)
         subs = [
             session.declare_subscriber(keys.joint_states, joints.on_sample),
             session.declare_subscriber(keys.wrench, wrench.on_sample),
@@ -431,10 +315,10 @@ class ControllerLoop:
                 if not replies:
                     log.warning("controller: nobody answered %s; running without a fresh bias", keys.ft_bias)
                 time.sleep(0.1)
-                start = self._inputs(joints, wrench, time.monotonic_ns(), count_bad=False)
+                start = self.inputs.read(joints, wrench, time.monotonic_ns(), count_bad=False)
                 if replies and start is not None:
                     self.core.sensor_biased(start.q)
-            self._loop(joints, wrench, cmd_pub, status_pub, stop, ts)
+            self._loop(joints, wrench, cmd_pub, status_pub, stop)
         finally:
             zero = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], [0.0] * 7, []).encode()
             for _ in range(3):
@@ -454,7 +338,7 @@ class ControllerLoop:
 
         self._session.get(self.keys.ft_bias, zenoh.handlers.Callback(on_reply), timeout=2.0)
 
-    def _wait_for_inputs(self, joints: _Latest, wrench: _Latest, stop: threading.Event) -> None:
+    def _wait_for_inputs(self, joints: LatestPayload, wrench: LatestPayload, stop: threading.Event) -> None:
         deadline = time.monotonic() + self.cfg.input_timeout_s
         while not stop.is_set():
             now = time.monotonic_ns()
@@ -469,40 +353,9 @@ class ControllerLoop:
                 )
             time.sleep(0.01)
 
-    def _wait_until(self, deadline_ns: int, spin_ns: int, stop: threading.Event,
-                    warm: tuple[int, _Latest, _Latest] | None = None, resleep: bool = False) -> int:
-        """Sleep until ``spin_ns`` before ``deadline_ns`` (monotonic ns), then spin to it; returns
-        the wake-up time (monotonic ns). Returns early if ``stop`` is set. With ``warm`` = (warm_ns,
-        joints, wrench), wake ``warm_ns`` before the deadline instead, read the inputs and prime the
-        tick, then spin the rest; with ``resleep`` (the thread runs SCHED_FIFO, whose sleeps end
-        on time) sleep again after the warm-up to ``spin_ns`` before the deadline and spin only that:
-        under the normal scheduler a second sleep is woken late as often as the first."""
-        lead_ns = spin_ns
-        if warm is not None:
-            lead_ns = max(spin_ns, warm[0])
-        remaining = deadline_ns - time.monotonic_ns()
-        if remaining > lead_ns:
-            time.sleep((remaining - lead_ns) * 1e-9)
-        now = time.monotonic_ns()
-        if warm is not None:
-            _, joints, wrench = warm
-            # Woken late (a busy machine): no time to prime without making the tick itself late.
-            if deadline_ns - now > spin_ns:
-                inputs = self._inputs(joints, wrench, now, count_bad=False)
-                if inputs is not None:
-                    self.core.prime(inputs)
-            now = time.monotonic_ns()
-            if resleep and deadline_ns - now > spin_ns:
-                time.sleep((deadline_ns - now - spin_ns) * 1e-9)
-                now = time.monotonic_ns()
-        while now < deadline_ns and not stop.is_set():
-            os.sched_yield()  # releases the GIL: Zenoh's callback threads may land an input meanwhile
-            now = time.monotonic_ns()
-        return now
-
-    def _loop(self, joints: _Latest, wrench: _Latest, cmd_pub: zenoh.Publisher, status_pub: zenoh.Publisher,
-              stop: threading.Event, ts: float) -> None:
-        cfg = self.cfg
+    def _loop(self, joints: LatestPayload, wrench: LatestPayload, cmd_pub: zenoh.Publisher,
+              status_pub: zenoh.Publisher, stop: threading.Event) -> None:
+        cfg, ts = self.cfg, self.core.ts
         if cfg.io_rt_priority:  # first, while this thread is still one of "the others"
             io = enter_realtime(cfg.io_rt_priority, whole_process=True)
             log.info("controller: Zenoh's threads %s", io)
@@ -513,12 +366,12 @@ class ControllerLoop:
             sys.setswitchinterval(cfg.gil_switch_interval_s)
         # Started from this thread, a status thread inherits its scheduling: were it below, a
         # busy machine could hold it back in mid-JSON, holding the GIL the next tick needs.
-        status = _StatusPublisher(status_pub, inline=ts >= STATUS_INLINE_MIN_PERIOD_S)
+        status = StatusPublisher(status_pub, inline=ts >= STATUS_INLINE_MIN_PERIOD_S)
         if cfg.gc_freeze:
             gc.collect()
             gc.freeze()
         try:
-            self._run_ticks(joints, wrench, cmd_pub, status, stop, ts)
+            self.run_ticks(joints, wrench, cmd_pub, status, stop)
         finally:
             status.close()
             if cfg.gc_freeze:
@@ -526,101 +379,37 @@ class ControllerLoop:
             sys.setswitchinterval(switch_interval)  # a loop run in another program's process leaves it as it was
             leave_realtime()
 
-    def _count_lateness(self, lateness_ns: int) -> None:
-        """One tick's lateness behind its deadline (ns): the rolling window and the histogram."""
-        self.jitter_us.append(max(0, lateness_ns) * 1e-3)
-        self.lateness_hist.add_ns(lateness_ns)
+    def run_ticks(self, joints: LatestPayload, wrench: LatestPayload, cmd_pub: CommandSink, status: StatusPublisher,
+                  stop: threading.Event) -> None:
+        """Tick on the schedule ``trigger`` names until ``stop`` is set, on this thread: each tick reads
+        the newest ``joints`` and ``wrench``, puts its command on ``cmd_pub`` and hands the status to
+        ``status`` at ``status_rate_hz``. :meth:`run` calls it with Zenoh's publishers once the inputs
+        are fresh and this thread's scheduling is set."""
+        cfg, ts = self.cfg, self.core.ts
 
-    def _run_ticks(self, joints: _Latest, wrench: _Latest, cmd_pub: zenoh.Publisher, status_pub: _StatusPublisher,
-                   stop: threading.Event, ts: float) -> None:
-        if self.cfg.trigger == "joint_states":
-            self._run_on_samples(joints, wrench, cmd_pub, status_pub, stop, ts)
-        else:
-            self._run_on_timer(joints, wrench, cmd_pub, status_pub, stop, ts)
+        def prime(now_ns: int) -> None:
+            inputs = self.inputs.read(joints, wrench, now_ns, count_bad=False)
+            if inputs is not None:
+                self.core.prime(inputs)
 
-    def _run_on_timer(self, joints: _Latest, wrench: _Latest, cmd_pub: zenoh.Publisher, status_pub: _StatusPublisher,
-                      stop: threading.Event, ts: float) -> None:
-        """Ticks at deadlines k·Tₛ on the monotonic clock (``trigger = "timer"``)."""
-        period_ns = int(round(ts * 1e9))
-        spin_ns = int(self.cfg.spin_s * 1e9)
-        warm_ns = int(self.cfg.warm_s * 1e9)
-        warm = (warm_ns, joints, wrench) if 0 < warm_ns <= period_ns // 2 else None
-        resleep = hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) == os.SCHED_FIFO
-        next_ns = time.monotonic_ns() + period_ns
-        while not stop.is_set():
-            now = self._wait_until(next_ns, spin_ns, stop, warm, resleep)
-            if stop.is_set():
+        schedule = self.schedule = schedule_for(cfg.trigger, ts, cfg.spin_s, cfg.warm_s, cfg.trigger_wait_s,
+                                                joints, prime)
+        while True:
+            now = schedule.wait(stop)
+            if now is None:
                 break
-            lateness = now - next_ns
-            if lateness > period_ns:  # whole periods lost: skip them, keep the grid
-                skipped = lateness // period_ns
-                self.missed += skipped
-                next_ns += skipped * period_ns
-            elif lateness > period_ns // 10:
-                self.late += 1
-            next_ns += period_ns
-            self._tick(joints, wrench, cmd_pub, status_pub, now, lateness, ts)
+            self._tick(joints, wrench, cmd_pub, status, now, schedule.lateness_ns, ts)
 
-    def _run_on_samples(self, joints: _Latest, wrench: _Latest, cmd_pub: zenoh.Publisher, status_pub: _StatusPublisher,
-                        stop: threading.Event, ts: float) -> None:
-        """Ticks on the joint state stamped one period after the last tick's (``trigger = "joint_states"``).
-
-        The tick is due one period after the last one's sample arrived. The loop sleeps to half the
-        states' spacing before that, waits for the sample, primes the tick ``warm_s`` before it is due
-        if the sample has not come by then (:meth:`CooperativeController.prime`, as the timer's
-        warm-up does), and waits on; its lateness is the wait from the
-        sample's arrival to the tick. Without it ``trigger_wait_s`` past due, the tick runs on what
-        there is (counted in ``sample_timeouts``), and the next is due a period later."""
-        period_ns = int(round(ts * 1e9))
-        wait_ns = min(int(self.cfg.trigger_wait_s * 1e9), period_ns // 2)
-        warm_ns = int(self.cfg.warm_s * 1e9) if self.cfg.warm_s * 2 <= ts else 0
-        last_stamp = 0
-        due_ns = time.monotonic_ns()
-        while not stop.is_set():
-            spacing = min(joints.spacing() or period_ns, period_ns)
-            lead_ns = max(spacing // 2, warm_ns)
-            remaining = due_ns - lead_ns - time.monotonic_ns()
-            if remaining > 0:
-                time.sleep(remaining * 1e-9)
-            want = last_stamp + period_ns - spacing // 2 if last_stamp else 1
-            fresh = False
-            if last_stamp and warm_ns > 0:
-                # Prime warm_s before the tick is due, as close to it as the timer's warm-up, unless the
-                # sample came early (then the tick runs at once, cold).
-                fresh = joints.wait_stamped(want, due_ns - warm_ns, stop)
-                if not fresh and not stop.is_set():
-                    primed = self._inputs(joints, wrench, time.monotonic_ns(), count_bad=False)
-                    if primed is not None:
-                        self.core.prime(primed)
-            if not fresh:
-                fresh = joints.wait_stamped(want, due_ns + wait_ns, stop)
-            if stop.is_set():
-                break
-            now = time.monotonic_ns()
-            with joints.lock:
-                stamp, arrival = joints.stamp_ns, joints.t_ns
-            if fresh:
-                lateness = now - arrival
-                if last_stamp and stamp - last_stamp >= 2 * period_ns - spacing // 2:
-                    self.missed += (stamp - last_stamp + spacing // 2) // period_ns - 1
-                last_stamp, due_ns = stamp, arrival + period_ns
-            else:
-                self.sample_timeouts += 1
-                lateness = now - due_ns
-                last_stamp, due_ns = (last_stamp + period_ns if last_stamp else 0), due_ns + period_ns
-            if lateness > period_ns // 10:
-                self.late += 1
-            self._tick(joints, wrench, cmd_pub, status_pub, now, lateness, ts)
-
-    def _tick(self, joints: _Latest, wrench: _Latest, cmd_pub: zenoh.Publisher, status_pub: _StatusPublisher,
+    def _tick(self, joints: LatestPayload, wrench: LatestPayload, cmd_pub: CommandSink, status_pub: StatusPublisher,
               now: int, lateness: int, ts: float) -> None:
         """One tick at ``now`` (monotonic ns), ``lateness`` ns behind when it was due: the law, the
         command put at once, then the bookkeeping and, every ``status_rate_hz``, the status."""
-        inputs = self._inputs(joints, wrench, now)
+        inputs = self.inputs.read(joints, wrench, now)
         if self._reset_queries:
             self._answer_resets(inputs, running=True)
+        timings = self.timings
         if inputs is None:
-            self._count_lateness(lateness)
+            timings.count_lateness(lateness)
             return
         biased_at = self._biased_at  # written by Zenoh's thread, only read here
         if biased_at is not self._bias_told:
@@ -633,34 +422,27 @@ class ControllerLoop:
         payload = self._command.encode(inputs.joint_sample_ns or time.time_ns(), dq.tolist())
         put_ns = time.monotonic_ns()
         cmd_pub.put(payload, attachment=struct.pack("<q", put_ns))
-        self.busy_hist.add_ns(put_ns - now)
-        self._count_lateness(lateness)
+        timings.busy_hist.add_ns(put_ns - now)
+        timings.count_lateness(lateness)
         stamp = inputs.joint_sample_ns
-        self.joint_age_hist.add_ns(time.time_ns() - stamp if stamp else put_ns - inputs.joint_stamp_ns)
-        self.wrench_age_hist.add_ns(put_ns - (wrench.origin_ns or inputs.wrench_stamp_ns))
-        self.ticks += 1
+        timings.joint_age_hist.add_ns(time.time_ns() - stamp if stamp else put_ns - inputs.joint_stamp_ns)
+        timings.wrench_age_hist.add_ns(put_ns - (wrench.origin_ns or inputs.wrench_stamp_ns))
+        counts = self.counts
+        counts.count(status)
         if status.stop is not None:
             if self.latch.latch(status.stop.code, status.stop.detail, time.time()):
                 log.warning("controller protective stop: %s; latched until `cotrans reset`", status.stop)
         elif status.phase in (Phase.PREPOSITIONING, Phase.ENGAGED):
             self.latch.engage()
-        for level in self.active_ticks:
-            self.active_ticks[level] += bool(status.active_in(level))
-        for name in status.active_in("guard"):
-            self.guard_ticks[name] = self.guard_ticks.get(name, 0) + 1
         if before is Phase.PREPOSITIONING and status.phase is Phase.ENGAGED and self.cfg.bias_after_preposition:
             self._request_bias(inputs.q.copy())
-        if self.ticks % max(1, int(round(1.0 / (self.cfg.status_rate_hz * ts)))) == 0:
+        if counts.ticks % max(1, int(round(1.0 / (self.cfg.status_rate_hz * ts)))) == 0:
+            schedule = self.schedule
             doc = status.to_dict()
-            doc["loop"] = {"ticks": self.ticks, "late": self.late, "missed": self.missed, "trigger": self.cfg.trigger,
-                           "sample_timeouts": self.sample_timeouts,
-                           "active_ticks": dict(self.active_ticks),
-                           "guard_active_s": {k: n * ts for k, n in self.guard_ticks.items()},
-                           "bad_inputs": self.bad_inputs, "scheduling": self.scheduling}
+            doc["loop"] = {"ticks": counts.ticks, "late": schedule.late, "missed": schedule.missed,
+                           "trigger": self.cfg.trigger, "sample_timeouts": schedule.sample_timeouts,
+                           "active_ticks": counts.active_ticks(), "guard_active_s": counts.guard_active_s(ts),
+                           "bad_inputs": self.inputs.bad, "scheduling": self.scheduling}
             doc["latch"] = self.latch.as_dict()
             doc["wall"] = time.time()
-            status_pub.submit(doc, self.jitter_us, {"lateness_hist": self.lateness_hist,
-                                                    "wrench_latency_hist": self.wrench_latency_hist,
-                                                    "busy_hist": self.busy_hist,
-                                                    "joint_age_hist": self.joint_age_hist,
-                                                    "wrench_age_hist": self.wrench_age_hist})
+            status_pub.submit(doc, timings.jitter_us, timings.histograms)

@@ -1,9 +1,12 @@
-"""Session set-up: the compiled control law, shared fixtures, and Hypothesis profiles for the fuzz tests.
+"""Shared fixtures (the compiled control law, the emulator, PyBullet worlds) and Hypothesis profiles.
 
 The control law (the controller's tick, the bridge's clamp) is compiled by Numba on first use and
 cached beside its source; a fresh clone compiles it once (about 20 CPU-seconds). :func:`compiled_law`
-does that before any test starts a controller or bridge process, which would otherwise spend its
-start-up compiling while the test's clock runs.
+does that before a test starts a controller or a bridge, as a process or in this one, which would
+otherwise spend its start-up compiling while the test's clock runs. It is not autouse: a file that
+starts them asks for it (``pytestmark = pytest.mark.usefixtures("compiled_law")``), so one that does
+not (``pytest tests/test_netft_codec.py``) never compiles the law. The full stack
+(``sim_backend.experiments.stack.FullStack``) compiles it itself before it starts the processes.
 
 Hypothesis profiles (tests/test_fuzz_decoders.py):
 
@@ -27,7 +30,7 @@ import pytest
 from hypothesis import settings
 
 
-@pytest.fixture(scope="session", autouse=True)
+@pytest.fixture(scope="session")
 def compiled_law() -> None:
     """Compile (or load from the cache) the control law once, before the tests: the controller's
     tick and the bridge's command clamp."""
@@ -37,6 +40,7 @@ def compiled_law() -> None:
     ctl = CooperativeController()
     m = ctl.model
     CommandClamp(ctl.config.safety, m.velocity_limit, m.acceleration_limit, m.lower, m.upper, ctl.ts)
+
 
 settings.register_profile("ci", max_examples=300, deadline=None)
 settings.register_profile("fuzz", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "100000")), deadline=None)

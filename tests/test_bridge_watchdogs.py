@@ -18,6 +18,8 @@ from cell_harness import Cell
 from sim_backend.devices.intera_robot import EmulatedSawyer
 from waiting import until
 
+pytestmark = pytest.mark.usefixtures("compiled_law")  # the bridge daemon runs in this process (cell_harness.Cell)
+
 
 def ramp_ok(daemon: BridgeDaemon, robot: EmulatedSawyer, trace: list[np.ndarray]) -> None:
     """The ramp went monotonically to zero, and no command the robot obeyed, ramp-up included, changed

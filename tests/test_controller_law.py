@@ -113,11 +113,13 @@ def test_a_push_and_release_on_the_physics_gives_the_oracle_s_commands_at_every_
 NO_GUARD_BARRIER = (("guard.predictive", False),)
 
 
+@pytest.mark.slow  # a recorded lockstep run replayed through the law and the oracle
 def test_the_reach_and_radius_rows_at_the_edge_of_the_workspace_agree_with_the_oracle() -> None:
     seen = replay(*recorded("pull_to_edge", NO_GUARD_BARRIER))
     assert seen.get("guard.radius", 0) > 100 and seen.get("level2.force", 0) > 100
 
 
+@pytest.mark.slow  # a recorded lockstep run replayed through the law and the oracle
 def test_the_reach_row_s_analytic_gradient_agrees_with_the_oracle_once_it_is_near_its_floor() -> None:
     # Without the radius row the pull stretches the arm until the reach row takes over. The paper's
     # u1+ = 0.005 keeps level 1's rows in force for longer than the scenario's 0.05, which corrects
@@ -130,6 +132,7 @@ def test_the_reach_row_s_analytic_gradient_agrees_with_the_oracle_once_it_is_nea
     assert seen.get("level1.roll", 0) > 50 and seen.get("level1.pitch", 0) > 50  # level 1 holds beneath it
 
 
+@pytest.mark.slow  # a recorded lockstep run replayed through the law and the oracle
 def test_a_joint_limit_row_with_predictive_activation_agrees_with_the_oracle() -> None:
     seen = replay(*recorded("pull_to_joint_limit"))
     assert seen.get("guard.j6_upper", 0) > 100 and seen.get("level2.torque", 0) > 50
@@ -160,6 +163,7 @@ def _random_push_inputs(seed: int, seconds: float = 12.0) -> list[TickInputs]:
     return inputs
 
 
+@pytest.mark.slow  # three 12 s closed loops through the oracle, replayed into the law
 def test_random_pushes_into_the_workspace_edges_agree_with_the_oracle_at_every_tick() -> None:
     seen: dict[str, int] = {}
     for seed in (0, 3, 4):  # seeds whose pushes bring level 1 in (seeds 1 and 2: under 10 ticks)
@@ -169,6 +173,7 @@ def test_random_pushes_into_the_workspace_edges_agree_with_the_oracle_at_every_t
     assert sum(n for row, n in seen.items() if row.startswith("guard.")) > 20
 
 
+@pytest.mark.slow  # a recorded lockstep run replayed through the law and the oracle
 def test_three_constrained_axes_after_pre_positioning_agree_with_the_oracle() -> None:
     settings, inputs = recorded("experiment2")
     law = CooperativeController(load_config(None, settings))
@@ -301,6 +306,7 @@ def run_random(seed: int, seconds: float = 5.0) -> RandomRun:
     return run
 
 
+@pytest.mark.slow  # 30 random sequences through the law and the oracle
 def test_random_sequences_with_stops_and_resets_agree_with_the_oracle_tick_by_tick() -> None:
     runs = [run_random(seed) for seed in range(30)]
     ticks = sum(r.ticks for r in runs)

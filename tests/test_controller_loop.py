@@ -1,5 +1,6 @@
-"""The controller loop's shell, in process and without Zenoh: the period scheduler, the input
-cache, the latency stamps, the status thread, and the timing settings of ``LoopConfig``.
+"""The controller loop's shell, in process and without Zenoh: the schedule (controller/schedule.py),
+the input cache (controller/inputs.py), the latency stamps, the status thread, the ticks on joint
+states, and the timing settings of ``LoopConfig``.
 
 No timing is asserted here beyond ordering (a wake-up is never before its deadline); the figures
 live in benchmarks/pipeline_latency.py."""
@@ -18,13 +19,15 @@ import time
 import numpy as np
 import pytest
 
-from contract.cdr import JointStateCdr, JointStateReader, Stamp, WrenchStamped
+from contract.cdr import JointStateCdr, JointStateReader, Stamp, WrenchReader, WrenchStamped
 from contract.errors import ConfigError
 from contract.latency import LatencyHistogram, percentile_us, window
 from contract.realtime import enter_realtime, leave_realtime
 from contract.robot import ARM_JOINTS
 from contract.settings import load_toml
-from controller.loop import ControllerLoop, LoopConfig, _Latest, _StatusPublisher
+from controller.inputs import InputCache, LatestPayload
+from controller.loop import ControllerLoop, LoopConfig, StatusPublisher
+from controller.schedule import TimerSchedule, wait_until
 
 
 def joint_payload(q: list[float], names: list[str] | None = None) -> bytes:
@@ -36,61 +39,103 @@ def wrench_payload(f: list[float]) -> bytes:
     return WrenchStamped(Stamp.from_ns(time.time_ns()), "tool", f[:3], f[3:]).encode()
 
 
-@pytest.fixture(scope="module")
-def loop() -> ControllerLoop:
-    return ControllerLoop(LoopConfig(ts_s=0.001))
-
-
-def test_a_wake_up_is_never_before_its_deadline_and_a_stop_cuts_the_wait_short(loop: ControllerLoop) -> None:
+def test_a_wake_up_is_never_before_its_deadline_and_a_stop_cuts_the_wait_short() -> None:
     stop = threading.Event()
     for spin_ns in (0, 200_000, 2_000_000):  # sleep only; sleep then spin; spin only
         deadline = time.monotonic_ns() + 1_500_000
-        assert loop._wait_until(deadline, spin_ns, stop) >= deadline
+        assert wait_until(deadline, spin_ns, stop) >= deadline
     past = time.monotonic_ns() - 1_000_000
-    assert loop._wait_until(past, 200_000, stop) >= past  # already late: back at once, no sleep
+    assert wait_until(past, 200_000, stop) >= past  # already late: back at once, no sleep
     stop.set()
     t0 = time.monotonic()
-    loop._wait_until(time.monotonic_ns() + 10_000_000_000, 10_000_000_000, stop)  # a 10 s spin
+    wait_until(time.monotonic_ns() + 10_000_000_000, 10_000_000_000, stop)  # a 10 s spin
     assert time.monotonic() - t0 < 5.0
 
 
-def test_inputs_are_decoded_once_per_payload_and_the_cache_hands_out_copies(loop: ControllerLoop) -> None:
-    joints, wrench = _Latest(), _Latest()
+def test_on_the_timer_ticks_keep_their_grid_and_the_warm_up_runs_within_warm_s_before_a_deadline() -> None:
+    period_ns, spin_ns, warm_ns = 5_000_000, 200_000, 1_000_000
+    primed: list[int] = []
+    schedule = TimerSchedule(period_ns, spin_ns, warm_ns, primed.append)
+    stop = threading.Event()
+    deadlines = []
+    for _ in range(20):
+        start = schedule.wait(stop)
+        assert start is not None and schedule.lateness_ns >= 0
+        deadlines.append(start - schedule.lateness_ns)
+    steps = [(d - deadlines[0]) // period_ns for d in deadlines]
+    assert all((d - deadlines[0]) % period_ns == 0 for d in deadlines)  # a late tick never shifts the grid
+    assert steps[-1] == 19 + schedule.missed  # a period lost to a late wake-up is counted, not ticked
+    assert primed and all(any(spin_ns < d - p <= warm_ns for d in deadlines) for p in primed)
+    stop.set()
+    assert schedule.wait(stop) is None
+
+
+class _CountingJointReader(JointStateReader):
+    """The arm's joint-state reader, counting its decodes."""
+
+    def __init__(self) -> None:
+        super().__init__(ARM_JOINTS)
+        self.decodes = 0
+
+    def read_stamped(self, data: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
+        self.decodes += 1
+        return super().read_stamped(data)
+
+
+class _CountingWrenchReader(WrenchReader):
+    """The wrench reader, counting its decodes."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.decodes = 0
+
+    def read(self, data: bytes) -> tuple[float, float, float, float, float, float]:
+        self.decodes += 1
+        return super().read(data)
+
+
+def test_inputs_are_decoded_once_per_payload_and_the_cache_hands_out_copies() -> None:
+    joint_reader, wrench_reader = _CountingJointReader(), _CountingWrenchReader()
+    cache = InputCache(joint_reader, wrench_reader)
+    joints, wrench = LatestPayload(), LatestPayload()
     q = [0.1 * i for i in range(7)]
     joints.put(joint_payload(q))
     wrench.put(wrench_payload([1, 2, 3, 0.1, 0.2, 0.3]))
-    a = loop._inputs(joints, wrench, time.monotonic_ns())
-    decoded = loop._decoded
-    b = loop._inputs(joints, wrench, time.monotonic_ns())
-    assert loop._decoded[2] is decoded[2] and loop._decoded[3] is decoded[3]  # nothing decoded again
+    a = cache.read(joints, wrench, time.monotonic_ns())
+    b = cache.read(joints, wrench, time.monotonic_ns())
+    assert joint_reader.decodes == 1 and wrench_reader.decodes == 1  # nothing decoded again
     assert np.allclose(a.q, q) and np.allclose(b.q, q) and np.allclose(b.wrench, [1, 2, 3, 0.1, 0.2, 0.3])
     a.q[:] = 99.0  # a consumer writing into its inputs must not reach the cache
-    assert np.allclose(loop._inputs(joints, wrench, time.monotonic_ns()).q, q)
+    assert np.allclose(cache.read(joints, wrench, time.monotonic_ns()).q, q)
     joints.put(joint_payload([0.5] * 7))  # a new payload is decoded
-    assert np.allclose(loop._inputs(joints, wrench, time.monotonic_ns()).q, 0.5)
+    assert np.allclose(cache.read(joints, wrench, time.monotonic_ns()).q, 0.5)
+    assert joint_reader.decodes == 2 and wrench_reader.decodes == 1
 
 
-def test_the_inputs_carry_the_joint_states_header_stamp_for_the_velocity_from_positions(loop: ControllerLoop) -> None:
-    joints, wrench = _Latest(), _Latest()
+def test_the_inputs_carry_the_joint_states_header_stamp_for_the_velocity_from_positions() -> None:
+    cache = InputCache()
+    joints, wrench = LatestPayload(), LatestPayload()
     stamp_ns = 1_765_000_000_250_000_000  # the robot's clock, not ours
     joints.put(JointStateCdr(Stamp.from_ns(stamp_ns), "base", list(ARM_JOINTS), [0.0] * 7, [0.0] * 7, []).encode())
     wrench.put(wrench_payload([0.0] * 6))
-    inputs = loop._inputs(joints, wrench, time.monotonic_ns())
+    inputs = cache.read(joints, wrench, time.monotonic_ns())
     assert inputs.joint_sample_ns == stamp_ns and inputs.joint_stamp_ns != stamp_ns
 
 
-def test_a_bad_payload_is_counted_at_every_tick_it_is_all_there_is_as_before_the_cache(loop: ControllerLoop) -> None:
-    joints, wrench = _Latest(), _Latest()
+def test_a_bad_payload_is_counted_at_every_tick_it_is_all_there_is() -> None:
+    cache = InputCache()
+    joints, wrench = LatestPayload(), LatestPayload()
     joints.put(joint_payload([0.0] * 6, names=list(ARM_JOINTS[:6])))  # right_j6 missing
     wrench.put(wrench_payload([0.0] * 6))
-    before = loop.bad_inputs
     for _ in range(3):
-        assert loop._inputs(joints, wrench, time.monotonic_ns()) is None
-    assert loop.bad_inputs == before + 3
+        assert cache.read(joints, wrench, time.monotonic_ns()) is None
+    assert cache.bad == 3
     wrench.put(b"\x00\x01")  # a truncated wrench, after a good joint state
     joints.put(joint_payload([0.0] * 7))
-    assert loop._inputs(joints, wrench, time.monotonic_ns()) is None
-    assert loop.bad_inputs == before + 4
+    assert cache.read(joints, wrench, time.monotonic_ns()) is None
+    assert cache.bad == 4
+    assert cache.read(joints, wrench, time.monotonic_ns(), count_bad=False) is None  # a warm-up's read
+    assert cache.bad == 4
 
 
 class _FakeSample:
@@ -109,7 +154,7 @@ class _Bytes:
 
 def test_the_wrench_latency_is_taken_from_the_attachment_and_a_missing_or_odd_one_is_ignored() -> None:
     hist = LatencyHistogram()
-    latest = _Latest(hist)
+    latest = LatestPayload(hist)
     latest.on_sample(_FakeSample(b"w1", struct.pack("<q", time.monotonic_ns() - 150_000)))
     latest.on_sample(_FakeSample(b"w2", None))
     latest.on_sample(_FakeSample(b"w3", b"\x01\x02"))
@@ -142,7 +187,7 @@ def test_the_status_thread_puts_the_newest_status_with_its_histograms_and_ends_o
             put.append(json.loads(text))
             done.set()
 
-    status = _StatusPublisher(Pub())
+    status = StatusPublisher(Pub())
     h = LatencyHistogram()
     h.add_ns(42_000)
     status.submit({"phase": "engaged", "loop": {"ticks": 7}}, [1.0, 2.0, 300.0], {"lateness_hist": h})
@@ -210,7 +255,7 @@ class _Recorder:
         self.puts.append((time.monotonic_ns(), payload))
 
 
-def _feed(joints: _Latest, wrench: _Latest, rate_hz: float, seconds: float, fed: list[tuple[int, int]],
+def _feed(joints: LatestPayload, wrench: LatestPayload, rate_hz: float, seconds: float, fed: list[tuple[int, int]],
           stop: threading.Event) -> None:
     """Joint states at ``rate_hz`` stamped on the wall clock, as a robot publishes them; ``fed`` gets
     (stamp ns, arrival ns) of each."""
@@ -231,13 +276,13 @@ def _feed(joints: _Latest, wrench: _Latest, rate_hz: float, seconds: float, fed:
 
 def test_on_joint_states_each_tick_computes_on_the_sample_one_period_after_the_last_and_its_command_says_so() -> None:
     loop = ControllerLoop(LoopConfig(ts_s=0.02))
-    joints, wrench, cmd = _Latest(), _Latest(), _Recorder()
+    joints, wrench, cmd = LatestPayload(), LatestPayload(), _Recorder()
     stop = threading.Event()
     fed: list[tuple[int, int]] = []
     feeder = threading.Thread(target=_feed, args=(joints, wrench, 100.0, 2.0, fed, stop))
     feeder.start()
-    status = _StatusPublisher(_Recorder(), inline=True)
-    runner = threading.Thread(target=loop._run_on_samples, args=(joints, wrench, cmd, status, stop, 0.02))
+    status = StatusPublisher(_Recorder(), inline=True)
+    runner = threading.Thread(target=loop.run_ticks, args=(joints, wrench, cmd, status, stop))
     runner.start()
     feeder.join(timeout=10)
     stop.set()
@@ -256,19 +301,19 @@ def test_on_joint_states_each_tick_computes_on_the_sample_one_period_after_the_l
             assert put_ns >= arrival[s]  # computed on a sample that had come
     gaps = np.diff(on_sample) / 1e6
     assert np.median(gaps) == pytest.approx(20.0, abs=1.0)  # every second sample of a 100 Hz stream
-    assert loop.sample_timeouts <= 3
+    assert loop.schedule.sample_timeouts <= 3
 
 
 def test_on_joint_states_the_loop_still_ticks_at_its_period_when_they_stop_coming() -> None:
     loop = ControllerLoop(LoopConfig(ts_s=0.02))
-    joints, wrench, cmd = _Latest(), _Latest(), _Recorder()
+    joints, wrench, cmd = LatestPayload(), LatestPayload(), _Recorder()
     stop = threading.Event()
     _feed(joints, wrench, 100.0, 0.1, [], stop)  # a few, then silence
-    status = _StatusPublisher(_Recorder(), inline=True)
-    runner = threading.Thread(target=loop._run_on_samples, args=(joints, wrench, cmd, status, stop, 0.02))
+    status = StatusPublisher(_Recorder(), inline=True)
+    runner = threading.Thread(target=loop.run_ticks, args=(joints, wrench, cmd, status, stop))
     runner.start()
     time.sleep(1.0)
     stop.set()
     runner.join(timeout=10)
-    assert loop.sample_timeouts >= 20  # ≈ 50 in 1 s, fewer on a loaded machine
-    assert len(cmd.puts) >= loop.sample_timeouts  # each timed-out tick still ran (the law sees stale inputs)
+    assert loop.schedule.sample_timeouts >= 20  # ≈ 50 in 1 s, fewer on a loaded machine
+    assert len(cmd.puts) >= loop.schedule.sample_timeouts  # each timed-out tick still ran (the law sees stale inputs)

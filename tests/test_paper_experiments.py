@@ -27,10 +27,12 @@ def experiment1_accepted(s: dict) -> None:
     assert s["level2_active_frac"] > 0.1  # the hand's force is what moves the tool
 
 
+@pytest.mark.slow  # a whole experiment in lockstep on PyBullet
 def test_experiment1_in_lockstep_holds_roll_and_pitch_covers_half_a_metre_in_x_and_y_and_stops() -> None:
     experiment1_accepted(lockstep("experiment1"))
 
 
+@pytest.mark.slow  # a whole experiment in lockstep on PyBullet
 def test_experiment1_on_the_realistic_plant_holds_roll_and_pitch_within_bound_and_band() -> None:
     """Series-elastic joints, a torque-level servo, encoders and a person's hand: with the encoders'
     velocity roll reached 1.27°; from the positions it holds (README, The controller)."""
@@ -39,12 +41,14 @@ def test_experiment1_on_the_realistic_plant_holds_roll_and_pitch_within_bound_an
     within_bounds(s)
 
 
+@pytest.mark.slow  # a whole experiment in lockstep on PyBullet
 def test_experiment2_on_the_realistic_plant_holds_all_three_angles_within_bound_and_band() -> None:
     s = lockstep("experiment2", "realistic")
     assert set(s["max_dev_deg"]) == {"roll", "pitch", "yaw"} and s["safety_stops"] == []
     within_bounds(s)
 
 
+@pytest.mark.slow  # a whole experiment in lockstep on PyBullet
 def test_experiment2_in_lockstep_pre_positions_to_210_0_0_and_holds_all_three_angles() -> None:
     s = lockstep("experiment2")
     assert set(s["max_dev_deg"]) == {"roll", "pitch", "yaw"}

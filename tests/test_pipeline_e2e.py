@@ -17,6 +17,8 @@ from sim_backend.experiments.launch import free_port, start_emulated_ft, start_e
 from sim_backend.experiments.launch import stop_process as end
 from waiting import wait_for
 
+pytestmark = pytest.mark.usefixtures("compiled_law")  # starts the bridge and the controller as processes
+
 
 def check_recording(path: Path, keys: Keys) -> None:
     """The MCAP file is complete and its CDR channels decode with mcap_ros2, as Foxglove would."""

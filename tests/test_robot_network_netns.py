@@ -37,7 +37,7 @@ from sim_backend.world.scenario import load_scenario
 
 REASON = netns.unavailable()
 pytestmark = [pytest.mark.skipif(REASON is not None, reason=REASON or ""), pytest.mark.netns, pytest.mark.stack,
-              pytest.mark.slow]
+              pytest.mark.slow, pytest.mark.usefixtures("compiled_law")]  # the bridge and the controller as processes
 
 ROBOT, CELL_R, CELL_O, MON = "10.77.1.2", "10.77.1.1", "10.77.2.1", "10.77.2.2"
 ZENOH = 7447

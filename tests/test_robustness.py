@@ -161,6 +161,8 @@ def test_the_heat_map_is_written_for_every_kind_of_cell(tmp_path) -> None:
     assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow  # two lockstep runs on PyBullet, in worker processes
+@pytest.mark.usefixtures("compiled_law")
 def test_two_real_cells_run_in_two_workers_and_the_ideal_one_passes(tmp_path) -> None:
     by_name = {c.name: c for c in matrix()}
     cells = [by_name["ideal plant and hand · push_release"], by_name["velocity noise 3 mrad/s · push_release"]]

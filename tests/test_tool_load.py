@@ -91,6 +91,7 @@ def test_a_wrench_that_reverses_every_tick_does_not_read_as_a_growing_force(orac
             assert status.active_in("level2") == [], k
 
 
+@pytest.mark.slow  # a scenario run on PyBullet
 def test_a_heavy_payload_comes_to_rest_after_the_release_on_the_realistic_plant() -> None:
     """The robustness cell: before, the force row and the 0.75 kg load shook each other at 25 Hz after
     the hand let go, and the tool walked 0.45 m (at rest only after 5.4 s)."""

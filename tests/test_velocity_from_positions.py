@@ -45,6 +45,7 @@ def test_the_reported_velocity_can_still_be_chosen_and_a_misspelt_source_is_refu
         load_config(overrides={"velocity_source": "encoder"})
 
 
+@pytest.mark.slow  # a scenario run on PyBullet
 def test_a_released_tool_stays_within_a_centimetre_per_ten_seconds_on_the_realistic_plant() -> None:
     """With the encoders' differentiated velocity, level 3 chased its noise: the resting tool drew
     15.9 mm per 10 s in this cell; from the positions, 3 mm."""

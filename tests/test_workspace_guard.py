@@ -26,6 +26,8 @@ from controller.robot_model import SawyerModel
 from scenario_runs import play, within_bounds
 
 MODEL = SawyerModel()
+PLANTS = ["kinematic", pytest.param("pybullet", marks=pytest.mark.slow)]
+"""Each scenario on the kinematic plant, and on PyBullet among the slow tests."""
 
 
 def context(q: np.ndarray, dq: np.ndarray | None = None) -> TickContext:
@@ -130,7 +132,7 @@ def shoulder_distance(trace: list) -> np.ndarray:
                      for x in trace])
 
 
-@pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
+@pytest.mark.parametrize("plant", PLANTS)
 def test_pulling_to_the_edge_stops_the_tool_at_the_guard_and_the_orientation_holds(plant: str) -> None:
     s, trace = play("pull_to_edge", plant, profile="ideal")
     within_bounds(s)
@@ -148,7 +150,7 @@ PAPER_LEVELS_2_3 = {"level2.k": [0.05, 0.05], "level3.centring_gain": 0.0}
 """The paper's K2 and no centring term, where the scenario sets the ride's options."""
 
 
-@pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
+@pytest.mark.parametrize("plant", PLANTS)
 def test_without_the_workspace_guard_the_same_pull_loses_the_orientation(plant: str) -> None:
     """Why the guard exists, reproduced without it, on the paper's law. (Roll then went 8.6° out in the
     kinematic loop; with the push held back near the bound it is 1.4° now, 12° in PyBullet. The
@@ -159,6 +161,7 @@ def test_without_the_workspace_guard_the_same_pull_loses_the_orientation(plant: 
     assert shoulder_distance(trace).max() > 0.8  # the elbow straightened
 
 
+@pytest.mark.slow  # two scenario runs on PyBullet
 def test_when_the_orientation_stays_lost_the_safety_layer_stops_instead_of_carrying_on() -> None:
     # Without the workspace guard the pull straightens the elbow and roll goes past its bound, though
     # no longer 2° past it for 0.5 s (the push gives way first): with an allowance of 0.5° for 0.1 s
@@ -170,6 +173,7 @@ def test_when_the_orientation_stays_lost_the_safety_layer_stops_instead_of_carry
     assert s["safety_stops"] == [] and max(s["max_dev_deg"].values()) > 1.5
 
 
+@pytest.mark.slow  # four runs of a long twist, two of them without the guard
 @pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
 def test_twisting_to_the_wrist_limit_stops_right_j6_at_its_margin_and_without_the_guard_it_reaches_the_limit(
         plant: str) -> None:
@@ -186,7 +190,7 @@ def test_twisting_to_the_wrist_limit_stops_right_j6_at_its_margin_and_without_th
     assert max(x.q[6] for x in trace) > upper - math.radians(0.5)  # at the hardware limit
 
 
-@pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
+@pytest.mark.parametrize("plant", PLANTS)
 def test_a_table_fence_is_never_crossed_by_a_downward_push(plant: str) -> None:
     s, trace = play("push_down_on_table", plant, profile="ideal")
     lowest = min(x.position[2] for x in trace)

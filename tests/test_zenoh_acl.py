@@ -32,6 +32,8 @@ from sim_backend.experiments.launch import free_port
 from test_zenoh_topologies import _client, _secure_router
 from waiting import until, wait_for
 
+pytestmark = pytest.mark.usefixtures("compiled_law")  # the bridge daemon runs in this process (cell_harness.Cell)
+
 REPO = Path(__file__).resolve().parents[1]
 KEYS = Keys()
 WILDCARDS = ("cotrans/**", "**", "cotrans/sawyer/*/*")

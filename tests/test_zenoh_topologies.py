@@ -11,12 +11,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import zenoh
 
 from contract.zenoh_io import Keys, ZenohConfig, open_session
 from cell_harness import Cell, command
 from sim_backend.experiments.launch import free_port
 from waiting import until
+
+pytestmark = pytest.mark.usefixtures("compiled_law")  # the bridge daemon runs in this process (cell_harness.Cell)
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from controller.config import ControllerConfig
 from controller.core import CooperativeController, Phase, TickInputs
+from controller.counters import ActivityCounts
 from sim_backend.experiments.results import LevelCounts, RunFacts, constrained_angles
 from sim_backend.world.physics import SawyerWorld, WorldConfig, is_moving, world_config_for
 from sim_backend.world.scenario import Scenario, ScenarioRunner
@@ -54,7 +55,7 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
     runner = ScenarioRunner(scenario)
     ctrl = CooperativeController(config)
     steps_per_tick = max(1, int(round(config.ts_s / w.dt)))
-    counts = LevelCounts()
+    counts = ActivityCounts()  # the levels while the hand holds on, as the controller process counts them
     stops: list[str] = []
     trace: list[TraceSample] = []
     bias = w.wrench.copy()  # the controller biases the sensor before engaging; nobody holds the handle yet
@@ -63,7 +64,6 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
     done_at: float | None = None
     wall0 = time.perf_counter()
     compute: list[float] = []
-    guard_ticks: dict[str, int] = {}
     v_allowed = ctrl.velocity_limit
     max_ratio = 0.0
     try:
@@ -81,12 +81,7 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
             if status.stop is not None and (not stops or status.stop_count > len(stops)):
                 stops.append(status.stop.code)
             last_phase = status.phase
-            if runner.grasped:
-                counts.ticks += 1
-                counts.level1 += bool(status.active_in("level1"))
-                counts.level2 += bool(status.active_in("level2"))
-            for name in status.active_in("guard"):
-                guard_ticks[name] = guard_ticks.get(name, 0) + 1
+            counts.count(status, in_window=runner.grasped)
             max_ratio = max(max_ratio, float(np.max(np.abs(dq_cmd) / v_allowed)))
             w.set_command(dq_cmd)
             commanded = status.phase is Phase.ENGAGED
@@ -103,10 +98,11 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
         wall = time.perf_counter() - wall0
         band = _band_deg(ctrl, config)
         c = np.asarray(compute)
-        facts = RunFacts(constrained=constrained_angles(config), band_deg=band, counts=counts, safety_stops=stops,
+        facts = RunFacts(constrained=constrained_angles(config), band_deg=band,
+                         counts=LevelCounts(counts.ticks, counts.level1, counts.level2), safety_stops=stops,
                          missed_ticks=0,
                          loop={"tick_median_us": float(np.median(c)), "tick_p99_us": float(np.percentile(c, 99))},
-                         guard_active_s={k: n * config.ts_s for k, n in guard_ticks.items()}, max_command_ratio=max_ratio)
+                         guard_active_s=counts.guard_active_s(config.ts_s), max_command_ratio=max_ratio)
         return LockstepResult(trace, facts, w.time_s, wall, runner.settle_timeouts)
     finally:
         w.close()
