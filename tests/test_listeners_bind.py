@@ -29,7 +29,8 @@ from sim_backend.devices.emulator import EmulatorSettings
 from sim_backend.experiments.launch import cli_process, free_port, start_emulator, stop_process
 from waiting import wait_for
 
-pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads Linux's /proc socket tables")
+pytestmark = [pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads Linux's /proc socket tables"),
+              pytest.mark.usefixtures("compiled_law")]  # starts the bridge and the controller as processes
 
 TCP_LISTEN = "0A"
 """The LISTEN state in /proc/net/tcp."""
