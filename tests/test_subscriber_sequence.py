@@ -20,7 +20,7 @@ def test_repeats_and_late_messages_are_dropped_and_counted_and_gaps_are_counted_
     seen: list[int] = []
     sub = _subscriber(seen)
     for seq in (1, 2, 2, 5, 4, 6, 6, 7):
-        sub._deliver(_body(seq))
+        sub.deliver(_body(seq))
     assert seen == [1, 2, 5, 6, 7]
     s = sub.stats
     assert (s.gaps, s.duplicates, s.out_of_order, s.seq_restarts) == (2, 2, 1, 0)
@@ -31,7 +31,7 @@ def test_unsequenced_messages_are_always_delivered() -> None:
     seen: list[int] = []
     sub = _subscriber(seen)
     for seq in (0, 0, 0, 3, 0, 4):
-        sub._deliver(_body(seq))
+        sub.deliver(_body(seq))
     assert seen == [0, 0, 0, 3, 0, 4]
     assert (sub.stats.duplicates, sub.stats.out_of_order, sub.stats.gaps) == (0, 0, 0)
 
@@ -40,7 +40,7 @@ def test_a_publisher_that_starts_over_is_followed_not_dropped() -> None:
     seen: list[int] = []
     sub = _subscriber(seen)
     for seq in (5000, 5001, 1, 2, 500_000, 500_001):
-        sub._deliver(_body(seq))
+        sub.deliver(_body(seq))
     assert seen == [5000, 5001, 1, 2, 500_000, 500_001]
     assert sub.stats.seq_restarts == 2 and sub.stats.gaps == 0
 
@@ -49,9 +49,9 @@ def test_a_corrupted_jump_ahead_is_taken_back_when_the_stream_goes_on_behind_it(
     seen: list[int] = []
     sub = _subscriber(seen)
     for seq in (10, 11, 11 + 512, 12, 13, 14):  # bit 9 flipped in the third message's seq
-        sub._deliver(_body(seq))
+        sub.deliver(_body(seq))
     assert seen == [10, 11, 523, 12, 13, 14]  # nothing good dropped as "late"
     assert (sub.stats.gaps, sub.stats.out_of_order, sub.stats.seq_restarts) == (0, 0, 1)
     for seq in (15, 40, 41):  # a real loss of 24 is still a loss
-        sub._deliver(_body(seq))
+        sub.deliver(_body(seq))
     assert sub.stats.gaps == 24 and seen[-2:] == [40, 41]

@@ -306,9 +306,9 @@ class Subscriber:
 
     def _receive(self, body: bytes) -> None:
         if self._tap is None:
-            self._deliver(body)
+            self.deliver(body)
         else:
-            self._tap(body, self._deliver)
+            self._tap(body, self.deliver)
 
     def _in_sequence(self, seq: int) -> bool:
         """Count gaps; drop (and count) repeats and late messages (:mod:`drivers.sequence`). seq 0 is
@@ -321,7 +321,11 @@ class Subscriber:
             track.lost, track.duplicates, track.late, track.resyncs
         return ok
 
-    def _deliver(self, body: bytes) -> None:
+    def deliver(self, body: bytes) -> None:
+        """Take one message body as it came off the wire (a TCPROS frame's, or a whole UDPROS
+        message's), after the emulator's tap if any: counted, decoded, checked against the sequence
+        (:meth:`_in_sequence`) and handed to the callback with its arrival (monotonic ns). A body
+        that does not decode is counted in ``stats.bad_frames``, never raised."""
         t_ns = time.monotonic_ns()
         stats = self.stats
         stats.received += 1
