@@ -8,6 +8,11 @@ which acts only on the constraints that are violated (pos(φ) = 1) and leaves ev
 the degree of freedom it would use, to lower-priority tasks. The constraint functions are the
 modified ones of (19), φ = σ + K·σ̇, which approach the original boundary σ = 0 with the first-order
 pole −1/K.
+
+These are the paper's pieces in numpy, one per equation, as the test oracle (``tests/oracle/``)
+states the law with them. The law's own eq. (21) is :func:`controller.law.adaptive_gain.adapt_gain`,
+compiled, which the §6 DC-motor study runs; ``tests/test_smc.py`` checks the two agree bit for bit.
+:func:`chattering_bound` is the face's and the lockstep runs' eq. (20).
 """
 
 from __future__ import annotations
