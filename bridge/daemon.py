@@ -202,10 +202,10 @@ class BridgeDaemon:
 
     # --- inputs --------------------------------------------------------------------------------------
 
-    def _on_wrench(self, s: Sample, now: float | None = None) -> None:
+    def on_wrench(self, s: Sample, now: float | None = None) -> None:
         """Every record, on the Net F/T client's receive thread (``sensor.receive_thread``; else the
         event loop): the force watchdog sees it, and it joins the newest records the next put averages
-        (``sensor.average_records``). The put itself comes with the next joint state (:meth:`_on_arm`)
+        (``sensor.average_records``). The put itself comes with the next joint state (:meth:`on_arm`)
         or, while there are none, at ``sensor.publish_rate_hz``; with ``sensor.receive_period_s`` at the
         end of the drain (:meth:`_on_wrench_batch`). ``now``: the monotonic time (s), for tests; the
         clock's by default."""
@@ -238,7 +238,7 @@ class BridgeDaemon:
         self.out.wrench.put(msg.encode(), attachment=struct.pack("<q", t_ns))
         self.wrench_put_hist.add_ns(time.monotonic_ns() - t_ns)
 
-    def _on_arm(self, arm: ArmState) -> None:
+    def on_arm(self, arm: ArmState) -> None:
         """Each joint state: the wrench first (``sensor.with_joint_states``), then the state, so that a
         controller woken by the state finds the wrench of the same instant already there."""
         now = time.monotonic()
@@ -251,12 +251,12 @@ class BridgeDaemon:
                                                             arm.velocity.tolist(), arm.effort.tolist()))
 
     def _on_cmd_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh's callback thread: stamp the arrival and forward the command (:meth:`_on_cmd`)."""
+        """Zenoh's callback thread: stamp the arrival and forward the command (:meth:`on_cmd`)."""
         now = time.monotonic_ns()
         sent_ns = _attachment_ns(sample)
         if sent_ns is not None:
             self.cmd_delivery_hist.add_ns(now - sent_ns)
-        self._on_cmd(sample.payload.to_bytes(), sent_ns, now)
+        self.on_cmd(sample.payload.to_bytes(), sent_ns, now)
 
     @property
     def stop_reason(self) -> dict[str, Any] | None:
@@ -267,7 +267,7 @@ class BridgeDaemon:
     def stops(self) -> int:
         return self.latch.stops
 
-    def _on_cmd(self, payload: bytes, sent_ns: int | None = None, received_ns: int | None = None) -> None:
+    def on_cmd(self, payload: bytes, sent_ns: int | None = None, received_ns: int | None = None) -> None:
         """One command (JointState CDR, velocity by name, rad/s), on whichever thread it arrived: decoded,
         checked, and forwarded through the clamps now unless the bridge is stopped or waiting.
         ``sent_ns``: the controller's put and ``received_ns`` this process's receipt (monotonic ns)."""
@@ -361,7 +361,7 @@ class BridgeDaemon:
         q, J = self._tool_jacobian(link.arm)
         self._send(link, self.safety.limit(self.sent, self.cmd, q, J), self.cmd_stamp)
 
-    def _step(self, link: SawyerLink) -> None:
+    def step(self, link: SawyerLink) -> None:
         """The periodic watchdog: latch a stop; ramp to zero while stopped or stale."""
         with self._lock:
             self._step_locked(link)
@@ -471,7 +471,7 @@ class BridgeDaemon:
             reset_q = session.declare_queryable(self.keys.bridge_reset,
                                                 lambda q: loop.call_soon_threadsafe(self._on_reset_query, q))
             link = SawyerLink(cfg.robot.master_uri, cfg.robot.advertise_host, prefer_udp=cfg.robot.prefer_udp,
-                              on_arm=self._on_arm, bind_host=cfg.robot.bind_host or None)
+                              on_arm=self.on_arm, bind_host=cfg.robot.bind_host or None)
             if cfg.gc_freeze:  # before the inputs flow: a full collection first would stall them (≈ 0.3 s)
                 gc.freeze()
             await ft.start()
@@ -503,7 +503,7 @@ class BridgeDaemon:
         override = Calibration(s.counts_per_force, s.counts_per_torque, s.force_unit, s.torque_unit) \
             if s.counts_per_force > 0 else None
         cal = await asyncio.to_thread(resolve_calibration, s.host, s.http_port, override)
-        return NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self._on_wrench,
+        return NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self.on_wrench,
                            drain_period_s=s.receive_period_s,
                            on_batch=self._on_wrench_batch if self._batched else None,
                            bind_host=s.bind_host or None, receive_thread=s.receive_thread)
@@ -545,7 +545,7 @@ class BridgeDaemon:
         """The watchdog's step every ``watchdog.period_s`` and the reports at 10 Hz, until ``stop``."""
         next_report = 0.0
         while not stop.is_set():
-            self._step(link)
+            self.step(link)
             now = time.monotonic()
             if now >= next_report:
                 next_report = now + 0.1

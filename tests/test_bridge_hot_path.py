@@ -49,7 +49,7 @@ def daemon(**sensor) -> BridgeDaemon:
 
 def test_on_wrench_puts_through_the_limit_and_counts_datagram_to_put() -> None:
     d = daemon(publish_rate_hz=1000.0)
-    d._on_wrench(Sample(time.monotonic_ns(), 1, 1, 0, (3.0, 4.0, 0.0, 0.0, 0.0, 0.0)))
+    d.on_wrench(Sample(time.monotonic_ns(), 1, 1, 0, (3.0, 4.0, 0.0, 0.0, 0.0, 0.0)))
     assert d.out.wrench.n == 1 and d.seen.force_n == pytest.approx(5.0) and d.wrench_put_hist.n == 1
 
 
@@ -75,7 +75,7 @@ def test_a_forwarded_command_is_clamped_as_before_and_its_latency_recorded() -> 
     d.seen.token(True)
     payload = JointStateCdr(Stamp.from_ns(time.time_ns()), "", list(ARM_JOINTS), [], [5.0] * 7, []).encode()
     now = time.monotonic_ns()
-    d._on_cmd(payload, now - 200_000, now - 50_000)
+    d.on_cmd(payload, now - 200_000, now - 50_000)
     assert len(link.sent) == 1
     assert (np.abs(link.sent[0]) <= d.safety.v_max + 1e-12).all() and (np.abs(link.sent[0]) < 5.0).all()
     assert d.cmd_latency_hist.n == 1 and d.cmd_handoff_hist.n == 1
@@ -113,7 +113,7 @@ def test_each_wrench_put_is_the_mean_of_the_newest_records() -> None:
     d.out.wrench.put = lambda payload, attachment: puts.append(
         (struct.unpack("<q", attachment)[0], WrenchStamped.decode(payload).force[0]))
     for k in range(40):  # 40 ms of a 1 kHz stream whose force x is k
-        d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-3)
+        d.on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-3)
     assert d.seen.force_n == pytest.approx(39.0)  # the force watchdog sees every record
     assert 8 <= len(puts) <= 10  # 200 Hz, plus the bucket's burst
     for k, force in puts:  # the attachment is the newest record's arrival: here its index
@@ -125,7 +125,7 @@ def test_a_zero_publish_rate_puts_every_record_as_it_is() -> None:
     forces: list[float] = []
     d.out.wrench.put = lambda payload, attachment: forces.append(WrenchStamped.decode(payload).force[0])
     for k in range(10):
-        d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-4)
+        d.on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-4)
     assert forces == [float(k) for k in range(10)]
 
 
@@ -136,7 +136,7 @@ def test_with_a_receive_period_the_put_waits_for_the_end_of_the_drain_and_carrie
         (struct.unpack("<q", attachment)[0], WrenchStamped.decode(payload).force[0]))
     for drain in range(4):  # four drains of five records (1 kHz read every 5 ms); force x = record index
         for k in range(drain * 5, drain * 5 + 5):
-            d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-3)
+            d.on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-3)
         assert len(puts) == drain  # nothing is put inside a drain
         d._on_wrench_batch(now=100.0 + (drain * 5 + 4) * 1e-3)
     assert [k for k, _ in puts] == [4, 9, 14, 19]  # each put carries its drain's newest record
@@ -172,22 +172,22 @@ def test_commands_forwarded_from_another_thread_never_overlap_the_watchdog_and_s
     def commands() -> None:  # as Zenoh's callback thread
         while not stop.is_set():
             d.seen.wrench_t = d.seen.arm_t = time.monotonic()
-            d._on_cmd(payload)
+            d.on_cmd(payload)
 
     thread = threading.Thread(target=commands)
     thread.start()
     try:
         deadline = time.monotonic() + 5.0
         while len(link.sent) < 50 and time.monotonic() < deadline:
-            d._step(link)
+            d.step(link)
             time.sleep(0.001)
         assert len(link.sent) >= 50 and d.latch.stop is None
         d.seen.force_n = 1e3  # over the force limit: the next step latches a stop
-        d._step(link)
+        d.step(link)
         assert d.latch.stop is not None
         at_stop = len(link.sent)
         for _ in range(20):
-            d._step(link)
+            d.step(link)
     finally:
         stop.set()
         thread.join(timeout=5.0)
@@ -204,15 +204,15 @@ def test_with_joint_states_the_wrench_goes_out_just_before_each_of_them_and_the_
     d.out.joint_states.put = lambda payload: order.append(("joints", 0.0))
     arm = ArmState(0, time.time(), np.zeros(7), np.zeros(7), np.zeros(7))
     for k in range(30):  # 30 ms of 1 kHz records, a joint state every 10 ms
-        d._on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)))
+        d.on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)))
         if k % 10 == 9:
-            d._on_arm(arm)
+            d.on_arm(arm)
     kinds = [kind for kind, _ in order]
     assert kinds[-6:] == ["wrench", "joints"] * 3  # no rate-paced put in between
     assert [f for kind, f in order if kind == "wrench"][-3:] == pytest.approx([8.5, 18.5, 28.5])  # the newest two
     d._joint_states_until = 0.0  # the robot fell silent three of its periods ago
     before = len(order)
-    d._on_wrench(Sample(30, 31, 31, 0, (30.0, 0.0, 0.0, 0.0, 0.0, 0.0)), now=time.monotonic() + 1.0)
+    d.on_wrench(Sample(30, 31, 31, 0, (30.0, 0.0, 0.0, 0.0, 0.0, 0.0)), now=time.monotonic() + 1.0)
     assert order[before:] == [("wrench", pytest.approx(29.5))]
 
 
@@ -225,7 +225,7 @@ def test_a_forwarded_command_carries_the_stamp_of_the_joint_state_it_was_compute
     stamp_ns = 1_765_000_000_123_000_000
     cmd = JointStateCdr(Stamp.from_ns(stamp_ns), "", list(ARM_JOINTS), [], [0.01] * 7, []).encode()
     d.cmd = None
-    d._on_cmd(cmd)
+    d.on_cmd(cmd)
     assert d.cmd_stamp == pytest.approx(stamp_ns * 1e-9)
     with d._lock:
         d._forward(link)
@@ -271,11 +271,11 @@ def test_a_silent_sensor_is_not_put_again_with_each_joint_state() -> None:
     puts: list[float] = []
     d.out.wrench.put = lambda payload, attachment: puts.append(WrenchStamped.decode(payload).force[0])
     arm = ArmState(0, time.time(), np.zeros(7), np.zeros(7), np.zeros(7))
-    d._on_wrench(Sample(0, 1, 1, 0, (5.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
-    d._on_arm(arm)
+    d.on_wrench(Sample(0, 1, 1, 0, (5.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
+    d.on_arm(arm)
     before = len(puts)
     for _ in range(5):  # the robot goes on, the sensor has gone quiet
-        d._on_arm(arm)
+        d.on_arm(arm)
     assert len(puts) == before  # so the controller's wrench ages, and its stale-input stop can act
 
 

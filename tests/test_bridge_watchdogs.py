@@ -171,7 +171,7 @@ def test_a_reset_with_nothing_latched_says_so_and_changes_nothing() -> None:
             await until(lambda: cell.daemon.sent[0] > 0.15, 5, "commands to be forwarded")
             d = cell.daemon
             reply = await d.reset()
-            d._step(d.link)  # the watchdog at once, before the next command can land
+            d.step(d.link)  # the watchdog at once, before the next command can land
             assert (reply.ok, reply.state, reply.reason) == (True, "engaged", "nothing was latched")
             await asyncio.sleep(0.5)
             assert cell.daemon.latch.stops == 0 and cell.daemon.latch.state == "engaged"
