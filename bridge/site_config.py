@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 from contract.addresses import check_bind_host, check_zenoh_listeners, loopback_cannot_reach
 from contract.errors import ConfigError
+from contract.settings import section
 from contract.zenoh_io import ZenohConfig
 from contract.limits import SafetyLimits
 
@@ -57,8 +58,8 @@ class SensorConfig:
     wake-ups at high RDT rates, for up to this much more latency. Arrival times stay the kernel's."""
     receive_thread: bool = True
     """Receive RDT on a thread of its own (blocking receive, the records handled there; the event
-    loop does not wake per datagram): about half the CPU of the event loop's reader at 1–7 kHz.
-    False: the event loop receives (``loop.add_reader``)."""
+    loop does not wake per datagram), which costs less CPU than the event loop's reader
+    (``docs/performance.md``, the receive thread). False: the event loop receives (``loop.add_reader``)."""
 
     def validate(self) -> None:
         for name in ("rdt_port", "http_port"):
@@ -134,7 +135,8 @@ class WatchdogConfig(SafetyLimits):
     period_s: float = 0.02
     """How often the watchdogs are evaluated and, while stopped or stale, a stop-ramp step is sent (s).
     Commands are forwarded as they arrive, not on this period. 20 ms is the controller's Tₛ, so a stop
-    ramps at the rate the robot gets commands; at 5 ms the wake-ups alone cost the daemon 2.7 % of a core."""
+    ramps at the rate the robot gets commands; a shorter period costs the daemon a wake-up each
+    (``docs/performance.md`` measured it at 5 ms)."""
 
     def validate(self) -> None:
         super().validate()
@@ -167,10 +169,12 @@ class SiteConfig:
     """Move everything allocated during start-up out of the garbage collector's reach before the
     inputs start (``gc.freeze()``, without a collection first: that would be the stall itself). A full
     collection then scans only what came after: a process that has imported Pinocchio, Zenoh and the
-    compiled control law (and compiled it, on a fresh install) can otherwise stall its event loop for a
-    third of a second, longer than the wrench watchdog."""
+    compiled control law (and compiled it, on a fresh install) can otherwise stall its event loop for
+    longer than the wrench watchdog (``docs/performance.md``)."""
 
     def validate(self) -> None:
+        """The top-level fields and the Zenoh listeners; each section validates itself first (the loader,
+        :func:`contract.settings.validate_settings`)."""
         if not 0 <= self.rt_priority <= 99:
             raise ConfigError("rt_priority", f"must be 0 (off) or a SCHED_FIFO priority 1–99, got {self.rt_priority}")
         if any(c < 0 for c in self.cpu_affinity):
@@ -178,12 +182,5 @@ class SiteConfig:
         if not (self.gil_switch_interval_s == 0 or 1e-5 <= self.gil_switch_interval_s <= 0.1):
             raise ConfigError("gil_switch_interval_s",
                               f"must be 0 (Python's default) or 1e-5–0.1 s, got {self.gil_switch_interval_s}")
-        for name in ("sensor", "robot", "watchdog", "zenoh"):
-            try:
-                getattr(self, name).validate()
-            except ConfigError as exc:
-                raise ConfigError(f"{name}.{exc.field}", exc.problem) from None
-        try:
+        with section("zenoh"):
             check_zenoh_listeners(self.zenoh)
-        except ConfigError as exc:
-            raise ConfigError(f"zenoh.{exc.field}", exc.problem) from None

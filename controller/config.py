@@ -355,8 +355,8 @@ class ControllerConfig:
     """Where that measured velocity comes from. ``position`` (not in the paper): the difference of
     successive joint-position samples over their header stamps, a mean over the sample interval; an
     encoder's positions are fine (Sawyer: ≈ 12 µrad) where its differentiated velocity is noisy, and
-    on the realistic plant that noise, chased by level 3, moved the resting tool 15 mm per 10 s
-    (3 mm with ``position``). ``reported``: the velocity field the robot sends, as the paper uses it.
+    on the realistic plant that noise, chased by level 3, moved the resting tool (``docs/robustness.md``
+    has the travel with either source). ``reported``: the velocity field the robot sends, as the paper uses it.
     A sample without a usable stamp (the same stamp with new positions, a gap over 0.1 s, the first
     one) falls back to the reported velocity; one within 4 ms of the last keeps the last velocity."""
     tool: ToolConfig = field(default_factory=ToolConfig)
@@ -369,6 +369,8 @@ class ControllerConfig:
     preposition: PrepositionConfig = field(default_factory=PrepositionConfig)
 
     def validate(self) -> None:
+        """The top-level fields and the sections' relations; each section validates itself first
+        (:func:`contract.settings.validate_settings`, which :func:`load_config` runs)."""
         _positive("ts_s", self.ts_s)
         if not 0.0 < self.rank_tolerance < 1.0:
             raise ConfigError("rank_tolerance", f"must be in (0, 1), got {self.rank_tolerance}")
@@ -376,12 +378,6 @@ class ControllerConfig:
         _non_negative("velocity_filter_hz", self.velocity_filter_hz)
         if self.velocity_source not in VELOCITY_SOURCES:
             raise ConfigError("velocity_source", f"must be one of {VELOCITY_SOURCES}, got {self.velocity_source!r}")
-        for name in ("tool", "guard", "level1", "level2", "level3", "level4", "safety", "preposition"):
-            section = getattr(self, name)
-            try:
-                section.validate()
-            except ConfigError as exc:
-                raise ConfigError(f"{name}.{exc.field}", exc.problem) from None
         if "yaw" in self.level1.axes and self.level2.guide_yaw:
             raise ConfigError(
                 "level2.guide_yaw",

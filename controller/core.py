@@ -25,6 +25,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from contract.settings import validate_settings
 from contract.stop_codes import StopCode
 from controller.config import ControllerConfig, default_config
 from controller.errors import InputError
@@ -237,7 +238,7 @@ class CooperativeController:
 
     def __init__(self, config: ControllerConfig | None = None, model: SawyerModel | None = None) -> None:
         self.config = config if config is not None else default_config()
-        self.config.validate()
+        validate_settings(self.config)
         self.model = model if model is not None else build_model(self.config)
         self.ts = self.config.ts_s
         self.n = self.model.nq

@@ -143,10 +143,6 @@ class LoopConfig:
         if not (self.gil_switch_interval_s == 0 or 1e-5 <= self.gil_switch_interval_s <= 0.1):
             raise ConfigError("gil_switch_interval_s",
                               f"must be 0 (Python's default) or 1e-5–0.1 s, got {self.gil_switch_interval_s}")
-        try:
-            self.zenoh.validate()
-        except ConfigError as exc:
-            raise ConfigError(f"zenoh.{exc.field}", exc.problem) from None
 
 
 STATUS_INLINE_MIN_PERIOD_S = 0.01

@@ -139,11 +139,11 @@ def test_every_shipped_scenario_parses_and_the_issue_names_are_there() -> None:
 
 @pytest.mark.parametrize("doc, words", [
     ({"steps": [{"action": "jump"}]}, "action must be one of"),
-    ({"steps": [{"action": "move", "by_m": [1, 2]}]}, "by_m must be three numbers"),
-    ({"steps": [{"action": "move", "speed": 1}]}, "unknown field"),
+    ({"steps": [{"action": "move", "by_m": [1, 2]}]}, r"steps\[0\]\.by_m must have 3 entries"),
+    ({"steps": [{"action": "move", "speed": 1}]}, r"steps\[0\]\.speed is not a field of Step"),
     ({"steps": [{"action": "move", "speed_mps": -1}]}, "must be positive"),
     ({"steps": []}, "at least one"),
-    ({"steps": [{"action": "dwell"}], "colour": "red"}, "unknown field 'colour'"),
+    ({"steps": [{"action": "dwell"}], "colour": "red"}, "colour is not a field of Scenario"),
     ({"steps": [{"action": "dwell"}], "disturbances": {"wind": 1}}, "disturbances"),
     ({"steps": [{"action": "dwell"}], "operator_damping_n_s_m": -3}, "operator_damping_n_s_m"),
 ])

@@ -647,7 +647,7 @@ def _accepted_scenario(sc: Scenario) -> None:
         assert step.speed_mps > 0 and step.accel_mps2 > 0 and step.seconds >= 0 and step.still_s >= 0
         assert all(isinstance(x, float) for x in (*step.by_m, step.speed_mps, step.accel_mps2, step.turn_deg))
     assert sc.start_q is None or (len(sc.start_q) == 7 and all(isinstance(x, float) for x in sc.start_q))
-    for k, v in sc.disturbances.items():
+    for k, v in sc.disturbances.overrides().items():
         assert (len(v) == 7) if k == "bias_rad_s" else (isinstance(v, float) and v >= 0)
 
 
@@ -804,8 +804,8 @@ def test_a_scenario_file_that_is_not_utf8_or_has_a_huge_integer_is_a_scenario_er
 
 
 @pytest.mark.parametrize(("doc", "words"), [
-    ({"steps": [1]}, "a step is a table"),
-    ({"steps": [""]}, "a step is a table"),
+    ({"steps": [1]}, r"steps\[0\] must be a table"),
+    ({"steps": [""]}, r"steps\[0\] must be a table"),
     ({"steps": [{"action": "dwell", "seconds": 10**400}]}, "too large for a float"),
     ({"steps": [{"action": "move", "by_m": [10**400, 0, 0]}]}, r"by_m\[0\] must be a finite number"),
     ({"steps": [{"action": "move", "by_m": [math.nan, 0, 0]}]}, r"by_m\[0\] must be a finite number"),

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from contract.errors import ConfigError
-from sim_backend.world.hand import Hand, HandConfigError, OperatorConfig
+from contract.settings import validate_settings
+from sim_backend.world.hand import Hand, OperatorConfig
 
 DT = 1e-3
 R0 = np.eye(3)
@@ -165,18 +166,24 @@ def test_letting_go_applies_nothing() -> None:
     ({"tremor_band_hz": (12.0, 8.0)}, "tremor_band_hz", "0 < low < high"),
 ])
 def test_a_bad_operator_config_is_refused_by_validate_naming_the_field(fields: dict, field: str, words: str) -> None:
-    op = OperatorConfig(**fields)  # a dataclass is built as given; validate() checks it, as every settings class
+    from sim_backend.world.physics import WorldConfig
+
+    op = OperatorConfig(**fields)  # a dataclass is built as given; the settings' validation checks it, as every one
     with pytest.raises(ConfigError, match=words) as err:
-        op.validate()
-    assert err.value.field == f"operator.{field}" and isinstance(err.value, HandConfigError)
+        validate_settings(op)
+    assert err.value.field == field
+    with pytest.raises(ConfigError, match=words) as err:
+        validate_settings(WorldConfig(operator=op))
+    assert err.value.field == f"operator.{field}"  # in a world, named from its table
     with pytest.raises(ConfigError):
         Hand().pull(op, ZERO, ZERO, R0, ZERO)  # and the hand refuses to use it
 
 
 def test_a_tremor_band_beyond_the_physics_nyquist_frequency_is_refused() -> None:
     hand = Hand(dt_s=0.01)
-    with pytest.raises(HandConfigError, match="Nyquist"):
+    with pytest.raises(ConfigError, match="Nyquist") as err:
         hand.pull(OperatorConfig(tremor_band_hz=(40.0, 60.0)), ZERO, ZERO, R0, ZERO)
+    assert err.value.field == "tremor_band_hz"
 
 
 def test_the_kinematic_world_seeds_its_hand_from_the_world_and_a_run_repeats_exactly() -> None:

@@ -121,7 +121,7 @@ def test_the_quick_subset_is_small_and_has_an_ideal_cell() -> None:
 
 def test_an_override_naming_no_worldconfig_field_is_refused_by_name() -> None:
     assert missing_field(WorldConfig, "velocity_loop.noise_rad_s") == ""
-    assert "has no field 'noise'" in missing_field(WorldConfig, "velocity_loop.noise")
+    assert "'velocity_loop.noise': is not a field of VelocityLoopConfig" in missing_field(WorldConfig, "velocity_loop.noise")
     with pytest.raises(RobustnessError, match=r"'velocity_loop.wobble'.*VelocityLoopConfig|velocity_loop has no field 'wobble'"):
         world_for(Cell("bad", "", "push_release", world=(("velocity_loop.wobble", 1.0),)))
     with pytest.raises(RobustnessError, match="noise_rad_s"):

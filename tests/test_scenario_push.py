@@ -63,16 +63,16 @@ def test_the_push_fields_are_read_as_written() -> None:
 
 
 @pytest.mark.parametrize("steps, words", [
-    ([{"action": "grasp"}, {"action": "push", "force_n": [1, 2], "seconds": 1}], "force_n must be three numbers"),
-    ([{"action": "grasp"}, {"action": "push", "force_n": [1, "x", 0], "seconds": 1}], r"force_n\[1\] must be a number"),
-    ([{"action": "grasp"}, {"action": "push", "torque_nm": True, "seconds": 1}], "torque_nm must be a number"),
-    ([{"action": "grasp"}, {"action": "push", "force_n": [1, 0, 0]}], "needs seconds > 0"),
-    ([{"action": "grasp"}, {"action": "push", "seconds": 1, "ramp_s": 2}], "ramp_s must be between 0"),
-    ([{"action": "grasp"}, {"action": "push", "seconds": 1, "ramp_s": -0.1}], "ramp_s must be between 0"),
-    ([{"action": "push", "force_n": [1, 0, 0], "seconds": 1}], "push needs the hand on the handle"),
-    ([{"action": "grasp"}, {"action": "release"}, {"action": "push", "seconds": 1}], "push needs the hand on the handle"),
-    ([{"action": "move", "by_m": [0.1, 0, 0], "force_n": [1, 0, 0]}], "force_n only apply to a push"),
-    ([{"action": "dwell", "seconds": 1, "torque_nm": 0.3}], "torque_nm only apply to a push"),
+    ([{"action": "grasp"}, {"action": "push", "force_n": [1, 2], "seconds": 1}], r"bad.toml: steps\[1\]\.force_n must have 3 entries"),
+    ([{"action": "grasp"}, {"action": "push", "force_n": [1, "x", 0], "seconds": 1}], r"steps\[1\]\.force_n\[1\] must be a number"),
+    ([{"action": "grasp"}, {"action": "push", "torque_nm": True, "seconds": 1}], r"steps\[1\]\.torque_nm must be a number"),
+    ([{"action": "grasp"}, {"action": "push", "force_n": [1, 0, 0]}], r"steps\[1\]\.seconds must be > 0 in a push"),
+    ([{"action": "grasp"}, {"action": "push", "seconds": 1, "ramp_s": 2}], r"steps\[1\]\.ramp_s must be between 0"),
+    ([{"action": "grasp"}, {"action": "push", "seconds": 1, "ramp_s": -0.1}], r"steps\[1\]\.ramp_s must be between 0"),
+    ([{"action": "push", "force_n": [1, 0, 0], "seconds": 1}], r"steps\[0\] pushes, but a push needs the hand on the handle"),
+    ([{"action": "grasp"}, {"action": "release"}, {"action": "push", "seconds": 1}], r"steps\[2\] pushes, but a push needs the hand on the handle"),
+    ([{"action": "move", "by_m": [0.1, 0, 0], "force_n": [1, 0, 0]}], r"steps\[0\]\.force_n only applies to a push"),
+    ([{"action": "dwell", "seconds": 1, "torque_nm": 0.3}], r"steps\[0\]\.torque_nm only applies to a push"),
 ])
 def test_a_bad_push_is_refused_naming_the_field(steps: list, words: str) -> None:
     with pytest.raises(ScenarioError, match=words):

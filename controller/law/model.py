@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from contract.errors import ConfigError
+from contract.settings import validate_settings
 from controller.config import AXES, ControllerConfig
 from controller.law.limits import limits_array
 from controller.law.records import (
@@ -76,7 +77,7 @@ def build_law_model(config: ControllerConfig, model: SawyerModel) -> LawModel:
         ConfigError: the configuration asks for more than the law's fixed sizes take, or the chain
             is not a serial chain of seven revolute joints about x, y or z with the tool on the last.
     """
-    config.validate()
+    validate_settings(config)
     M = new_record(MODEL)
     p = M[0]
     pack_chain(p, model)

@@ -82,6 +82,7 @@ class EmulatorSettings:
     RLIMIT_RTPRIO, else a warning and the normal scheduler."""
 
     def validate(self) -> None:
+        """The emulator's own fields and its Zenoh listeners; ``zenoh`` validates itself first (the loader)."""
         from contract.errors import ConfigError
 
         if not 0 <= self.rt_priority <= 99:
@@ -101,13 +102,11 @@ class EmulatorSettings:
             except FaultSpecError as exc:
                 raise ConfigError("faults", str(exc)) from None
         from contract.addresses import check_bind_host, check_zenoh_listeners
+        from contract.settings import section
 
         check_bind_host("host", self.host)
-        try:
-            self.zenoh.validate()
+        with section("zenoh"):
             check_zenoh_listeners(self.zenoh)
-        except ConfigError as exc:
-            raise ConfigError(f"zenoh.{exc.field}", exc.problem) from None
 
 
 ENDPOINTS = ("netft", "robot", "master")

@@ -31,7 +31,6 @@ have yet is kept in the table as *unavailable*, with the reason, and never run.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import multiprocessing
@@ -215,66 +214,38 @@ def select(cells: list[Cell], only: str) -> list[Cell]:
 
 
 def missing_field(cls: type, dotted: str) -> str:
-    """Why ``dotted`` is not a field path of the dataclass ``cls`` ("" when it is)."""
-    node: Any = cls
-    parts = dotted.split(".")
-    for i, part in enumerate(parts):
-        fields = {f.name: f for f in dataclasses.fields(node)} if dataclasses.is_dataclass(node) else {}
-        if part not in fields:
-            where = ".".join(parts[:i]) or cls.__name__
-            return f"{where} has no field {part!r} (it has {', '.join(sorted(fields)) or 'no fields'})"
-        node = _field_type(node, part)
+    """Why ``dotted`` is not a field path of the settings class ``cls`` ("" when it is), as the loader
+    words it (:func:`contract.settings.field_type`)."""
+    from contract.errors import ConfigError
+    from contract.settings import field_type
+
+    try:
+        field_type(cls, dotted)
+    except ConfigError as exc:
+        return str(exc)
     return ""
-
-
-def _field_type(cls: type, name: str) -> Any:
-    import typing
-
-    return typing.get_type_hints(cls)[name]
-
-
-def _plant_path(plant: str) -> Path | None:
-    from sim_backend.world import physics
-
-    directory = getattr(physics, "PLANTS_DIR", Path(physics.__file__).resolve().parent / "plants")
-    path = Path(plant) if plant.endswith(".toml") else directory / f"{plant}.toml"
-    if path.is_file():
-        return path
-    if plant in ("realistic", "ideal") and not directory.is_dir():
-        return None  # no plant profiles yet: the WorldConfig defaults are the plant
-    raise RobustnessError(f"no plant profile {plant!r} (looked for {path})")
 
 
 def world_for(cell: Cell) -> Any:
     """The cell's :class:`~sim_backend.world.physics.WorldConfig`: plant profile + overrides, validated.
 
+    A :class:`Scale` is resolved on the profile's own value.
+
     Raises:
         RobustnessError: naming the cell and the field that is unknown, mistyped or out of range.
     """
     from contract.errors import ConfigError
-    from contract.settings import load_toml
-    from sim_backend.world.hand import HandConfigError
-    from sim_backend.world.physics import WorldConfig
+    from contract.settings import get_field
+    from sim_backend.world.physics import load_plant
 
-    for name, _ in cell.world:
-        why = missing_field(WorldConfig, name)
-        if why:
-            raise RobustnessError(f"cell {cell.name!r}: override {name!r} names no WorldConfig field: {why}")
-    path = _plant_path(cell.plant)
     try:
-        base = load_toml(WorldConfig, path, {})
-        overrides = {"seed": cell.seed}
+        base = load_plant(cell.plant)
+        overrides: dict[str, Any] = {"seed": cell.seed}
         for name, value in cell.world:
-            overrides[name] = value.resolve(_get_dotted(base, name)) if isinstance(value, Scale) else value
-        return load_toml(WorldConfig, path, overrides)
-    except (ConfigError, HandConfigError, TypeError, ValueError) as exc:
+            overrides[name] = value.resolve(get_field(base, name)) if isinstance(value, Scale) else value
+        return load_plant(cell.plant, overrides)
+    except ConfigError as exc:
         raise RobustnessError(f"cell {cell.name!r}: its plant overrides are refused: {exc}") from None
-
-
-def _get_dotted(obj: Any, dotted: str) -> Any:
-    for part in dotted.split("."):
-        obj = getattr(obj, part)
-    return obj
 
 
 def scenario_for(cell: Cell) -> Scenario:

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from contract.errors import ConfigError
+from contract.settings import validate_settings
 from sim_backend.world import hand_kernel
 
 TREMOR_COMPONENTS = 16
@@ -56,11 +57,6 @@ REFLEX_LOWPASS_DAMPING = 0.7
 """Damping ratio of the reflex path's second-order low-pass (the muscle's activation dynamics) [E]: the
 parallel-cascade models of joint stiffness put a second-order low-pass after the reflex delay (Kearney,
 Stein & Parameswaran 1997) [U]; 0.7 is a well-damped choice, no figure for the arm was checked."""
-
-
-class HandConfigError(ConfigError):
-    """A hand that cannot be used: a :class:`~contract.errors.ConfigError` naming the field. (Kept so that
-    callers catching it still work; :meth:`OperatorConfig.validate` raises it.)"""
 
 
 @dataclass(frozen=True)
@@ -168,14 +164,14 @@ class OperatorConfig:
     """Correlation time of that wander (s): a person braces and relaxes over seconds [E]; stiffness and
     viscosity change slowly (Lacquaniti, Licata & Soechting 1982) [U]. Smoothed over a quarter of this."""
 
-    def validate(self, prefix: str = "operator.") -> None:
-        """Check every field; ``prefix`` names the table (``operator.`` in a WorldConfig).
+    def validate(self) -> None:
+        """Check every field (the loader names them from the table: ``operator.…`` in a WorldConfig).
 
         Raises:
-            HandConfigError: a :class:`~contract.errors.ConfigError` naming the field.
+            ConfigError: naming the field.
         """
         if self.model not in HAND_MODELS:
-            raise HandConfigError(prefix + "model", f"must be one of {list(HAND_MODELS)}, got {self.model!r}")
+            raise ConfigError("model", f"must be one of {list(HAND_MODELS)}, got {self.model!r}")
         for name in ("stiffness_n_m", "damping_n_s_m", "max_force_n", "torsion_nm_rad", "torsion_damping_nm_s_rad",
                      "max_torque_nm", "hand_mass_kg", "grip_stiffness_n_m", "grip_damping_n_s_m", "hand_inertia_kg_m2",
                      "grip_torsion_nm_rad", "grip_torsion_damping_nm_s_rad", "short_latency_s", "long_latency_s",
@@ -183,22 +179,22 @@ class OperatorConfig:
                      "tremor_force_fraction", "reaction_delay_s", "tremor_force_n", "stiffness_variation"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
-                raise HandConfigError(prefix + name, f"must be a finite number ≥ 0, got {value!r}")
+                raise ConfigError(name, f"must be a finite number ≥ 0, got {value!r}")
         for name in ("delayed_fraction", "reflex_share", "long_latency_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise HandConfigError(prefix + name, f"must be between 0 and 1, got {getattr(self, name)!r}")
+                raise ConfigError(name, f"must be between 0 and 1, got {getattr(self, name)!r}")
         if self.stiffness_variation >= 1.0:
-            raise HandConfigError(prefix + "stiffness_variation", "must be below 1 (the stiffness would reach zero), "
-                                  f"got {self.stiffness_variation!r}")
+            raise ConfigError("stiffness_variation", "must be below 1 (the stiffness would reach zero), "
+                              f"got {self.stiffness_variation!r}")
         if not (math.isfinite(self.stiffness_time_s) and self.stiffness_time_s > 0):
-            raise HandConfigError(prefix + "stiffness_time_s", f"must be a positive number, got {self.stiffness_time_s!r}")
+            raise ConfigError("stiffness_time_s", f"must be a positive number, got {self.stiffness_time_s!r}")
         lo, hi = self.tremor_band_hz
         if not (0 < lo < hi and math.isfinite(hi)):
-            raise HandConfigError(prefix + "tremor_band_hz", "must be two frequencies 0 < low < high (Hz), "
-                                  f"got {self.tremor_band_hz!r}")
+            raise ConfigError("tremor_band_hz", "must be two frequencies 0 < low < high (Hz), "
+                              f"got {self.tremor_band_hz!r}")
         for mass, grip in (("hand_mass_kg", "grip_stiffness_n_m"), ("hand_inertia_kg_m2", "grip_torsion_nm_rad")):
             if getattr(self, mass) > 0 and not getattr(self, grip) > 0:
-                raise HandConfigError(prefix + grip, f"must be positive when {mass} is (the mass needs a grip)")
+                raise ConfigError(grip, f"must be positive when {mass} is (the mass needs a grip)")
 
     @classmethod
     def ideal(cls, **fields: Any) -> "OperatorConfig":
@@ -213,10 +209,10 @@ class OperatorConfig:
         """The named hand of :data:`HAND_PROFILES`.
 
         Raises:
-            HandConfigError: no such profile.
+            ConfigError: no such profile.
         """
         if name not in HAND_PROFILES:
-            raise HandConfigError("operator", f"no hand profile {name!r}; there are {sorted(HAND_PROFILES)}")
+            raise ConfigError("operator", f"no hand profile {name!r}; there are {sorted(HAND_PROFILES)}")
         return replace(cls(), **HAND_PROFILES[name])
 
     @property
@@ -286,7 +282,7 @@ class Hand:
 
     def __init__(self, seed: int = 0, dt_s: float = 1e-3) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
-            raise HandConfigError("dt_s", f"the hand's physics step must be positive (s), got {dt_s!r}")
+            raise ConfigError("dt_s", f"the hand's physics step must be positive (s), got {dt_s!r}")
         self.dt_s = dt_s
         self.seed = seed
         self.grasped = False
@@ -358,7 +354,7 @@ class Hand:
 
     def _configure(self, op: OperatorConfig) -> None:
         """Set up the processes for ``op`` (on the first call, or if the config changes)."""
-        op.validate()
+        validate_settings(op)
         self._op = op
         self._delay_steps = int(round(op.reaction_delay_s / self.dt_s))
         self._hist = None
@@ -380,8 +376,8 @@ class Hand:
         self._smooth = self._walk / self._walk_gain
         lo, hi = op.tremor_band_hz
         if self._trembles(op) and hi >= 0.5 / self.dt_s:
-            raise HandConfigError("operator.tremor_band_hz", f"{op.tremor_band_hz!r} reaches the Nyquist frequency "
-                                  f"of the {1 / self.dt_s:g} Hz physics step")
+            raise ConfigError("tremor_band_hz", f"{op.tremor_band_hz!r} reaches the Nyquist frequency "
+                              f"of the {1 / self.dt_s:g} Hz physics step")
         self._omega = 2.0 * math.pi * self._rng.uniform(lo, hi, (3, TREMOR_COMPONENTS))
         self._phase = self._rng.uniform(0.0, 2.0 * math.pi, (3, TREMOR_COMPONENTS))
         self._amp = op.tremor_force_n * math.sqrt(2.0 / TREMOR_COMPONENTS)  # RMS of Σ a·sin = a·√(n/2)

@@ -49,7 +49,7 @@ import pybullet
 
 from contract.errors import ConfigError
 from contract.robot import ARM_JOINTS, NEUTRAL_POSE, SAWYER_URDF
-from contract.settings import load_toml
+from contract.settings import load_toml, validate_settings
 from controller.orientation import cross3, rpy_from_matrix
 from sim_backend.world.hand import Hand, OperatorConfig
 from sim_backend.world.instruments import JointEncoders, WristSensorModel
@@ -89,13 +89,12 @@ class SensorModelConfig:
     """Calibrated range of Tx, Ty, Tz (N·m). 0 = unlimited."""
 
     def validate(self) -> None:
-        if not self.cutoff_hz >= 0:
-            raise ConfigError("sensor.cutoff_hz", f"must be ≥ 0, got {self.cutoff_hz}")
+        for name in ("cutoff_hz", "force_drift_n_10min", "torque_drift_nm_10min"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(name, f"must be ≥ 0, got {getattr(self, name)}")
         for name in ("force_noise_n", "torque_noise_nm", "force_range_n", "torque_range_nm"):
             if any(not v >= 0 for v in getattr(self, name)):
-                raise ConfigError(f"sensor.{name}", f"must be ≥ 0, got {getattr(self, name)}")
-        if not (self.force_drift_n_10min >= 0 and self.torque_drift_nm_10min >= 0):
-            raise ConfigError("sensor", "drifts must be ≥ 0")
+                raise ConfigError(name, f"must be ≥ 0, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -116,6 +115,21 @@ class ToolBodyConfig:
     """Payload mass (kg): a shot glass with water."""
     payload_xyz_m: tuple[float, float, float] = (0.06, 0.0, 0.06)
     """Payload centre of mass in the sensor frame (m): off the plate centre, so gravity gives a pitch torque."""
+
+    def validate(self) -> None:
+        if not all(math.isfinite(v) and v > 0 for v in self.plate_size_m):
+            raise ConfigError("plate_size_m", f"must be three positive lengths (m), got {self.plate_size_m}")
+        if not (math.isfinite(self.plate_mass_kg) and self.plate_mass_kg > 0):
+            raise ConfigError("plate_mass_kg", f"must be a positive mass (kg), got {self.plate_mass_kg}")
+        if not math.isfinite(self.plate_offset_m):
+            raise ConfigError("plate_offset_m", f"must be a finite distance (m), got {self.plate_offset_m}")
+        if not (math.isfinite(self.payload_mass_kg) and self.payload_mass_kg >= 0):
+            raise ConfigError("payload_mass_kg", f"must be a mass ≥ 0 (kg), got {self.payload_mass_kg}")
+        if self.payload and not self.payload_mass_kg > 0:
+            raise ConfigError("payload_mass_kg", "must be positive when payload = true; set payload = false to "
+                                                 "carry nothing")
+        if not all(math.isfinite(v) for v in self.payload_xyz_m):
+            raise ConfigError("payload_xyz_m", f"must be a finite position (m), got {self.payload_xyz_m}")
 
     def bodies(self) -> list[tuple[float, np.ndarray, np.ndarray]]:
         """The rigid bodies the sensor carries: (mass kg, centre of mass m in the sensor frame,
@@ -160,14 +174,11 @@ class WorldConfig:
     operator: OperatorConfig = field(default_factory=OperatorConfig)
 
     def validate(self) -> None:
+        """The top-level fields; every part validates itself first (:func:`contract.settings.validate_settings`)."""
         if not self.physics_hz > 0:
             raise ConfigError("physics_hz", f"must be positive, got {self.physics_hz}")
         if len(self.start_q) != 7:
             raise ConfigError("start_q", f"needs 7 joint positions, got {len(self.start_q)}")
-        for part in (self.velocity_loop, self.gravity_model, self.elasticity, self.friction, self.joint_states,
-                     self.sensor):
-            part.validate()
-        self.operator.validate("operator.")
 
 
 def plant_names() -> list[str]:
@@ -180,7 +191,7 @@ def load_plant(name_or_path: str | Path = "realistic", overrides: dict | None = 
     tables mirror WorldConfig's, with dotted ``overrides`` (``{"elasticity.torque_gain": 20}``), validated.
 
     Raises:
-        ConfigError: naming the first field that is unknown, mistyped or out of range.
+        ConfigError: naming the first field that is unknown, mistyped or out of range, or ``file``.
     """
     text = str(name_or_path)
     path = PLANTS_DIR / f"{text}.toml" if text in plant_names() else Path(text)
@@ -238,7 +249,7 @@ class SawyerWorld:
 
     def __init__(self, config: WorldConfig | None = None) -> None:
         self.config = cfg = config or WorldConfig()
-        cfg.validate()
+        validate_settings(cfg)
         self.dt = 1.0 / cfg.physics_hz
         self.time_s = 0.0
         self.steps = 0
@@ -562,8 +573,9 @@ def world_config_for(scenario: Scenario, base: WorldConfig | None = None) -> Wor
     cfg = replace(cfg, tool=replace(cfg.tool, payload=scenario.payload))
     if scenario.start_q is not None:
         cfg = replace(cfg, start_q=scenario.start_q)
-    if scenario.disturbances:
-        cfg = replace(cfg, velocity_loop=replace(cfg.velocity_loop, **scenario.disturbances))
+    disturbances = scenario.disturbances.overrides()
+    if disturbances:
+        cfg = replace(cfg, velocity_loop=replace(cfg.velocity_loop, **disturbances))
     if scenario.operator_stiffness_n_m is not None:
         cfg = replace(cfg, operator=replace(cfg.operator, stiffness_n_m=scenario.operator_stiffness_n_m))
     if scenario.operator_damping_n_s_m is not None:

@@ -98,23 +98,24 @@ class VelocityLoopConfig:
 
     def validate(self) -> None:
         if self.model not in SERVO_MODELS:
-            raise ConfigError("velocity_loop.model", f"must be one of {list(SERVO_MODELS)}, got {self.model!r}")
+            raise ConfigError("model", f"must be one of {list(SERVO_MODELS)}, got {self.model!r}")
         if not self.bandwidth_hz > 0:
-            raise ConfigError("velocity_loop.bandwidth_hz", f"must be positive, got {self.bandwidth_hz}")
+            raise ConfigError("bandwidth_hz", f"must be positive, got {self.bandwidth_hz}")
         if self.model == "torque" and not math.isfinite(self.bandwidth_hz):
-            raise ConfigError("velocity_loop.bandwidth_hz", "must be finite for the torque model")
+            raise ConfigError("bandwidth_hz", "must be finite for the torque model")
         if not self.damping_ratio > 0:
-            raise ConfigError("velocity_loop.damping_ratio", f"must be positive, got {self.damping_ratio}")
+            raise ConfigError("damping_ratio", f"must be positive, got {self.damping_ratio}")
         if not self.torque_scale > 0:
-            raise ConfigError("velocity_loop.torque_scale", f"must be positive, got {self.torque_scale}")
+            raise ConfigError("torque_scale", f"must be positive, got {self.torque_scale}")
         if len(self.bias_rad_s) != NJ:
-            raise ConfigError("velocity_loop.bias_rad_s", f"needs {NJ} entries, got {len(self.bias_rad_s)}")
-        if self.stiction_rad_s < 0 or self.noise_rad_s < 0:
-            raise ConfigError("velocity_loop", "stiction_rad_s and noise_rad_s must be ≥ 0")
+            raise ConfigError("bias_rad_s", f"needs {NJ} entries, got {len(self.bias_rad_s)}")
+        for name in ("stiction_rad_s", "noise_rad_s"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(name, f"must be ≥ 0, got {getattr(self, name)}")
         if not 0.0 <= self.command_delay_s <= 1.0:
-            raise ConfigError("velocity_loop.command_delay_s", f"must be 0–1 s, got {self.command_delay_s}")
+            raise ConfigError("command_delay_s", f"must be 0–1 s, got {self.command_delay_s}")
         if not 0.0 <= self.robot_path_delay_s <= 0.1:
-            raise ConfigError("velocity_loop.robot_path_delay_s", f"must be 0–0.1 s, got {self.robot_path_delay_s}")
+            raise ConfigError("robot_path_delay_s", f"must be 0–0.1 s, got {self.robot_path_delay_s}")
 
 
 @dataclass(frozen=True)
@@ -133,9 +134,9 @@ class GravityModelConfig:
 
     def validate(self) -> None:
         if not -0.9 < self.mass_error < 10.0:
-            raise ConfigError("gravity_model.mass_error", f"must be in (−0.9, 10), got {self.mass_error}")
+            raise ConfigError("mass_error", f"must be in (−0.9, 10), got {self.mass_error}")
         if not self.rate_hz > 0:
-            raise ConfigError("gravity_model.rate_hz", f"must be positive, got {self.rate_hz}")
+            raise ConfigError("rate_hz", f"must be positive, got {self.rate_hz}")
 
 
 @dataclass(frozen=True)
@@ -160,14 +161,14 @@ class ElasticityConfig:
     """Damping ratio of the torque loop's error dynamics (sets B_t)."""
 
     def validate(self) -> None:
-        _seven("elasticity.stiffness_nm_rad", self.stiffness_nm_rad)
-        _seven("elasticity.rotor_inertia_kg_m2", self.rotor_inertia_kg_m2)
+        _seven("stiffness_nm_rad", self.stiffness_nm_rad)
+        _seven("rotor_inertia_kg_m2", self.rotor_inertia_kg_m2)
         if not self.damping_ratio >= 0:
-            raise ConfigError("elasticity.damping_ratio", f"must be ≥ 0, got {self.damping_ratio}")
+            raise ConfigError("damping_ratio", f"must be ≥ 0, got {self.damping_ratio}")
         if not self.torque_gain >= 0:
-            raise ConfigError("elasticity.torque_gain", f"must be ≥ 0, got {self.torque_gain}")
+            raise ConfigError("torque_gain", f"must be ≥ 0, got {self.torque_gain}")
         if not self.torque_damping_ratio >= 0:
-            raise ConfigError("elasticity.torque_damping_ratio", f"must be ≥ 0, got {self.torque_damping_ratio}")
+            raise ConfigError("torque_damping_ratio", f"must be ≥ 0, got {self.torque_damping_ratio}")
 
 
 @dataclass(frozen=True)
@@ -184,12 +185,12 @@ class FrictionConfig:
     """Viscous friction per joint (N·m·s/rad): 2.5 % of the effort limit at 1 rad/s [E]."""
 
     def validate(self) -> None:
-        _seven("friction.coulomb_nm", self.coulomb_nm, allow_zero=True)
-        _seven("friction.static_nm", self.static_nm, allow_zero=True)
-        _seven("friction.viscous_nm_s_rad", self.viscous_nm_s_rad, allow_zero=True)
+        _seven("coulomb_nm", self.coulomb_nm, allow_zero=True)
+        _seven("static_nm", self.static_nm, allow_zero=True)
+        _seven("viscous_nm_s_rad", self.viscous_nm_s_rad, allow_zero=True)
         for i, (fc, fs) in enumerate(zip(self.coulomb_nm, self.static_nm)):
             if fs < fc:
-                raise ConfigError(f"friction.static_nm[{i}]", f"must be ≥ coulomb_nm ({fc}), got {fs}")
+                raise ConfigError(f"static_nm[{i}]", f"must be ≥ coulomb_nm ({fc}), got {fs}")
 
 
 @dataclass(frozen=True)
@@ -214,13 +215,13 @@ class JointStatesConfig:
 
     def validate(self) -> None:
         if not self.publish_hz > 0:
-            raise ConfigError("joint_states.publish_hz", f"must be positive, got {self.publish_hz}")
+            raise ConfigError("publish_hz", f"must be positive, got {self.publish_hz}")
         if self.encoder_counts_per_rev < 0:
-            raise ConfigError("joint_states.encoder_counts_per_rev", f"must be ≥ 0, got {self.encoder_counts_per_rev}")
+            raise ConfigError("encoder_counts_per_rev", f"must be ≥ 0, got {self.encoder_counts_per_rev}")
         if not self.position_noise_rad >= 0:
-            raise ConfigError("joint_states.position_noise_rad", f"must be ≥ 0, got {self.position_noise_rad}")
+            raise ConfigError("position_noise_rad", f"must be ≥ 0, got {self.position_noise_rad}")
         if not self.velocity_filter_hz >= 0:
-            raise ConfigError("joint_states.velocity_filter_hz", f"must be ≥ 0, got {self.velocity_filter_hz}")
+            raise ConfigError("velocity_filter_hz", f"must be ≥ 0, got {self.velocity_filter_hz}")
 
 
 @dataclass(frozen=True)

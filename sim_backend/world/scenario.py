@@ -30,26 +30,35 @@ applies to the controller it starts.
 from __future__ import annotations
 
 import math
-import tomllib
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from contract.errors import ConfigError
+from contract.settings import build, read_toml, validate_settings
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 """Where the named scenarios live."""
 
 ACTIONS = ("settle", "grasp", "move", "turn", "dwell", "push", "release")
 PUSH_FIELDS = ("force_n", "torque_nm", "ramp_s")
+"""Step fields that only a ``push`` takes."""
 MAX_MOVE_M = 10.0
 """The longest ``move`` a scenario may script (m): several times any arm's reach, so a typo in by_m is
 refused instead of being timed (a move of 1e308 m took an infinite duration)."""
-"""Step fields that only a ``push`` takes."""
 
 
-class ScenarioError(ValueError):
-    """A scenario file that cannot be used; the message names the file and the field."""
+class ScenarioError(ConfigError):
+    """A scenario that cannot be used: a :class:`~contract.errors.ConfigError` whose message reads as a
+    sentence, the file first (``bad.toml: steps[2].ramp_s must be between 0 and …``); an empty field is
+    the scenario as a whole."""
+
+    def message(self) -> str:
+        where = f"{self.source}: " if self.source else ""
+        return f"{where}{self.field} {self.problem}" if self.field else f"{where}{self.problem}"
 
 
 @dataclass(frozen=True)
@@ -97,26 +106,96 @@ class Step:
             return self.seconds
         return 0.0
 
+    def validate(self) -> None:
+        if self.action not in ACTIONS:
+            raise ConfigError("action", f"must be one of {ACTIONS}, got {self.action!r}")
+        if self.action != "push":
+            unused = Step(self.action)
+            for name in PUSH_FIELDS:
+                if getattr(self, name) != getattr(unused, name):
+                    raise ConfigError(name, f"only applies to a push, not to {self.action!r}; leave it out")
+        for name in ("speed_mps", "accel_mps2"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(name, f"must be positive, got {getattr(self, name)!r}")
+        for name in ("seconds", "still_s"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(name, f"cannot be negative, got {getattr(self, name)!r}")
+        if self.action == "move" and not math.hypot(*self.by_m) <= MAX_MOVE_M:  # hypot: no overflow on 1e308
+            raise ConfigError("by_m", f"is a move of {math.hypot(*self.by_m):.3g} m, beyond any arm's reach "
+                                      f"(Sawyer's is 1.26 m); moves are at most {MAX_MOVE_M:g} m")
+        if not math.isfinite(self.duration()):
+            raise ConfigError("", "has a duration that is not a finite number of seconds; check its numbers")
+        if self.action == "push":
+            if not self.seconds > 0:
+                raise ConfigError("seconds", f"must be > 0 in a push (how long the hand pushes), got {self.seconds!r}")
+            if not 0 <= self.ramp_s <= self.seconds:
+                raise ConfigError("ramp_s", f"must be between 0 and the push's seconds ({self.seconds:g}), "
+                                            f"got {self.ramp_s!r}")
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """What a scenario's ``[disturbances]`` sets on the emulated robot's velocity loop: each field is the
+    :class:`sim_backend.world.plant.VelocityLoopConfig` field of that name, checked as it is there;
+    None keeps the plant's own."""
+
+    stiction_rad_s: float | None = None
+    bias_rad_s: tuple[float, ...] | None = None
+    noise_rad_s: float | None = None
+    bandwidth_hz: float | None = None
+    command_delay_s: float | None = None
+
+    def overrides(self) -> dict[str, Any]:
+        """The fields set, as VelocityLoopConfig field → value."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+
+    def validate(self) -> None:
+        if self.overrides():
+            from sim_backend.world.plant import VelocityLoopConfig  # the plant's own checks, on its defaults
+
+            validate_settings(replace(VelocityLoopConfig(), **self.overrides()))
+
 
 @dataclass(frozen=True)
 class Scenario:
-    """A parsed scenario file."""
+    """A parsed scenario file (its top-level fields, and its steps)."""
 
     name: str
-    description: str
-    steps: tuple[Step, ...]
+    """Shown by the demo and the reports; a file's name when it has none."""
+    description: str = ""
+    steps: tuple[Step, ...] = ()
+    """The script, one ``[[steps]]`` entry each; at least one."""
     payload: bool = False
+    """Carry the shot glass."""
     start_q: tuple[float, ...] | None = None
+    """Joint positions at start (rad), right_j0 … right_j6; None: the plant's."""
     operator_stiffness_n_m: float | None = None
+    """The hand's stiffness (N/m, :attr:`sim_backend.world.hand.OperatorConfig.stiffness_n_m`); None: the plant's."""
     operator_damping_n_s_m: float | None = None
+    """The hand's damping (N·s/m); None: the plant's."""
     controller: dict[str, Any] = field(default_factory=dict)
-    """Controller profile overrides (dotted name → value)."""
-    disturbances: dict[str, Any] = field(default_factory=dict)
-    """Velocity-loop settings of the emulated robot (field → value)."""
+    """Controller profile overrides (dotted name → value), checked when the profile is loaded."""
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    """Velocity-loop settings of the emulated robot."""
 
     def scripted_duration(self) -> float:
         """Sum of the steps' scripted durations (s), settles excluded."""
         return sum(s.duration() for s in self.steps)
+
+    def validate(self) -> None:
+        if not self.steps:
+            raise ConfigError("steps", "needs at least one [[steps]] entry")
+        if self.start_q is not None and len(self.start_q) != 7:
+            raise ConfigError("start_q", f"must list the 7 joint positions (rad), got {len(self.start_q)}")
+        for name in ("operator_stiffness_n_m", "operator_damping_n_s_m"):
+            value = getattr(self, name)
+            if value is not None and not value >= 0:
+                raise ConfigError(name, f"must be a number ≥ 0, got {value!r}")
+        holding = False
+        for i, step in enumerate(self.steps):
+            if step.action == "push" and not holding:
+                raise ConfigError(f"steps[{i}]", "pushes, but a push needs the hand on the handle: put a grasp before it")
+            holding = True if step.action == "grasp" else False if step.action == "release" else holding
 
 
 def scenario_names() -> list[str]:
@@ -126,152 +205,41 @@ def scenario_names() -> list[str]:
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A shipped scenario by name (``experiment1``), any scenario file by path, or ``random_pushes[:SEED]``
-    (generated by :func:`random_pushes`)."""
+    (generated by :func:`random_pushes`).
+
+    Raises:
+        ScenarioError: no such scenario, a file that cannot be read, or a field that is unknown, mistyped
+            or out of range (:func:`parse_scenario`).
+    """
     text = str(name_or_path)
     if text == RANDOM_PUSHES or text.startswith(RANDOM_PUSHES + ":"):
         seed = text.partition(":")[2] or "0"
         if not seed.isdigit():
-            raise ScenarioError(f"{text}: the random pushes' seed after ':' must be a whole number ≥ 0")
+            raise ScenarioError("", f"{text}: the random pushes' seed after ':' must be a whole number ≥ 0")
         return random_pushes(int(seed))
     path = Path(name_or_path)
     if not path.suffix:
         path = SCENARIO_DIR / f"{name_or_path}.toml"
         if not path.is_file():
-            raise ScenarioError(f"no scenario named {name_or_path!r}; shipped: {', '.join(scenario_names())}")
+            raise ScenarioError("", f"no scenario named {name_or_path!r}; shipped: {', '.join(scenario_names())}")
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario file not found: {path}") from None
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(f"{path}: not UTF-8 text ({exc})") from None
-    except ValueError as exc:  # TOMLDecodeError, or tomllib's own ValueError for an integer over 4300 digits
-        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+        doc = read_toml(path)
+    except ConfigError as exc:
+        raise ScenarioError(exc.field, exc.problem) from None
     return parse_scenario(doc, str(path))
 
 
-def parse_scenario(doc: dict[str, Any], where: str = "scenario") -> Scenario:
-    """Build a :class:`Scenario` from a TOML document, refusing unknown or bad fields by name."""
-    known = {"name", "description", "payload", "start_q", "operator_stiffness_n_m", "operator_damping_n_s_m",
-             "controller", "disturbances", "steps"}
-    for key in doc:
-        if key not in known:
-            raise ScenarioError(f"{where}: unknown field {key!r} (known: {', '.join(sorted(known))})")
-    raw_steps = doc.get("steps")
-    if not isinstance(raw_steps, list) or not raw_steps:
-        raise ScenarioError(f"{where}: needs at least one [[steps]] entry")
-    step_fields = {f for f in Step.__dataclass_fields__}
-    steps = []
-    holding = False
-    for i, raw in enumerate(raw_steps):
-        at = f"{where}: steps[{i}]"
-        if not isinstance(raw, dict):
-            raise ScenarioError(f"{at}: a step is a table with an action, got {raw!r}")
-        unknown = set(raw) - step_fields
-        if unknown:
-            raise ScenarioError(f"{at}: unknown field(s) {sorted(unknown)}")
-        action = raw.get("action")
-        if action not in ACTIONS:
-            raise ScenarioError(f"{at}: action must be one of {ACTIONS}, got {action!r}")
-        values = dict(raw)
-        misplaced = sorted(set(values) & set(PUSH_FIELDS)) if action != "push" else []
-        if misplaced:
-            raise ScenarioError(f"{at}: {', '.join(misplaced)} only apply to a push, not to {action!r}")
-        if "by_m" in values:
-            by = values["by_m"]
-            if not (isinstance(by, list) and len(by) == 3):
-                raise ScenarioError(f"{at}: by_m must be three numbers [dx, dy, dz] in m, got {by!r}")
-            values["by_m"] = tuple(_number(x, f"{at}: by_m[{j}]") for j, x in enumerate(by))
-        if "force_n" in values:
-            force = values["force_n"]
-            if not (isinstance(force, list) and len(force) == 3):
-                raise ScenarioError(f"{at}: force_n must be three numbers [fx, fy, fz] in N (base frame), got {force!r}")
-            values["force_n"] = tuple(_number(x, f"{at}: force_n[{j}]") for j, x in enumerate(force))
-        for name in ("speed_mps", "accel_mps2", "turn_deg", "seconds", "still_s", "torque_nm", "ramp_s"):
-            if name in values:
-                values[name] = _number(values[name], f"{at}: {name}")
-        if not isinstance(values.get("label", ""), str):
-            raise ScenarioError(f"{at}: label must be a string, got {values['label']!r}")
-        step = Step(**values)
-        if step.speed_mps <= 0 or step.accel_mps2 <= 0:
-            raise ScenarioError(f"{at}: speed_mps and accel_mps2 must be positive")
-        if step.seconds < 0 or step.still_s < 0:
-            raise ScenarioError(f"{at}: seconds and still_s cannot be negative")
-        if action == "move" and not math.hypot(*step.by_m) <= MAX_MOVE_M:  # hypot: no overflow on 1e308
-            raise ScenarioError(f"{at}: a move of {math.hypot(*step.by_m):.3g} m is beyond any arm's "
-                                f"reach (Sawyer's is 1.26 m); moves are at most {MAX_MOVE_M:g} m")
-        if not math.isfinite(step.duration()):
-            raise ScenarioError(f"{at}: its duration is not a finite number of seconds; check its numbers")
-        if action == "push":
-            if step.seconds <= 0:
-                raise ScenarioError(f"{at}: a push needs seconds > 0 (how long the hand pushes), got {step.seconds!r}")
-            if not 0 <= step.ramp_s <= step.seconds:
-                raise ScenarioError(f"{at}: ramp_s must be between 0 and the push's seconds ({step.seconds:g}), "
-                                    f"got {step.ramp_s!r}")
-            if not holding:
-                raise ScenarioError(f"{at}: a push needs the hand on the handle: put a grasp before it")
-        holding = True if action == "grasp" else False if action == "release" else holding
-        steps.append(step)
-    start_q = doc.get("start_q")
-    if start_q is not None:
-        if not (isinstance(start_q, list) and len(start_q) == 7):
-            raise ScenarioError(f"{where}: start_q must list the 7 joint positions (rad)")
-        start_q = tuple(_number(x, f"{where}: start_q[{j}]") for j, x in enumerate(start_q))
-    payload = doc.get("payload", False)
-    if not isinstance(payload, bool):
-        raise ScenarioError(f"{where}: payload must be true or false, got {payload!r}")
-    controller = doc.get("controller", {})
-    if not isinstance(controller, dict):
-        raise ScenarioError(f"{where}: [controller] must be a table of profile overrides")
-    disturbances = doc.get("disturbances", {})
-    allowed = {"stiction_rad_s", "bias_rad_s", "noise_rad_s", "bandwidth_hz", "command_delay_s"}
-    if not isinstance(disturbances, dict) or set(disturbances) - allowed:
-        raise ScenarioError(f"{where}: [disturbances] takes only {', '.join(sorted(allowed))}")
-    bias = disturbances.get("bias_rad_s")
-    if bias is not None and not (isinstance(bias, list) and len(bias) == 7):
-        raise ScenarioError(f"{where}: disturbances.bias_rad_s must list 7 joint velocity biases (rad/s)")
-    world: dict[str, Any] = {}
-    for k, v in disturbances.items():
-        at = f"{where}: disturbances.{k}"
-        if k == "bias_rad_s":
-            world[k] = tuple(_number(x, f"{at}[{j}]") for j, x in enumerate(v))
-            continue
-        world[k] = _number(v, at)  # the others are one number each
-        if world[k] < 0 or (k == "bandwidth_hz" and world[k] == 0):
-            raise ScenarioError(f"{at} must be {'positive' if k == 'bandwidth_hz' else '≥ 0'}, got {v!r}")
-    return Scenario(
-        name=str(doc.get("name", Path(where).stem)),
-        description=str(doc.get("description", "")),
-        steps=tuple(steps),
-        payload=payload,
-        start_q=start_q,
-        operator_stiffness_n_m=_positive_or_none(doc, "operator_stiffness_n_m", where),
-        operator_damping_n_s_m=_positive_or_none(doc, "operator_damping_n_s_m", where),
-        controller=dict(controller),
-        disturbances=world,
-    )
+def parse_scenario(doc: Mapping[str, Any], where: str = "scenario") -> Scenario:
+    """Build a :class:`Scenario` from a TOML document (its name, when it has none, is ``where``'s stem),
+    through the settings loader: unknown, mistyped or out-of-range fields are refused by name.
 
-
-def _positive_or_none(doc: dict[str, Any], name: str, where: str) -> float | None:
-    value = doc.get(name)
-    if value is None:
-        return None
-    number = _number(value, f"{where}: {name}")
-    if number < 0:
-        raise ScenarioError(f"{where}: {name} must be a number ≥ 0, got {value!r}")
-    return number
-
-
-def _number(value: Any, what: str) -> float:
-    """A TOML number as a finite float; bools, text, overflowing integers, nan and inf are refused."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(f"{what} must be a number, got {value!r}")
+    Raises:
+        ScenarioError: naming ``where`` and the field.
+    """
     try:
-        number = float(value)
-    except OverflowError:
-        raise ScenarioError(f"{what} must be a finite number, got an integer too large for a float") from None
-    if not math.isfinite(number):
-        raise ScenarioError(f"{what} must be a finite number, got {value!r}")
-    return number
+        return build(Scenario, {"name": Path(where).stem, **doc})
+    except ConfigError as exc:
+        raise ScenarioError(exc.field, exc.problem, where) from None
 
 
 @dataclass
@@ -467,9 +435,9 @@ def scaled(scenario: Scenario, speed: float = 1.0, wrench: float = 1.0) -> Scena
     multiplies each ``push``'s force and torque. Settles, dwells and push durations are unchanged.
     """
     if not (math.isfinite(speed) and speed > 0):
-        raise ScenarioError(f"{scenario.name}: the hand's speed scale must be a positive number, got {speed!r}")
+        raise ScenarioError("", f"the hand's speed scale must be a positive number, got {speed!r}", scenario.name)
     if not (math.isfinite(wrench) and wrench >= 0):
-        raise ScenarioError(f"{scenario.name}: the push's wrench scale must be a number ≥ 0, got {wrench!r}")
+        raise ScenarioError("", f"the push's wrench scale must be a number ≥ 0, got {wrench!r}", scenario.name)
     if speed == 1.0 and wrench == 1.0:
         return scenario
     steps = []
@@ -505,8 +473,8 @@ def random_pushes(seed: int = 0, sigma_n: float = 6.0, period_s: float = 2.0, du
     from controller.robot_model import SawyerModel
 
     if not (sigma_n >= 0 and period_s > 0 and duration_s >= period_s and start_sigma_rad >= 0):
-        raise ScenarioError(f"random_pushes: needs sigma_n ≥ 0, period_s > 0, duration_s ≥ period_s and "
-                            f"start_sigma_rad ≥ 0; got {sigma_n!r}, {period_s!r}, {duration_s!r}, {start_sigma_rad!r}")
+        raise ScenarioError("", f"needs sigma_n ≥ 0, period_s > 0, duration_s ≥ period_s and start_sigma_rad ≥ 0; "
+                                f"got {sigma_n!r}, {period_s!r}, {duration_s!r}, {start_sigma_rad!r}", RANDOM_PUSHES)
     rng = np.random.default_rng(seed)
     home = np.radians(Level4Config().q0_deg) if home_q is None else np.asarray(home_q, dtype=float)
     model = SawyerModel()

@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from contract.settings import validate_settings
 from contract.stop_codes import StopCode
 from controller.config import AXES, ControllerConfig, GuardConfig, default_config
 from controller.core import LevelSnapshot, Phase, TickInputs, TickStatus, build_model
@@ -136,7 +137,7 @@ class NumpyController:
 
     def __init__(self, config: ControllerConfig | None = None, model: SawyerModel | None = None) -> None:
         self.config = config if config is not None else default_config()
-        self.config.validate()
+        validate_settings(self.config)
         self.model = model if model is not None else build_model(self.config)
         self.ts = self.config.ts_s
         self.n = self.model.nq
