@@ -105,20 +105,21 @@ def allocations(config, inputs) -> dict[str, float]:
     from controller.law.tick import tick as law_tick
 
     @numba.njit
-    def nothing(M, D, T, q, dq, w, a, b, n, raw):
+    def nothing(model, state, work, status, q, dq, w, a, b, n, difference):
         return 0
 
     ctl = CooperativeController(config)
     ticks = [TickInputs(q, dq, w, 0, 0, 0) for q, dq, w in inputs]
     for x in ticks[:5]:
         ctl.tick(x)
-    nothing(ctl._M, ctl._D, ctl._T, ticks[0].q, ticks[0].dq, ticks[0].wrench, 0.0, 0.0, 0, True)
+    records = ctl._model, ctl._state, ctl._work, ctl._status
+    nothing(*records, ticks[0].q, ticks[0].dq, ticks[0].wrench, 0.0, 0.0, 0, True)
     a0 = rtsys.get_allocation_stats().alloc
     for x in ticks[5:]:
-        law_tick(ctl._M, ctl._D, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0, 0, True)
+        law_tick(*records, x.q, x.dq, x.wrench, 0.0, 0.0, 0, True)
     a1 = rtsys.get_allocation_stats().alloc
     for x in ticks[5:]:
-        nothing(ctl._M, ctl._D, ctl._T, x.q, x.dq, x.wrench, 0.0, 0.0, 0, True)
+        nothing(*records, x.q, x.dq, x.wrench, 0.0, 0.0, 0, True)
     a2 = rtsys.get_allocation_stats().alloc
     n = len(ticks) - 5
     tracemalloc.start()

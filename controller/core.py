@@ -32,7 +32,7 @@ from controller.errors import InputError
 from controller.law import records
 from controller.law.estimation import velocity_estimate
 from controller.law.limits import A_MAX, V_MAX
-from controller.law.model import LawModel, build_law_model, new_data, reset_data, reset_stop
+from controller.law.model import LawModel, build_law_model, new_state, new_work, reset_state, reset_stop
 from controller.law.records import STATUS, new_record
 from controller.law.tick import inputs_problem, tick as law_tick
 from controller.robot_model import SawyerModel, build_model
@@ -106,15 +106,35 @@ class TickStatus:
         ts: control period (s), for the chattering bound.
     """
 
-    __slots__ = ("phase", "levels", "qdd_levels", "qdd", "rpy", "tool_speed_mps", "stop", "stop_count",
+    __slots__ = ("phase", "_levels", "_qdd_levels", "_qdd", "_rpy", "tool_speed_mps", "stop", "stop_count",
                  "compute_us", "ts")
+
+    _levels: tuple[LevelSnapshot, ...] | None  # None: not built yet (_RecordStatus)
 
     def __init__(self, phase: Phase, levels: tuple[LevelSnapshot, ...], qdd_levels: dict[str, np.ndarray],
                  qdd: np.ndarray, rpy: np.ndarray, tool_speed_mps: float, stop: StopReason | None,
                  stop_count: int, compute_us: float, ts: float) -> None:
-        self.phase, self.levels, self.qdd_levels, self.qdd, self.rpy = phase, levels, qdd_levels, qdd, rpy
+        self.phase, self._levels, self._qdd_levels, self._qdd, self._rpy = phase, levels, qdd_levels, qdd, rpy
         self.tool_speed_mps, self.stop, self.stop_count = tool_speed_mps, stop, stop_count
         self.compute_us, self.ts = compute_us, ts
+
+    # read-only, so that a status read from the law's record builds them only when asked (_RecordStatus)
+    @property
+    def levels(self) -> tuple[LevelSnapshot, ...]:
+        assert self._levels is not None  # given to the constructor
+        return self._levels
+
+    @property
+    def qdd_levels(self) -> dict[str, np.ndarray]:
+        return self._qdd_levels
+
+    @property
+    def qdd(self) -> np.ndarray:
+        return self._qdd
+
+    @property
+    def rpy(self) -> np.ndarray:
+        return self._rpy
 
     def level(self, name: str) -> LevelSnapshot:
         for snap in self.levels:
@@ -167,7 +187,7 @@ class _RecordStatus(TickStatus):
     they are read (most ticks' statuses are never looked at). Which rows are in force comes as one bit mask
     per one-side level, so the loop's per-tick ``active_in`` costs next to nothing."""
 
-    __slots__ = ("_raw", "_meta", "_in_force", "_levels")
+    __slots__ = ("_raw", "_meta", "_in_force")
 
     def __init__(self, raw: np.ndarray, meta: "_StatusMeta", in_force: list[int], phase: Phase,
                  tool_speed_mps: float, stop: StopReason | None, stop_count: int, compute_us: float,
@@ -177,7 +197,7 @@ class _RecordStatus(TickStatus):
         self.compute_us, self.ts = compute_us, ts
 
     @property
-    def levels(self) -> tuple[LevelSnapshot, ...]:  # type: ignore[override]
+    def levels(self) -> tuple[LevelSnapshot, ...]:
         if self._levels is None:
             t = self._raw.view(STATUS)[0]
             self._levels = tuple(
@@ -200,18 +220,18 @@ class _RecordStatus(TickStatus):
         return [f"{name}.{row}" for name, *_ in self._meta.one_side for row in self.active_in(name)]
 
     @property
-    def qdd_levels(self) -> dict[str, np.ndarray]:  # type: ignore[override]
+    def qdd_levels(self) -> dict[str, np.ndarray]:
         t = self._raw.view(STATUS)[0]
         if not t["solved"]:
             return {}
         return {name: t["contrib"][i].copy() for i, name in enumerate(self._meta.stack)}
 
     @property
-    def qdd(self) -> np.ndarray:  # type: ignore[override]
+    def qdd(self) -> np.ndarray:
         return self._raw.view(STATUS)[0]["qdd"].copy()
 
     @property
-    def rpy(self) -> np.ndarray:  # type: ignore[override]
+    def rpy(self) -> np.ndarray:
         return self._raw.view(STATUS)[0]["rpy"].copy()
 
 
@@ -226,7 +246,7 @@ class _StatusMeta(NamedTuple):
 class CooperativeController:
     """The four-level adaptive one-side SMC with pre-positioning and the safety layer.
 
-    Its state is the law's data record, in one place; the properties below read it.
+    Its state is the law's state record, in one place; the properties below read it.
 
     Args:
         config: the controller configuration (default: the paper profile).
@@ -243,14 +263,13 @@ class CooperativeController:
         self.ts = self.config.ts_s
         self.n = self.model.nq
         self.law: LawModel = build_law_model(self.config, self.model)
-        self._M = self.law.record
-        self._D = new_data(self.law)
-        self._T = new_record(STATUS)
-        self._T_bytes = self._T.view(np.uint8)  # copying raw bytes is ~30× faster than the record
-        self._D_scratch, self._T_scratch = self._D.copy(), self._T.copy()  # for prime()
-        self._out = self._D["out"][0]  # views into the records
-        self._tool_speed = self._D["tool_speed"]
-        self._in_force = self._T["in_force"][0]
+        self._model = self.law.record
+        self._state, self._work, self._status = new_state(self.law), new_work(), new_record(STATUS)
+        self._status_bytes = self._status.view(np.uint8)  # copying raw bytes is ~30× faster than the record
+        self._state_scratch, self._status_scratch = self._state.copy(), self._status.copy()  # for prime()
+        self._out = self._work["out"][0]  # views into the records
+        self._tool_speed = self._work["tool_speed"]
+        self._in_force = self._status["in_force"][0]
         self._meta = _StatusMeta(self.law.levels, tuple(
             (lv.name, lv.rows, lv.slot, len(lv.rows), lv.u_plus) for lv in self.law.one_side))
         t = self.config.tool
@@ -264,45 +283,46 @@ class CooperativeController:
         """Compile the law now (or load it from Numba's cache), on scratch records: the first tick
         must not stall the loop. Further signatures are then refused rather than compiled mid-run
         (see :meth:`_call`)."""
-        home = self._M[0]["q0"].copy()
+        home = self._model[0]["q0"].copy()
         for phase in (records.NOT_STARTED, records.ENGAGED):
-            D = new_data(self.law)
-            D[0]["phase"] = phase
-            law_tick(self._M, D, new_record(STATUS), home, np.zeros(self.n), np.zeros(6), 0.0, 0.0, 0, True)
-        velocity_estimate(self._M, new_data(self.law), home, np.zeros(self.n), 0, True, False)
-        inputs_problem(self._M, home, np.zeros(self.n), np.zeros(6), 0.0, 0.0)
+            state = new_state(self.law)
+            state[0]["phase"] = phase
+            law_tick(self._model, state, new_work(), new_record(STATUS), home, np.zeros(self.n), np.zeros(6), 0.0, 0.0,
+                     0, True)
+        velocity_estimate(self._model, new_state(self.law), new_work(), home, np.zeros(self.n), 0, True, False)
+        inputs_problem(self._model, home, np.zeros(self.n), np.zeros(6), 0.0, 0.0)
         for fn in (law_tick, velocity_estimate, inputs_problem):
             fn.disable_compile()
 
     @property
     def phase(self) -> Phase | None:
         """What the last tick did; None before the first tick and after a reset."""
-        return _PHASES.get(int(self._D[0]["phase"]))
+        return _PHASES.get(int(self._state[0]["phase"]))
 
     @property
     def dq_cmd(self) -> np.ndarray:
         """The last command (rad/s), a copy."""
-        return self._D[0]["dq_cmd"].copy()
+        return self._state[0]["dq_cmd"].copy()
 
     @property
     def stop_count(self) -> int:
         """Protective stops since the controller was built."""
-        return int(self._D[0]["stop_count"])
+        return int(self._state[0]["stop_count"])
 
     @property
     def velocity_limit(self) -> np.ndarray:
         """The joints' velocity limits the command keeps (rad/s, the speed ratio applied)."""
-        return self._M[0]["limits"][V_MAX].copy()
+        return self._model[0]["limits"][V_MAX].copy()
 
     @property
     def acceleration_limit(self) -> np.ndarray:
         """The joints' acceleration limits the command keeps (rad/s², the speed ratio applied)."""
-        return self._M[0]["limits"][A_MAX].copy()
+        return self._model[0]["limits"][A_MAX].copy()
 
     def level_state(self, name: str) -> LevelSnapshot:
         """One-side level ``name``'s state as of the last tick (σ, φ, the rows in force, W)."""
         lv = self.law.names(name)
-        d, m = self._D[0], len(lv.rows)
+        d, m = self._state[0], len(lv.rows)
         return LevelSnapshot(lv.name, lv.rows, d["phi"][lv.slot, :m].copy(), d["sigma"][lv.slot, :m].copy(),
                              d["active"][lv.slot, :m].astype(bool), d["predicted"][lv.slot, :m].astype(bool),
                              d["gain"][lv.slot, :m].copy(), lv.u_plus)
@@ -310,7 +330,7 @@ class CooperativeController:
     def reset(self) -> None:
         """Forget all history: zero command, no wrench history, the switching gains back to their
         start, no stop latched, the next tick a first one."""
-        reset_data(self.law, self._D)
+        reset_state(self.law, self._state, self._work)
         self.stop_reason = None
         self.tool_load.reset()
 
@@ -327,36 +347,38 @@ class CooperativeController:
             raise InputError(f"tick needs q and dq of shape ({self.n},) and a wrench of shape (6,), "
                              f"got {q.shape}, {dq.shape}, {wrench.shape}")
         sample_ns = int(inputs.joint_stamp_ns if inputs.joint_sample_ns is None else inputs.joint_sample_ns)
-        raw = True  # the law differences the reported velocity itself
+        difference = True  # dq is the robot's report: the law differences the positions where the profile asks
         if self.tool_load.enabled:  # on the velocity of the samples, before the filter around the command
             dq = self._differenced(q, dq, sample_ns)
             wrench = self.tool_load.operator_wrench(q, dq, wrench, sample_ns)
-            raw = False
+            difference = False  # done just now
         joint_age_s = (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9
         wrench_age_s = (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9
-        code = self._call(self._D, q, dq, sample_ns, raw, wrench, joint_age_s, wrench_age_s, self._T)
+        code = self._call(self._state, self._work, self._status, q, dq, wrench, joint_age_s, wrench_age_s, sample_ns,
+                          difference)
         if code != records.NO_STOP:
             self.stop_reason = self._describe(code, wrench, joint_age_s, wrench_age_s)
         return self._out.copy(), _RecordStatus(
-            self._T_bytes.copy(), self._meta, self._in_force.tolist(), _PHASES[int(self._D[0]["phase"])],
+            self._status_bytes.copy(), self._meta, self._in_force.tolist(), _PHASES[int(self._state[0]["phase"])],
             float(self._tool_speed[0]), self.stop_reason, self.stop_count, (time.perf_counter_ns() - t0) * 1e-3,
             self.ts,
         )
 
     def prime(self, inputs: TickInputs) -> None:
-        """Run the law once on a scratch copy of the data, and discard the result.
+        """Run the law once on a scratch copy of the state, and discard the result.
 
         At 50 Hz the process sleeps 20 ms between ticks and other processes run meanwhile, so a tick
         finds its code and data out of the caches and takes 3–5× as long as a warm one. The loop calls
-        this shortly before a deadline, with the inputs it has then. It changes no state: the next
-        :meth:`tick` returns what it would have returned without it."""
+        this shortly before a deadline, with the inputs it has then. It runs on the tick's own work
+        record (nothing in it carries to the next tick, and this warms it) and changes no state: the
+        next :meth:`tick` returns what it would have returned without it."""
         if self.tool_load.enabled:  # its kinematics too; the model's data is scratch between calls
             self.model.point_velocity(inputs.q, inputs.dq, self.tool_load.com)
-        np.copyto(self._D_scratch, self._D)
+        np.copyto(self._state_scratch, self._state)
         sample_ns = int(inputs.joint_stamp_ns if inputs.joint_sample_ns is None else inputs.joint_sample_ns)
-        self._call(self._D_scratch, inputs.q, inputs.dq, sample_ns, True, inputs.wrench,
+        self._call(self._state_scratch, self._work, self._status_scratch, inputs.q, inputs.dq, inputs.wrench,
                    (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9, (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9,
-                   self._T_scratch)
+                   sample_ns, True)
 
     def differenced_velocity(self, q: np.ndarray, dq: np.ndarray, sample_ns: int) -> np.ndarray:
         """The velocity from this position sample and the last one (rad/s), as the tick's step 0 takes
@@ -364,25 +386,28 @@ class CooperativeController:
         stamps say so). It advances the estimate's memory, as a tick would."""
         return self._differenced(q, dq, int(sample_ns))
 
-    def _call(self, D: np.ndarray, q: np.ndarray, dq: np.ndarray, sample_ns: int, raw: bool, wrench: np.ndarray,
-              joint_age_s: float, wrench_age_s: float, T: np.ndarray) -> int:
-        """The law's tick over the model record, ``D`` and ``T``; returns its stop code. Inputs of
-        another dtype or layout (the law is compiled for contiguous float64 only) are converted first."""
+    def _call(self, state: np.ndarray, work: np.ndarray, status: np.ndarray, q: np.ndarray, dq: np.ndarray,
+              wrench: np.ndarray, joint_age_s: float, wrench_age_s: float, sample_ns: int, difference: bool) -> int:
+        """The law's tick (:func:`controller.law.tick.tick`, its arguments in its order) over the model
+        record and these records; returns its stop code. Inputs of another dtype or layout (the law is
+        compiled for contiguous float64 only) are converted first."""
         try:
-            return law_tick(self._M, D, T, q, dq, wrench, joint_age_s, wrench_age_s, sample_ns, raw)
+            return law_tick(self._model, state, work, status, q, dq, wrench, joint_age_s, wrench_age_s, sample_ns,
+                            difference)
         except TypeError:
             q, dq, wrench = (np.ascontiguousarray(x, dtype=float) for x in (q, dq, wrench))
-            return law_tick(self._M, D, T, q, dq, wrench, float(joint_age_s), float(wrench_age_s), sample_ns, raw)
+            return law_tick(self._model, state, work, status, q, dq, wrench, float(joint_age_s), float(wrench_age_s),
+                            sample_ns, difference)
 
     def _differenced(self, q: np.ndarray, dq: np.ndarray, sample_ns: int) -> np.ndarray:
         """The estimate's first step alone (differenced, not filtered), a copy; inputs converted as
         :meth:`_call` does."""
         try:
-            velocity_estimate(self._M, self._D, q, dq, sample_ns, True, False)
+            velocity_estimate(self._model, self._state, self._work, q, dq, sample_ns, True, False)
         except TypeError:
             q, dq = (np.ascontiguousarray(x, dtype=float) for x in (q, dq))
-            velocity_estimate(self._M, self._D, q, dq, sample_ns, True, False)
-        return self._D[0]["v_est"].copy()
+            velocity_estimate(self._model, self._state, self._work, q, dq, sample_ns, True, False)
+        return self._work[0]["v_est"].copy()
 
     def _describe(self, code: int, wrench: np.ndarray, joint_age_s: float, wrench_age_s: float) -> StopReason:
         """The stop the law latched with ``code``, in words: its registry entry's word and controller
@@ -417,13 +442,13 @@ class CooperativeController:
     def _violation(self, slot: int) -> str:
         """What the longest-held row's violation clock of ``slot`` says (σ of the tick that stopped)."""
         lv = next(lv for lv in self.law.one_side if lv.slot == slot)
-        d, p = self._D[0], self._M[0]
-        worst = int(d["watch_row"])
-        unit, allowance = lv.units[worst], float(p["allowance"][slot, worst])
-        excess = float(d["sigma"][slot, worst]) - allowance
+        state, model = self._state[0], self._model[0]
+        worst = int(self._work[0]["watch_row"])
+        unit, allowance = lv.units[worst], float(model["allowance"][slot, worst])
+        excess = float(state["sigma"][slot, worst]) - allowance
         scale, shown = (180.0 / math.pi, "°") if unit == "rad" else (1.0, f" {unit}")
         return (f"{lv.name}: {lv.rows[worst]} has been past its bound by more than {allowance * scale:.3g}{shown} "
-                f"for {float(d['since'][slot, worst]):.2f} s (now {excess * scale:.3g}{shown} more); "
+                f"for {float(state['since'][slot, worst]):.2f} s (now {excess * scale:.3g}{shown} more); "
                 "the stack cannot hold it")
 
     def reset_refusal(self, inputs: TickInputs | None) -> str | None:
@@ -435,7 +460,7 @@ class CooperativeController:
         joint_age_s = (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9
         wrench_age_s = (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9
         q, dq, wrench = (np.ascontiguousarray(x, dtype=float) for x in (inputs.q, inputs.dq, inputs.wrench))
-        code = inputs_problem(self._M, q, dq, wrench, float(joint_age_s), float(wrench_age_s))
+        code = inputs_problem(self._model, q, dq, wrench, float(joint_age_s), float(wrench_age_s))
         if code == records.NO_STOP:
             return None
         stop = StopCode.of(code)
@@ -443,6 +468,6 @@ class CooperativeController:
 
     def reset_stop(self) -> None:
         """Clear a latched protective stop; the next tick re-decides between pre-positioning and engaging."""
-        reset_stop(self._D)
+        reset_stop(self._state)
         self.stop_reason = None
 

@@ -23,7 +23,7 @@ from contract.limits import SafetyLimits
 from controller.law.kinematics import linear_jacobian
 from controller.law.limits import A_MAX, V_MAX, clamp, limits_array, ramp_down
 from controller.law.model import pack_chain
-from controller.law.records import DATA, MODEL, NQ
+from controller.law.records import MODEL, NQ, WORK
 from controller.robot_model import SawyerModel
 
 
@@ -103,12 +103,12 @@ class ToolJacobian:
     def __init__(self, model: SawyerModel) -> None:
         self._M = np.zeros(1, dtype=MODEL)
         pack_chain(self._M[0], model)
-        self._D = np.zeros(1, dtype=DATA)
+        self._work = np.zeros(1, dtype=WORK)
         self(np.zeros(NQ))  # compile now (or load Numba's cache), not on the first command
 
     def __call__(self, q: np.ndarray) -> np.ndarray:
         """A new (3, 7) array: the Jacobian at ``q``."""
         out = np.empty((3, NQ))
-        linear_jacobian(self._M, self._D, np.ascontiguousarray(q, dtype=float), out)
+        linear_jacobian(self._M, self._work, np.ascontiguousarray(q, dtype=float), out)
         return out
 

@@ -378,18 +378,18 @@ def test_a_start_outside_the_bounds_with_pre_positioning_disabled_stops_with_the
 
 
 def test_every_phase_s_command_comes_from_the_law_s_data() -> None:
-    """The command a tick returns is the law's output in its data record, whatever the phase."""
+    """The command a tick returns is the law's output in its work record, whatever the phase."""
     tilted = np.array(NEUTRAL_POSE)
     tilted[5] += math.radians(10.0)  # outside the bounds: pre-positioning first
     ctl = CooperativeController()
     plant = KinematicPlant(q=tilted, bandwidth_hz=30.0)
     seen = set()
     for k in range(400):
-        ctl._D["out"][0] = 123.0  # a marker every tick overwrites
+        ctl._work["out"][0] = 123.0  # a marker every tick overwrites
         now = k * 20_000_000
         stale = 300_000_000 if k == 350 else 0
         out, st = ctl.tick(TickInputs(plant.q.copy(), plant.dq.copy(), np.zeros(6), now, now - stale, now))
-        assert not np.any(out == 123.0) and np.array_equal(out, ctl._D["out"][0])
+        assert not np.any(out == 123.0) and np.array_equal(out, ctl._work["out"][0])
         seen.add(st.phase)
         plant.step(out, ctl.ts)
     assert seen == {Phase.PREPOSITIONING, Phase.ENGAGED, Phase.STOPPED}

@@ -117,17 +117,17 @@ def test_the_levels_see_the_last_command_plus_the_low_passed_deviation_of_the_me
     ctl = CooperativeController(load_config(overrides={"velocity_filter_hz": 5.0}))
     alpha = 1.0 - math.exp(-2.0 * math.pi * 5.0 * TS)
     sent = np.linspace(-0.1, 0.1, 7)
-    ctl._D["dq_cmd"][0] = sent  # as if this had been the last command
+    ctl._state["dq_cmd"][0] = sent  # as if this had been the last command
 
     def filtered(dq: np.ndarray) -> np.ndarray:
-        velocity_estimate(ctl._M, ctl._D, np.zeros(7), dq, 0, False, True)  # the tick's step 0, filter only
-        return ctl._D["v_est"][0].copy()
+        velocity_estimate(ctl._model, ctl._state, ctl._work, np.zeros(7), dq, 0, False, True)  # step 0, filter only
+        return ctl._work["v_est"][0].copy()
 
     first = filtered(sent + 0.01)
     np.testing.assert_allclose(first, sent + 0.01, atol=1e-15)  # the first reading is taken as it is
     second = filtered(sent + 0.03)
     np.testing.assert_allclose(second, sent + 0.01 + alpha * 0.02, atol=1e-15)
     assert np.isnan(filtered(np.full(7, np.nan))).all()
-    np.testing.assert_allclose(ctl._D["deviation"][0], 0.01 + alpha * 0.02, atol=1e-15)  # NaN left out of it
+    np.testing.assert_allclose(ctl._state["deviation"][0], 0.01 + alpha * 0.02, atol=1e-15)  # NaN left out of it
     ctl.reset()
-    assert not ctl._D["has_deviation"][0]
+    assert not ctl._state["has_deviation"][0]

@@ -13,7 +13,7 @@ Two steps, each switched by the profile:
    steps pass at once and only the plant's deviation is smoothed.
 
 Non-finite samples pass unchanged (the input checks stop on them) and enter neither step's memory.
-The estimate goes to ``data.v_est``. Units: rad, rad/s, ns.
+The estimate goes to ``work.v_est``, its memory is in the state record. Units: rad, rad/s, ns.
 """
 
 from __future__ import annotations
@@ -31,72 +31,72 @@ MIN_SAMPLE_GAP_NS = 4_000_000
 
 
 @jit
-def differenced(p, s, q, dq, sample_ns):
+def differenced(state, work, q, dq, sample_ns):
     """The joint velocity from this position sample (q, stamped ``sample_ns``) and the last one into
-    ``s.v_est``; the reported ``dq`` where the stamps give no interval."""
+    ``work.v_est``; the reported ``dq`` where the stamps give no interval."""
     finite = True
     for i in range(NQ):
         finite = finite and math.isfinite(q[i]) and math.isfinite(dq[i])
     if not finite:
-        s.has_last = False
+        state.has_last = False
         for i in range(NQ):
-            s.v_est[i] = dq[i]  # for the input checks to report
+            work.v_est[i] = dq[i]  # for the input checks to report
         return
-    if s.has_last:
-        gap = sample_ns - s.last_ns
+    if state.has_last:
+        gap = sample_ns - state.last_ns
         same = gap == 0
         for i in range(NQ):
-            same = same and q[i] == s.last_q[i]
+            same = same and q[i] == state.last_q[i]
         if same or 0 < gap < MIN_SAMPLE_GAP_NS:  # the sample the last tick used, or one of a burst
             for i in range(NQ):
-                s.v_est[i] = s.last_v[i]
+                work.v_est[i] = state.last_v[i]
             return
         between = MIN_SAMPLE_GAP_NS <= gap <= MAX_SAMPLE_GAP_NS
         for i in range(NQ):
-            s.v_est[i] = (q[i] - s.last_q[i]) / (gap * 1e-9) if between else dq[i]
+            work.v_est[i] = (q[i] - state.last_q[i]) / (gap * 1e-9) if between else dq[i]
     else:
         for i in range(NQ):
-            s.v_est[i] = dq[i]
+            work.v_est[i] = dq[i]
     for i in range(NQ):
-        s.last_q[i] = q[i]
-        s.last_v[i] = s.v_est[i]
-    s.last_ns = sample_ns
-    s.has_last = True
+        state.last_q[i] = q[i]
+        state.last_v[i] = work.v_est[i]
+    state.last_ns = sample_ns
+    state.has_last = True
 
 
 @jit
-def filtered(p, s):
-    """``s.v_est`` ← the last command plus the low-passed deviation of ``s.v_est`` from it; a
+def filtered(model, state, work):
+    """``work.v_est`` ← the last command plus the low-passed deviation of ``work.v_est`` from it; a
     non-finite estimate stays as it is, without entering the filter."""
     for i in range(NQ):
-        if not math.isfinite(s.v_est[i]):
+        if not math.isfinite(work.v_est[i]):
             return
     for i in range(NQ):
-        deviation = s.v_est[i] - s.dq_cmd[i]
-        if s.has_deviation:  # the first reading is taken as it is
-            deviation = s.deviation[i] + p.velocity_alpha * (deviation - s.deviation[i])
-        s.deviation[i] = deviation
-        s.v_est[i] = s.dq_cmd[i] + deviation
-    s.has_deviation = True
+        deviation = work.v_est[i] - state.dq_cmd[i]
+        if state.has_deviation:  # the first reading is taken as it is
+            deviation = state.deviation[i] + model.velocity_alpha * (deviation - state.deviation[i])
+        state.deviation[i] = deviation
+        work.v_est[i] = state.dq_cmd[i] + deviation
+    state.has_deviation = True
 
 
 @jit
-def estimate(p, s, q, dq, sample_ns, difference, filter_):
-    """Step 0 into ``s.v_est``: ``dq`` (rad/s), differenced from the positions q (stamped
+def estimate(model, state, work, q, dq, sample_ns, difference, filter_):
+    """Step 0 into ``work.v_est``: ``dq`` (rad/s), differenced from the positions q (stamped
     ``sample_ns``) first when ``difference`` and the profile asks for it, then filtered when
     ``filter_`` and the profile asks for it."""
-    if difference and p.from_positions:
-        differenced(p, s, q, dq, sample_ns)
+    if difference and model.from_positions:
+        differenced(state, work, q, dq, sample_ns)
     else:
         for i in range(NQ):
-            s.v_est[i] = dq[i]
-    if filter_ and p.velocity_alpha != 1.0:
-        filtered(p, s)
+            work.v_est[i] = dq[i]
+    if filter_ and model.velocity_alpha != 1.0:
+        filtered(model, state, work)
 
 
 @jit
-def velocity_estimate(M, D, q, dq, sample_ns, difference, filter_):
+def velocity_estimate(model_rec, state_rec, work_rec, q, dq, sample_ns, difference, filter_):
     """:func:`estimate` over the records (one-element arrays), for a caller that needs a step of it
     apart from the tick (the tool-load compensation takes the differenced velocity before the
-    filter); the estimate is left in ``D.v_est``."""
-    estimate(M[0], D[0], q, dq, sample_ns, difference, filter_)
+    filter); the estimate is left in ``work_rec.v_est``."""
+    estimate(model_rec[0], state_rec[0], work_rec[0], q, dq, sample_ns, difference, filter_)

@@ -15,25 +15,25 @@ from controller.law.records import NQ
 
 
 @jit
-def kinematics(p, s, q):
+def kinematics(model, work, q):
     """Tool pose, RPY, J, J_n and the world Jacobian at q (the same as
     ``controller.robot_model.SawyerModel.kinematics``, which uses Pinocchio). Returns False at pitch = ±90°, where the RPY rates are undefined (J's rate rows are then 0; the
     pose, J's linear rows, J_n and J_w are still right)."""
-    R = s.R
-    pos = s.position
+    R = work.R
+    pos = work.position
     for i in range(3):
         pos[i] = 0.0
         for j in range(3):
             R[i, j] = 1.0 if i == j else 0.0
     for k in range(NQ):
         # frame of joint k before its rotation: parent · placement
-        cR, cp = p.chain_R[k], p.chain_p[k]
+        cR, cp = model.chain_R[k], model.chain_p[k]
         px = pos[0] + R[0, 0] * cp[0] + R[0, 1] * cp[1] + R[0, 2] * cp[2]
         py = pos[1] + R[1, 0] * cp[0] + R[1, 1] * cp[1] + R[1, 2] * cp[2]
         pz = pos[2] + R[2, 0] * cp[0] + R[2, 1] * cp[1] + R[2, 2] * cp[2]
         pos[0], pos[1], pos[2] = px, py, pz
         # R ← R·cR·Rot(axis, q_k), with Rot from Rodrigues' formula
-        ax, ay, az = p.axis[k, 0], p.axis[k, 1], p.axis[k, 2]
+        ax, ay, az = model.axis[k, 0], model.axis[k, 1], model.axis[k, 2]
         cq, sq = math.cos(q[k]), math.sin(q[k])
         vq = 1.0 - cq
         r00, r01, r02 = cq + ax * ax * vq, ax * ay * vq - az * sq, ax * az * vq + ay * sq
@@ -43,12 +43,12 @@ def kinematics(p, s, q):
             m0 = R[i, 0] * cR[0, 0] + R[i, 1] * cR[1, 0] + R[i, 2] * cR[2, 0]
             m1 = R[i, 0] * cR[0, 1] + R[i, 1] * cR[1, 1] + R[i, 2] * cR[2, 1]
             m2 = R[i, 0] * cR[0, 2] + R[i, 1] * cR[1, 2] + R[i, 2] * cR[2, 2]
-            s.joint_z[k, i] = m0 * ax + m1 * ay + m2 * az
+            work.joint_z[k, i] = m0 * ax + m1 * ay + m2 * az
             R[i, 0] = m0 * r00 + m1 * r10 + m2 * r20
             R[i, 1] = m0 * r01 + m1 * r11 + m2 * r21
             R[i, 2] = m0 * r02 + m1 * r12 + m2 * r22
-        s.joint_p[k, 0], s.joint_p[k, 1], s.joint_p[k, 2] = px, py, pz
-    tp, tR = p.tool_p, p.tool_R
+        work.joint_p[k, 0], work.joint_p[k, 1], work.joint_p[k, 2] = px, py, pz
+    tp, tR = model.tool_p, model.tool_R
     px = pos[0] + R[0, 0] * tp[0] + R[0, 1] * tp[1] + R[0, 2] * tp[2]
     py = pos[1] + R[1, 0] * tp[0] + R[1, 1] * tp[1] + R[1, 2] * tp[2]
     pz = pos[2] + R[2, 0] * tp[0] + R[2, 1] * tp[1] + R[2, 2] * tp[2]
@@ -62,35 +62,36 @@ def kinematics(p, s, q):
     pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
     roll = math.atan2(R[2, 1], R[2, 2])
     yaw = math.atan2(R[1, 0], R[0, 0])
-    s.rpy[0], s.rpy[1], s.rpy[2] = roll, pitch, yaw
+    work.rpy[0], work.rpy[1], work.rpy[2] = roll, pitch, yaw
     cb = math.cos(pitch)
     ok = abs(cb) >= 1e-9
     sb, cg, sg = math.sin(pitch), math.cos(yaw), math.sin(yaw)
     for k in range(NQ):
-        zx, zy, zz = s.joint_z[k, 0], s.joint_z[k, 1], s.joint_z[k, 2]
-        vx, vy, vz = cross(zx, zy, zz, px - s.joint_p[k, 0], py - s.joint_p[k, 1], pz - s.joint_p[k, 2])
-        s.Jw[0, k], s.Jw[1, k], s.Jw[2, k] = vx, vy, vz
-        s.Jw[3, k], s.Jw[4, k], s.Jw[5, k] = zx, zy, zz
+        zx, zy, zz = work.joint_z[k, 0], work.joint_z[k, 1], work.joint_z[k, 2]
+        vx, vy, vz = cross(zx, zy, zz, px - work.joint_p[k, 0], py - work.joint_p[k, 1], pz - work.joint_p[k, 2])
+        work.Jw[0, k], work.Jw[1, k], work.Jw[2, k] = vx, vy, vz
+        work.Jw[3, k], work.Jw[4, k], work.Jw[5, k] = zx, zy, zz
         for i in range(3):
-            s.Jn[i, k] = R[0, i] * vx + R[1, i] * vy + R[2, i] * vz
-            s.Jn[3 + i, k] = R[0, i] * zx + R[1, i] * zy + R[2, i] * zz
-        s.J[0, k], s.J[1, k], s.J[2, k] = vx, vy, vz
+            work.Jn[i, k] = R[0, i] * vx + R[1, i] * vy + R[2, i] * vz
+            work.Jn[3 + i, k] = R[0, i] * zx + R[1, i] * zy + R[2, i] * zz
+        work.J[0, k], work.J[1, k], work.J[2, k] = vx, vy, vz
         if ok:
-            s.J[3, k] = (cg * zx + sg * zy) / cb
-            s.J[4, k] = -sg * zx + cg * zy
-            s.J[5, k] = (cg * sb * zx + sg * sb * zy) / cb + zz
+            work.J[3, k] = (cg * zx + sg * zy) / cb
+            work.J[4, k] = -sg * zx + cg * zy
+            work.J[5, k] = (cg * sb * zx + sg * sb * zy) / cb + zz
         else:
-            s.J[3, k] = s.J[4, k] = s.J[5, k] = 0.0
+            work.J[3, k] = work.J[4, k] = work.J[5, k] = 0.0
     return ok
 
 
 @jit
-def linear_jacobian(M, D, q, out):
+def linear_jacobian(model_rec, work_rec, q, out):
     """The tool's linear Jacobian at q into ``out`` (3 × 7, m/rad, base frame): the bridge's clamp
-    needs it per joint state, and this is the chain of ``M[0]`` with ``D[0]`` as scratch."""
-    p, s = M[0], D[0]
-    kinematics(p, s, q)
+    needs it per joint state, and this is the chain of the model record with the work record as
+    scratch (one-element arrays)."""
+    model, work = model_rec[0], work_rec[0]
+    kinematics(model, work, q)
     for i in range(3):
         for k in range(NQ):
-            out[i, k] = s.J[i, k]
+            out[i, k] = work.J[i, k]
 

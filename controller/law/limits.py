@@ -104,19 +104,20 @@ def velocity_box(lim, q, prev, ts, share, v_up, v_down, lo, hi):
 
 
 @jit
-def bounds(p, s, q):
+def bounds(model, state, work, q):
     """The velocity bounds and the boxes of this engaged tick: at the full limits, and at the
     push's share of them (1 − ``reserve``)."""
-    velocity_box(p.limits, q, s.dq_cmd, p.ts, 1.0, s.v_up, s.v_down, s.lo, s.hi)
-    velocity_box(p.limits, q, s.dq_cmd, p.ts, 1.0 - p.reserve, s.v_up_t, s.v_down_t, s.lo_t, s.hi_t)
+    velocity_box(model.limits, q, state.dq_cmd, model.ts, 1.0, work.v_up, work.v_down, work.lo, work.hi)
+    velocity_box(model.limits, q, state.dq_cmd, model.ts, 1.0 - model.reserve, work.v_up_t, work.v_down_t, work.lo_t,
+                 work.hi_t)
 
 
 @jit
-def admit(s, prev, ts, d, lo, hi, ball, cap):
+def admit(work, prev, ts, d, lo, hi, ball, cap):
     """x ← x + t·d with the largest t in [0, 1] that keeps each joint inside [lo, hi] or, where x
     is past a bound already, not going further; with ``ball``, also keeps the tool speed within
     max(cap, its speed at x)."""
-    x = s.x
+    x = work.x
     t = 1.0
     for i in range(NQ):
         if d[i] > BARRIER_SLACK:
@@ -124,25 +125,25 @@ def admit(s, prev, ts, d, lo, hi, ball, cap):
         elif d[i] < -BARRIER_SLACK:
             t = min(t, min(lo[i] - x[i], 0.0) / d[i])
     if t > 0.0 and ball:
-        aa, _, _ = ball_terms(s.J, prev, ts, x, d)
-        t = min(t, ball_scale(s.J, prev, ts, x, d, max(cap, math.sqrt(aa))))
+        aa, _, _ = ball_terms(work.J, prev, ts, x, d)
+        t = min(t, ball_scale(work.J, prev, ts, x, d, max(cap, math.sqrt(aa))))
     if t > 0.0:
         for i in range(NQ):
             x[i] += t * d[i]
 
 
 @jit
-def brake_to_cap(s, prev, ts, x, brake, cap):
+def brake_to_cap(work, prev, ts, x, brake, cap):
     """The smallest β in [0, 1] bringing the tool speed to the cap along ``brake``, or as much as
     the box allows."""
     b_max = 1.0
     for i in range(NQ):
         d = brake[i]
         if d > BARRIER_SLACK:
-            b_max = min(b_max, max(s.hi[i] - x[i], 0.0) / d)
+            b_max = min(b_max, max(work.hi[i] - x[i], 0.0) / d)
         elif d < -BARRIER_SLACK:
-            b_max = min(b_max, min(s.lo[i] - x[i], 0.0) / d)
-    aa, ad, dd = ball_terms(s.J, prev, ts, x, brake)
+            b_max = min(b_max, min(work.lo[i] - x[i], 0.0) / d)
+    aa, ad, dd = ball_terms(work.J, prev, ts, x, brake)
     if dd == 0.0:
         return 0.0
     disc = ad * ad - dd * (aa - cap * cap)
@@ -211,10 +212,10 @@ def clamp(lim, ts, cap, J, prev, qdd, q, out, x, lo, hi, v_up, v_down):
 
 
 @jit
-def admit_ordered(p, s, q):
-    """The engaged tick's command prev + Tₛ·Σ blocks within the limits, into ``s.out``: the
-    blocks are the protected levels (``s.high``: the guard and level 1), the corrections
-    (``s.blk_rest``: the speed reduction) and the operator's push (``s.blk_push``), admitted so:
+def admit_ordered(model, state, work, q):
+    """The engaged tick's command prev + Tₛ·Σ blocks within the limits, into ``work.out``: the
+    blocks are the protected levels (``work.high``: the guard and level 1), the corrections
+    (``work.blk_rest``: the speed reduction) and the operator's push (``work.blk_push``), admitted so:
 
     1. the protected levels pass whole if they fit the box; else they are admitted together,
        scaled by the largest factor that fits, and the push is left out (level 2 yields to the
@@ -223,59 +224,59 @@ def admit_ordered(p, s, q):
     2. the corrections, as far as they fit the box;
     3. the push, as far as it fits its share of the limits (1 − ``reserve``) and of the speed cap;
     4. if the tool is still over the speed cap, the part of the command the protected levels
-       leave free (``s.keep``) is braked as little as brings it back, within the box.
+       leave free (``work.keep``) is braked as little as brings it back, within the box.
 
-    Returns False, with the stop ramp in ``s.out``, if q̈ was not finite."""
-    prev, ts, qdd, cap = s.dq_cmd, p.ts, s.total, p.tool_speed_max
+    Returns False, with the stop ramp in ``work.out``, if q̈ was not finite."""
+    prev, ts, qdd, cap = state.dq_cmd, model.ts, work.total, model.tool_speed_max
     total = 0.0
     for i in range(NQ):
         total += qdd[i] * qdd[i]
     if not math.isfinite(total):
-        ramp_down(p.limits, ts, prev, s.out)
+        ramp_down(model.limits, ts, prev, work.out)
         return False
-    share = 1.0 - p.reserve
+    share = 1.0 - model.reserve
     inside = True
     slack = BARRIER_SLACK  # saturated joints sit on their bound: round-off past it is not a limit
     for i in range(NQ):
-        s.out[i] = prev[i] + ts * qdd[i]
-        inside = (inside and abs(qdd[i]) <= p.limits[A_MAX, i] + slack
-                  and -s.v_down_t[i] - ts * slack <= s.out[i] <= s.v_up_t[i] + ts * slack)
-    if inside and tool_speed2(s.J, prev, ts, qdd) <= (share * cap) ** 2:
+        work.out[i] = prev[i] + ts * qdd[i]
+        inside = (inside and abs(qdd[i]) <= model.limits[A_MAX, i] + slack
+                  and -work.v_down_t[i] - ts * slack <= work.out[i] <= work.v_up_t[i] + ts * slack)
+    if inside and tool_speed2(work.J, prev, ts, qdd) <= (share * cap) ** 2:
         return True  # the common case: nothing to limit
-    x, lo, hi, c = s.x, s.lo, s.hi, s.cand
+    x, lo, hi, c = work.x, work.lo, work.hi, work.cand
     for i in range(NQ):
         x[i] = min(max(0.0, lo[i]), hi[i])
-    pr = p.protected
+    pr = model.protected
     split = False  # the protected part does not fit: admit it scaled as one, and no push
     if pr > 0:
         fits = True
         for i in range(NQ):
-            c[i] = x[i] + s.high[i]
+            c[i] = x[i] + work.high[i]
             fits = fits and lo[i] <= c[i] <= hi[i]
         if fits:
             x[:] = c
         else:
             split = True
     if split:
-        admit(s, prev, ts, s.high, lo, hi, False, cap)
-    admit(s, prev, ts, s.blk_rest, lo, hi, False, cap)
+        admit(work, prev, ts, work.high, lo, hi, False, cap)
+    admit(work, prev, ts, work.blk_rest, lo, hi, False, cap)
     if not split:
-        admit(s, prev, ts, s.blk_push, s.lo_t, s.hi_t, True, share * cap)
-    if tool_speed2(s.J, prev, ts, x) > cap * cap:
-        brake = s.brake
+        admit(work, prev, ts, work.blk_push, work.lo_t, work.hi_t, True, share * cap)
+    if tool_speed2(work.J, prev, ts, x) > cap * cap:
+        brake = work.brake
         for i in range(NQ):
             u = 0.0
             if pr > 0:
                 for j in range(NQ):
-                    u += s.keep[i, j] * (prev[j] + ts * x[j])
+                    u += work.keep[i, j] * (prev[j] + ts * x[j])
             else:
                 u = prev[i] + ts * x[i]
             brake[i] = -u / ts
-        beta = brake_to_cap(s, prev, ts, x, brake, cap)
+        beta = brake_to_cap(work, prev, ts, x, brake, cap)
         for i in range(NQ):
             x[i] += beta * brake[i]
     for i in range(NQ):
-        s.out[i] = prev[i] + ts * x[i]
+        work.out[i] = prev[i] + ts * x[i]
     return True
 
 

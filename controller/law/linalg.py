@@ -19,84 +19,84 @@ def cross(ax, ay, az, bx, by, bz):
 
 
 @jit
-def sym_eig(M, m, U, lam):
-    """Eigen-decomposition of the symmetric m × m block of M (cyclic Jacobi): ascending eigenvalues
-    in ``lam[:m]``, eigenvectors in the columns of ``U[:m, :m]``. M's block is destroyed.
+def sym_eig(A, m, U, lam):
+    """Eigen-decomposition of the symmetric m × m block of A (cyclic Jacobi): ascending eigenvalues
+    in ``lam[:m]``, eigenvectors in the columns of ``U[:m, :m]``. A's block is destroyed.
    """
     for i in range(m):
         for j in range(m):
             U[i, j] = 1.0 if i == j else 0.0
-    jacobi(M, m, U, lam)
+    jacobi(A, m, U, lam)
 
 
 @jit
-def sym_eig_warm(M, m, U, lam, W, warm):
-    """:func:`_sym_eig` started from the previous tick's eigenvectors W (when ``warm``): the matrix
-    moves little between ticks, so Wᵀ·M·W is nearly diagonal and Jacobi needs one or two sweeps
+def sym_eig_warm(A, m, U, lam, W, warm):
+    """:func:`sym_eig` started from the previous tick's eigenvectors W (when ``warm``): the matrix
+    moves little between ticks, so Wᵀ·A·W is nearly diagonal and Jacobi needs one or two sweeps
     instead of five. W is updated with the new eigenvectors."""
     if not warm:
-        sym_eig(M, m, U, lam)
+        sym_eig(A, m, U, lam)
     else:
-        for i in range(m):  # U ← M·W, then M ← Wᵀ·(M·W)
+        for i in range(m):  # U ← A·W, then A ← Wᵀ·(A·W)
             for j in range(m):
                 acc = 0.0
                 for k in range(m):
-                    acc += M[i, k] * W[k, j]
+                    acc += A[i, k] * W[k, j]
                 U[i, j] = acc
         for i in range(m):
             for j in range(i, m):
                 acc = 0.0
                 for k in range(m):
                     acc += W[k, i] * U[k, j]
-                M[i, j] = acc
-                M[j, i] = acc
+                A[i, j] = acc
+                A[j, i] = acc
         for i in range(m):
             for j in range(m):
                 U[i, j] = W[i, j]
-        jacobi(M, m, U, lam)
+        jacobi(A, m, U, lam)
     for i in range(m):
         for j in range(m):
             W[i, j] = U[i, j]
 
 
 @jit
-def jacobi(M, m, U, lam):
-    """Cyclic Jacobi rotations until M's block is diagonal, accumulated into U (U ← U·R each
+def jacobi(A, m, U, lam):
+    """Cyclic Jacobi rotations until A's block is diagonal, accumulated into U (U ← U·R each
     rotation); then the eigenvalues sorted ascending into ``lam``, U's columns along."""
     for _sweep in range(50):
         off = 0.0
         scale = 0.0
         for i in range(m):
-            scale += M[i, i] * M[i, i]
+            scale += A[i, i] * A[i, i]
             for j in range(i + 1, m):
-                off += M[i, j] * M[i, j]
+                off += A[i, j] * A[i, j]
         if off <= 1e-32 * scale or off == 0.0:
             break
         for pp in range(m - 1):
             for qq in range(pp + 1, m):
-                apq = M[pp, qq]
-                app, aqq = M[pp, pp], M[qq, qq]
+                apq = A[pp, qq]
+                app, aqq = A[pp, pp], A[qq, qq]
                 if abs(apq) <= 1e-18 * math.sqrt(abs(app * aqq)):
-                    M[pp, qq] = M[qq, pp] = 0.0  # below round-off of the diagonal
+                    A[pp, qq] = A[qq, pp] = 0.0  # below round-off of the diagonal
                     continue
                 theta = (aqq - app) / (2.0 * apq)
                 t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
                 c = 1.0 / math.sqrt(t * t + 1.0)
                 sn = t * c
-                # the rotation zeroes M[p, q]; only rows and columns p and q change
-                M[pp, pp] = app - t * apq
-                M[qq, qq] = aqq + t * apq
-                M[pp, qq] = M[qq, pp] = 0.0
+                # the rotation zeroes A[p, q]; only rows and columns p and q change
+                A[pp, pp] = app - t * apq
+                A[qq, qq] = aqq + t * apq
+                A[pp, qq] = A[qq, pp] = 0.0
                 for r in range(m):
                     if r != pp and r != qq:
-                        mrp, mrq = M[r, pp], M[r, qq]
-                        M[r, pp] = M[pp, r] = c * mrp - sn * mrq
-                        M[r, qq] = M[qq, r] = sn * mrp + c * mrq
+                        mrp, mrq = A[r, pp], A[r, qq]
+                        A[r, pp] = A[pp, r] = c * mrp - sn * mrq
+                        A[r, qq] = A[qq, r] = sn * mrp + c * mrq
                     urp, urq = U[r, pp], U[r, qq]
                     U[r, pp] = c * urp - sn * urq
                     U[r, qq] = sn * urp + c * urq
     for i in range(m):
-        lam[i] = M[i, i]
+        lam[i] = A[i, i]
     for i in range(1, m):  # insertion sort, ascending, columns of U along
         j = i
         while j > 0 and lam[j - 1] > lam[j]:
@@ -107,15 +107,15 @@ def jacobi(M, m, U, lam):
 
 
 @jit
-def gram(A, m, M):
-    """M[:m, :m] ← A·Aᵀ for the first m rows of A (NQ columns)."""
+def gram(B, m, out):
+    """out[:m, :m] ← B·Bᵀ for the first m rows of B (NQ columns)."""
     for i in range(m):
         for k in range(i, m):
             acc = 0.0
             for j in range(NQ):
-                acc += A[i, j] * A[k, j]
-            M[i, k] = acc
-            M[k, i] = acc
+                acc += B[i, j] * B[k, j]
+            out[i, k] = acc
+            out[k, i] = acc
 
 
 @jit

@@ -22,62 +22,62 @@ from controller.law.stack import solve_rows
 
 
 @jit
-def needed(p, s):
-    """True when some constrained angle of ``s.rpy`` is outside its bound."""
+def needed(model, work):
+    """True when some constrained angle of ``work.rpy`` is outside its bound."""
     for a in range(3):
-        if p.pp_axis[a] and abs(wrap(s.rpy[a] - p.pp_ref[a])) >= p.pp_dev[a]:
+        if model.pp_axis[a] and abs(wrap(work.rpy[a] - model.pp_ref[a])) >= model.pp_dev[a]:
             return True
     return False
 
 
 @jit
-def begin(p, s):
-    """Start a move from the current pose (``s.position``, ``s.rpy``)."""
+def begin(model, state, work):
+    """Start a move from the current pose (``work.position``, ``work.rpy``)."""
     for i in range(3):
-        s.pp_start[i] = s.position[i]
-        s.pp_target[i] = p.pp_ref[i] if p.pp_axis[i] else s.rpy[i]
-        s.pp_rate[i] = 0.0
-    s.pp_elapsed = 0.0
+        state.pp_start[i] = work.position[i]
+        state.pp_target[i] = model.pp_ref[i] if model.pp_axis[i] else work.rpy[i]
+        state.pp_rate[i] = 0.0
+    state.pp_elapsed = 0.0
 
 
 @jit
-def step(p, s, q):
-    """This tick's joint velocity of the move (rad/s) into ``s.v7``, from the kinematics at q."""
-    s.pp_elapsed += p.ts
+def step(model, state, work, q):
+    """This tick's joint velocity of the move (rad/s) into ``work.v7``, from the kinematics at q."""
+    state.pp_elapsed += model.ts
     for i in range(3):
-        wish = min(max(p.pp_gain * wrap(s.pp_target[i] - s.rpy[i]), -p.pp_rate_max), p.pp_rate_max)
-        s.pp_rate[i] += min(max(wish - s.pp_rate[i], -p.pp_step_max), p.pp_step_max)
-        s.p_dot_d[i] = p.pp_position_gain * (s.pp_start[i] - s.position[i])
-        s.p_dot_d[3 + i] = s.pp_rate[i]
-    N, v = s.N, s.qdd
+        wish = min(max(model.pp_gain * wrap(state.pp_target[i] - work.rpy[i]), -model.pp_rate_max), model.pp_rate_max)
+        state.pp_rate[i] += min(max(wish - state.pp_rate[i], -model.pp_step_max), model.pp_step_max)
+        work.p_dot_d[i] = model.pp_position_gain * (state.pp_start[i] - work.position[i])
+        work.p_dot_d[3 + i] = state.pp_rate[i]
+    N, v = work.N, work.qdd
     for i in range(NQ):
         v[i] = 0.0
         for j in range(NQ):
             N[i, j] = 1.0 if i == j else 0.0
-    solve_rows(s, s.J, s.p_dot_d, 6, p.rank_tol, True, False)  # J·q̇ = ṗ_d
+    solve_rows(state, work, work.J, work.p_dot_d, 6, model.rank_tol, True, False)  # J·q̇ = ṗ_d
     for i in range(NQ):
-        v[i] = s.delta[i]
+        v[i] = work.delta[i]
     for i in range(NQ):  # then I·q̇ = k_home·(q₀ − q) in what is left: (I·N)⁺ = N
         acc = 0.0
         for j in range(NQ):
-            acc += N[i, j] * (p.pp_home_gain * (p.q0[j] - q[j]) - v[j])
-        s.v7[i] = v[i] + acc  # (s.qdd, used here as scratch, is zeroed by the tick: no stack was solved)
+            acc += N[i, j] * (model.pp_home_gain * (model.q0[j] - q[j]) - v[j])
+        work.v7[i] = v[i] + acc  # (work.qdd, used here as scratch, is zeroed by the tick: no stack was solved)
 
 
 @jit
-def done(p, s):
+def done(model, state, work):
     """True when every constrained angle is within ``done_fraction`` of its bound and the move's
     RPY rate is no faster than the proportional law allows at the edge of that region."""
-    widest = max(p.pp_dev[0], max(p.pp_dev[1], p.pp_dev[2]))
-    slow = p.pp_gain * p.pp_done_fraction * widest + 1e-9
+    widest = max(model.pp_dev[0], max(model.pp_dev[1], model.pp_dev[2]))
+    slow = model.pp_gain * model.pp_done_fraction * widest + 1e-9
     for a in range(3):
-        if p.pp_axis[a] and abs(wrap(s.pp_target[a] - s.rpy[a])) > p.pp_done_fraction * p.pp_dev[a]:
+        if model.pp_axis[a] and abs(wrap(state.pp_target[a] - work.rpy[a])) > model.pp_done_fraction * model.pp_dev[a]:
             return False
-        if abs(s.pp_rate[a]) > slow:
+        if abs(state.pp_rate[a]) > slow:
             return False
     return True
 
 
 @jit
-def timed_out(p, s):
-    return s.pp_elapsed > p.pp_timeout
+def timed_out(model, state):
+    return state.pp_elapsed > model.pp_timeout

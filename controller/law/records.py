@@ -1,16 +1,22 @@
-"""The control law's records: the model (constants), the data (state and workspace) and a tick's status.
+"""The control law's records: the model (constants), the state, the work and a tick's status.
 
 As Pinocchio splits ``Model`` from ``Data``, the law keeps what never changes after construction
-apart from what a tick reads and writes:
+apart from what a tick reads and writes, and what a tick carries to the next apart from what it
+only works with:
 
 * :data:`MODEL`: the kinematic chain, the levels' gains and bounds, the safety limits and the
   pre-positioning move (built from a :class:`controller.config.ControllerConfig` by
   :func:`controller.law.model.build_law_model`);
-* :data:`DATA`: everything a tick carries to the next (phase, the latched stop, the last command,
-  the velocity estimate's memory, the filtered wrench, the adaptive gains, the one-side levels' σ, φ and gradients, the violation
-  clocks, the pre-positioning move), the tick's outputs, and the scratch space, so that a tick
-  allocates nothing;
-* :data:`STATUS`: the part of the data a tick's status reports, copied out once per tick.
+* :data:`STATE`: everything a tick carries to the next: the phase, the latched stop, the last
+  command, the filtered wrench, the velocity estimate's memory, the adaptive gains, the violation
+  clocks, the one-side levels' last σ, φ and rows in force, the pre-positioning move, and the
+  eigenvectors the next eigen-decompositions start from;
+* :data:`WORK`: a tick's outputs (the command, q̈ and its levels' shares, the RPY, the tool's
+  speed) and its scratch (the kinematics, the rows, the solver's and the limits' arrays), so that
+  a tick allocates nothing. A tick writes every field of it before it reads it, so nothing in it
+  carries to the next tick (the levels' shares stay from the last solved tick, and are read only
+  after a solve);
+* :data:`STATUS`: what a tick's status reports, copied out of the state and the work once per tick.
 
 Each is a NumPy structured dtype used as a one-element array (:func:`new_record`), so that compiled
 functions take it by reference. One-side levels occupy fixed *slots* (:data:`GUARD`, :data:`LEVEL1`,
@@ -53,12 +59,12 @@ between admitting a block and stopping it. Likewise a row is predicted to switch
 passes this (the barrier brings rows to φ̂ = 0 exactly, where round-off would pick the side), and
 a command passes the limits' fast path up to it (a joint held on its bound sits there exactly)."""
 
-# Phases (DATA.phase).
+# Phases (STATE.phase).
 NOT_STARTED = -1
 """No tick since construction or since a reset: the next one decides between the two below."""
 PREPOSITIONING, ENGAGED, STOPPED = 0, 1, 2
 
-# Stop codes (DATA.stop_code; a tick returns the code it latched, or NO_STOP): the registry's
+# Stop codes (STATE.stop_code; a tick returns the code it latched, or NO_STOP): the registry's
 # (contract.stop_codes.StopCode), each of the law's as a plain int of this module named as its
 # member (FORCE_LIMIT = 5 …), since the compiled code takes module-level ints as constants.
 NO_STOP = _NO_STOP
@@ -105,34 +111,46 @@ MODEL = np.dtype([
 ])
 """The law's constants (one record). Flag arrays are u1: Numba takes no bool sub-arrays."""
 
-DATA = np.dtype([
-    # carried from tick to tick
+STATE = np.dtype([
+    # the phase, the latched stop, the last command sent (the paper's q̇_c,prev), the filtered wrench
     ("phase", "i8"), ("stopped", "u1"), ("stop_code", "i8"), ("stop_count", "i8"),
     ("dq_cmd", "f8", (NQ,)), ("wrench_prev", "f8", (6,)), ("has_wrench_prev", "b1"),
+    # the one-side levels: the adaptive gains and their runs, the violation clocks, and the last
+    # tick's σ, φ and rows in force (what the face reports between ticks), the rates last sent
     ("gain", "f8", (_S, MAX_ROWS)), ("run", "i8", (_S, MAX_ROWS)), ("since", "f8", (_S, MAX_ROWS)),
-    ("sigma", "f8", (_S, MAX_ROWS)), ("sigma_dot", "f8", (_S, MAX_ROWS)), ("phi", "f8", (_S, MAX_ROWS)),
-    ("active", "u1", (_S, MAX_ROWS)), ("predicted", "u1", (_S, MAX_ROWS)), ("G", "f8", (_S, MAX_ROWS, NQ)),
-    ("rate_prev", "f8", (_S, MAX_ROWS)), ("drift", "f8", (_S, MAX_ROWS)), ("horizon", "f8", (_S, MAX_ROWS)),
+    ("sigma", "f8", (_S, MAX_ROWS)), ("phi", "f8", (_S, MAX_ROWS)),
+    ("active", "u1", (_S, MAX_ROWS)), ("predicted", "u1", (_S, MAX_ROWS)),
     ("rate_sent", "f8", (_S, MAX_ROWS)), ("has_sent", "u1", (_S,)),
-    # step 0: the last differenced sample (q, its velocity, its stamp), the filter's deviation, q̇
+    # step 0: the last differenced sample (q, its velocity, its stamp), the filter's deviation
     ("last_q", "f8", (NQ,)), ("last_v", "f8", (NQ,)), ("last_ns", "i8"), ("has_last", "u1"),
-    ("deviation", "f8", (NQ,)), ("has_deviation", "u1"), ("v_est", "f8", (NQ,)),
+    ("deviation", "f8", (NQ,)), ("has_deviation", "u1"),
     # the pre-positioning move: where it holds the tool (m), its RPY target, its RPY rate, its time
     ("pp_start", "f8", (3,)), ("pp_target", "f8", (3,)), ("pp_rate", "f8", (3,)), ("pp_elapsed", "f8"),
-    # outputs of the tick
+    # the eigenvectors the reach row's and the speed level's eigen-decompositions start from
+    ("W_reach", "f8", (6, 6)), ("W_speed", "f8", (6, 6)), ("warm", "u1", (2,)),
+])
+"""What a tick carries to the next (one record): see the module docstring."""
+
+WORK = np.dtype([
+    # outputs of the tick: the command (rad/s), the solver's q̈ and its levels' shares, the pose's
+    # RPY, the tool's speed, the row the violation watch last looked at
     ("out", "f8", (NQ,)), ("qdd", "f8", (NQ,)), ("contrib", "f8", (MAX_LEVELS, NQ)), ("solved", "u1"),
     ("rpy", "f8", (3,)), ("tool_speed", "f8"), ("watch_row", "i8"),
-    # kinematics at q
+    # step 0's estimate of q̇
+    ("v_est", "f8", (NQ,)),
+    # kinematics at q, the filtered wrench and its rate, ṗ
     ("position", "f8", (3,)), ("R", "f8", (3, 3)), ("J", "f8", (6, NQ)), ("Jn", "f8", (6, NQ)),
     ("Jw", "f8", (6, NQ)), ("joint_p", "f8", (NQ, 3)), ("joint_z", "f8", (NQ, 3)),
     ("wrench_f", "f8", (6,)), ("wrench_rate", "f8", (6,)), ("p_dot", "f8", (6,)),
+    # the one-side levels' σ̇ and G, and predictive activation's rates, drifts and horizons
+    ("sigma_dot", "f8", (_S, MAX_ROWS)), ("G", "f8", (_S, MAX_ROWS, NQ)),
+    ("rate_prev", "f8", (_S, MAX_ROWS)), ("drift", "f8", (_S, MAX_ROWS)), ("horizon", "f8", (_S, MAX_ROWS)),
     # scratch: rows per one-side slot, the solver, the reach constraint, the safety filter
     ("A", "f8", (_S, _B, NQ)), ("b", "f8", (_S, _B)), ("rows", "i8", (_S,)),
     ("b3", "f8", (6,)), ("b4", "f8", (NQ,)),
-    ("N", "f8", (NQ, NQ)), ("keep", "f8", (NQ, NQ)), ("Bm", "f8", (_B, NQ)), ("M", "f8", (_B, _B)),
+    ("N", "f8", (NQ, NQ)), ("keep", "f8", (NQ, NQ)), ("Bm", "f8", (_B, NQ)), ("gram", "f8", (_B, _B)),
     ("U", "f8", (_B, _B)), ("lam", "f8", (_B,)), ("res", "f8", (_B,)), ("v7", "f8", (NQ,)),
-    ("A6", "f8", (6, NQ)), ("M6", "f8", (6, 6)), ("U6", "f8", (6, 6)), ("lam6", "f8", (6,)),
-    ("W_reach", "f8", (6, 6)), ("W_speed", "f8", (6, 6)), ("warm", "u1", (2,)),
+    ("A6", "f8", (6, NQ)), ("gram6", "f8", (6, 6)), ("U6", "f8", (6, 6)), ("lam6", "f8", (6,)),
     ("grad", "f8", (NQ,)), ("c3", "f8", (NQ, 3)), ("acc3", "f8", (3,)),
     ("x", "f8", (NQ,)), ("lo", "f8", (NQ,)), ("hi", "f8", (NQ,)), ("v_up", "f8", (NQ,)),
     ("v_down", "f8", (NQ,)), ("cand", "f8", (NQ,)), ("brake", "f8", (NQ,)), ("delta", "f8", (NQ,)),
@@ -142,7 +160,7 @@ DATA = np.dtype([
     ("blk_rest", "f8", (NQ,)), ("blk_push", "f8", (NQ,)), ("lo_t", "f8", (NQ,)), ("hi_t", "f8", (NQ,)),
     ("v_up_t", "f8", (NQ,)), ("v_down_t", "f8", (NQ,)),
 ])
-"""The law's state and workspace (one record): see the module docstring."""
+"""A tick's outputs and workspace (one record): see the module docstring."""
 
 STATUS = np.dtype([
     ("phi", "f8", (_S, MAX_ROWS)), ("sigma", "f8", (_S, MAX_ROWS)), ("active", "u1", (_S, MAX_ROWS)),
@@ -150,7 +168,7 @@ STATUS = np.dtype([
     ("contrib", "f8", (MAX_LEVELS, NQ)), ("qdd", "f8", (NQ,)), ("rpy", "f8", (3,)),
     ("in_force", "i8", (_S,)), ("solved", "u1"),
 ])
-"""What a tick's status reports (one record, copied once per tick): a compact subset of DATA."""
+"""What a tick's status reports (one record, copied once per tick): a compact subset of STATE and WORK."""
 
 
 def new_record(dtype: np.dtype) -> np.ndarray:

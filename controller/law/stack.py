@@ -22,11 +22,11 @@ from controller.law.records import BARRIER_SLACK, LEVEL1, LEVEL2, NQ, ONE_SIDE, 
 
 
 @jit
-def solve_rows(s, A, b, m, tol, fresh, warm):
-    """One level A·q̈ = b (m rows) against ``s.N`` and ``s.qdd``: its increment into ``s.delta``,
+def solve_rows(state, work, A, b, m, tol, fresh, warm):
+    """One level A·q̈ = b (m rows) against ``work.N`` and ``work.qdd``: its increment into ``work.delta``,
     and N updated. ``warm``: start the
     eigen-decomposition from the speed level's last one (its six rows change little per tick)."""
-    N, qdd, delta, Bm = s.N, s.qdd, s.delta, s.Bm
+    N, qdd, delta, Bm = work.N, work.qdd, work.delta, work.Bm
     fro = 0.0
     for i in range(m):
         for j in range(NQ):
@@ -39,7 +39,7 @@ def solve_rows(s, A, b, m, tol, fresh, warm):
         if not fresh:
             for j in range(NQ):
                 r -= A[i, j] * qdd[j]
-        s.res[i] = r
+        work.res[i] = r
     threshold = tol * fro ** 0.5
     t2 = threshold * threshold
     for j in range(NQ):
@@ -49,32 +49,32 @@ def solve_rows(s, A, b, m, tol, fresh, warm):
         for j in range(NQ):
             s2 += Bm[0, j] * Bm[0, j]
         if s2 > t2:
-            f = s.res[0] / s2
+            f = work.res[0] / s2
             for j in range(NQ):
                 delta[j] = Bm[0, j] * f
             for i in range(NQ):
                 for j in range(NQ):
                     N[i, j] -= Bm[0, i] * (Bm[0, j] / s2)
         return
-    U, lam = s.U, s.lam
+    U, lam = work.U, work.lam
     if m == 2:
         eig_2x2(Bm, U, lam)
     else:
-        M = s.M
-        gram(Bm, m, M)
+        BBt = work.gram
+        gram(Bm, m, BBt)
         if warm:
-            sym_eig_warm(M, m, U, lam, s.W_speed, s.warm[1])
-            s.warm[1] = True
+            sym_eig_warm(BBt, m, U, lam, state.W_speed, state.warm[1])
+            state.warm[1] = True
         else:
-            sym_eig(M, m, U, lam)
-    v = s.v7
+            sym_eig(BBt, m, U, lam)
+    v = work.v7
     for e in range(m):  # each retained direction: Vr_e = Bᵀu_e/s_e
         if not lam[e] > t2:
             continue
         sv = math.sqrt(lam[e])
         proj = 0.0
         for i in range(m):
-            proj += U[i, e] * s.res[i]
+            proj += U[i, e] * work.res[i]
         for j in range(NQ):
             acc = 0.0
             for i in range(m):
@@ -88,107 +88,107 @@ def solve_rows(s, A, b, m, tol, fresh, warm):
 
 
 @jit
-def solve_stack(p, s, dq, q, with_push):
-    """Strict-priority solve of guard → 1 → 2 → 3 → 4 into ``s.qdd`` and ``s.contrib``;
-    ``with_push`` False leaves levels 2 and 4 out (the second solve of :func:`solve_blocks`). ``s.keep`` gets the projector after the protected
+def solve_stack(model, state, work, dq, q, with_push):
+    """Strict-priority solve of guard → 1 → 2 → 3 → 4 into ``work.qdd`` and ``work.contrib``;
+    ``with_push`` False leaves levels 2 and 4 out (the second solve of :func:`solve_blocks`). ``work.keep`` gets the projector after the protected
     levels."""
-    N, qdd, delta = s.N, s.qdd, s.delta
+    N, qdd, delta = work.N, work.qdd, work.delta
     for i in range(NQ):
         qdd[i] = 0.0
         for j in range(NQ):
             N[i, j] = 1.0 if i == j else 0.0
-            s.keep[i, j] = N[i, j]
+            work.keep[i, j] = N[i, j]
     fresh = True
-    for lv in range(p.n_levels):
-        kind = p.kind[lv]
+    for lv in range(model.n_levels):
+        kind = model.kind[lv]
         if kind == ONE_SIDE:
-            slot = p.slot[lv]
+            slot = model.slot[lv]
             if slot == LEVEL2 and not with_push:
                 continue
-            rows = s.rows[slot]
+            rows = work.rows[slot]
             if rows == 0:
                 for j in range(NQ):
-                    s.contrib[lv, j] = 0.0
-                if lv == p.protected - 1:
-                    s.keep[:, :] = N
+                    work.contrib[lv, j] = 0.0
+                if lv == model.protected - 1:
+                    work.keep[:, :] = N
                 continue
-            solve_rows(s, s.A[slot], s.b[slot], rows, p.tol[lv], fresh, False)
+            solve_rows(state, work, work.A[slot], work.b[slot], rows, model.tol[lv], fresh, False)
         elif kind == SPEED:
             for i in range(6):
-                s.b3[i] = -p.k3_v * s.p_dot[i] - p.u3_plus * np.sign(s.p_dot[i])
-            for i in range(p.m[LEVEL1]):  # the centring term (0 in the paper's law): level 1's angles pulled to their reference
-                a = p.l1_axes[i]
-                s.b3[3 + a] -= p.k3_c * wrap(s.rpy[a] - p.l1_ref[i])
-            solve_rows(s, s.J, s.b3, 6, p.tol[lv], fresh, True)
+                work.b3[i] = -model.k3_v * work.p_dot[i] - model.u3_plus * np.sign(work.p_dot[i])
+            for i in range(model.m[LEVEL1]):  # the centring term (0 in the paper's law): level 1's angles pulled to their reference
+                a = model.l1_axes[i]
+                work.b3[3 + a] -= model.k3_c * wrap(work.rpy[a] - model.l1_ref[i])
+            solve_rows(state, work, work.J, work.b3, 6, model.tol[lv], fresh, True)
         elif not with_push:
             continue
         else:  # HOME: A = I, so (I·N)⁺ = N and nothing is left after it
             for i in range(NQ):
-                s.b4[i] = -p.k4_v * dq[i] + p.k4_p * (p.q0[i] - q[i])
+                work.b4[i] = -model.k4_v * dq[i] + model.k4_p * (model.q0[i] - q[i])
             for i in range(NQ):
                 acc = 0.0
                 for j in range(NQ):
-                    acc += N[i, j] * (s.b4[j] - qdd[j])
+                    acc += N[i, j] * (work.b4[j] - qdd[j])
                 delta[i] = acc
             for i in range(NQ):
                 for j in range(NQ):
                     N[i, j] = 0.0
         for j in range(NQ):
             qdd[j] = delta[j] if fresh else qdd[j] + delta[j]
-            s.contrib[lv, j] = delta[j]
+            work.contrib[lv, j] = delta[j]
         fresh = False
-        if lv == p.protected - 1:
-            s.keep[:, :] = N
+        if lv == model.protected - 1:
+            work.keep[:, :] = N
 
 
 @jit
-def barrier(p, s):
-    """How much of the push ``s.blk_push`` the guard's and level 1's rows let through: the largest
+def barrier(model, state, work):
+    """How much of the push ``work.blk_push`` the guard's and level 1's rows let through: the largest
     factor in [0, 1] such that no row of theirs approaches its bound faster than −σ/τ, with τ the
     longer of ``approach_time`` and Tₛ + K, or faster than it goes without the push where that is
     faster already. Only for the levels with predictive activation."""
-    ts, prev = p.ts, s.dq_cmd
+    ts, prev = model.ts, state.dq_cmd
     scale = 1.0
     for slot in range(2):
-        if not p.present[slot] or not p.predictive[slot]:
+        if not model.present[slot] or not model.predictive[slot]:
             continue
-        for i in range(p.m[slot]):
+        for i in range(model.m[slot]):
             base = 0.0
             grow = 0.0
             for j in range(NQ):
-                base += s.G[slot, i, j] * (prev[j] + ts * (s.qdd[j] - s.blk_push[j]))
-                grow += s.G[slot, i, j] * s.blk_push[j]
+                base += work.G[slot, i, j] * (prev[j] + ts * (work.qdd[j] - work.blk_push[j]))
+                grow += work.G[slot, i, j] * work.blk_push[j]
             grow *= ts
-            tau = max(p.approach_time, ts + p.k[slot, i])
-            room = max(-s.sigma[slot, i] / tau, base) - base
+            tau = max(model.approach_time, ts + model.k[slot, i])
+            room = max(-state.sigma[slot, i] / tau, base) - base
             if grow > BARRIER_SLACK and grow * scale > room:
                 scale = max(0.0, room / grow)
     return scale
 
 
 @jit
-def solve_blocks(p, s, dq, q):
+def solve_blocks(model, state, work, dq, q):
     """The stack solved without and with the operator's push, and the admission blocks (rad/s²):
-    each protected level (``s.high``), the correction (``s.blk_rest``: the speed reduction alone,
-    below the protected levels) and the push (``s.blk_push``: what level 2, the speed reduction's
-    answer to it and the home posture add), scaled by :func:`barrier`; their sum in ``s.total``.
+    each protected level (``work.high``), the correction (``work.blk_rest``: the speed reduction alone,
+    below the protected levels) and the push (``work.blk_push``: what level 2, the speed reduction's
+    answer to it and the home posture add), scaled by :func:`barrier`; their sum in ``work.total``.
     Scaling the push hands level 2's directions back to the speed reduction, so a push held back
     near a bound is braked along its own direction instead of coasting on."""
-    pr = p.protected
-    solve_stack(p, s, dq, q, False)
+    pr = model.protected
+    solve_stack(model, state, work, dq, q, False)
     for j in range(NQ):
-        s.qdd0[j] = s.qdd[j]
-    solve_stack(p, s, dq, q, True)
+        work.qdd0[j] = work.qdd[j]
+    solve_stack(model, state, work, dq, q, True)
     for j in range(NQ):
         acc = 0.0
         for lv in range(pr):
-            acc += s.contrib[lv, j]
-        s.high[j] = acc
-        s.blk_rest[j] = s.qdd0[j] - acc
-        s.blk_push[j] = s.qdd[j] - s.qdd0[j]
-    scale = barrier(p, s)
+            acc += work.contrib[lv, j]
+        work.high[j] = acc
+        work.blk_rest[j] = work.qdd0[j] - acc
+        work.blk_push[j] = work.qdd[j] - work.qdd0[j]
+    scale = barrier(model, state, work)
     for j in range(NQ):
-        s.total[j] = s.qdd[j] if scale == 1.0 else s.qdd0[j] + scale * s.blk_push[j]
-        s.blk_push[j] *= scale
+        work.total[j] = work.qdd[j] if scale == 1.0 else work.qdd0[j] + scale * work.blk_push[j]
+        work.blk_push[j] *= scale
 
 

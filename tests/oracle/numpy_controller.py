@@ -411,14 +411,14 @@ class NumpyController:
 
     def take_state(self, law) -> None:
         """Take the state of ``law`` (a :class:`controller.core.CooperativeController` of the same
-        configuration): its data record and its estimators, into these objects. A differential test
-        calls this before each tick, so both tick from the same state and a difference is that
-        tick's own."""
+        configuration): its state record (and the gradients and drifts of its last tick's work record)
+        and its estimators, into these objects. A differential test calls this before each tick, so
+        both tick from the same state and a difference is that tick's own."""
         if law.tool_load.enabled:
             raise NotImplementedError("take_state copies no tool-load state; compare without a tool load")
         from controller.law import records as R
 
-        d = law._D[0]
+        d, w = law._state[0], law._work[0]
         phases = {R.PREPOSITIONING: Phase.PREPOSITIONING, R.ENGAGED: Phase.ENGAGED, R.STOPPED: Phase.STOPPED}
         self.phase = phases.get(int(d["phase"]))
         self.dq_cmd = d["dq_cmd"].copy()
@@ -431,9 +431,9 @@ class NumpyController:
             lv.gains.violated_run = [int(x) for x in d["run"][slot, :m]]
             lv.sigma, lv.phi = d["sigma"][slot, :m].copy(), d["phi"][slot, :m].copy()
             lv.active, lv.predicted = d["active"][slot, :m].astype(bool), d["predicted"][slot, :m].astype(bool)
-            lv._G = d["G"][slot, :m].copy()
-            lv._rate_prev, lv._drift = d["rate_prev"][slot, :m].copy(), d["drift"][slot, :m].copy()
-            lv._horizon = d["horizon"][slot, :m].copy()
+            lv._G = w["G"][slot, :m].copy()
+            lv._rate_prev, lv._drift = w["rate_prev"][slot, :m].copy(), w["drift"][slot, :m].copy()
+            lv._horizon = w["horizon"][slot, :m].copy()
             lv._rate_sent = d["rate_sent"][slot, :m].copy() if d["has_sent"][slot] else None
         for lv, watch, _ in self.watches:
             watch.since = d["since"][slots[lv.name], : len(watch.names)].copy()
