@@ -89,6 +89,26 @@ def test_invalid_values_are_refused_naming_the_field(overrides: dict, field: str
     assert field in str(info.value)
 
 
+def test_a_config_built_in_code_is_validated_whole_each_error_named_from_the_root() -> None:
+    from contract.settings import validate_settings
+    from controller.config import Level2Config
+
+    bad = replace(ControllerConfig(), level2=Level2Config(f_l0_n=-1.0))
+    with pytest.raises(ConfigError) as info:
+        validate_settings(bad)
+    assert info.value.field == "level2.f_l0_n"  # the section's own check, named by the loader
+    with pytest.raises(ConfigError) as info:
+        bad.level2.validate()
+    assert info.value.field == "f_l0_n"  # a section names its fields relative to itself
+
+
+def test_an_unknown_field_is_refused_with_the_fields_its_table_has() -> None:
+    with pytest.raises(ConfigError) as info:
+        load_config(overrides={"level1.u_plis": 0.01})
+    assert info.value.field == "level1.u_plis"
+    assert "is not a field of Level1Config" in str(info.value) and "u_plus" in str(info.value)
+
+
 def test_unknown_table_in_a_file_is_refused(tmp_path) -> None:
     p = tmp_path / "p.toml"
     p.write_text("[level5]\nk = 1\n")

@@ -42,6 +42,13 @@ def test_the_ideal_profile_is_the_lag_model_with_exact_joint_states_and_an_unlim
     ({"joint_states.publish_hz": 0.0}, "joint_states.publish_hz"),
     ({"sensor.force_range_n": [-1.0, 1.0, 1.0]}, "sensor.force_range_n"),
     ({"velocity_loop.command_delay_s": -0.01}, "velocity_loop.command_delay_s"),
+    ({"velocity_loop.noise_rad_s": -0.01}, "velocity_loop.noise_rad_s"),
+    ({"sensor.force_drift_n_10min": -0.1}, "sensor.force_drift_n_10min"),
+    ({"tool.plate_mass_kg": 0.0}, "tool.plate_mass_kg"),
+    ({"tool.payload": True, "tool.payload_mass_kg": 0.0}, "tool.payload_mass_kg"),
+    ({"tool.plate_size_m": [0.19, 0.0, 0.003]}, "tool.plate_size_m"),
+    ({"operator.reflex_share": 1.5}, "operator.reflex_share"),
+    ({"velocity_loop.nosie_rad_s": 0.01}, "velocity_loop.nosie_rad_s"),
 ])
 def test_a_bad_plant_field_is_refused_by_name(overrides: dict, field: str) -> None:
     with pytest.raises(ConfigError) as err:
