@@ -52,6 +52,7 @@ from contract import jsontext
 from contract.cdr import JointStateCdr, JointStateEncoder, JointStateReader, Stamp, WrenchStamped
 from contract.latency import REPORT_MAX_AGE_S, LatencyHistogram
 from contract.realtime import enter_realtime
+from contract.stop_codes import StopCode
 from contract.robot import ARM_JOINTS
 from contract.stops import ResetReply, StopLatch
 from contract.zenoh_io import CDR, JSON, Keys, open_session
@@ -386,7 +387,8 @@ class BridgeDaemon:
         now = time.monotonic()
         cause = self._stop_cause(now)
         link = self.link
-        if cause is not None and cause[0] in ("robot_stopped", "robot_disabled") and link is not None:
+        robot_own = (StopCode.ROBOT_STOPPED.word, StopCode.ROBOT_DISABLED.word)
+        if cause is not None and cause[0] in robot_own and link is not None:
             try:
                 await link.enable(timeout_s=3.0)
             except InteraError as exc:
