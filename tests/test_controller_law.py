@@ -124,7 +124,8 @@ def test_the_reach_row_s_analytic_gradient_agrees_with_the_oracle_once_it_is_nea
     # within a few ticks: this test is about the two paths agreeing while both levels act (so the
     # paper's K2 and no centring term, which would keep pitch inside its bound).
     seen = replay(*recorded("pull_to_edge", (("guard.max_radius_m", 0.0), ("level1.u_plus", 0.005),
-                                             ("level2.k", (0.05, 0.05)), ("level3.centring_gain", 0.0),
+                                             ("level2.k", (0.05, 0.05)), ("level2.u_plus", 0.05),
+                                             ("level3.centring_gain", 0.0),
                                              *NO_GUARD_BARRIER)))
     assert seen.get("guard.reach", 0) > 50
     assert seen.get("level1.roll", 0) > 50 and seen.get("level1.pitch", 0) > 50  # level 1 holds beneath it

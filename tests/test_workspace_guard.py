@@ -144,8 +144,8 @@ def test_pulling_to_the_edge_stops_the_tool_at_the_guard_and_the_orientation_hol
     assert s["safety_stops"] == [] and s["stop_time_s"] is not None and s["stop_time_s"] < 1.0
 
 
-PAPER_LEVELS_2_3 = {"level2.k": [0.05, 0.05], "level3.centring_gain": 0.0}
-"""The paper's K2 and no centring term, where the scenario sets the ride's options."""
+PAPER_LEVELS_2_3 = {"level2.k": [0.05, 0.05], "level2.u_plus": 0.05, "level3.centring_gain": 0.0}
+"""The paper's K2 and u2+ and no centring term, where the scenario sets the ride's options."""
 
 
 @pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
