@@ -2,15 +2,17 @@
 
 For each row φ = σ + K·σ̇; a row with φ ≥ 0 is in force and asks K·G·q̈ = −W·u⁺, where the weight W
 grows while the row stays in force for more than ``window`` ticks and shrinks when it leaves
-(never below its floor). With *predictive activation* (not in the paper), a row that the solved and
-limited command would switch on within the tick is added before the stack is solved again, and the
-rows in force brake σ toward its bound no faster than −σ/(Tₛ + K).
+(never below its floor; eq. (21), :func:`controller.law.adaptive_gain.adapt_gain`). With
+*predictive activation* (not in the paper), a row that the solved and limited command would switch
+on within the tick is added before the stack is solved again, and the rows in force brake σ toward
+its bound no faster than −σ/(Tₛ + K).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from controller.law.adaptive_gain import adapt_gain
 from controller.law.jit import jit
 from controller.law.records import BARRIER_SLACK, NQ
 
@@ -28,14 +30,8 @@ def one_side_rows(model, state, work, lv):
         state.active[lv, i] = phi >= 0.0  # pos(0) = 1
         phi_max = max(phi_max, phi)
         if model.adaptive[lv]:
-            if phi >= 0.0:
-                f = 1.0 if run[i] >= model.window[lv] else 0.0
-                run[i] += 1
-            else:
-                f = -1.0 if run[i] > 0 else 0.0
-                run[i] = 0
-            if f != 0.0:
-                gain[i] = max(model.w_floor[lv, i], gain[i] + model.mu_ts[lv, i] * f)
+            gain[i], run[i] = adapt_gain(phi, gain[i], run[i], model.window[lv], model.w_floor[lv, i],
+                                         model.mu_ts[lv, i])
     if model.predictive[lv]:
         for i in range(m):
             rate = 0.0
