@@ -11,7 +11,8 @@ pole −1/K.
 
 These are the paper's pieces in numpy, one per equation, as the test oracle (``tests/oracle/``)
 states the law with them. The law's own eq. (21) is :func:`controller.law.adaptive_gain.adapt_gain`,
-compiled, which the §6 DC-motor study runs; ``tests/test_smc.py`` checks the two agree bit for bit.
+compiled, which the arm's levels and the §6 DC-motor study run; ``tests/test_smc.py`` checks the two
+agree bit for bit.
 :func:`chattering_bound` is the face's and the lockstep runs' eq. (20).
 """
 
