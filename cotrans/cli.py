@@ -19,6 +19,8 @@ Subcommands:
 * the cell's processes: ``daemon`` (the bridge), ``controller``, ``doctor`` (preflight of the robot
   network with the daemon's settings), ``router`` (a Zenoh router), ``acl`` (the secure profile's router
   file, its credentials lines, or one identity's client file);
+* measuring and tuning: ``identify`` (the cell's velocity loop, sensor noise and tool load, through
+  the bridge), ``tune`` (a controller profile from those figures, the paper's §8.1);
 * the operator's tools: ``record`` (every cotrans key into MCAP), ``monitor`` (a live view, also to
   Foxglove), ``reset`` (the latched protective stops), ``plot`` (the paper's Figs. 9–14 from an MCAP file).
 """
@@ -278,6 +280,26 @@ def _plot_flags(p: argparse.ArgumentParser) -> None:
     _robot_flag(p)
 
 
+def _identify_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--only", action="append", default=[], metavar="STEP",
+                   help="run only these steps: bandwidth, sensor, load (repeat or comma-separate; default all)")
+    p.add_argument("--yes", action="store_true", help="do not ask before each step moves the robot")
+    p.add_argument("--out", default="identified.json", help="the JSON of every figure (default identified.json)")
+    p.add_argument("--profile-out", help="also write the profile fragment (the [tool] load, with provenance) here")
+    p.add_argument("--profile", help="the controller profile whose tool frame is used (default controller/profiles/cell.toml)")
+    p.add_argument("--joints", default="0,1,2,3,4,5,6", help="joints whose loop is measured (default 0,1,2,3,4,5,6)")
+    p.add_argument("--noise-s", type=float, default=20.0, help="length of the still record (s, default 20)")
+    p.add_argument("--input-timeout", type=float, default=0.2,
+                   help="stop when the joint states or the wrench are older than this (s, default 0.2)")
+    _zenoh_flags(p, "a zenoh json5 file (the controller's identity under the secure profile)", robot=True)
+
+
+def _tune_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("identified", help="the JSON cotrans identify wrote")
+    p.add_argument("--out", help="the profile TOML to write (default: print it)")
+    p.add_argument("--base", help="the profile for the fields §8.1 does not decide (default controller/profiles/cell.toml)")
+
+
 COMMANDS: tuple[Command, ...] = (
     Command("paper", "reproductions of the paper's studies", dest="study", subcommands=(
         Command("dc-motor", "§6: one-side vs conventional SMC, FSG vs ASG on a DC motor",
@@ -307,6 +329,10 @@ COMMANDS: tuple[Command, ...] = (
     Command("doctor", "preflight of the robot network with the daemon's settings: sensor, robot, Zenoh",
             commands.cmd_doctor, _doctor_flags),
     Command("controller", "the controller process over Zenoh", commands.cmd_controller, _controller_flags),
+    Command("identify", "measure the cell through the bridge: the velocity loop, the sensor's noise, the tool's load",
+            commands.cmd_identify, _identify_flags),
+    Command("tune", "the paper's §8.1 design steps on what identify measured: a controller profile",
+            commands.cmd_tune, _tune_flags),
     Command("record", "record every cotrans key into MCAP", commands.cmd_record, _record_flags),
     Command("monitor", "live view of every cotrans key", commands.cmd_monitor, _monitor_flags),
     Command("reset", "reset the latched protective stops of the bridge and the controller", commands.cmd_reset,

@@ -532,3 +532,72 @@ def cmd_plot(args: argparse.Namespace) -> int:
     for p in paths:
         print(f"wrote {p}")
     return 0
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Measure the cell through the bridge: the velocity loop, the sensor, the tool's load (bridge/identify)."""
+    from bridge.identify.procedure import STEPS, CellStopped, IdentifyOptions, run_identify
+    from bridge.identify.report import document, dumps, profile_fragment
+    from bridge.identify.zenoh_cell import ZenohCell
+    from contract.errors import ConfigError
+    from controller.config import PROFILES_DIR, load_config
+    from controller.robot_model import build_model
+
+    only = tuple(s for part in args.only for s in part.split(",") if s) or STEPS
+    try:
+        config = load_config(args.profile or PROFILES_DIR / "cell.toml")
+        opts = IdentifyOptions(joints=tuple(int(j) for j in args.joints.split(",")), noise_s=args.noise_s)
+        run_identify(None, opts, only, confirm=lambda plan: False)  # checks the step names only
+    except (ConfigError, ValueError) as exc:
+        print(f"cotrans identify: {exc}", file=sys.stderr)
+        return 2
+
+    def confirm(plan: str) -> bool:
+        print(f"will move: {plan}", flush=True)
+        if args.yes:
+            return True
+        if not sys.stdin.isatty():
+            print("cotrans identify: no terminal to confirm on; give --yes to run unattended", file=sys.stderr)
+            return False
+        return input("go ahead? [y/N] ").strip().lower() in ("y", "yes")
+
+    zenoh = _zenoh_from(args)
+    cell = ZenohCell(zenoh, args.robot, build_model(config), input_timeout_s=args.input_timeout)
+    try:
+        with cell:
+            cell.wait_ready()
+            results = run_identify(cell, opts, only, confirm, lambda line: print(line, flush=True))
+    except CellStopped as exc:
+        print(f"cotrans identify: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("cotrans identify: interrupted; the robot was sent a zero command", file=sys.stderr)
+        return 1
+    doc = document(results, args.robot, f"Zenoh {', '.join(zenoh.connect)}",
+                   {"only": list(only), "joints": list(opts.joints), "noise_s": opts.noise_s})
+    Path(args.out).write_text(dumps(doc) + "\n", encoding="utf-8")
+    fragment = profile_fragment(doc)
+    if args.profile_out:
+        Path(args.profile_out).write_text(fragment, encoding="utf-8")
+    print(fragment, end="")
+    print(f"wrote {args.out}{' and ' + args.profile_out if args.profile_out else ''}; identify let go of the robot, "
+          "so the bridge latches its stop: `cotrans reset` before the controller starts", flush=True)
+    return 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """§8.1 on what identify measured: a controller profile (controller/tune.py)."""
+    from contract.errors import ConfigError
+    from controller.tune import TuneError, tune_from_file
+
+    try:
+        text = tune_from_file(Path(args.identified), Path(args.base) if args.base else None)
+    except (TuneError, ConfigError, OSError, ValueError) as exc:
+        print(f"cotrans tune: {exc}", file=sys.stderr)
+        return 2
+    if args.out:
+        Path(args.out).write_text(text, encoding="utf-8")
+        print(f"wrote {args.out}", flush=True)
+    else:
+        print(text, end="")
+    return 0
