@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -35,7 +36,7 @@ def test_the_control_period_puts_the_sliding_mode_frequency_below_the_robots_ban
     assert cfg.level1.k[0] / cfg.ts_s == pytest.approx(0.05 / 0.02)
     assert cfg.level3.k_v == pytest.approx(1.0 / (2.0 * cfg.ts_s) / 5.0, rel=1e-3)
     # eq. (20): level 1's chattering band stays within a tenth of its 1° bound
-    assert cfg.ts_s * cfg.level1.u_plus <= 0.1 * 0.017453 + 1e-9
+    assert cfg.ts_s * cfg.level1.u_plus <= 0.1 * math.radians(1.0)
 
 
 def test_the_force_thresholds_rise_above_a_noisy_sensor() -> None:
