@@ -21,7 +21,7 @@ def test_cotrans_help_lists_every_subcommand(capsys) -> None:
     assert exit_.value.code == 0
     out = capsys.readouterr().out
     names = list(_subcommands(build_parser()))
-    assert names == [c.name for c in COMMANDS] and len(names) == 20
+    assert names == [c.name for c in COMMANDS] and len(names) == 22
     for name in names:
         assert f"    {name} " in out or f"    {name}\n" in out, f"cotrans --help does not list {name}"
 
