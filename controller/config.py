@@ -286,6 +286,13 @@ class SafetyConfig(SafetyLimits):
     and arrives where the one-side SMC can hold it. For levels with predictive activation (their
     ``predictive``); not in the paper, whose experiments stay well inside the workspace."""
 
+    push_return_s: float = 0.0
+    """Once the barrier (``approach_time_s``) has held the operator's push back, the push comes back
+    to full no faster than from 0 to 1 in this time (s); it is held back at once, whatever this is.
+    0 = at once, as the barrier alone does. Not in the paper. Why: the barrier scales the whole push,
+    and when the row it held comes into force the push is projected past that row instead, so its
+    part along the wall passed whole from one tick to the next (a hand pulling 35 N into the
+    workspace's edge threw the tool sideways at 0.21 m/s within two ticks; docs/robustness.md)."""
     reserve_fraction: float = 0.1
     """Share of the joint velocity limits and of the tool speed cap, in [0, 1), that only the guard
     and level 1 may use: the operator's push and the speed reduction stay within the rest, so a
@@ -294,6 +301,8 @@ class SafetyConfig(SafetyLimits):
     def validate(self) -> None:
         _positive("violation_time_s", self.violation_time_s)
         _positive("approach_time_s", self.approach_time_s)
+        if not (math.isfinite(self.push_return_s) and self.push_return_s >= 0.0):
+            raise ConfigError("push_return_s", f"must be 0 (at once) or a time > 0 in s, got {self.push_return_s}")
         if not 0.0 <= self.reserve_fraction < 1.0:
             raise ConfigError("reserve_fraction", f"must be in [0, 1), got {self.reserve_fraction}")
         _positive("level1_excess_deg", self.level1_excess_deg)

@@ -73,6 +73,8 @@ def test_profile_file_overrides_only_what_it_names() -> None:
         ({"level1.axes": ["roll", "tilt"]}, "level1.axes"),
         ({"level1.k": [0.05, 0.05]}, "level1.k"),
         ({"safety.speed_ratio": 1.5}, "safety.speed_ratio"),
+        ({"safety.push_return_s": -0.1}, "safety.push_return_s"),
+        ({"safety.push_return_s": float("nan")}, "safety.push_return_s"),
         ({"ts_s": 0.0}, "ts_s"),
         ({"level1.asg_window": 0}, "level1.asg_window"),
         ({"level4.q0_deg": [0.0] * 6}, "level4.q0_deg"),

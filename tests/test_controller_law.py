@@ -135,8 +135,17 @@ def test_the_reach_row_s_analytic_gradient_agrees_with_the_oracle_once_it_is_nea
 
 @pytest.mark.slow  # a recorded lockstep run replayed through the law and the oracle
 def test_a_joint_limit_row_with_predictive_activation_agrees_with_the_oracle() -> None:
-    seen = replay(*recorded("pull_to_joint_limit"))
+    # The push let back at once, so the row holds the limit itself for longer (100 ticks with 0.3 s)
+    seen = replay(*recorded("pull_to_joint_limit", (("safety.push_return_s", 0.0),)))
     assert seen.get("guard.j6_upper", 0) > 100 and seen.get("level2.torque", 0) > 50
+
+
+@pytest.mark.slow  # a recorded lockstep run replayed through the law and the oracle
+def test_a_push_the_barrier_held_back_and_lets_back_over_push_return_s_agrees_with_the_oracle() -> None:
+    settings, inputs = recorded("pull_to_edge")
+    assert settings["safety.push_return_s"] > 0.0  # the scenario's: the barrier's push comes back in steps
+    seen = replay(settings, inputs)
+    assert seen.get("guard.radius", 0) > 0 and seen.get("level2.force", 0) > 100
 
 
 def test_a_fence_row_agrees_with_the_oracle() -> None:

@@ -140,13 +140,26 @@ def test_pulling_to_the_edge_stops_the_tool_at_the_guard_and_the_orientation_hol
     assert 0.78 - 0.04 < distance.max() < 0.78 + 0.03  # held at the wall; the hand went on to 1.1 m
     assert s["range_m"]["x"] < 0.45
     # The push is held back as the radius row nears its bound (the barrier), so the row itself acts
-    # briefly (1.5 s kinematic) where it used to hold the wall for the whole pull.
-    assert s["guard_active_s"].get("radius", 0.0) > 0.5
+    # briefly where it used to hold the wall for the whole pull: 1.5 s kinematic with the push let back
+    # at once, 0.18 s since a held-back push comes back over safety.push_return_s (0.3 s), which keeps
+    # the barrier in charge for longer. The row still comes into force at the wall.
+    assert s["guard_active_s"].get("radius", 0.0) > 0.1
     assert s["max_command_ratio"] <= 1.0 + 1e-9 and s["max_tool_speed"] < 0.2
     assert s["safety_stops"] == [] and s["stop_time_s"] is not None and s["stop_time_s"] < 1.0
 
 
-PAPER_LEVELS_2_3 = {"level2.k": [0.05, 0.05], "level2.u_plus": 0.05, "level3.centring_gain": 0.0}
+def test_a_push_the_barrier_held_back_comes_back_over_push_return_s_so_the_wall_does_not_throw_the_tool() -> None:
+    """With the cell's u2+ = 0.03, the radius row coming into force at the wall let the push's part along
+    the wall pass whole: 0.21 m/s within two ticks, 6.5 s into the pull. With the scenario's
+    push_return_s (0.3 s) the push comes back over 15 ticks and the tool stays under 0.2 m/s."""
+    s_at_once, _ = play("pull_to_edge", "kinematic", profile="ideal", **{"safety.push_return_s": 0.0})
+    s, _ = play("pull_to_edge", "kinematic", profile="ideal")
+    assert s_at_once["max_tool_speed"] > 0.2 > s["max_tool_speed"]
+    assert s["safety_stops"] == [] and s_at_once["safety_stops"] == []
+
+
+PAPER_LEVELS_2_3 = {"level2.k": [0.05, 0.05], "level2.u_plus": 0.05, "level3.centring_gain": 0.0,
+                    "safety.push_return_s": 0.0}
 """The paper's K2 and u2+ and no centring term, where the scenario sets the ride's options."""
 
 

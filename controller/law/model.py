@@ -213,6 +213,7 @@ def _pack_safety(rec: np.void, config: ControllerConfig, model: SawyerModel, one
                                model.lower, model.upper)
     rec["tool_speed_max"], rec["force_limit"] = sc.tool_speed_max_mps, sc.force_limit_n
     rec["approach_time"], rec["reserve"] = sc.approach_time_s, sc.reserve_fraction
+    rec["push_return_step"] = 1.0 if sc.push_return_s == 0.0 else min(1.0, config.ts_s / sc.push_return_s)
     rec["joint_timeout"], rec["wrench_timeout"] = sc.joint_state_timeout_s, sc.wrench_timeout_s
     rec["hold_s"] = sc.violation_time_s
     guard = {"rad": math.radians(sc.guard_excess_deg), "m/rad": sc.guard_excess_reach, "m": sc.guard_excess_m}
@@ -266,6 +267,7 @@ def reset_state(law: LawModel, state_rec: np.ndarray, work_rec: np.ndarray | Non
     state["phase"] = NOT_STARTED
     state["gain"] = model["w0"]
     state["phi"] = -1.0
+    state["push_scale"] = 1.0
 
 
 def reset_stop(state_rec: np.ndarray) -> None:

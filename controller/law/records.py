@@ -99,7 +99,7 @@ MODEL = np.dtype([
     ("k3_v", "f8"), ("u3_plus", "f8"), ("k3_c", "f8"), ("q0", "f8", (NQ,)), ("k4_v", "f8"), ("k4_p", "f8"),
     # safety layer and the input checks
     ("limits", "f8", (6, NQ)), ("tool_speed_max", "f8"),  # rows: controller.law.limits.V_MAX …
-    ("approach_time", "f8"), ("reserve", "f8"),
+    ("approach_time", "f8"), ("reserve", "f8"), ("push_return_step", "f8"),
     ("force_limit", "f8"), ("joint_timeout", "f8"), ("wrench_timeout", "f8"),
     # violation watches (guard and level 1)
     ("watch", "u1", (_S,)), ("allowance", "f8", (_S, MAX_ROWS)), ("hold_s", "f8"),
@@ -121,6 +121,8 @@ STATE = np.dtype([
     ("sigma", "f8", (_S, MAX_ROWS)), ("phi", "f8", (_S, MAX_ROWS)),
     ("active", "u1", (_S, MAX_ROWS)), ("predicted", "u1", (_S, MAX_ROWS)),
     ("rate_sent", "f8", (_S, MAX_ROWS)), ("has_sent", "u1", (_S,)),
+    # the share of the operator's push the barrier let through last tick (safety.push_return_s)
+    ("push_scale", "f8"),
     # step 0: the last differenced sample (q, its velocity, its stamp), the filter's deviation
     ("last_q", "f8", (NQ,)), ("last_v", "f8", (NQ,)), ("last_ns", "i8"), ("has_last", "u1"),
     ("deviation", "f8", (NQ,)), ("has_deviation", "u1"),
@@ -136,6 +138,8 @@ WORK = np.dtype([
     # RPY, the tool's speed, the row the violation watch last looked at
     ("out", "f8", (NQ,)), ("qdd", "f8", (NQ,)), ("contrib", "f8", (MAX_LEVELS, NQ)), ("solved", "u1"),
     ("rpy", "f8", (3,)), ("tool_speed", "f8"), ("watch_row", "i8"),
+    # the share of the push the barrier let through (state.push_scale takes the last solve's)
+    ("push_scale", "f8"),
     # step 0's estimate of q̇
     ("v_est", "f8", (NQ,)),
     # kinematics at q, the filtered wrench and its rate, ṗ

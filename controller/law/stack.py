@@ -146,7 +146,8 @@ def barrier(model, state, work):
     """How much of the push ``work.blk_push`` the guard's and level 1's rows let through: the largest
     factor in [0, 1] such that no row of theirs approaches its bound faster than −σ/τ, with τ the
     longer of ``approach_time`` and Tₛ + K, or faster than it goes without the push where that is
-    faster already. Only for the levels with predictive activation."""
+    faster already. Only for the levels with predictive activation. The factor grows by at most
+    ``push_return_step`` over last tick's (``state.push_scale``; 1 lets it come back at once)."""
     ts, prev = model.ts, state.dq_cmd
     scale = 1.0
     for slot in range(2):
@@ -163,7 +164,7 @@ def barrier(model, state, work):
             room = max(-state.sigma[slot, i] / tau, base) - base
             if grow > BARRIER_SLACK and grow * scale > room:
                 scale = max(0.0, room / grow)
-    return scale
+    return min(scale, state.push_scale + model.push_return_step)
 
 
 @jit
@@ -187,6 +188,7 @@ def solve_blocks(model, state, work, dq, q):
         work.blk_rest[j] = work.qdd0[j] - acc
         work.blk_push[j] = work.qdd[j] - work.qdd0[j]
     scale = barrier(model, state, work)
+    work.push_scale = scale
     for j in range(NQ):
         work.total[j] = work.qdd[j] if scale == 1.0 else work.qdd0[j] + scale * work.blk_push[j]
         work.blk_push[j] *= scale

@@ -225,6 +225,7 @@ def engaged(model, state, work, q, dq):
         if not added:
             break
     work.solved = True
+    state.push_scale = work.push_scale
     latched = NO_STOP if finite else latch(state, NON_FINITE_COMMAND)
     if model.watch[GUARD] and watch(model, state, work, GUARD):
         code = latch(state, GUARD_VIOLATED)

@@ -168,6 +168,8 @@ class NumpyController:
         self.tool_load = ToolLoad(m, t.load_mass_kg, t.load_com_m, t.load_accel_filter_hz)
         fc = self.config.wrench_filter_hz
         self._filter_alpha = 1.0 if fc == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * self.ts)
+        back = self.config.safety.push_return_s
+        self._push_return_step = 1.0 if back == 0.0 else min(1.0, self.ts / back)
         self.velocity = VelocityEstimate(self.config)
         self.reset()
 
@@ -193,6 +195,7 @@ class NumpyController:
         """Forget all history: zero command, no wrench history, ASG gains back to their initial values."""
         self.dq_cmd = np.zeros(self.n)
         self._sent = np.zeros(self.n)  # the last command
+        self.push_scale = self._push_scale_now = 1.0  # the share of the push the barrier let through
         self.velocity.reset()
         self.wrench_prev: np.ndarray | None = None
         self.phase: Phase | None = None
@@ -339,6 +342,7 @@ class NumpyController:
                     added = True
             if not added:
                 break
+        self.push_scale = self._push_scale_now  # once a tick: the push comes back by one step per tick
         return solution, out
 
     def _solve_blocks(self, rows: list[tuple[np.ndarray, np.ndarray]],
@@ -360,7 +364,8 @@ class NumpyController:
         c = solution.contributions
         high = sum(c[:p]) if p else np.zeros(self.n)
         push = solution.qdd - without.qdd
-        scale = self._barrier_scale(prev, solution.qdd, push)
+        scale = min(self._barrier_scale(prev, solution.qdd, push), self.push_scale + self._push_return_step)
+        self._push_scale_now = scale
         total = solution.qdd if scale == 1.0 else without.qdd + scale * push
         return solution, [*c[:p], without.qdd - high, scale * push], total
 
@@ -422,6 +427,7 @@ class NumpyController:
         phases = {R.PREPOSITIONING: Phase.PREPOSITIONING, R.ENGAGED: Phase.ENGAGED, R.STOPPED: Phase.STOPPED}
         self.phase = phases.get(int(d["phase"]))
         self.dq_cmd = d["dq_cmd"].copy()
+        self.push_scale = float(d["push_scale"])
         self.wrench_prev = d["wrench_prev"].copy() if d["has_wrench_prev"] else None
         self.safety.stop_reason, self.safety.stop_count = law.stop_reason, law.stop_count
         slots = {"guard": R.GUARD, "level1": R.LEVEL1, "level2": R.LEVEL2}
