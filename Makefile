@@ -50,7 +50,7 @@ faults: install
 # Every decoder and parser under Hypothesis with 10^5 inputs each (the suite runs a few hundred).
 fuzz: install
 	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -q -p no:cacheprovider --hypothesis-show-statistics \
-	  tests/test_fuzz_decoders.py tests/test_fuzz_ros_wire.py
+	  tests/fuzz/test_fuzz_decoders.py tests/fuzz/test_fuzz_ros_wire.py
 
 # 10 minutes of guided motion with moderate faults: memory, sockets, threads and loop timing.
 soak: install

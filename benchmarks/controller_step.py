@@ -7,12 +7,12 @@ status out) with ``perf_counter_ns``. Measured in the same run, taking turns pas
 
 * ``tick``: the cotrans controller as it runs (its law compiled, :mod:`controller.law`), with
   the default (paper) profile — guard level (joint limits, reach, radius) and predictive activation on;
-* ``tick_numpy``: the numpy oracle of the same law (``tests/oracle/numpy_controller.py``), the
+* ``tick_numpy``: the numpy oracle of the same law (``tests/support/oracle/numpy_controller.py``), the
   readable statement of the math the law is tested against;
 * ``tick_joint_guard_only`` / ``tick_numpy_joint_guard_only``: both with the guard's workspace rows
   off (joint limits only), so the difference is what reach and radius cost;
 * ``tick_paper_equiv``: compiled, with the guard and predictive activation off (the reference's algorithm);
-* ``naive``: the paper's pseudo-code with ``np.linalg.pinv`` (``tests/oracle/reference.py``).
+* ``naive``: the paper's pseudo-code with ``np.linalg.pinv`` (``tests/support/oracle/reference.py``).
 
 ``tick_p99_us`` comes from a second run of ``tick`` alone (no other controller between its passes);
 the interleaved p99 is reported beside it as ``tick_p99_interleaved_us``.
@@ -45,9 +45,9 @@ from controller.config import load_config
 from controller.core import CooperativeController, TickInputs
 from sim_backend.world.kinematic import run_push_release
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the test oracles
-from oracle.numpy_controller import NumpyController  # noqa: E402
-from oracle.reference import PseudoCodeController  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's root, for the test oracles
+from tests.support.oracle.numpy_controller import NumpyController  # noqa: E402
+from tests.support.oracle.reference import PseudoCodeController  # noqa: E402
 
 from _output import write_json  # noqa: E402
 

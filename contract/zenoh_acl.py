@@ -137,7 +137,7 @@ def _header(robots: tuple[str, ...]) -> list[str]:
         "// INCLUSION (the message's key must be inside the rule's). A rule on cotrans/*/cmd/** includes every",
         "// robot's commands, and a deny rule on it does not catch a put on cotrans/** or **, which still reach",
         "// the bridge's command subscriber; the same holds for wildcard queries, liveliness tokens and queryables",
-        "// (tests/test_zenoh_acl.py shows it). Under default-deny the same inclusion works for us: a wildcard is",
+        "// (tests/system/test_zenoh_acl.py shows it). Under default-deny the same inclusion works for us: a wildcard is",
         "// inside no allow rule, so it is dropped.",
         "//",
         "// Who may do what (ingress = from that client into the router; egress = from the router to a client),",
@@ -169,7 +169,7 @@ def _header(robots: tuple[str, ...]) -> list[str]:
         "// at most what that robot's operator may do. Its own ACL must also let in what comes down from the site",
         "// router, which it cannot name by user: add a subject for its uplink interface (`interfaces: [\"eth1\"]`)",
         "// with a rule allowing put, delete, query, reply and the declarations on cotrans/** both ways, and have",
-        "// its clients reach it on another interface (loopback): tests/test_robot_network_netns.py runs exactly that.",
+        "// its clients reach it on another interface (loopback): tests/system/test_robot_network_netns.py runs exactly that.",
     ]
 
 

@@ -9,9 +9,9 @@ the degree of freedom it would use, to lower-priority tasks. The constraint func
 modified ones of (19), φ = σ + K·σ̇, which approach the original boundary σ = 0 with the first-order
 pole −1/K.
 
-These are the paper's pieces in numpy, one per equation, as the test oracle (``tests/oracle/``)
+These are the paper's pieces in numpy, one per equation, as the test oracle (``tests/support/oracle/``)
 states the law with them. The law's own eq. (21) is :func:`controller.law.adaptive_gain.adapt_gain`,
-compiled, which the arm's levels and the §6 DC-motor study run; ``tests/test_smc.py`` checks the two
+compiled, which the arm's levels and the §6 DC-motor study run; ``tests/controller/test_smc.py`` checks the two
 agree bit for bit.
 :func:`chattering_bound` is the face's and the lockstep runs' eq. (20).
 """

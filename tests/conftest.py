@@ -5,16 +5,16 @@ cached beside its source; a fresh clone compiles it once (about 20 CPU-seconds).
 does that before a test starts a controller or a bridge, as a process or in this one, which would
 otherwise spend its start-up compiling while the test's clock runs. It is not autouse: a file that
 starts them asks for it (``pytestmark = pytest.mark.usefixtures("compiled_law")``), so one that does
-not (``pytest tests/test_netft_codec.py``) never compiles the law. The full stack
+not (``pytest tests/drivers/ati_netft/test_netft_codec.py``) never compiles the law. The full stack
 (``sim_backend.experiments.stack.FullStack``) compiles it itself before it starts the processes.
 
-Hypothesis profiles (tests/test_fuzz_decoders.py):
+Hypothesis profiles (tests/fuzz/test_fuzz_decoders.py):
 
 * ``ci`` (the default): a few hundred examples per target, no deadline; the fuzz file runs in well
   under a minute on two cores.
 * ``fuzz``: 100 000 examples per target (``FUZZ_EXAMPLES`` changes that), for a long run now and then::
 
-      HYPOTHESIS_PROFILE=fuzz nice -n 19 .venv/bin/python -m pytest -q tests/test_fuzz_decoders.py \\
+      HYPOTHESIS_PROFILE=fuzz nice -n 19 .venv/bin/python -m pytest -q tests/fuzz/test_fuzz_decoders.py \\
           -p no:cacheprovider --hypothesis-show-statistics
 
 The fuzz tests apply the profile named by ``HYPOTHESIS_PROFILE`` themselves (``settings.get_profile``)

@@ -18,5 +18,5 @@ Modules, bottom up, following the paper:
 
 :class:`controller.core.CooperativeController` is the readable face of it: it builds the records,
 calls :func:`.tick.tick` and puts what happened in words. The paper's pseudo-code and a numpy
-statement of the same law are test oracles (``tests/oracle/``).
+statement of the same law are test oracles (``tests/support/oracle/``).
 """

@@ -1,0 +1,1 @@
+"""The tests, one folder per package they prove (docs/architecture.md, Tests); helpers in tests.support."""

@@ -1,0 +1,1 @@
+"""Tests of bridge/: the daemon's hot path and watchdogs, the doctor, identify, the live view."""

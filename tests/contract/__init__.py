@@ -1,0 +1,1 @@
+"""Tests of contract/: the wire formats, the stop registry, the status reports, the per-robot ACL."""

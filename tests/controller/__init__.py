@@ -1,0 +1,1 @@
+"""Tests of controller/: the law against its oracle, the core in closed loop, the safety layer, the loop's shell."""

@@ -1,0 +1,1 @@
+"""Tests of drivers/: what both drivers share (sequence tracking); one folder per driver."""

@@ -1,0 +1,1 @@
+"""Tests of drivers/ati_netft/: the RDT codec, the client and its receive modes, the calibration."""

@@ -1,0 +1,1 @@
+"""Hypothesis fuzzing of every decoder and loader that reads outside input (make fuzz runs them long)."""

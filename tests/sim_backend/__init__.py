@@ -1,0 +1,1 @@
+"""Tests of sim_backend/, one folder per sub-package: world, devices, experiments, paper."""

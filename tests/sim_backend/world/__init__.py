@@ -1,0 +1,1 @@
+"""Tests of sim_backend/world/: the PyBullet plant, the hand, the sensor model, the scenarios."""
