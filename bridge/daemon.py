@@ -34,7 +34,6 @@ import asyncio
 import gc
 import json
 import logging
-import struct
 import sys
 import threading
 import time
@@ -50,7 +49,7 @@ from bridge.watchdog import Cause, InputTimes, WrenchRate, command_cause, stop_c
 from bridge.watchdog import waiting as waiting_for
 from contract import jsontext
 from contract.cdr import JointStateCdr, JointStateEncoder, JointStateReader, Stamp, WrenchStamped
-from contract.latency import REPORT_MAX_AGE_S, LatencyHistogram
+from contract.latency import REPORT_MAX_AGE_S, LatencyHistogram, origin_attachment, origin_ns
 from contract.realtime import enter_realtime
 from contract.stop_codes import StopCode
 from contract.robot import ARM_JOINTS
@@ -101,8 +100,7 @@ def _attachment_ns(sample: zenoh.Sample) -> int | None:
     att = sample.attachment
     if att is None:
         return None
-    raw = att.to_bytes()
-    return struct.unpack("<q", raw)[0] if len(raw) == 8 else None
+    return origin_ns(att.to_bytes())
 
 
 class _Publisher(Protocol):
@@ -236,7 +234,7 @@ class BridgeDaemon:
         mean = [sum(f[i] for _, f in recent) / n for i in range(6)]
         t_ns = recent[-1][0]
         msg = WrenchStamped(Stamp.from_ns(time.time_ns()), self.cfg.sensor.frame_id, mean[:3], mean[3:])
-        self.out.wrench.put(msg.encode(), attachment=struct.pack("<q", t_ns))
+        self.out.wrench.put(msg.encode(), attachment=origin_attachment(t_ns))
         self.wrench_put_hist.add_ns(time.monotonic_ns() - t_ns)
 
     def on_arm(self, arm: ArmState) -> None:

@@ -10,6 +10,7 @@ not over a rolling buffer.
 from __future__ import annotations
 
 import json
+import struct
 import time
 from typing import Any
 
@@ -21,6 +22,19 @@ DEFAULT_MAX_US = 100_000
 """Durations at or above this (µs) all land in the last bin (an overflow bin)."""
 REPORT_MAX_AGE_S = 1.0
 """How old the histograms a 10 Hz status carries may be (s): see :meth:`LatencyHistogram.report`."""
+
+_ORIGIN = struct.Struct("<q")
+
+
+def origin_attachment(t_ns: int) -> bytes:
+    """The attachment of a sample that crosses a process: its origin's monotonic time (ns), as a
+    little-endian int64 (``docs/architecture.md``, Conventions: Time)."""
+    return _ORIGIN.pack(t_ns)
+
+
+def origin_ns(raw: bytes) -> int | None:
+    """The origin time (monotonic ns) an attachment's bytes carry, or None if they are not 8 bytes."""
+    return _ORIGIN.unpack(raw)[0] if len(raw) == 8 else None
 
 
 class LatencyHistogram:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from contract.cdr import JointStateReader, WrenchReader
-from contract.latency import LatencyHistogram
+from contract.latency import LatencyHistogram, origin_ns
 from contract.robot import ARM_JOINTS
 from controller.core import TickInputs
 
@@ -83,10 +83,10 @@ class LatestPayload:
         if self.latency is not None:
             att = sample.attachment
             if att is not None:
-                raw = att.to_bytes()
-                if len(raw) == 8:
-                    self.origin_ns = struct.unpack("<q", raw)[0]
-                    self.latency.add_ns(now - self.origin_ns)
+                origin = origin_ns(att.to_bytes())
+                if origin is not None:
+                    self.origin_ns = origin
+                    self.latency.add_ns(now - origin)
 
     def get(self) -> tuple[bytes | None, int]:
         """(the newest payload or None, its arrival in monotonic ns)."""

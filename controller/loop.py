@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import gc
 import logging
-import struct
 import sys
 import threading
 import time
@@ -45,7 +44,7 @@ import zenoh
 from contract.cdr import JointStateCdr, JointVelocityEncoder, Stamp
 from contract.errors import ConfigError
 from contract import jsontext
-from contract.latency import REPORT_MAX_AGE_S, LatencyHistogram
+from contract.latency import REPORT_MAX_AGE_S, LatencyHistogram, origin_attachment
 from contract.realtime import enter_realtime, leave_realtime
 from contract.robot import ARM_JOINTS
 from contract.stops import ResetReply, StopLatch
@@ -417,7 +416,7 @@ class ControllerLoop:
         # stamp is the joint state's it was computed from, so the robot can tell the loop's delay.
         payload = self._command.encode(inputs.joint_sample_ns or time.time_ns(), dq.tolist())
         put_ns = time.monotonic_ns()
-        cmd_pub.put(payload, attachment=struct.pack("<q", put_ns))
+        cmd_pub.put(payload, attachment=origin_attachment(put_ns))
         timings.busy_hist.add_ns(put_ns - now)
         timings.count_lateness(lateness)
         stamp = inputs.joint_sample_ns

@@ -15,7 +15,6 @@ their median offset, the wrench and the commands on this host's monotonic clock 
 from __future__ import annotations
 
 import json
-import struct
 import threading
 import time
 from typing import Any
@@ -24,6 +23,7 @@ import numpy as np
 
 from bridge.identify.procedure import CellStopped, CommandLaw, Record
 from contract.cdr import JointStateCdr, JointStateReader, JointVelocityEncoder, WrenchReader
+from contract.latency import origin_attachment
 from contract.robot import ARM_JOINTS
 from contract.zenoh_io import CDR, Keys, ZenohConfig, open_session
 from controller.robot_model import SawyerModel
@@ -105,7 +105,7 @@ class ZenohCell:
     def _zero(self) -> None:
         payload = self._encoder.encode(time.time_ns(), [0.0] * 7)
         for _ in range(3):
-            self._pub.put(payload, attachment=struct.pack("<q", time.monotonic_ns()))
+            self._pub.put(payload, attachment=origin_attachment(time.monotonic_ns()))
 
     # --- what the steps use -------------------------------------------------------------------------
 
@@ -156,7 +156,7 @@ class ZenohCell:
                     q = np.array(self._joints[-1][2]) if self._joints else None
                 cmd = np.clip(np.asarray(law(now - start, q), float), -self.velocity_limit, self.velocity_limit)
                 self._pub.put(self._encoder.encode(time.time_ns(), cmd.tolist()),
-                              attachment=struct.pack("<q", time.monotonic_ns()))
+                              attachment=origin_attachment(time.monotonic_ns()))
                 ct.append(now)
                 cs.append(cmd)
                 next_t += self.command_period_s
