@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 
 from tests.support.oracle.priority import PrioritySolver
 from controller.law.adaptive_gain import adapt_gain
-from controller.smc import AdaptiveSwitchingGain, chattering_bound, modified_constraint, pos
+from controller.smc import chattering_bound
+from tests.support.oracle.smc import AdaptiveSwitchingGain, modified_constraint, pos
 
 
 def test_pos_is_one_at_zero_and_above() -> None:

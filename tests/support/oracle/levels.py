@@ -24,7 +24,7 @@ from controller.law.records import BARRIER_SLACK
 from controller.orientation import wrap_angle
 from tests.support.oracle.priority import IDENTITY
 from controller.robot_model import KinematicState
-from controller.smc import AdaptiveSwitchingGain, modified_constraint
+from tests.support.oracle.smc import AdaptiveSwitchingGain, modified_constraint
 
 
 @dataclass(slots=True)

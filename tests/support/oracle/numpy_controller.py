@@ -26,7 +26,7 @@ from controller.core import LevelSnapshot, Phase, TickInputs, TickStatus, build_
 from controller.law.records import MAX_PREDICTIVE_PASSES
 from controller.robot_model import SawyerModel
 from controller.safety import StopReason
-from controller.smc import AdaptiveSwitchingGain
+from tests.support.oracle.smc import AdaptiveSwitchingGain
 from controller.tool_load import ToolLoad
 from tests.support.oracle.estimation import VelocityEstimate, estimate
 from tests.support.oracle.levels import (
