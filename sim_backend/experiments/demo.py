@@ -288,9 +288,8 @@ def last_json(output: str) -> dict | None:
 
 def write_truth_figure(trace: list[TraceSample], facts: RunFacts, path: Path, title: str) -> Path:
     """The emulator's ground truth: tool path in X–Y, constrained angles against their bounds, tool speed."""
-    import matplotlib
+    from bridge.figure_file import save_figure  # first: it picks matplotlib's Agg backend
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t = np.array([s.t for s in trace])
@@ -320,10 +319,6 @@ def write_truth_figure(trace: list[TraceSample], facts: RunFacts, path: Path, ti
     ax[2].set_ylabel("tool speed (mm/s)")
     ax[2].legend(fontsize=7)
     ax[2].set_title("tool speed (true)")
-    fig.suptitle(f"{title}: emulator ground truth")
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, f"{title}: emulator ground truth", dpi=100)
 

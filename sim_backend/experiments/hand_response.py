@@ -41,9 +41,8 @@ def table() -> str:
 
 def figure(out: Path) -> None:
     """Draw the figure into ``out`` (PNG)."""
-    import matplotlib
+    from bridge.figure_file import save_figure  # first: it picks matplotlib's Agg backend
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     f = np.linspace(0.02, 15.0, 750)
@@ -64,10 +63,8 @@ def figure(out: Path) -> None:
                  fontsize=9)
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    save_figure(fig, out, None, dpi=110)
 
 
 def main(argv: list[str] | None = None) -> int:

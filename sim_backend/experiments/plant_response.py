@@ -148,9 +148,8 @@ def _first_time(t: np.ndarray, v: np.ndarray, level: float) -> float:
 
 def plot(results: dict[str, dict], path: Path, target_hz: float) -> None:
     """Step responses and Bode plots of each plant's joints into one PNG."""
-    import matplotlib
+    from bridge.figure_file import save_figure  # first: it picks matplotlib's Agg backend
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (ax_s, ax_m, ax_p) = plt.subplots(3, 1, figsize=(9, 11))
@@ -174,10 +173,8 @@ def plot(results: dict[str, dict], path: Path, target_hz: float) -> None:
     ax_m.legend(fontsize=6, ncol=2)
     for ax in (ax_s, ax_m, ax_p):
         ax.grid(True, which="both", lw=0.3)
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, None, dpi=110)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -603,9 +603,8 @@ def update_document(path: Path, doc: dict[str, Any]) -> None:
 def heat_map(doc: dict[str, Any], path: Path) -> None:
     """The cells as a heat map: a row per disturbance level, a column per scenario, coloured by the worst
     criterion as a fraction of its limit (green ≤ 1 passes, red fails), each cell marked with what failed."""
-    import matplotlib
+    from bridge.figure_file import save_figure  # first: it picks matplotlib's Agg backend
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm
 
@@ -646,9 +645,7 @@ def heat_map(doc: dict[str, Any], path: Path) -> None:
     ax.set_title(f"robustness on the {doc['plant']} plant: {doc['passed']}/{doc['total']} pass — worst criterion / "
                  f"its limit (A angles, R rest, T travel, S stop, G glass spills, W whirl)", fontsize=8, pad=24)
     fig.colorbar(image, ax=ax, shrink=0.6, label="worst criterion / limit (≤ 1 passes)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save_figure(fig, path, None, dpi=130)
 
 
 def select_cells(quick: bool, only: str | None, plant: str = DEFAULT_PLANT) -> list[Cell]:
