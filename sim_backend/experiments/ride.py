@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from contract.errors import ConfigError
 from controller.orientation import matrix_from_rpy
 
 if TYPE_CHECKING:
@@ -94,10 +95,16 @@ class Glass:
         return G * 2 * self.freeboard_m / self.diameter_m
 
     def validate(self) -> None:
+        """Check every figure is a positive finite number.
+
+        Raises:
+            ConfigError: naming the field, relative to the glass (``"freeboard_m"``); the loader's
+                :func:`contract.settings.validate_settings` puts it under the parent's table.
+        """
         for name in ("diameter_m", "depth_m", "freeboard_m", "damping_ratio"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"glass.{name} must be a positive number, got {value!r}")
+                raise ConfigError(name, f"must be a positive finite number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -332,9 +339,8 @@ def write_ride_figure(trace: list[TraceSample], path: Path, title: str, glass: G
     """The ride as a figure beside the paper's Figs. 9–14: the tool velocity's spectrum with the whirl
     band, the horizontal acceleration over time against the glass's quasi-static spill limit, and the
     liquid's rise at the wall against the freeboard."""
-    import matplotlib
+    from bridge.figure_file import save_figure  # first: it picks matplotlib's Agg backend
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     s = ride_series(trace, glass)
@@ -365,7 +371,4 @@ def write_ride_figure(trace: list[TraceSample], path: Path, title: str, glass: G
     ax3.set_title(f"a {glass.diameter_m * 1e3:g} mm shot glass filled to {glass.freeboard_m * 1e3:g} mm below its "
                   f"rim: spill margin {r.spill_margin:.2f}" + (" — SPILLS" if r.spills else ""), fontsize=9)
     ax3.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, None, dpi=110)

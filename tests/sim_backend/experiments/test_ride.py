@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from contract.errors import ConfigError
+from contract.settings import section, validate_settings
 from sim_backend.experiments.ride import (WHIRL_SHARE_LIMIT, Glass, accelerations, height_oscillation, ride,
                                           surface_rise)
 from sim_backend.world.truth import TraceSample
@@ -106,3 +109,13 @@ def test_a_sample_delivered_twice_or_late_is_left_out_rather_than_dividing_by_ze
     clean = trace_of(x)
     messy = clean[:100] + [clean[99], clean[50]] + clean[100:]
     assert ride(messy).as_dict() == ride(clean).as_dict()
+
+
+@pytest.mark.parametrize("field", ["diameter_m", "depth_m", "freeboard_m", "damping_ratio"])
+@pytest.mark.parametrize("value", [0.0, -0.01, math.nan, math.inf])
+def test_a_glass_figure_that_is_not_a_positive_number_is_refused_by_its_field_name(field, value):
+    with pytest.raises(ConfigError) as caught, section("glass"):
+        validate_settings(replace(Glass(), **{field: value}))
+    assert caught.value.field == f"glass.{field}"
+    assert "positive" in caught.value.problem
+    validate_settings(Glass())  # the default glass passes
