@@ -38,20 +38,22 @@ class LockstepResult:
 
 
 def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfig | None = None,
-                 max_s: float = 600.0, after_done_s: float = 0.0, plant: str = "pybullet",
+                 max_s: float = 600.0, after_done_s: float = 0.0, physics: str = "pybullet",
                  record_inputs: list[TickInputs] | None = None) -> LockstepResult:
     """Play ``scenario`` with an in-process controller; stop when it is done (plus ``after_done_s``)
-    or after ``max_s`` simulated seconds. ``plant`` is ``pybullet`` (the emulator's physics) or
+    or after ``max_s`` simulated seconds. ``world`` is the plant profile's world (``None``: the
+    defaults), the scenario's payload, start and disturbances put on it; ``physics`` is the engine that
+    moves it, ``pybullet`` (the emulator's physics) or
     ``kinematic`` (:class:`sim_backend.world.kinematic.KinematicWorld`: no dynamics, an exact sensor).
     ``record_inputs``, if given, receives every tick's inputs (to replay them into other controllers)."""
-    if plant == "pybullet":
+    if physics == "pybullet":
         w = SawyerWorld(world_config_for(scenario, world))
-    elif plant == "kinematic":
+    elif physics == "kinematic":
         from sim_backend.world.kinematic import KinematicWorld
 
         w = KinematicWorld(world_config_for(scenario, world))
     else:
-        raise ValueError(f"plant must be 'pybullet' or 'kinematic', got {plant!r}")
+        raise ValueError(f"physics must be 'pybullet' or 'kinematic', got {physics!r}")
     runner = ScenarioRunner(scenario)
     ctrl = CooperativeController(config)
     steps_per_tick = max(1, int(round(config.ts_s / w.dt)))

@@ -152,7 +152,7 @@ def run_push_release(
 
 class KinematicWorld:
     """The kinematic plant and a hand with the interface of :class:`sim_backend.world.physics.SawyerWorld`,
-    so scenarios run in lockstep without physics (``run_lockstep(..., plant="kinematic")``).
+    so scenarios run in lockstep without physics (``run_lockstep(..., physics="kinematic")``).
 
     No gravity, no inertia: the sensor reads exactly what the hand applies (the spring-damper and the
     torsional grip of the world's :class:`~sim_backend.world.hand.OperatorConfig`), in the tool frame.

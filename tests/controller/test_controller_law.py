@@ -46,14 +46,14 @@ COMMAND_TOL = 1e-9  # rad/s: round-off through the solver, far below any limit's
 
 
 @lru_cache(maxsize=None)
-def recorded(name: str, overrides: tuple = (), plant: str = "kinematic",
+def recorded(name: str, overrides: tuple = (), physics: str = "kinematic",
              max_s: float | None = None) -> tuple[dict, list[TickInputs]]:
     """(the scenario's controller overrides plus ``overrides``, every tick's inputs) of a lockstep run
     (to its end, or ``max_s`` simulated seconds)."""
     sc = load_scenario(name)
     settings = {**sc.controller, **dict(overrides)}
     inputs: list[TickInputs] = []
-    run_lockstep(sc, load_config(None, settings), max_s=max_s or sc.scripted_duration() + 10, plant=plant,
+    run_lockstep(sc, load_config(None, settings), max_s=max_s or sc.scripted_duration() + 10, physics=physics,
                  record_inputs=inputs)
     return settings, inputs
 
@@ -104,7 +104,7 @@ def replay(settings: dict, inputs: list[TickInputs]) -> dict[str, int]:
 
 
 def test_a_push_and_release_on_the_physics_gives_the_oracle_s_commands_at_every_tick() -> None:
-    seen = replay(*recorded("push_release", plant="pybullet"))
+    seen = replay(*recorded("push_release", physics="pybullet"))
     assert seen.get("level2.force", 0) > 10
 
 
@@ -193,7 +193,7 @@ def test_three_constrained_axes_after_pre_positioning_agree_with_the_oracle() ->
 
 
 def test_the_paper_profile_without_guard_or_prediction_and_with_a_wrench_filter_agrees_with_the_oracle() -> None:
-    settings, inputs = recorded("push_release", plant="pybullet")
+    settings, inputs = recorded("push_release", physics="pybullet")
     replay({**settings, "guard.enabled": False, "level1.predictive": False, "wrench_filter_hz": 20.0,
             "level2.guide_yaw": False}, inputs)
 

@@ -26,8 +26,8 @@ from controller.robot_model import SawyerModel
 from tests.support.scenario_runs import play, within_bounds
 
 MODEL = SawyerModel()
-PLANTS = ["kinematic", pytest.param("pybullet", marks=pytest.mark.slow)]
-"""Each scenario on the kinematic plant, and on PyBullet among the slow tests."""
+PHYSICS = ["kinematic", pytest.param("pybullet", marks=pytest.mark.slow)]
+"""Each scenario on the kinematic world, and on PyBullet among the slow tests."""
 
 
 def context(q: np.ndarray, dq: np.ndarray | None = None) -> TickContext:
@@ -132,9 +132,9 @@ def shoulder_distance(trace: list) -> np.ndarray:
                      for x in trace])
 
 
-@pytest.mark.parametrize("plant", PLANTS)
-def test_pulling_to_the_edge_stops_the_tool_at_the_guard_and_the_orientation_holds(plant: str) -> None:
-    s, trace = play("pull_to_edge", plant, profile="ideal")
+@pytest.mark.parametrize("physics", PHYSICS)
+def test_pulling_to_the_edge_stops_the_tool_at_the_guard_and_the_orientation_holds(physics: str) -> None:
+    s, trace = play("pull_to_edge", physics, profile="ideal")
     within_bounds(s)
     distance = shoulder_distance(trace)
     assert 0.78 - 0.04 < distance.max() < 0.78 + 0.03  # held at the wall; the hand went on to 1.1 m
@@ -163,13 +163,13 @@ PAPER_LEVELS_2_3 = {"level2.k": [0.05, 0.05], "level2.u_plus": 0.05, "level3.cen
 """The paper's K2 and u2+ and no centring term, where the scenario sets the ride's options."""
 
 
-@pytest.mark.parametrize("plant", PLANTS)
-def test_without_the_workspace_guard_the_same_pull_loses_the_orientation(plant: str) -> None:
+@pytest.mark.parametrize("physics", PHYSICS)
+def test_without_the_workspace_guard_the_same_pull_loses_the_orientation(physics: str) -> None:
     """Why the guard exists, reproduced without it, on the paper's law. (Roll then went 8.6° out in the
     kinematic loop; with the push held back near the bound it is 1.4° now, 12° in PyBullet. The
     scenario's centring term and K2 = 0.1 s hold it at 1.00° in the kinematic loop, but the elbow
     straightens all the same.)"""
-    s, trace = play("pull_to_edge", plant, **NO_WORKSPACE_GUARD, **PAPER_LEVELS_2_3)
+    s, trace = play("pull_to_edge", physics, **NO_WORKSPACE_GUARD, **PAPER_LEVELS_2_3)
     assert max(s["max_dev_deg"].values()) > 1.0 + max(s["band_deg"].values())  # out of its bound
     assert shoulder_distance(trace).max() > 0.8  # the elbow straightened
 
@@ -187,11 +187,11 @@ def test_when_the_orientation_stays_lost_the_safety_layer_stops_instead_of_carry
 
 
 @pytest.mark.slow  # four runs of a long twist, two of them without the guard
-@pytest.mark.parametrize("plant", ["kinematic", "pybullet"])
+@pytest.mark.parametrize("physics", ["kinematic", "pybullet"])
 def test_twisting_to_the_wrist_limit_stops_right_j6_at_its_margin_and_without_the_guard_it_reaches_the_limit(
-        plant: str) -> None:
+        physics: str) -> None:
     upper = MODEL.upper[6]
-    s, trace = play("pull_to_joint_limit", plant, profile="ideal")
+    s, trace = play("pull_to_joint_limit", physics, profile="ideal")
     q6 = np.array([x.q[6] for x in trace])
     assert q6.max() <= upper - math.radians(5.0) + math.radians(0.2)
     assert s["guard_active_s"].get("j6_upper", 0.0) > 1.0
@@ -199,13 +199,13 @@ def test_twisting_to_the_wrist_limit_stops_right_j6_at_its_margin_and_without_th
     # overshoots the ideal band of eq. (20) by a few hundredths of a degree (see the closing note).
     within_bounds(s, slack_deg=0.05)
     assert s["safety_stops"] == []
-    s, trace = play("pull_to_joint_limit", plant, profile="ideal", **{"guard.enabled": False})
+    s, trace = play("pull_to_joint_limit", physics, profile="ideal", **{"guard.enabled": False})
     assert max(x.q[6] for x in trace) > upper - math.radians(0.5)  # at the hardware limit
 
 
-@pytest.mark.parametrize("plant", PLANTS)
-def test_a_table_fence_is_never_crossed_by_a_downward_push(plant: str) -> None:
-    s, trace = play("push_down_on_table", plant, profile="ideal")
+@pytest.mark.parametrize("physics", PHYSICS)
+def test_a_table_fence_is_never_crossed_by_a_downward_push(physics: str) -> None:
+    s, trace = play("push_down_on_table", physics, profile="ideal")
     lowest = min(x.position[2] for x in trace)
     assert 0.10 - 0.003 <= lowest < 0.10 + 0.02  # pressed down onto the table, not through it
     within_bounds(s)

@@ -12,13 +12,13 @@ from sim_backend.world.scenario import load_scenario
 from sim_backend.world.truth import TraceSample
 
 
-def play(name: str, plant: str = "pybullet", profile: str = "realistic",
+def play(name: str, physics: str = "pybullet", profile: str = "realistic",
          **overrides: Any) -> tuple[dict, list[TraceSample]]:
     """Run a shipped scenario headless with its controller overrides plus ``overrides``, on the
-    kinematic or the PyBullet world, the latter with the plant ``profile``; (results, trace)."""
+    kinematic or the PyBullet ``physics``, the latter with the plant ``profile``; (results, trace)."""
     sc = load_scenario(name)
     result = run_lockstep(sc, load_config(None, {**sc.controller, **overrides}), world=load_plant(profile),
-                          max_s=sc.scripted_duration() + 60, plant=plant)
+                          max_s=sc.scripted_duration() + 60, physics=physics)
     assert result.settle_timeouts == 0, "the robot never came to rest before the grasp"
     return summarize(result.trace, result.facts), result.trace
 

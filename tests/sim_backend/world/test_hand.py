@@ -197,6 +197,6 @@ def test_the_kinematic_world_seeds_its_hand_from_the_world_and_a_run_repeats_exa
     assert world.hand.seed == 7 and world.hand.dt_s == world.dt
     sc = load_scenario("push_release")
     config = load_config(None, sc.controller)
-    runs = [run_lockstep(sc, config, WorldConfig(seed=seed), max_s=60.0, plant="kinematic").trace for seed in (1, 1, 2)]
+    runs = [run_lockstep(sc, config, WorldConfig(seed=seed), max_s=60.0, physics="kinematic").trace for seed in (1, 1, 2)]
     assert [s.position for s in runs[0]] == [s.position for s in runs[1]]  # the same seed: the same hand, to the bit
     assert [s.position for s in runs[0]] != [s.position for s in runs[2]]
