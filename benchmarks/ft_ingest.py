@@ -60,7 +60,7 @@ import numpy as np
 
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
-from drivers.ati_netft.client import NetFTClient
+from drivers.ati_netft.client import NetFTClient, ReceiveSettings
 from sim_backend.experiments.launch import start_emulated_ft, stop_process
 
 from _output import write_json
@@ -156,13 +156,13 @@ async def receive_client(port: int, seconds: float, drain_period_s: float = 0.0,
 
     mode = {} if receive_thread is None else {"receive_thread": receive_thread}
     async with NetFTClient("127.0.0.1", port, calibration=Calibration(1e6, 1e6), on_sample=on_sample,
-                           drain_period_s=drain_period_s, **mode) as ft:
+                           reception=ReceiveSettings(drain_period_s=drain_period_s, **mode)) as ft:
         lost0 = ft.stats.lost
         out = await _measure(lambda: ft.stats.good, seconds)
     stats = ft.stats  # read once stopped: the receive thread may be between a count and its callback
     out.update(lost=stats.lost - lost0, out_of_order=stats.out_of_order, duplicate=stats.duplicate,
                bad_datagrams=stats.bad_datagrams, delivered_all=delivered[0] == stats.good,
-               receive_buffer_bytes=ft.receive_buffer_bytes, receive_thread=ft.receive_thread)
+               receive_buffer_bytes=ft.receive_buffer_bytes, receive_thread=ft.reception.receive_thread)
     return out
 
 

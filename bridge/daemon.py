@@ -58,7 +58,7 @@ from contract.zenoh_io import CDR, JSON, Keys, open_session
 from controller.robot_model import SawyerModel
 from controller.safety import CommandClamp, ToolJacobian
 from drivers.ati_netft.calibration import Calibration, resolve_calibration
-from drivers.ati_netft.client import NetFTClient, Sample
+from drivers.ati_netft.client import NetFTClient, ReceiveSettings, Sample, StreamSettings
 from drivers.intera_udp.errors import InteraError
 from drivers.intera_udp.sawyer import ArmState, SawyerLink
 
@@ -503,10 +503,10 @@ class BridgeDaemon:
         override = Calibration(s.counts_per_force, s.counts_per_torque, s.force_unit, s.torque_unit) \
             if s.counts_per_force > 0 else None
         cal = await asyncio.to_thread(resolve_calibration, s.host, s.http_port, override)
-        return NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered, on_sample=self.on_wrench,
-                           drain_period_s=s.receive_period_s,
-                           on_batch=self._on_wrench_batch if self._batched else None,
-                           bind_host=s.bind_host or None, receive_thread=s.receive_thread)
+        return NetFTClient(s.host, s.rdt_port, calibration=cal,
+                           stream=StreamSettings(bind_host=s.bind_host or None, buffered=s.buffered),
+                           reception=ReceiveSettings(receive_thread=s.receive_thread, drain_period_s=s.receive_period_s),
+                           on_sample=self.on_wrench, on_batch=self._on_wrench_batch if self._batched else None)
 
     async def _connect(self, link: SawyerLink) -> None:
         """Start the robot link, hand it to the command path, set the robot's command timeout and joint

@@ -27,7 +27,7 @@ from contract.addresses import endpoint_host
 from contract.zenoh_acl import ROLES, put_groups
 from contract.zenoh_io import ZenohConfig, open_session
 from drivers.ati_netft.calibration import Calibration, fetch_calibration
-from drivers.ati_netft.client import NetFTClient
+from drivers.ati_netft.client import NetFTClient, StreamSettings
 from drivers.ati_netft.errors import NetFTError
 from drivers.intera_udp.errors import InteraError
 from drivers.intera_udp.sawyer import ArmState, SawyerLink
@@ -98,8 +98,8 @@ async def sensor_checks(cfg: SiteConfig, sample_s: float) -> list[Check]:
         out.append(Check("sensor stream", False, "not tried: no calibration", "fix the web page first"))
         return out
     try:
-        async with NetFTClient(s.host, s.rdt_port, calibration=cal, buffered=s.buffered,
-                               bind_host=s.bind_host or None) as ft:
+        async with NetFTClient(s.host, s.rdt_port, calibration=cal,
+                               stream=StreamSettings(bind_host=s.bind_host or None, buffered=s.buffered)) as ft:
             await asyncio.sleep(sample_s)
             st, latest = ft.stats, ft.latest
     except NetFTError as exc:

@@ -58,7 +58,7 @@ async def probe_ft(o: FtOptions, on_line: Callable[[str], None] | None = None,
     in raw counts (``calibration_missing`` says why). Errors: no records at all, or a failed
     ``rate_hz`` or ``bias``. Raises :class:`ProbeError` when the stream cannot be opened."""
     from drivers.ati_netft.calibration import Calibration, fetch_calibration, set_rdt_rate
-    from drivers.ati_netft.client import NetFTClient
+    from drivers.ati_netft.client import NetFTClient, StreamSettings
     from drivers.ati_netft.errors import NetFTError
 
     cal_missing: str | None = None
@@ -81,7 +81,7 @@ async def probe_ft(o: FtOptions, on_line: Callable[[str], None] | None = None,
                 await asyncio.to_thread(set_rdt_rate, o.host, o.rate_hz, o.http_port)
             except NetFTError as exc:
                 errors.append(f"--rate {o.rate_hz}: {exc}")
-        async with NetFTClient(o.host, o.port, calibration=cal, buffered=o.buffered) as ft:
+        async with NetFTClient(o.host, o.port, calibration=cal, stream=StreamSettings(buffered=o.buffered)) as ft:
             if o.bias:
                 try:
                     await ft.bias()

@@ -7,6 +7,10 @@ Usage::
         async for sample in ft.samples():
             print(sample.wrench)          # N and N·m, tool order Fx Fy Fz Tx Ty Tz
 
+The client's settings are two frozen records: :class:`StreamSettings`, how it runs RDT with the box
+(``NetFTClient(host, stream=StreamSettings(buffered=True))``), and :class:`ReceiveSettings`, how it
+reads the socket and hands the samples on (``reception=ReceiveSettings(drain_period_s=0.001)``).
+
 What it does about the ways RDT goes wrong:
 
 * START travels over lossy UDP: it is retried (``start_retries`` × ``start_timeout_s``) until the
@@ -23,7 +27,7 @@ What it does about the ways RDT goes wrong:
 * STOP is sent on :meth:`stop`, also when the task running the client is cancelled.
 
 Receiving is :mod:`.receive`'s: the client hands its socket to a receiver, which reads it on a
-thread of the client's own (``receive_thread=True``, the default, :mod:`.receive_thread`: the event
+thread of the client's own (``reception.receive_thread``, the default, :mod:`.receive_thread`: the event
 loop does not wake per datagram) or on the event loop (``loop.add_reader``), each datagram as it comes
 or, with ``drain_period_s``, what has come once a period, stamped with the kernel's receive time. Every
 receiver reads through one loop into one preallocated buffer and decodes in place. The event loop keeps
@@ -33,9 +37,9 @@ only when it is awaited: the first record after a START, a finished tare, and, c
 for an ``async for`` (nothing when no one iterates). What each mode costs at 7 kHz is in
 docs/performance.md ("Ingest").
 
-Threads, in short: with ``receive_thread=True`` ``on_sample`` and ``on_batch`` run on the receive
-thread (:attr:`NetFTClient.receive_thread_ident`), not on the event loop, so what they touch must be
-safe to touch from there; with ``receive_thread=False`` they run on the event loop. ``samples()``
+Threads, in short: with ``reception.receive_thread`` (True) ``on_sample`` and ``on_batch`` run on the
+receive thread (:attr:`NetFTClient.receive_thread_ident`), not on the event loop, so what they touch must
+be safe to touch from there; with it False they run on the event loop. ``samples()``
 yields on the event loop in both modes. The counters (:attr:`NetFTClient.stats`, ``latest``,
 ``stale``) are written by the thread that receives and may be read from any: each is a whole value
 (plain Python objects under the GIL), but two of them read together may be a datagram apart (``good``
@@ -46,15 +50,17 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import socket
 import time
 from collections import deque
 from dataclasses import asdict, dataclass
 from typing import AsyncIterator, Callable, NamedTuple
 
+from contract.settings import section, validate_settings
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
-from drivers.ati_netft.errors import NetFTError, NetFTTimeout, RDTDecodeError
+from drivers.ati_netft.errors import NetFTConfigError, NetFTError, NetFTTimeout, RDTDecodeError
 from drivers.ati_netft.receive import (DatagramReader, EventLoopReceiver, Receiver, call_now, enlarge_receive_buffer,
                                        open_socket)
 from drivers.ati_netft.receive_thread import JOIN_TIMEOUT_S, LoopHandOff, ThreadReceiver
@@ -117,6 +123,67 @@ class LinkStats:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class StreamSettings:
+    """How the client runs RDT with one box: where from, which stream, and what it does when the
+    stream does not come or stops."""
+
+    bind_host: str | None = None
+    """The local address to send from and receive on — on a real cell this machine's address on the
+    sensor's network. None: the kernel's choice for reaching the host; the socket is connected to the
+    sensor either way, so it is bound to one address (never every interface) and the kernel passes it
+    datagrams from the sensor only."""
+    buffered: bool = False
+    """Buffered streaming (RDT 0x0003, several records per datagram) instead of real-time (0x0002)."""
+    start_retries: int = 10
+    """START attempts before :class:`NetFTTimeout` (≥ 1): START travels over lossy UDP."""
+    start_timeout_s: float = 0.1
+    """Wait for the first record after each START (s, > 0)."""
+    stale_timeout_s: float = 0.25
+    """No record for this long marks the link stale (s, > 0); the watchdog looks every half of it."""
+    auto_restart: bool = True
+    """Send START again while the link is stale (and take the stream back from another client)."""
+
+    def validate(self) -> None:
+        """Refuse a count or a time that cannot run (each error names its field)."""
+        if self.start_retries < 1:
+            raise NetFTConfigError("start_retries", f"must be at least 1 START attempt, got {self.start_retries}")
+        for name in ("start_timeout_s", "stale_timeout_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise NetFTConfigError(name, f"must be a positive number of seconds, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ReceiveSettings:
+    """How the client reads its socket and hands the samples on (:mod:`.receive`)."""
+
+    receive_thread: bool = True
+    """True (the bridge's way): a thread of the client's own receives
+    (:class:`~.receive_thread.ThreadReceiver`: blocking ``recv_into``, one per datagram, or the drain
+    with ``drain_period_s``) and runs the callbacks; the event loop does not wake per datagram (about
+    half the CPU of the event loop's reader at 7 kHz, docs/performance.md). False: the event loop
+    receives (:class:`~.receive.EventLoopReceiver`: ``loop.add_reader``, or its timer with
+    ``drain_period_s``) and runs the callbacks; nothing but the loop touches the client."""
+    drain_period_s: float = 0.0
+    """0 reads each datagram as it arrives: one wake-up per datagram (of the receive thread, or of the
+    event loop), the least latency. > 0 (up to 0.1 s) reads whatever has arrived every this many seconds
+    instead: one wake-up per period whatever the rate (at 7 kHz, 1 ms reads 7 records a wake-up), for up
+    to a period of latency. Each sample's ``t_ns`` is then the kernel's receive time (SO_TIMESTAMPNS,
+    taken to the monotonic clock), so arrival times stay true; where the kernel gives none, the read time."""
+    queue_size: int = 20_000
+    """Samples each ``samples()`` iterator buffers (≥ 1); when a consumer falls behind the oldest go
+    (counted in ``queue_overflow``)."""
+
+    def validate(self) -> None:
+        """Refuse a drain period out of range or an empty queue (each error names its field)."""
+        if not 0.0 <= self.drain_period_s <= 0.1:
+            raise NetFTConfigError("drain_period_s", f"must be 0 (read each datagram) or up to 0.1 s, "
+                                                     f"got {self.drain_period_s}")
+        if self.queue_size < 1:
+            raise NetFTConfigError("queue_size", f"must hold at least 1 sample, got {self.queue_size}")
+
+
 _new_tuple = tuple.__new__
 
 
@@ -127,33 +194,19 @@ class NetFTClient:
         host: the sensor's address.
         port: its RDT port (49152).
         calibration: counts per unit and units; required (see :mod:`.calibration`).
-        buffered: use buffered streaming (0x0003, several records per datagram) instead of real-time.
-        start_retries: START attempts before giving up.
-        start_timeout_s: wait for the first record after each START (s).
-        stale_timeout_s: no record for this long marks the link stale (s).
-        auto_restart: re-send START when stale.
+        stream: how to run RDT with the box (:class:`StreamSettings`).
+        reception: how to read the socket and hand the samples on (:class:`ReceiveSettings`).
         on_sample: called with every good :class:`Sample`, in order: on the receive thread with
-            ``receive_thread`` (so off the event loop: what it touches must be thread-safe, and it must
-            not call into asyncio but through ``loop.call_soon_threadsafe``), else on the event loop.
-            Its time is the receive path's: a slow callback delays the records after it.
-        queue_size: per-iterator buffer; when a consumer falls behind the oldest samples go (counted).
-        drain_period_s: 0 reads each datagram as it arrives: one wake-up per datagram (of the receive
-            thread, or of the event loop), the least latency. > 0 reads whatever has arrived every this
-            many seconds instead: one wake-up per period whatever the rate (at 7 kHz, 1 ms reads 7 records
-            a wake-up), for up to a period of latency. Each sample's ``t_ns`` is then the kernel's receive time (SO_TIMESTAMPNS, taken to
-            the monotonic clock), so arrival times stay true; where the kernel gives none, the read time.
-        on_batch: called after each drain (only with ``drain_period_s`` > 0) once its samples have been
-            delivered, on the same thread as ``on_sample``: a consumer that publishes per batch does it here.
-        bind_host: the local address to send from and receive on — on a real cell this machine's address
-            on the sensor's network. None: the kernel's choice for reaching ``host``; the socket is connected
-            to the sensor either way, so it is bound to one address (never every interface) and the kernel
-            passes it datagrams from the sensor only.
-        receive_thread: True (the default, as the bridge runs it): a thread of the client's own receives
-            (:class:`~.receive_thread.ThreadReceiver`: blocking ``recv_into``, one per datagram, or the drain
-            with ``drain_period_s``) and runs the callbacks; the event loop does not wake per datagram
-            (about half the CPU of the event loop's reader at 7 kHz, docs/performance.md). False: the event
-            loop receives (:class:`~.receive.EventLoopReceiver`: ``loop.add_reader``, or its timer with
-            ``drain_period_s``) and runs the callbacks; nothing but the loop touches the client.
+            ``reception.receive_thread`` (so off the event loop: what it touches must be thread-safe, and
+            it must not call into asyncio but through ``loop.call_soon_threadsafe``), else on the event
+            loop. Its time is the receive path's: a slow callback delays the records after it.
+        on_batch: called after each drain (only with ``reception.drain_period_s`` > 0) once its samples
+            have been delivered, on the same thread as ``on_sample``: a consumer that publishes per batch
+            does it here.
+
+    Raises:
+        NetFTError: no calibration; :class:`~.errors.NetFTConfigError` a setting out of range, named
+            by its dotted field (``reception.drain_period_s``).
     """
 
     def __init__(
@@ -162,35 +215,23 @@ class NetFTClient:
         port: int = rdt.RDT_PORT,
         *,
         calibration: Calibration,
-        buffered: bool = False,
-        start_retries: int = 10,
-        start_timeout_s: float = 0.1,
-        stale_timeout_s: float = 0.25,
-        auto_restart: bool = True,
+        stream: StreamSettings = StreamSettings(),
+        reception: ReceiveSettings = ReceiveSettings(),
         on_sample: Callable[[Sample], None] | None = None,
-        queue_size: int = 20_000,
-        bind_host: str | None = None,
-        drain_period_s: float = 0.0,
         on_batch: Callable[[], None] | None = None,
-        receive_thread: bool = True,
     ) -> None:
         if calibration is None:
             raise NetFTError("a calibration is required: read it with fetch_calibration() or configure it")
-        if not 0.0 <= drain_period_s <= 0.1:
-            raise NetFTError(f"drain_period_s must be 0 (read each datagram) or up to 0.1 s, got {drain_period_s}")
+        with section("stream"):
+            validate_settings(stream)
+        with section("reception"):
+            validate_settings(reception)
         self.host, self.port = host, port
-        self.bind_host = bind_host
         self.calibration = calibration
-        self.buffered = buffered
-        self.start_retries = start_retries
-        self.start_timeout_s = start_timeout_s
-        self.stale_timeout_s = stale_timeout_s
-        self.auto_restart = auto_restart
+        self.stream = stream
+        self.reception = reception
         self.on_sample = on_sample
         self.on_batch = on_batch
-        self.drain_period_s = drain_period_s
-        self.queue_size = queue_size
-        self.receive_thread = receive_thread
         self._receiver: Receiver | None = None
         self._hand_off: LoopHandOff[Sample] | None = None
         self._handoff_dropped_seen = 0
@@ -227,15 +268,16 @@ class NetFTClient:
         """Open the socket, start the receiver (the thread, or the loop's reader or timer), start
         streaming (with retries) and the stale watchdog. The event loop's; call it once."""
         loop = asyncio.get_running_loop()
-        sock = self._sock = await open_socket(self.host, self.port, self.bind_host)
+        sock = self._sock = await open_socket(self.host, self.port, self.stream.bind_host)
         self.receive_buffer_bytes = enlarge_receive_buffer(sock)
         reader = DatagramReader(sock, on_records=self._on_records, on_datagram=self._on_datagram,
                                 on_error=self._socket_error, on_batch=self._on_batch if self.on_batch else None,
-                                kernel_stamps=self.drain_period_s > 0, name=self.host)
-        receiver: Receiver = (ThreadReceiver(loop, reader, self.drain_period_s, name=f"netft-receive-{self.host}")
-                              if self.receive_thread else EventLoopReceiver(loop, reader, self.drain_period_s))
+                                kernel_stamps=self.reception.drain_period_s > 0, name=self.host)
+        period = self.reception.drain_period_s
+        receiver: Receiver = (ThreadReceiver(loop, reader, period, name=f"netft-receive-{self.host}")
+                              if self.reception.receive_thread else EventLoopReceiver(loop, reader, period))
         if receiver.off_loop:  # the samples for an ``async for`` cross to the loop in bursts
-            self._hand_off = LoopHandOff(loop, self.queue_size, self._enqueue)
+            self._hand_off = LoopHandOff(loop, self.reception.queue_size, self._enqueue)
         self._receiver, self._call_in_loop = receiver, receiver.call_in_loop
         receiver.start()
         try:
@@ -253,7 +295,7 @@ class NetFTClient:
     @property
     def receive_thread_ident(self) -> int | None:
         """``threading.get_ident()`` of the thread that runs ``on_sample`` and ``on_batch`` with
-        ``receive_thread`` (None before :meth:`start`, and in event-loop mode: the loop's thread)."""
+        ``reception.receive_thread`` (None before :meth:`start`, and in event-loop mode: the loop's thread)."""
         return None if self._receiver is None else self._receiver.thread_ident
 
     async def stop(self) -> None:
@@ -320,21 +362,22 @@ class NetFTClient:
 
     async def _start_stream(self) -> int:
         """START until the first record arrives; returns the number of attempts it took."""
-        command = rdt.Command.START_BUFFERED if self.buffered else rdt.Command.START_REALTIME
+        settings = self.stream
+        command = rdt.Command.START_BUFFERED if settings.buffered else rdt.Command.START_REALTIME
         self._reset_sequence = True  # the box restarts rdt_sequence at 1
-        for attempt in range(1, self.start_retries + 1):
+        for attempt in range(1, settings.start_retries + 1):
             self._first.clear()
             self._awaiting_first = True
             self._send(command)
             self.stats.starts += 1
             try:
-                await asyncio.wait_for(self._first.wait(), self.start_timeout_s)
+                await asyncio.wait_for(self._first.wait(), settings.start_timeout_s)
                 return attempt
             except asyncio.TimeoutError:
                 continue
         raise NetFTTimeout(
-            f"no RDT data from {self.host}:{self.port} after {self.start_retries} START requests "
-            f"({self.start_timeout_s * 1e3:.0f} ms each); check the address, that RDT is enabled, and the firewall"
+            f"no RDT data from {self.host}:{self.port} after {settings.start_retries} START requests "
+            f"({settings.start_timeout_s * 1e3:.0f} ms each); check the address, that RDT is enabled, and the firewall"
         )
 
     async def bias(self) -> None:
@@ -384,7 +427,7 @@ class NetFTClient:
     # --- receive ------------------------------------------------------------------------------
 
     def _on_batch(self) -> None:
-        """After a drain that read something (``drain_period_s``), on the receiving thread."""
+        """After a drain that read something (``reception.drain_period_s``), on the receiving thread."""
         try:
             self.on_batch()
         except Exception as exc:  # as for on_sample: a consumer's bug must not stop the stream
@@ -474,7 +517,7 @@ class NetFTClient:
     async def samples(self) -> AsyncIterator[Sample]:
         """Every good sample from now on, in order, until the client stops; yielded on the event loop
         in both modes (with the receive thread, handed over in bursts: one loop wake-up per burst)."""
-        q: deque[Sample] = deque(maxlen=self.queue_size)
+        q: deque[Sample] = deque(maxlen=self.reception.queue_size)
         wake = asyncio.Event()
         self._queues.append(q)
         self._wakeups.append(wake)
@@ -493,7 +536,8 @@ class NetFTClient:
     # --- watchdog -----------------------------------------------------------------------------
 
     async def _watch(self) -> None:
-        period = self.stale_timeout_s / 2
+        stale_timeout_s, auto_restart = self.stream.stale_timeout_s, self.stream.auto_restart
+        period = stale_timeout_s / 2
         while True:
             await asyncio.sleep(period)
             now = time.monotonic_ns()
@@ -502,12 +546,12 @@ class NetFTClient:
                 count = self._rate_count
                 self.stats.rate_hz = (count - self._rate_mark) / elapsed
                 self._rate_mark, self._rate_t0 = count, now
-            if (now - self._last_rx_ns) * 1e-9 <= self.stale_timeout_s:
+            if (now - self._last_rx_ns) * 1e-9 <= stale_timeout_s:
                 continue
             if not self.stale:
                 self.stale = True
-                log.warning("Net F/T %s: no data for %.0f ms, link stale", self.host, self.stale_timeout_s * 1e3)
-            if not self.auto_restart:
+                log.warning("Net F/T %s: no data for %.0f ms, link stale", self.host, stale_timeout_s * 1e3)
+            if not auto_restart:
                 continue
             try:
                 attempts = await self._start_stream()

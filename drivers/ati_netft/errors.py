@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+from contract.errors import ConfigError
+
 
 class NetFTError(Exception):
     """Base class of every error raised by :mod:`drivers.ati_netft`."""
+
+
+class NetFTConfigError(NetFTError, ConfigError):
+    """A client setting out of range (:class:`~.client.StreamSettings`, :class:`~.client.ReceiveSettings`),
+    named by its dotted field (``reception.drain_period_s``) with what to write instead."""
 
 
 class RDTDecodeError(NetFTError, ValueError):

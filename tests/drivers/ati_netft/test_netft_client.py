@@ -15,8 +15,9 @@ import pytest
 
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
-from drivers.ati_netft.client import NetFTClient
-from drivers.ati_netft.errors import NetFTError, NetFTTimeout
+from contract.errors import ConfigError
+from drivers.ati_netft.client import NetFTClient, ReceiveSettings, StreamSettings
+from drivers.ati_netft.errors import NetFTConfigError, NetFTError, NetFTTimeout
 from drivers.ati_netft.status import Severity, severity
 from sim_backend.devices.netft import EmulatedNetFT, NetFTEmulatorConfig, constant
 from tests.support.waiting import until
@@ -52,15 +53,16 @@ class FakeSensor(asyncio.DatagramProtocol):
 
 @pytest.fixture(autouse=True, params=[True, False], ids=["thread", "event_loop"])
 def receive_mode(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> bool:
-    """The client's default ``receive_thread``, patched for the test: each test reads as it did and
-    proves its behaviour in both modes."""
-    monkeypatch.setitem(NetFTClient.__init__.__kwdefaults__, "receive_thread", request.param)
+    """The client's default ``reception`` (its ``receive_thread``), patched for the test: each test reads
+    as it did and proves its behaviour in both modes."""
+    monkeypatch.setitem(NetFTClient.__init__.__kwdefaults__, "reception", ReceiveSettings(receive_thread=request.param))
     return request.param
 
 
 def scripted_client(port: int, **kw) -> NetFTClient:
     """A client for a FakeSensor, which only sends what the test crafts: no stale restarts."""
-    return NetFTClient("127.0.0.1", port, calibration=CAL, auto_restart=False, stale_timeout_s=10.0, **kw)
+    return NetFTClient("127.0.0.1", port, calibration=CAL,
+                       stream=StreamSettings(auto_restart=False, stale_timeout_s=10.0), **kw)
 
 
 async def fake_sensor() -> tuple[FakeSensor, int]:
@@ -88,7 +90,8 @@ def _stream_from_the_emulator(rate: int, buffered: bool, per: int) -> None:
         cfg = NetFTEmulatorConfig(port=0, http_port=None, rate_hz=rate, records_per_datagram=per)
         async with EmulatedNetFT(cfg, constant(WRENCH)) as box:
             got = []
-            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, buffered=buffered, on_sample=got.append) as ft:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stream=StreamSettings(buffered=buffered),
+                                   on_sample=got.append) as ft:
                 await asyncio.sleep(3.0)
                 stats = ft.stats
                 box.pause(1.0)  # quiesce, then compare what was sent with what arrived
@@ -201,7 +204,8 @@ def test_start_is_retried_then_refused_with_a_clear_error() -> None:
         loop = asyncio.get_running_loop()
         silent, _ = await loop.create_datagram_endpoint(asyncio.DatagramProtocol, local_addr=("127.0.0.1", 0))
         port = silent.get_extra_info("sockname")[1]
-        client = NetFTClient("127.0.0.1", port, calibration=CAL, start_retries=3, start_timeout_s=0.05)
+        client = NetFTClient("127.0.0.1", port, calibration=CAL,
+                             stream=StreamSettings(start_retries=3, start_timeout_s=0.05))
         with pytest.raises(NetFTTimeout, match="after 3 START"):
             await client.start()
         silent.close()
@@ -212,7 +216,7 @@ def test_start_is_retried_then_refused_with_a_clear_error() -> None:
 def test_stale_link_is_detected_and_restarted_and_the_outage_counted_with_its_length() -> None:
     async def run() -> None:
         async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
-            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stale_timeout_s=0.1) as ft:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stream=StreamSettings(stale_timeout_s=0.1)) as ft:
                 await until(lambda: ft.stats.good > 50)
                 box.pause(0.5)
                 await until(lambda: ft.stale, 2.0)
@@ -228,9 +232,9 @@ def test_stale_link_is_detected_and_restarted_and_the_outage_counted_with_its_le
 def test_a_second_client_taking_the_stream_is_reported() -> None:
     async def run() -> None:
         async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None, rate_hz=1000)) as box:
-            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stale_timeout_s=0.1) as first:
+            async with NetFTClient("127.0.0.1", box.port, calibration=CAL, stream=StreamSettings(stale_timeout_s=0.1)) as first:
                 await until(lambda: first.stats.good > 20)
-                thief = NetFTClient("127.0.0.1", box.port, calibration=CAL, auto_restart=False)
+                thief = NetFTClient("127.0.0.1", box.port, calibration=CAL, stream=StreamSettings(auto_restart=False))
                 await thief.start()
                 await until(lambda: first.stats.takeovers >= 1, 3.0)
                 await thief.stop()
@@ -408,7 +412,8 @@ def test_a_refused_port_is_reported_as_a_socket_error_and_start_still_times_out(
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
         probe.close()  # nothing listens there now: loopback answers START with ICMP port unreachable
-        client = NetFTClient("127.0.0.1", port, calibration=CAL, start_retries=3, start_timeout_s=0.05)
+        client = NetFTClient("127.0.0.1", port, calibration=CAL,
+                             stream=StreamSettings(start_retries=3, start_timeout_s=0.05))
         with pytest.raises(NetFTTimeout, match="after 3 START"):
             await client.start()
         assert client.stats.last_error.startswith("socket error:")
@@ -417,15 +422,16 @@ def test_a_refused_port_is_reported_as_a_socket_error_and_start_still_times_out(
     asyncio.run(run())
 
 
-def test_a_drained_socket_delivers_every_record_with_its_kernel_arrival_time_then_the_batch() -> None:
-    """With ``drain_period_s`` the client reads on a timer, not per datagram; each sample still
+def test_a_drained_socket_delivers_every_record_with_its_kernel_arrival_time_then_the_batch(receive_mode: bool) -> None:
+    """With ``reception.drain_period_s`` the client reads on a timer, not per datagram; each sample still
     carries when it arrived (the kernel's stamp), not when the drain read it."""
     async def run() -> None:
         sensor, port = await fake_sensor()
         got: list[tuple[int, int]] = []
         batches: list[int] = []
         sent_ns: dict[int, int] = {}
-        ft = scripted_client(port, drain_period_s=0.05, on_sample=lambda s: got.append((s.rdt_sequence, s.t_ns)),
+        ft = scripted_client(port, reception=ReceiveSettings(receive_thread=receive_mode, drain_period_s=0.05),
+                             on_sample=lambda s: got.append((s.rdt_sequence, s.t_ns)),
                              on_batch=lambda: batches.append(len(got)))
         async with ft:
             await until(lambda: got, 2.0, "the first record")
@@ -443,6 +449,16 @@ def test_a_drained_socket_delivers_every_record_with_its_kernel_arrival_time_the
     asyncio.run(run())
 
 
-def test_a_drain_period_out_of_range_is_refused_naming_it() -> None:
-    with pytest.raises(NetFTError, match="drain_period_s"):
-        NetFTClient("127.0.0.1", 49152, calibration=CAL, drain_period_s=0.5)
+@pytest.mark.parametrize(("settings", "field"), [
+    (dict(reception=ReceiveSettings(drain_period_s=0.5)), "reception.drain_period_s"),
+    (dict(reception=ReceiveSettings(drain_period_s=-0.001)), "reception.drain_period_s"),
+    (dict(reception=ReceiveSettings(queue_size=0)), "reception.queue_size"),
+    (dict(stream=StreamSettings(start_retries=0)), "stream.start_retries"),
+    (dict(stream=StreamSettings(start_timeout_s=0.0)), "stream.start_timeout_s"),
+    (dict(stream=StreamSettings(stale_timeout_s=float("nan"))), "stream.stale_timeout_s"),
+], ids=["drain_too_long", "drain_negative", "empty_queue", "no_start", "no_start_wait", "nan_stale"])
+def test_a_setting_out_of_range_is_refused_naming_its_field(settings: dict, field: str) -> None:
+    with pytest.raises(NetFTConfigError) as caught:
+        NetFTClient("127.0.0.1", 49152, calibration=CAL, **settings)
+    assert caught.value.field == field and field in str(caught.value)
+    assert isinstance(caught.value, NetFTError) and isinstance(caught.value, ConfigError)

@@ -17,7 +17,7 @@ import pytest
 
 from drivers.ati_netft import rdt
 from drivers.ati_netft.calibration import Calibration
-from drivers.ati_netft.client import NetFTClient
+from drivers.ati_netft.client import NetFTClient, ReceiveSettings, StreamSettings
 from drivers.ati_netft.errors import NetFTTimeout
 from drivers.ati_netft.receive_thread import JOIN_TIMEOUT_S
 from sim_backend.devices.netft import EmulatedNetFT, NetFTEmulatorConfig, constant
@@ -27,8 +27,11 @@ from tests.support.waiting import until
 CAL = Calibration(1_000_000, 1_000_000)
 
 
-def thread_client(port: int, **kw) -> NetFTClient:
-    return NetFTClient("127.0.0.1", port, calibration=CAL, receive_thread=True, **kw)
+def thread_client(port: int, *, drain_period_s: float = 0.0, on_sample=None, on_batch=None, **stream) -> NetFTClient:
+    """A client in receive-thread mode, ``stream`` its :class:`StreamSettings` fields."""
+    return NetFTClient("127.0.0.1", port, calibration=CAL, stream=StreamSettings(**stream),
+                       reception=ReceiveSettings(receive_thread=True, drain_period_s=drain_period_s),
+                       on_sample=on_sample, on_batch=on_batch)
 
 
 def count_threadsafe_calls(loop: asyncio.AbstractEventLoop) -> dict[int, int]:
