@@ -341,6 +341,84 @@ class PrepositionConfig:
         _positive("timeout_s", self.timeout_s)
 
 
+HAND_ON_SIGNALS: tuple[str, ...] = ("right_cuff", "right_button_lower", "right_button_upper")
+"""The signals of Sawyer's wrist cuff (the IO device ``robot/cuff``) that may stand for "a hand is on"."""
+
+
+@dataclass(frozen=True)
+class OperatorConfig:
+    """What tells the controller that a hand is on the tool, besides the wrench."""
+
+    hand_on_signal: str = ""
+    """One of the cuff's signals (:data:`HAND_ON_SIGNALS`: ``right_cuff``, the squeeze, or a button) as
+    the operator's "hand on", like the enabling device hand-guiding standards ask for: while it says
+    off the push is not followed (the wrench reaches the law as zero, so the tool comes to rest where
+    it is), and only then may the sensor be re-biased (``[rebias]``). The bridge forwards it
+    (``…/robot/cuff``); a tick without a fresh one counts as "off". Empty = not used (the paper's
+    controller, and a cell without a cuff): the push is followed whenever it passes F_l,0."""
+    signal_timeout_s: float = 0.5
+    """A cuff state older than this (s) counts as "hand off" (the robot publishes the cuff's state
+    when it changes, and the bridge re-puts the last one at ``robot.cuff_repeat_hz``)."""
+
+    def validate(self) -> None:
+        if self.hand_on_signal and self.hand_on_signal not in HAND_ON_SIGNALS:
+            raise ConfigError("hand_on_signal", f"must be empty (no signal) or one of {list(HAND_ON_SIGNALS)}, "
+                              f"got {self.hand_on_signal!r}")
+        _positive("signal_timeout_s", self.signal_timeout_s)
+
+
+@dataclass(frozen=True)
+class RebiasConfig:
+    """The controller's own re-bias of the sensor while nobody holds the handle
+    (:mod:`controller.rebias`). The box is biased at start and after pre-positioning; between grasps
+    its bias drifts (the Gamma by tenths of a newton in minutes, reference §3.3), and level 2 cannot
+    tell a drift past F_l,0 from a hand. Not in the paper: off there."""
+
+    enabled: bool = False
+    """Re-bias when a window finds the hand off (below); False = the wrench as the box gives it."""
+    window_s: float = 1.0
+    """The window over which the tool must rest and the wrench be steady (s); it is also the hold
+    time: one re-bias per window at most."""
+    rest_joint_speed_rad_s: float = 0.01
+    """At rest: every joint slower than this through the whole window (rad/s; 0.01 rad/s is a few
+    mm/s at the tool)."""
+    noise_n: tuple[float, float, float] = (0.0125, 0.0125, 0.025)
+    """The sensor's white noise, 1σ per force axis (N, tool frame): the Gamma's resolution
+    (reference §3), or ``cotrans identify``'s measured floor."""
+    noise_nm: tuple[float, float, float] = (0.00075, 0.00075, 0.00075)
+    """… per torque axis (N·m)."""
+    spread_factor: float = 2.0
+    """Steady: each axis's standard deviation over the window at most this many times its noise. A
+    hand at rest on the handle trembles at ≈ 0.03 N RMS per axis, more as it pushes (reference §4),
+    above twice the Gamma's 0.0125 N."""
+    max_step_n: float = 0.5
+    """Without a hand-on signal, one re-bias may move the offset by at most this much force (N); a
+    window farther from the offset is a hand or a load the model lacks, and is left alone. Keep it
+    well under ``level2.f_l0_n``."""
+    max_step_nm: float = 0.05
+    """… and this much torque (N·m); keep it under ``level2.f_gamma0_nm``."""
+    max_offset_n: float = 6.0
+    """Without a hand-on signal, the offset may grow to at most this much force in all since the box's
+    last bias (N); past it the controller stops re-biasing and says so in its status: bias the sensor
+    with no hand on it (the ``ft/bias`` query, which the controller asks at start and after
+    pre-positioning)."""
+    max_offset_nm: float = 0.5
+    """… and this much torque (N·m)."""
+
+    def validate(self) -> None:
+        _positive("window_s", self.window_s)
+        _positive("rest_joint_speed_rad_s", self.rest_joint_speed_rad_s)
+        _each(_positive, "noise_n", self.noise_n)
+        _each(_positive, "noise_nm", self.noise_nm)
+        if not (math.isfinite(self.spread_factor) and self.spread_factor >= 1.0):
+            raise ConfigError("spread_factor", f"must be ≥ 1 (a multiple of the noise), got {self.spread_factor}")
+        for name in ("max_step_n", "max_step_nm", "max_offset_n", "max_offset_nm"):
+            _positive(name, getattr(self, name))
+        if self.max_step_n > self.max_offset_n or self.max_step_nm > self.max_offset_nm:
+            raise ConfigError("max_step_n", "one re-bias cannot move the offset farther than the whole offset may go: "
+                              "keep max_step_n ≤ max_offset_n and max_step_nm ≤ max_offset_nm")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Everything the controller core needs; the paper's §8.2 values are the defaults."""
@@ -376,6 +454,8 @@ class ControllerConfig:
     level4: Level4Config = field(default_factory=Level4Config)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     preposition: PrepositionConfig = field(default_factory=PrepositionConfig)
+    operator: OperatorConfig = field(default_factory=OperatorConfig)
+    rebias: RebiasConfig = field(default_factory=RebiasConfig)
 
     def validate(self) -> None:
         """The top-level fields and the sections' relations; each section validates itself first
@@ -392,6 +472,11 @@ class ControllerConfig:
                 "level2.guide_yaw",
                 "level1.axes constrains yaw, so the operator cannot also guide it; set guide_yaw = false",
             )
+        if self.rebias.enabled and (self.rebias.max_step_n >= self.level2.f_l0_n
+                                    or self.rebias.max_step_nm >= self.level2.f_gamma0_nm):
+            raise ConfigError("rebias.max_step_n", "one re-bias must move the offset by less than level 2's thresholds "
+                              f"(F_l,0 {self.level2.f_l0_n} N, F_γ,0 {self.level2.f_gamma0_nm} N·m), or a hand "
+                              "resting below them could be taken for bias; lower rebias.max_step_n / max_step_nm")
 
 
 def _positive(name: str, value: float) -> None:

@@ -4,7 +4,9 @@ The law itself (:mod:`controller.law`) is compiled and works on records; this mo
 from a configuration, feeds each tick its inputs, and puts what happened in words and arrays:
 
 0. the tool's own weight and inertia out of the wrench (:mod:`controller.tool_load`, if its mass is
-   configured), on the velocity differenced from the positions;
+   configured), on the velocity differenced from the positions; then the sensor's drift since its
+   bias (:mod:`controller.rebias`, if ``rebias.enabled``), and, with a hand-on signal named
+   (``operator.hand_on_signal``), no push while it says off;
 1. the law's tick (:func:`controller.law.tick.tick`): q̇ from the samples, the input checks, the
    kinematics, the phase (pre-positioning, engaged, stopped), the levels, the solve and the safety
    layer;
@@ -38,6 +40,7 @@ from controller.law.tick import inputs_problem, tick as law_tick
 from controller.robot_model import SawyerModel, build_model
 from controller.safety import StopReason
 from controller.smc import chattering_bound
+from controller.rebias import BiasTracker
 from controller.tool_load import ToolLoad
 
 
@@ -66,6 +69,8 @@ class TickInputs:
         wrench_stamp_ns: monotonic arrival time of the wrench used (ns).
         joint_sample_ns: the joint states' header stamp (ns, the robot's clock), for the velocity from
             positions (``ControllerConfig.velocity_source``); None: the arrival time stands for it.
+        hand_on: the operator's hand-on signal (``operator.hand_on_signal``, the cuff): True on, False
+            off, None none fresh (counts as off for the push, and gives the re-bias no licence).
     """
 
     q: np.ndarray
@@ -75,6 +80,7 @@ class TickInputs:
     joint_stamp_ns: int
     wrench_stamp_ns: int
     joint_sample_ns: int | None = None
+    hand_on: bool | None = None
 
 
 class LevelSnapshot(NamedTuple):
@@ -104,10 +110,12 @@ class TickStatus:
         stop_count: protective stops since the controller was built.
         compute_us: the tick's own compute time (µs).
         ts: control period (s), for the chattering bound.
+        rebias: the re-bias's state (:meth:`controller.rebias.BiasTracker.as_dict`), or None when the
+            status was not made by a controller.
     """
 
     __slots__ = ("phase", "_levels", "_qdd_levels", "_qdd", "_rpy", "tool_speed_mps", "stop", "stop_count",
-                 "compute_us", "ts")
+                 "compute_us", "ts", "rebias")
 
     _levels: tuple[LevelSnapshot, ...] | None  # None: not built yet (_RecordStatus)
 
@@ -117,6 +125,7 @@ class TickStatus:
         self.phase, self._levels, self._qdd_levels, self._qdd, self._rpy = phase, levels, qdd_levels, qdd, rpy
         self.tool_speed_mps, self.stop, self.stop_count = tool_speed_mps, stop, stop_count
         self.compute_us, self.ts = compute_us, ts
+        self.rebias: dict[str, object] | None = None
 
     # read-only, so that a status read from the law's record builds them only when asked (_RecordStatus)
     @property
@@ -178,6 +187,7 @@ class TickStatus:
             "stop": None if self.stop is None else {"code": self.stop.code, "detail": self.stop.detail},
             "stop_count": self.stop_count,
             "compute_us": self.compute_us,
+            **({} if self.rebias is None else {"rebias": self.rebias}),
         }
 
 
@@ -194,7 +204,7 @@ class _RecordStatus(TickStatus):
                  ts: float) -> None:
         self._raw, self._meta, self._in_force, self._levels = raw, meta, in_force, None
         self.phase, self.tool_speed_mps, self.stop, self.stop_count = phase, tool_speed_mps, stop, stop_count
-        self.compute_us, self.ts = compute_us, ts
+        self.compute_us, self.ts, self.rebias = compute_us, ts, None
 
     @property
     def levels(self) -> tuple[LevelSnapshot, ...]:
@@ -274,6 +284,9 @@ class CooperativeController:
             (lv.name, lv.rows, lv.slot, len(lv.rows), lv.u_plus) for lv in self.law.one_side))
         t = self.config.tool
         self.tool_load = ToolLoad(self.model, t.load_mass_kg, t.load_com_m, t.load_accel_filter_hz)
+        self.rebias = BiasTracker(self.config.rebias, self.ts)
+        """The controller's own re-bias between grasps (``[rebias]``)."""
+        self._signal = bool(self.config.operator.hand_on_signal)
         self.stop_reason: StopReason | None = None
         """The latched protective stop in words, or None."""
         self._warm_up()
@@ -332,12 +345,14 @@ class CooperativeController:
         start, no stop latched, the next tick a first one."""
         reset_state(self.law, self._state, self._work)
         self.stop_reason = None
-        self.tool_load.reset()
+        self.tool_load.reset()  # the offset stays: the sensor keeps its bias
 
     def sensor_biased(self, q: np.ndarray) -> None:
         """Tell the tool-load compensation that the sensor was zeroed with the tool hanging still at
-        joint positions ``q`` (rad). Whoever biases the sensor calls this."""
+        joint positions ``q`` (rad). Whoever biases the sensor calls this; the re-bias's offset goes
+        back to zero."""
         self.tool_load.sensor_biased(q)
+        self.rebias.sensor_biased()
 
     def tick(self, inputs: TickInputs) -> tuple[np.ndarray, TickStatus]:
         """Run one control period and return (q̇_c to send in rad/s, status)."""
@@ -352,17 +367,29 @@ class CooperativeController:
             dq = self._differenced(q, dq, sample_ns)
             wrench = self.tool_load.operator_wrench(q, dq, wrench, sample_ns)
             difference = False  # done just now
+        if self.rebias.enabled:
+            wrench = self.rebias.operator_wrench(wrench, dq, inputs.hand_on if self._signal else None)
+        if self._signal and inputs.hand_on is not True and self._below_force_limit(wrench):
+            wrench = np.zeros(6)  # an enabling device let go: no push; a force over the limit still stops
         joint_age_s = (inputs.now_ns - inputs.joint_stamp_ns) * 1e-9
         wrench_age_s = (inputs.now_ns - inputs.wrench_stamp_ns) * 1e-9
         code = self._call(self._state, self._work, self._status, q, dq, wrench, joint_age_s, wrench_age_s, sample_ns,
                           difference)
         if code != records.NO_STOP:
             self.stop_reason = self._describe(code, wrench, joint_age_s, wrench_age_s)
-        return self._out.copy(), _RecordStatus(
+        status = _RecordStatus(
             self._status_bytes.copy(), self._meta, self._in_force.tolist(), _PHASES[int(self._state[0]["phase"])],
             float(self._tool_speed[0]), self.stop_reason, self.stop_count, (time.perf_counter_ns() - t0) * 1e-3,
             self.ts,
         )
+        if self.rebias.enabled or self._signal:
+            status.rebias = {**self.rebias.as_dict(), "hand_on": inputs.hand_on if self._signal else None}
+        return self._out.copy(), status
+
+    def _below_force_limit(self, wrench: np.ndarray) -> bool:
+        """Whether the wrench's force is finite and within ``safety.force_limit_n`` (N)."""
+        f = float(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
+        return math.isfinite(f) and f <= self.config.safety.force_limit_n ** 2
 
     def prime(self, inputs: TickInputs) -> None:
         """Run the law once on a scratch copy of the state, and discard the result.

@@ -61,6 +61,7 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
     stops: list[str] = []
     trace: list[TraceSample] = []
     bias = w.wrench.copy()  # the controller biases the sensor before engaging; nobody holds the handle yet
+    cuff = bool(config.operator.hand_on_signal)
     ctrl.sensor_biased(w.q)
     last_phase: Phase | None = None
     done_at: float | None = None
@@ -72,7 +73,8 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
         while w.time_s < max_s:
             now_ns = int(round(w.time_s * 1e9))
             sample_ns = int(round(w.joint_states_time_s * 1e9))
-            inputs = TickInputs(w.q.copy(), w.dq.copy(), w.wrench - bias, now_ns, now_ns, now_ns, sample_ns)
+            inputs = TickInputs(w.q.copy(), w.dq.copy(), w.wrench - bias, now_ns, now_ns, now_ns, sample_ns,
+                                runner.grasped if cuff else None)  # the emulated cuff's squeeze is the grasp
             if record_inputs is not None:
                 record_inputs.append(inputs)
             dq_cmd, status = ctrl.tick(inputs)
