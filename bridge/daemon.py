@@ -65,10 +65,10 @@ from drivers.intera_udp.sawyer import ArmState, SawyerLink
 log = logging.getLogger(__name__)
 
 
-class _RecentNs:
-    """The last ``size`` durations (ns) in a preallocated ring: appending is one store, and the
-    percentiles of the health (10 Hz) cost tens of µs in the event loop, not the ~300 µs of
-    converting a deque of Python ints."""
+class RecentDurations:
+    """The last ``size`` durations (ns) in a preallocated ring, for the health's latency figures
+    (``latency_us``): appending is one store, and the percentiles of the health (10 Hz) cost tens of
+    µs in the event loop, not the ~300 µs of converting a deque of Python ints."""
 
     def __init__(self, size: int = 5000) -> None:
         self._a = np.zeros(size, dtype=np.int64)
@@ -94,6 +94,24 @@ class _RecentNs:
         a = self._a[: self.n] if self.n < self._a.size else self._a
         p50, p99 = np.percentile(a, (50, 99)) * 1e-3
         return {"p50": float(p50), "p99": float(p99), "n": int(self.n)}
+
+
+class JointStateJacobian:
+    """q and the tool's linear Jacobian (3×7, base frame, m/rad) at a joint state, computed once per
+    joint state: they come at ``robot.joint_state_rate_hz``, commands at the controller's rate, and each
+    command's clamp needs them."""
+
+    def __init__(self, model: SawyerModel) -> None:
+        self._at = ToolJacobian(model)
+        self._last: tuple[ArmState | None, np.ndarray, np.ndarray] | None = None
+
+    def __call__(self, arm: ArmState | None) -> tuple[np.ndarray, np.ndarray]:
+        """(q (rad), J) at ``arm``'s positions (zeros before the first joint state); the same arrays
+        again while ``arm`` is the same joint state."""
+        if self._last is None or self._last[0] is not arm:
+            q = arm.position if arm is not None else np.zeros(7)
+            self._last = (arm, q, self._at(q))
+        return self._last[1], self._last[2]
 
 
 def _attachment_ns(sample: zenoh.Sample) -> int | None:
@@ -148,7 +166,8 @@ class BridgeDaemon:
         self.model = model
         self.safety = CommandClamp(w.limits(), model.velocity_limit, model.acceleration_limit, model.lower,
                                    model.upper, w.period_s)
-        self._jacobian_at = ToolJacobian(model)
+        self.jacobian = JointStateJacobian(model)
+        """q and the tool's Jacobian at the latest joint state, for the clamps."""
         self.sent = np.zeros(7)
         self.cmd: np.ndarray | None = None
         self.cmd_stamp: float | None = None
@@ -184,11 +203,10 @@ class BridgeDaemon:
         """The last command's header stamp as sent (wall clock, s; None before the first)."""
         self._last_sample_stamp: float | None = None
         """The stamp the last forwarded command came with (its joint state's), before any advance."""
-        self._jacobian: tuple[ArmState | None, np.ndarray, np.ndarray] | None = None
         self.link: SawyerLink | None = None
         self.out = outputs
         """The publishers the inputs' callbacks put on: given (tests), or declared by :meth:`run`."""
-        self.cmd_latency_ns = _RecentNs(5000)
+        self.cmd_latency_ns = RecentDurations(5000)
         """The last 5000 commands' latency to the robot's socket (the health's ``latency_us``)."""
         self.cmd_latency_hist = LatencyHistogram()
         """Controller's put → JointCommand written to the robot's socket (µs bins, cumulative)."""
@@ -206,7 +224,7 @@ class BridgeDaemon:
         event loop): the force watchdog sees it, and it joins the newest records the next put averages
         (``sensor.average_records``). The put itself comes with the next joint state (:meth:`on_arm`)
         or, while there are none, at ``sensor.publish_rate_hz``; with ``sensor.receive_period_s`` at the
-        end of the drain (:meth:`_on_wrench_batch`). ``now``: the monotonic time (s), for tests; the
+        end of the drain (:meth:`on_wrench_batch`). ``now``: the monotonic time (s), for tests; the
         clock's by default."""
         if now is None:
             now = time.monotonic()
@@ -215,10 +233,12 @@ class BridgeDaemon:
         self._recent.append((s.t_ns, f))
         self._unsent = True
         if not self._batched:
-            self._on_wrench_batch(now)
+            self.on_wrench_batch(now)
 
-    def _on_wrench_batch(self, now: float | None = None) -> None:
-        """Put the wrench if it does not go out with the joint states and the publish rate allows one now."""
+    def on_wrench_batch(self, now: float | None = None) -> None:
+        """The end of a drain of records (the Net F/T client's ``on_batch``, with ``sensor.receive_period_s``;
+        after each record otherwise): put the wrench if it does not go out with the joint states and the
+        publish rate allows one now. ``now``: the monotonic time (s), for tests; the clock's by default."""
         if now is None:
             now = time.monotonic()
         if self._unsent and now >= self._joint_states_until and self.wrench_rate.due(now):
@@ -346,18 +366,10 @@ class BridgeDaemon:
             dt = min(dt, stamp - last)
         self.safety.set_period(min(0.1, max(1e-4, dt)))
 
-    def _tool_jacobian(self, arm: ArmState | None) -> tuple[np.ndarray, np.ndarray]:
-        """q and the tool's linear Jacobian (3×7) at the latest joint states, computed once per joint
-        state (they come at ``robot.joint_state_rate_hz``, commands at the controller's rate)."""
-        if self._jacobian is None or self._jacobian[0] is not arm:
-            q = arm.position if arm is not None else np.zeros(7)
-            self._jacobian = (arm, q, self._jacobian_at(q))
-        return self._jacobian[1], self._jacobian[2]
-
     def _forward(self, link: SawyerLink) -> None:
         """Send the latest command through the clamps, now."""
         self._clamp_over_elapsed(self.cmd_stamp)
-        q, J = self._tool_jacobian(link.arm)
+        q, J = self.jacobian(link.arm)
         self._send(link, self.safety.limit(self.sent, self.cmd, q, J), self.cmd_stamp)
 
     def step(self, link: SawyerLink) -> None:
@@ -506,7 +518,7 @@ class BridgeDaemon:
         return NetFTClient(s.host, s.rdt_port, calibration=cal,
                            stream=StreamSettings(bind_host=s.bind_host or None, buffered=s.buffered),
                            reception=ReceiveSettings(receive_thread=s.receive_thread, drain_period_s=s.receive_period_s),
-                           on_sample=self.on_wrench, on_batch=self._on_wrench_batch if self._batched else None)
+                           on_sample=self.on_wrench, on_batch=self.on_wrench_batch if self._batched else None)
 
     async def _connect(self, link: SawyerLink) -> None:
         """Start the robot link, hand it to the command path, set the robot's command timeout and joint

@@ -4,13 +4,14 @@ figures live in benchmarks/pipeline_latency.py)."""
 
 from __future__ import annotations
 
+import asyncio
 import struct
 import time
 
 import numpy as np
 import pytest
 
-from bridge.daemon import BridgeDaemon, Outputs, _RecentNs
+from bridge.daemon import BridgeDaemon, JointStateJacobian, Outputs, RecentDurations
 from bridge.site_config import SiteConfig
 from contract.cdr import JointStateCdr, Stamp, WrenchStamped
 from contract.errors import ConfigError
@@ -55,14 +56,15 @@ def test_on_wrench_puts_through_the_limit_and_counts_datagram_to_put() -> None:
 
 def test_the_jacobian_is_computed_once_per_joint_state_and_equals_a_fresh_one() -> None:
     d = daemon()
+    assert isinstance(d.jacobian, JointStateJacobian)  # what the daemon's clamps take q and J from
     q = np.array([0.1, -0.9, 0.2, 1.6, -0.1, 0.7, 0.3])
     arm = ArmState(0, 0.0, q, np.zeros(7), np.zeros(7))
-    q1, J1 = d._tool_jacobian(arm)
-    q2, J2 = d._tool_jacobian(arm)
+    q1, J1 = d.jacobian(arm)
+    q2, J2 = d.jacobian(arm)
     assert J2 is J1 and np.array_equal(q1, q)
     assert np.allclose(J1, d.model.kinematics(q.copy()).J[:3])
     moved = ArmState(1, 0.01, q + 0.1, np.zeros(7), np.zeros(7))
-    _, J3 = d._tool_jacobian(moved)
+    _, J3 = d.jacobian(moved)
     assert np.allclose(J3, d.model.kinematics(q + 0.1).J[:3]) and not np.allclose(J3, J1)
 
 
@@ -86,7 +88,7 @@ def test_a_forwarded_command_is_clamped_as_before_and_its_latency_recorded() -> 
 
 
 def test_recent_durations_keep_the_last_ones_only() -> None:
-    r = _RecentNs(4)
+    r = RecentDurations(4)
     assert r.percentiles_us() is None
     for ns in (1_000_000, 1_000_000, 1_000, 1_000, 1_000, 1_000):
         r.append(ns)
@@ -138,7 +140,7 @@ def test_with_a_receive_period_the_put_waits_for_the_end_of_the_drain_and_carrie
         for k in range(drain * 5, drain * 5 + 5):
             d.on_wrench(Sample(k, k + 1, k + 1, 0, (float(k), 0.0, 0.0, 0.0, 0.0, 0.0)), now=100.0 + k * 1e-3)
         assert len(puts) == drain  # nothing is put inside a drain
-        d._on_wrench_batch(now=100.0 + (drain * 5 + 4) * 1e-3)
+        d.on_wrench_batch(now=100.0 + (drain * 5 + 4) * 1e-3)
     assert [k for k, _ in puts] == [4, 9, 14, 19]  # each put carries its drain's newest record
     assert [f for _, f in puts] == pytest.approx([3.5, 8.5, 13.5, 18.5])  # and the mean of its newest two
 
@@ -210,26 +212,10 @@ def test_with_joint_states_the_wrench_goes_out_just_before_each_of_them_and_the_
     kinds = [kind for kind, _ in order]
     assert kinds[-6:] == ["wrench", "joints"] * 3  # no rate-paced put in between
     assert [f for kind, f in order if kind == "wrench"][-3:] == pytest.approx([8.5, 18.5, 28.5])  # the newest two
-    d._joint_states_until = 0.0  # the robot fell silent three of its periods ago
     before = len(order)
-    d.on_wrench(Sample(30, 31, 31, 0, (30.0, 0.0, 0.0, 0.0, 0.0, 0.0)), now=time.monotonic() + 1.0)
+    later = time.monotonic() + 1.0  # a second on: the robot fell silent more than three of its periods ago
+    d.on_wrench(Sample(30, 31, 31, 0, (30.0, 0.0, 0.0, 0.0, 0.0, 0.0)), now=later)
     assert order[before:] == [("wrench", pytest.approx(29.5))]
-
-
-def test_a_forwarded_command_carries_the_stamp_of_the_joint_state_it_was_computed_from() -> None:
-    d = daemon()
-    link = _Link()
-    link.arm = ArmState(0, time.time(), np.zeros(7), np.zeros(7), np.zeros(7))
-    d.link = link
-    d.seen.robot_enabled = True
-    stamp_ns = 1_765_000_000_123_000_000
-    cmd = JointStateCdr(Stamp.from_ns(stamp_ns), "", list(ARM_JOINTS), [], [0.01] * 7, []).encode()
-    d.cmd = None
-    d.on_cmd(cmd)
-    assert d.cmd_stamp == pytest.approx(stamp_ns * 1e-9)
-    with d._lock:
-        d._forward(link)
-    assert link.stamps[-1] == pytest.approx(stamp_ns * 1e-9)
 
 
 def linked() -> tuple[BridgeDaemon, _Link]:
@@ -240,12 +226,42 @@ def linked() -> tuple[BridgeDaemon, _Link]:
     return d, link
 
 
+def inputs_fresh(d: BridgeDaemon) -> None:
+    """The wrench, the joint states and the controller's token have just been seen: nothing to wait for."""
+    d.seen.wrench_t = d.seen.arm_t = time.monotonic()
+    d.seen.token(True)
+
+
+def command(dq: float, stamp_ns: int) -> bytes:
+    """The controller's command of ``dq`` rad/s on every joint, its header stamped ``stamp_ns`` (wall ns)."""
+    return JointStateCdr(Stamp.from_ns(stamp_ns), "", list(ARM_JOINTS), [], [dq] * 7, []).encode()
+
+
 def forward(d: BridgeDaemon, link: _Link, dq: float, stamp_s: float) -> np.ndarray:
-    """Forward a command of ``dq`` rad/s on every joint, stamped ``stamp_s``; what the robot got."""
-    d.cmd, d.cmd_stamp = np.full(7, dq), stamp_s
-    with d._lock:
-        d._forward(link)
+    """Forward a command of ``dq`` rad/s on every joint, stamped ``stamp_s``, as the controller's put
+    arrives; what the robot got."""
+    inputs_fresh(d)
+    sent = len(link.sent)
+    d.on_cmd(command(dq, round(stamp_s * 1e9)))
+    assert len(link.sent) == sent + 1, d.waiting() or d.stop_reason
     return link.sent[-1]
+
+
+def ramp_step(d: BridgeDaemon, link: _Link) -> None:
+    """One step of the bridge's own: a force over the limit, the watchdog latches and ramps down."""
+    d.seen.force_n = 1e3
+    sent = len(link.sent)
+    d.step(link)
+    assert d.latch.stop is not None and len(link.sent) == sent + 1
+
+
+def test_a_forwarded_command_carries_the_stamp_of_the_joint_state_it_was_computed_from() -> None:
+    d, link = linked()
+    stamp_ns = 1_765_000_000_123_000_000
+    inputs_fresh(d)
+    d.on_cmd(command(0.01, stamp_ns))
+    assert d.cmd_stamp == pytest.approx(stamp_ns * 1e-9)
+    assert link.stamps[-1] == pytest.approx(stamp_ns * 1e-9)
 
 
 def test_a_command_that_waited_in_the_network_changes_no_more_than_its_stamps_interval_allows() -> None:
@@ -261,8 +277,7 @@ def test_a_command_that_waited_in_the_network_changes_no_more_than_its_stamps_in
     assert np.all(np.abs(small) <= np.abs(large) * 0.2 + 1e-9)  # 5 ms of acceleration, not 50
     assert np.abs(small).max() > 0
     # a stop's ramp step of the bridge's own continues the stamps on the robot's clock
-    with d._lock:
-        d._send(link, np.zeros(7))
+    ramp_step(d, link)
     assert link.stamps[-1] > stamp0 + 0.005
 
 
@@ -293,7 +308,9 @@ def test_after_a_ramp_step_a_new_samples_stamp_goes_out_as_it_is() -> None:
     d, link = linked()
     forward(d, link, 0.01, 1_765_000_000.0)
     time.sleep(0.02)
-    with d._lock:
-        d._send(link, np.zeros(7))  # a ramp step of the bridge's own: the stamp advanced by 20 ms
+    ramp_step(d, link)  # a ramp step of the bridge's own: the stamp advanced by 20 ms
+    assert link.stamps[-1] > 1_765_000_000.015
+    d.seen.force_n = 0.0  # the force has gone: the operator's reset clears the stop
+    assert asyncio.run(d.reset()).ok
     forward(d, link, 0.0, 1_765_000_000.015)  # a newer sample, but older than the ramp's stamp
     assert link.stamps[-1] == pytest.approx(1_765_000_000.015)  # the sample's own: the robot's loop delay
