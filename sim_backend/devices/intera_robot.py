@@ -274,8 +274,13 @@ class EmulatedSawyer:
         """Release the button; the robot stays stopped until it is reset and enabled."""
         self.estop_pressed = False
 
-    def _on_stop(self, msg: Empty, t_ns: int) -> None:
+    def super_stop(self) -> None:
+        """Stop as ``/robot/set_super_stop`` does (the SDK's stop, the fault matrix's robot_stopped):
+        stopped and disabled, no button pressed; a reset and an enable bring it back."""
         self.stopped, self.enabled, self.mode = True, False, 0
+
+    def _on_stop(self, msg: Empty, t_ns: int) -> None:
+        self.super_stop()
 
     def _on_rate(self, msg: UInt16, t_ns: int) -> None:
         if 1 <= msg.data <= 1000:

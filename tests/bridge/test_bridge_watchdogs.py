@@ -45,7 +45,7 @@ def inject(cell: Cell, driver: asyncio.Task, fault: str, for_s: float) -> None:
     elif fault == "robot_estop":
         cell.robot.press_estop()
     elif fault == "robot_stopped":
-        cell.robot._on_stop(None, 0)  # as /robot/set_super_stop does
+        cell.robot.super_stop()  # as /robot/set_super_stop does
     else:
         raise ValueError(f"no way to bring about {fault!r}")
 
