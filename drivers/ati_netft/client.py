@@ -394,6 +394,12 @@ class NetFTClient:
         """Clear a latched monitor condition (RDT 0x0041)."""
         self._send(rdt.Command.RESET_THRESHOLD_LATCH)
 
+    @property
+    def tares_collecting(self) -> int:
+        """Tares collecting samples now (:meth:`tare`): each one is a tap on the receive path until it
+        has its samples or times out."""
+        return len(self._taps)
+
     async def tare(self, samples: int = 100, timeout_s: float = 2.0) -> tuple[float, ...]:
         """Software tare: the mean of the next ``samples`` readings is subtracted from now on.
 

@@ -27,9 +27,11 @@ WRENCH = (1.0, -2.0, 3.0, 0.1, -0.2, 0.3)
 
 
 class FakeSensor(asyncio.DatagramProtocol):
-    """A scripted sensor: records the requests and sends the datagrams a test crafts."""
+    """A scripted sensor: records the requests and sends the datagrams a test crafts. It answers each
+    START with one record numbered ``first_sequence`` (1, as the box does)."""
 
     def __init__(self) -> None:
+        self.first_sequence = 1
         self.requests: list[rdt.Request] = []
         self.client: tuple | None = None
         self.transport: asyncio.DatagramTransport | None = None
@@ -41,7 +43,7 @@ class FakeSensor(asyncio.DatagramProtocol):
         self.requests.append(rdt.decode_request(data))
         self.client = addr
         if self.requests[-1].command in rdt.STREAMING_COMMANDS:
-            self.send(rdt.encode_record(1, 0, 0, (0,) * 6))  # answer START like the box
+            self.send(rdt.encode_record(self.first_sequence, 0, 0, (0,) * 6))  # answer START like the box
 
     def send(self, data: bytes) -> None:
         self.transport.sendto(data, self.client)
@@ -65,9 +67,10 @@ def scripted_client(port: int, **kw) -> NetFTClient:
                        stream=StreamSettings(auto_restart=False, stale_timeout_s=10.0), **kw)
 
 
-async def fake_sensor() -> tuple[FakeSensor, int]:
+async def fake_sensor(first_sequence: int = 1) -> tuple[FakeSensor, int]:
     loop = asyncio.get_running_loop()
     transport, proto = await loop.create_datagram_endpoint(FakeSensor, local_addr=("127.0.0.1", 0))
+    proto.first_sequence = first_sequence
     return proto, transport.get_extra_info("sockname")[1]
 
 
@@ -127,10 +130,8 @@ def test_gaps_duplicates_and_reordering_are_counted_and_only_fresh_records_deliv
 
 def test_sequence_wrap_from_2_32_minus_2_is_not_a_loss() -> None:
     async def run() -> None:
-        sensor, port = await fake_sensor()
+        sensor, port = await fake_sensor(first_sequence=0xFFFFFFFD)  # as if the stream had run that long
         async with scripted_client(port) as ft:
-            ft._sequence.reset()
-            ft._sequence.accept(0xFFFFFFFD)  # as if the stream had run that long
             sensor.records(0xFFFFFFFE, 0xFFFFFFFF, 0, 1, 2)
             await until(lambda: ft.stats.good >= 6)
             assert (ft.stats.lost, ft.stats.out_of_order, ft.stats.sequence_restarts) == (0, 0, 0)
@@ -141,10 +142,8 @@ def test_sequence_wrap_from_2_32_minus_2_is_not_a_loss() -> None:
 
 def test_wrap_with_a_gap_counts_exactly_the_missing_records() -> None:
     async def run() -> None:
-        sensor, port = await fake_sensor()
+        sensor, port = await fake_sensor(first_sequence=0xFFFFFFFD)  # as if the stream had run that long
         async with scripted_client(port) as ft:
-            ft._sequence.reset()
-            ft._sequence.accept(0xFFFFFFFD)  # as if the stream had run that long
             sensor.records(0xFFFFFFFE, 2)
             await until(lambda: ft.stats.good >= 3)
             assert ft.stats.lost == 3  # 0xFFFFFFFF, 0 and 1
@@ -156,10 +155,12 @@ def test_wrap_with_a_gap_counts_exactly_the_missing_records() -> None:
 def test_a_new_start_and_a_box_side_restart_reset_the_sequence_tracking() -> None:
     async def run() -> None:
         sensor, port = await fake_sensor()
-        async with scripted_client(port) as ft:
+        restarting = StreamSettings(stale_timeout_s=0.5)  # the watchdog's restart, once the box falls silent
+        async with NetFTClient("127.0.0.1", port, calibration=CAL, stream=restarting) as ft:
             sensor.records(*range(2, 101))
             await until(lambda: ft.stats.good >= 100)
-            await ft._start_stream()  # our own restart: the box answers from 1 again
+            await until(lambda: ft.stats.restarts == 1 and ft.stats.good == 101, 3.0,
+                        "our own restart: START again, the box answers from 1")
             sensor.records(2, 3)
             await until(lambda: ft.stats.good >= 103)
             sensor.records(1, 2)  # the box restarted its stream by itself

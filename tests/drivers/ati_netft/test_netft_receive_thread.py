@@ -130,7 +130,7 @@ def test_tare_collects_on_the_thread_and_completes_on_the_loop() -> None:
                 await until(lambda: max(abs(x) for x in ft.latest.wrench) < 1e-6, 2.0, "a tared reading")
                 with pytest.raises(NetFTTimeout, match="tare needed 100000 samples"):
                     await ft.tare(100_000, timeout_s=0.1)  # the tap goes with the timeout; the stream goes on
-                assert ft._taps == ()
+                assert ft.tares_collecting == 0
                 good = ft.stats.good
                 await until(lambda: ft.stats.good > good + 20, 2.0, "records after the failed tare")
 
