@@ -12,6 +12,8 @@
   mapped by name: head_pan and torso_t0 are dropped, the arm comes out as right_j0 … right_j6.
 * ``/robot/state`` is subscribed with ``md5sum=*``: Intera ≥ 5.3 sends RobotAssemblyState, ≤ 5.2
   AssemblyState; the publisher's reply says which.
+* ``/io/robot/cuff/state`` (``intera_core_msgs/IODeviceStatus``, TCPROS) is subscribed when ``cuff``
+  is asked for: the cuff's signals come out as a :class:`CuffState` (``on_cuff``, :attr:`SawyerLink.cuff`).
 * Commands are only sent once the robot's subscriber is connected (a command published before is
   silently lost); until then :meth:`send_velocity` returns False and counts the command.
 * :meth:`send_velocity` and :meth:`send_position` may be called from any thread (e.g. Zenoh's
@@ -33,7 +35,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from contract.robot import ARM_JOINTS
-from drivers.intera_udp.errors import InteraError
+from drivers.intera_udp.errors import InteraError, RosDecodeError
+from drivers.intera_udp.io_msgs import CUFF_SIGNALS, CUFF_STATE_TOPIC, IODeviceStatus, cuff_signal
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.subscriber import SubscriptionStats
 from drivers.intera_udp.ros1_msgs import (
@@ -70,6 +73,16 @@ def _arm_getter(names: Sequence[str]) -> tuple[Callable[[Sequence[float]], tuple
     return itemgetter(*ks), max(ks) + 1
 
 
+@dataclass(frozen=True)
+class CuffState:
+    """The wrist cuff's signals (:data:`~drivers.intera_udp.io_msgs.CUFF_SIGNALS`) as of one
+    ``/io/robot/cuff/state``: True pressed or squeezed, False not, None not reported or not ready;
+    ``t_ns`` its arrival (monotonic ns)."""
+
+    t_ns: int
+    signals: dict[str, bool | None]
+
+
 @dataclass
 class ArmState:
     """The arm's joint state: arrival time (monotonic ns), robot stamp (s, wall clock), positions
@@ -91,8 +104,14 @@ class SawyerLink:
 
     def __init__(self, master_uri: str, advertise_host: str = "127.0.0.1", node_name: str = "/cotrans_intera",
                  prefer_udp: bool = True, on_arm: Callable[[ArmState], None] | None = None,
-                 bind_host: str | None = None) -> None:
+                 bind_host: str | None = None, cuff: bool = False,
+                 on_cuff: Callable[[CuffState], None] | None = None) -> None:
         self.node = RosNode(node_name, master_uri, advertise_host=advertise_host, bind_host=bind_host)
+        self.want_cuff = cuff
+        self.on_cuff = on_cuff
+        self.cuff: CuffState | None = None
+        """The cuff's last state (``cuff=True`` only)."""
+        self.bad_cuff_states = 0
         self.prefer_udp = prefer_udp
         self.on_arm = on_arm
         self.arm: ArmState | None = None
@@ -114,6 +133,8 @@ class SawyerLink:
         await n.start()
         self.joint_sub = await n.subscriber("/robot/joint_states", JointState, self._on_joint_states, self.prefer_udp)
         self.state_sub = await n.subscriber("/robot/state", None, self._on_state)
+        if self.want_cuff:
+            self.cuff_sub = await n.subscriber(CUFF_STATE_TOPIC, IODeviceStatus, self._on_cuff, False)
         self.command_pub = await n.publisher("/robot/limb/right/joint_command", JointCommand)
         self.timeout_pub = await n.publisher("/robot/limb/right/joint_command_timeout", Float64, latch=True)
         self.rate_pub = await n.publisher("/robot/joint_state_publish_rate", UInt16, latch=True)
@@ -214,6 +235,17 @@ class SawyerLink:
         # A velocity the robot did not send (or sent non-finite) reads as 0 rad/s; nan_to_num would turn
         # an inf into 1.8e308, which passes every finiteness check downstream.
         return ArmState(t_ns, msg.header.stamp, pos, np.where(np.isfinite(vel), vel, 0.0), eff)
+
+    def _on_cuff(self, msg: Message, t_ns: int) -> None:
+        assert isinstance(msg, IODeviceStatus)
+        try:
+            cuff = CuffState(t_ns, {name: cuff_signal(msg, name) for name in CUFF_SIGNALS})
+        except RosDecodeError:
+            self.bad_cuff_states += 1
+            return
+        self.cuff = cuff
+        if self.on_cuff is not None:
+            self.on_cuff(cuff)
 
     def _on_state(self, msg: Message, t_ns: int) -> None:
         if isinstance(msg, (RobotAssemblyState, AssemblyState)):

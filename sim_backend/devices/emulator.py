@@ -268,6 +268,7 @@ class Emulator:
                                      command_link=links["joint_command"])
         self.arm = PhysicsArm(self.world, self.runner, lambda: self.sawyer.commanded)
         self.sawyer.arm = self.arm
+        self.sawyer.cuff_source = lambda: bool(self.world.hand.grasped)  # the hand on the handle squeezes the cuff
         await self.sawyer.start()
         world = self.world
         self.box = EmulatedNetFT(

@@ -1,7 +1,10 @@
 """An emulated Sawyer robot node: the Intera topics over ROS 1, driven by a pluggable motion backend.
 
 Publishes ``/robot/joint_states`` (the 9 names a real robot sends, 100 Hz by default and the rate
-asked on ``/robot/joint_state_publish_rate``) and ``/robot/state`` (RobotAssemblyState, 100 Hz);
+asked on ``/robot/joint_state_publish_rate``) and ``/robot/state`` (RobotAssemblyState, 100 Hz), and
+the wrist cuff's IO device: ``/io/robot/cuff/config`` (latched) and ``/io/robot/cuff/state`` at
+:data:`CUFF_STATE_RATE_HZ` and on every change, the squeeze (``right_cuff``) following
+:attr:`EmulatedSawyer.cuff_source` (the emulated hand's grasp) unless :attr:`EmulatedSawyer.cuff_hold` holds it;
 honours ``/robot/set_super_enable``, ``…_reset``, ``…_stop``, the latched
 ``/robot/limb/right/joint_command_timeout`` (clamped to [0, 1] s like the simulator) and
 ``/robot/limb/right/joint_command`` in POSITION_MODE and VELOCITY_MODE within the URDF limits.
@@ -38,6 +41,8 @@ from contract.latency import LatencyHistogram, percentile_us, window
 from contract.robot import ACCELERATION_LIMITS, ARM_JOINTS, NEUTRAL_POSE
 
 from controller.robot_model import SawyerModel
+from drivers.intera_udp.io_msgs import (CUFF_CONFIG_TOPIC, CUFF_STATE_TOPIC, IODeviceConfiguration, IODeviceStatus,
+                                        cuff_config, cuff_state)
 from drivers.intera_udp.node import RosNode
 from drivers.intera_udp.ros1_msgs import Bool, Empty, Float64, Header, JointCommand, JointState, RobotAssemblyState, UInt16
 from sim_backend.devices.faults import FaultyLink
@@ -50,6 +55,12 @@ LOOP_DELAY_BIN_US = 50
 """Bin width of the loop-delay histogram (µs): a loop delay is milliseconds to tens of them."""
 LOOP_DELAY_MAX_US = 2_000_000
 """Loop delays at or above this (µs) share the last bin."""
+CUFF_STATE_RATE_HZ = 5.0
+"""The cuff's state rate (Hz): the robot's own configuration of the device says ``state_pub_rate_hz``
+5.0 (and ``update_rate_hz`` 50.0), in Rethink's recording of a robot's IO (sawyer_simulator,
+``sawyer_gazebo/share/bags/robot_io.bag``, ``/io/robot/cuff/config``). A change is also sent at once,
+checked at the update rate."""
+CUFF_UPDATE_S = 1.0 / 50.0
 
 
 @dataclass
@@ -156,6 +167,11 @@ class EmulatedSawyer:
         """Test hook: no joint states are published before this monotonic time."""
         self.joint_states_link = joint_states_link
         self.command_link = command_link
+        self.cuff_source: Callable[[], bool] | None = None
+        """Whether the cuff is squeezed now (the emulator's hand holding the handle); None: never."""
+        self.cuff_hold: bool | None = None
+        """Fault injection: hold the squeeze on (True) or off (False) whatever the hand does; None: follow it."""
+        self.cuff_states_sent = 0
 
     async def start(self) -> None:
         self.arm.on_applied = self._command_applied
@@ -170,6 +186,9 @@ class EmulatedSawyer:
         await n.subscriber("/robot/set_super_reset", Empty, self._on_reset)
         await n.subscriber("/robot/set_super_stop", Empty, self._on_stop)
         await n.subscriber("/robot/joint_state_publish_rate", UInt16, self._on_rate)
+        self.cuff_state_pub = await n.publisher(CUFF_STATE_TOPIC, IODeviceStatus)
+        self.cuff_config_pub = await n.publisher(CUFF_CONFIG_TOPIC, IODeviceConfiguration, latch=True)
+        self.cuff_config_pub.publish(cuff_config(time.time()))
         self._task = asyncio.create_task(self._run(), name="emulated-sawyer")
 
     async def close(self) -> None:
@@ -295,7 +314,8 @@ class EmulatedSawyer:
                 and time.monotonic() - self.last_command < max(self.command_timeout_s, 0.05))
 
     async def _run(self) -> None:
-        next_js = next_state = last = time.monotonic()
+        next_js = next_state = next_cuff = check_cuff = last = time.monotonic()
+        squeezed: bool | None = None
         while True:
             await asyncio.sleep(0.002)
             now = time.monotonic()
@@ -327,6 +347,19 @@ class EmulatedSawyer:
                 self.state_pub.publish(RobotAssemblyState(homed=True, ready=self.enabled, enabled=self.enabled,
                                                           stopped=self.stopped, estop_source=1 if self.stopped else 0,
                                                           estop_button=1 if self.estop_pressed else 0))
+            if now >= check_cuff:
+                check_cuff = now + CUFF_UPDATE_S
+                now_squeezed = self.cuff_squeezed()
+                if now >= next_cuff or now_squeezed != squeezed:
+                    next_cuff, squeezed = now + 1.0 / CUFF_STATE_RATE_HZ, now_squeezed
+                    self.cuff_state_pub.publish(cuff_state(time.time(), {"right_cuff": now_squeezed}))
+                    self.cuff_states_sent += 1
+
+    def cuff_squeezed(self) -> bool:
+        """What the cuff's squeeze says now: the fault's hold, or the hand's grasp."""
+        if self.cuff_hold is not None:
+            return self.cuff_hold
+        return bool(self.cuff_source()) if self.cuff_source is not None else False
 
     def _publish_joint_states(self) -> None:
         self._seq += 1
