@@ -42,6 +42,12 @@ class NodeEndpoint:
             sock.close()
 
     @property
+    def udp_socket(self) -> socket.socket | None:
+        """The UDPROS send socket (None before the node starts and after it closes), e.g. to see
+        that nothing reads it."""
+        return self._udp_sock
+
+    @property
     def udp_family(self) -> int | None:
         """The address family of the UDPROS socket (what a subscriber's host must resolve to), or None
         while there is none (before the node starts, after it closes)."""

@@ -70,7 +70,9 @@ class LinkRefused(ConnectionError):
 
 
 @dataclass
-class _UdpLink:
+class UdpLink:
+    """One UDPROS subscriber after ``requestTopic``: where its datagrams go and how they are cut."""
+
     caller_id: str
     addr: tuple[str, int]
     """The host and port as the subscriber advertised them."""
@@ -107,7 +109,7 @@ async def resolve_udp(host: str, port: int, family: int, timeout_s: float = RESO
 
 
 @dataclass(eq=False)
-class _TcpLink:
+class TcpLink:
     """One TCPROS subscriber after its handshake. ``sock`` (None once closed), ``pending``,
     ``writing`` and ``failed`` change only under the publisher's lock."""
 
@@ -197,14 +199,26 @@ class Publisher:
         """Lookups of UDPROS host names again under way (held: the event loop keeps only weak references)."""
         self._lock = threading.Lock()
         """Held by every send and by every change of the links, from whichever thread."""
-        self._tcp: list[_TcpLink] = []
-        self._udp: list[_UdpLink] = []
+        self._tcp: list[TcpLink] = []
+        self._udp: list[UdpLink] = []
         self._last: bytes | None = None
         self._connected = asyncio.Event()
 
     @property
     def subscriber_count(self) -> int:
         return len(self._tcp) + len(self._udp)
+
+    @property
+    def udp_links(self) -> tuple[UdpLink, ...]:
+        """The UDPROS subscribers' links now (a snapshot, for diagnostics): who, the advertised and the
+        resolved address each datagram goes to, the connection id."""
+        return tuple(self._udp)
+
+    @property
+    def tcp_links(self) -> tuple[TcpLink, ...]:
+        """The TCPROS subscribers' links now (a snapshot, for diagnostics): who, the socket, what is
+        pending and what was dropped for each."""
+        return tuple(self._tcp)
 
     def links(self) -> list[str]:
         return [link.caller_id for link in self._tcp] + [link.caller_id for link in self._udp]
@@ -276,7 +290,7 @@ class Publisher:
         except BaseException:
             sock.close()
             raise
-        link = _TcpLink(caller, writer, sock, asyncio.get_running_loop(), peer=str(writer.get_extra_info("peername")))
+        link = TcpLink(caller, writer, sock, asyncio.get_running_loop(), peer=str(writer.get_extra_info("peername")))
         with self._lock:  # under the lock: no publish can slip between the latched message and the list
             if self.latch and self._last is not None:
                 self._send_tcp(link, self._last)
@@ -340,7 +354,7 @@ class Publisher:
                         "to TCPROS", caller_id, self.topic, short_repr(host), str(exc) or "timed out")
             return None
         self.udp_lookups += looked_up
-        link = _UdpLink(caller_id, (host, port), next(_connection_ids), max_datagram, target, asyncio.get_running_loop(),
+        link = UdpLink(caller_id, (host, port), next(_connection_ids), max_datagram, target, asyncio.get_running_loop(),
                         by_name=looked_up, resolved_at=time.monotonic())
         with self._lock:
             self._udp.append(link)
@@ -395,7 +409,7 @@ class Publisher:
 
     # --- UDPROS: a link's host name resolved again ---------------------------------------------------------
 
-    def _resolve_again(self, udp: _UdpLink) -> None:
+    def _resolve_again(self, udp: UdpLink) -> None:
         """Under the lock, after a failed send: have the event loop look the link's host name up again,
         unless a lookup is under way or the last began under :data:`RERESOLVE_INTERVAL_S` ago. Sends
         go on to the old address meanwhile."""
@@ -408,12 +422,12 @@ class Publisher:
         except RuntimeError:  # the event loop is closed: the node is going
             udp.resolving = False
 
-    def _start_lookup(self, udp: _UdpLink) -> None:
+    def _start_lookup(self, udp: UdpLink) -> None:
         task = udp.loop.create_task(self._reresolve(udp), name=f"udpros{self.topic}:resolve {udp.addr[0]}")
         self._lookups.add(task)
         task.add_done_callback(self._lookups.discard)
 
-    async def _reresolve(self, udp: _UdpLink) -> None:
+    async def _reresolve(self, udp: UdpLink) -> None:
         family = self.endpoint.udp_family
         try:
             if family is None:
@@ -435,7 +449,7 @@ class Publisher:
 
     # --- TCPROS sending, under self._lock, from any thread ------------------------------------------------
 
-    def _send_tcp(self, link: _TcpLink, data: bytes) -> None:
+    def _send_tcp(self, link: TcpLink, data: bytes) -> None:
         """Send one frame to one link, or keep its unsent rest pending, or drop it past the backlog."""
         sock = link.sock
         if sock is None or link.failed:
@@ -461,7 +475,7 @@ class Publisher:
             link.pending += memoryview(data)[n:]
             self._write_later(link)
 
-    def _flush(self, link: _TcpLink) -> None:
+    def _flush(self, link: TcpLink) -> None:
         """Send as much of ``link.pending`` as the kernel takes; the event loop sends the rest once
         the socket is writable."""
         try:
@@ -475,7 +489,7 @@ class Publisher:
         if link.pending:
             self._write_later(link)
 
-    def _write_later(self, link: _TcpLink) -> None:
+    def _write_later(self, link: TcpLink) -> None:
         if link.writing:
             return
         link.writing = True
@@ -484,7 +498,7 @@ class Publisher:
         except RuntimeError:  # the event loop is closed: the link goes with it
             self._fail(link, None)
 
-    def _fail(self, link: _TcpLink, exc: OSError | None) -> None:
+    def _fail(self, link: TcpLink, exc: OSError | None) -> None:
         """A send failed: stop sending to ``link`` and let the event loop close it."""
         link.failed = True
         link.pending.clear()
@@ -497,14 +511,14 @@ class Publisher:
 
     # --- on the event loop, each taking self._lock -------------------------------------------------------
 
-    def _arm_writer(self, link: _TcpLink) -> None:
+    def _arm_writer(self, link: TcpLink) -> None:
         with self._lock:
             if link.sock is None or link.failed or not link.pending:
                 link.writing = False
                 return
             link.loop.add_writer(link.sock.fileno(), self._on_writable, link)
 
-    def _on_writable(self, link: _TcpLink) -> None:
+    def _on_writable(self, link: TcpLink) -> None:
         with self._lock:
             sock = link.sock
             if sock is None:
@@ -515,7 +529,7 @@ class Publisher:
                 link.writing = False
                 link.loop.remove_writer(sock.fileno())
 
-    def _close_link(self, link: _TcpLink) -> None:
+    def _close_link(self, link: TcpLink) -> None:
         """Take ``link`` out and close it (its socket copy, then its stream); safe more than once."""
         with self._lock:
             if link in self._tcp:

@@ -131,7 +131,7 @@ class SawyerLink:
     async def start(self) -> None:
         n = self.node
         await n.start()
-        self.joint_sub = await n.subscriber("/robot/joint_states", JointState, self._on_joint_states, self.prefer_udp)
+        self.joint_sub = await n.subscriber("/robot/joint_states", JointState, self.on_joint_states, self.prefer_udp)
         self.state_sub = await n.subscriber("/robot/state", None, self._on_state)
         if self.want_cuff:
             self.cuff_sub = await n.subscriber(CUFF_STATE_TOPIC, IODeviceStatus, self._on_cuff, False)
@@ -183,7 +183,12 @@ class SawyerLink:
 
     # --- inputs -----------------------------------------------------------------------------------
 
-    def _on_joint_states(self, msg: Message, t_ns: int) -> None:
+    def on_joint_states(self, msg: Message, t_ns: int) -> None:
+        """One ``/robot/joint_states`` message that arrived at ``t_ns`` (monotonic ns): the
+        subscription's callback, on the event loop. The arm's seven joints are taken by name (head_pan
+        and torso_t0 dropped; a velocity not sent or not finite reads 0 rad/s) into :attr:`arm` and
+        ``on_arm``; a message without all seven, or with a position that is not finite, is counted in
+        :attr:`incomplete_joint_states` and dropped."""
         assert isinstance(msg, JointState)
         names = msg.name
         if names != self._names:  # a Sawyer sends the same names every time: this is rare

@@ -77,13 +77,22 @@ class SubscriptionStats:
         return asdict(self)
 
 
-class _UdpReceiver:
+class UdpReceiver:
     """The UDPROS socket of one connection attempt: bound, registered with ``loop.add_reader``,
     feeding the connection's reassembler (None until ``requestTopic`` names the connection: what
-    arrives before is read and dropped) and the subscriber with each complete message."""
+    arrives before is read and dropped) and ``on_message`` with each complete message body.
 
-    def __init__(self, sub: Subscriber, sock: socket.socket, loop: asyncio.AbstractEventLoop) -> None:
-        self.sub = sub
+    Args:
+        on_message: called with each reassembled message body (the subscriber's receive path).
+        on_error: called with the text of a socket error (counted by the subscriber, never raised).
+        sock: the bound, non-blocking UDP socket; the receiver closes it.
+        loop: the event loop whose reader reads it.
+    """
+
+    def __init__(self, on_message: Callable[[bytes], None], on_error: Callable[[str], None], sock: socket.socket,
+                 loop: asyncio.AbstractEventLoop) -> None:
+        self.on_message = on_message
+        self.on_error = on_error
         self.reassembler: udpros.Reassembler | None = None
         self._sock: socket.socket | None = sock
         self._loop = loop
@@ -91,19 +100,26 @@ class _UdpReceiver:
         self._view = memoryview(self._buffer)
         self.port: int = sock.getsockname()[1]
         """The bound UDP port, which ``requestTopic`` advertises."""
-        loop.add_reader(sock.fileno(), self._on_readable)
+        loop.add_reader(sock.fileno(), self.on_readable)
 
     @classmethod
-    async def open(cls, sub: Subscriber, host: str) -> _UdpReceiver:
+    async def open(cls, on_message: Callable[[bytes], None], on_error: Callable[[str], None],
+                   host: str) -> UdpReceiver:
         """A receiver on a fresh socket bound to ``host`` (the node's bind host), port chosen by the kernel."""
-        return cls(sub, await bind_udp(host), asyncio.get_running_loop())
+        return cls(on_message, on_error, await bind_udp(host), asyncio.get_running_loop())
 
     @property
     def closed(self) -> bool:
         return self._sock is None
 
-    def _on_readable(self) -> None:
-        """Read datagrams into the buffer until the socket is empty (or the cap), each fed whole."""
+    @property
+    def sock(self) -> socket.socket | None:
+        """The bound UDP socket (None once closed), e.g. to size its receive buffer."""
+        return self._sock
+
+    def on_readable(self) -> None:
+        """The loop's reader: read datagrams into the buffer until the socket is empty or
+        :data:`MAX_READS_PER_WAKEUP` are read (the rest wait for the next wake-up), each fed whole."""
         sock, buf, view = self._sock, self._buffer, self._view
         if sock is None:
             return
@@ -114,13 +130,13 @@ class _UdpReceiver:
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:  # nothing a UDP socket should raise here; keep reading next time
-                self.sub.stats.last_error = f"UDPROS receive: {exc}"
+                self.on_error(f"UDPROS receive: {exc}")
                 return
             reassembler = self.reassembler
             if reassembler is not None:
                 body = reassembler.feed(view[:n])  # copies what it keeps: the buffer is reused
                 if body is not None:
-                    self.sub._receive(body)
+                    self.on_message(body)
             if self._sock is None:  # the callback closed it
                 return
 
@@ -173,6 +189,19 @@ class Subscriber:
     def connected_publishers(self) -> list[str]:
         return sorted(self._connected)
 
+    @property
+    def joint_state_layout(self) -> JointStateLayout | None:
+        """The layout reader of a JointState stream (its ``full_reads`` and ``fast_reads`` say how often
+        the names had to be read again), None for any other type."""
+        reader = getattr(self._decode, "__self__", None)
+        return reader if isinstance(reader, JointStateLayout) else None
+
+    @property
+    def followed_publishers(self) -> list[str]:
+        """The publishers' URIs this subscription follows now, connected or retrying (a task each):
+        those of the master's last announcement, none once closed."""
+        return sorted(self._tasks)
+
     async def update_publishers(self, uris: list[str]) -> None:
         for uri in uris:
             if uri not in self._tasks and not self._closed:
@@ -223,9 +252,9 @@ class Subscriber:
 
     async def _connect_once(self, uri: str) -> None:
         protocols: list = [["TCPROS"]]
-        udp: _UdpReceiver | None = None
+        udp: UdpReceiver | None = None
         if self.prefer_udp:
-            udp = await _UdpReceiver.open(self, self.endpoint.bind_host)
+            udp = await UdpReceiver.open(self._receive, self._link_error, self.endpoint.bind_host)
             header = encode_header_fields({k: v for k, v in self._subscriber_fields().items() if k != "tcp_nodelay"})
             protocols = [["UDPROS", xmlrpc.client.Binary(header), self.endpoint.advertise_host, udp.port,
                           udpros.DEFAULT_MAX_DATAGRAM], ["TCPROS"]]
@@ -260,7 +289,7 @@ class Subscriber:
             self._decode = _decoder(cls)
         self.stats.resolved_type = header.get("type", self.type_name)
 
-    async def _run_udp(self, uri: str, udp: _UdpReceiver, params: list) -> None:
+    async def _run_udp(self, uri: str, udp: UdpReceiver, params: list) -> None:
         _, host, port, connection_id, max_datagram, raw_header = params
         raw = raw_header.data if isinstance(raw_header, xmlrpc.client.Binary) else raw_header
         self._adopt(decode_header_fields(raw))
@@ -303,6 +332,9 @@ class Subscriber:
                     self._receive(body)
         finally:
             writer.close()
+
+    def _link_error(self, text: str) -> None:
+        self.stats.last_error = text
 
     def _receive(self, body: bytes) -> None:
         if self._tap is None:

@@ -3,7 +3,7 @@
 * :class:`JointStateLayout` reads exactly what :meth:`JointState.decode` reads, on steady streams,
   changed layouts and garbage, and raises only what it raises.
 * :class:`JointCommandEncoder` writes, byte for byte, what ``JointCommand(...).encode()`` writes.
-* ``SawyerLink._on_joint_states`` maps the arm as the joint-by-joint mapping does.
+* ``SawyerLink.on_joint_states`` maps the arm as the joint-by-joint mapping does.
 * The subscriber's UDPROS receiver reads bursts in bounded batches from one reused buffer.
 * A TCPROS link fed from a thread and the event loop at once gets every frame whole and in order;
   one that stops reading loses whole messages, counted, without blocking the thread; UDPROS and the
@@ -35,7 +35,7 @@ from drivers.intera_udp.ros1_msgs import (Header, JointCommand, JointCommandEnco
                                           String)
 from drivers.intera_udp.sawyer import SawyerLink
 from drivers.intera_udp.sockets import bind_udp
-from drivers.intera_udp.subscriber import MAX_READS_PER_WAKEUP, _UdpReceiver
+from drivers.intera_udp.subscriber import MAX_READS_PER_WAKEUP, UdpReceiver
 from drivers.intera_udp.tcpros import MAX_HEADER_BYTES, FrameReader, encode_header
 from sim_backend.devices.intera_robot import EmulatedSawyer, sawyer_parameters
 from sim_backend.devices.ros_master import EmulatedRosMaster
@@ -282,7 +282,7 @@ def test_commands_sent_from_many_threads_are_numbered_in_the_order_they_are_publ
     assert (link.commands_sent, link.commands_unsent, len(pub.bodies)) == (2000, 300, 2000)
 
 
-# --- SawyerLink._on_joint_states ---------------------------------------------------------------------------
+# --- SawyerLink.on_joint_states ----------------------------------------------------------------------------
 
 
 def _arm_joint_by_joint(msg: JointState) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -328,7 +328,7 @@ def test_the_arm_is_mapped_by_name_as_joint_by_joint_would_map_it(msgs: list[Joi
     for msg in msgs:
         want = _arm_joint_by_joint(msg)
         before = len(got)
-        link._on_joint_states(msg, 123)
+        link.on_joint_states(msg, 123)
         if want is None:
             incomplete += 1
             assert len(got) == before
@@ -342,17 +342,6 @@ def test_the_arm_is_mapped_by_name_as_joint_by_joint_would_map_it(msgs: list[Joi
 
 
 # --- the UDPROS receiver -----------------------------------------------------------------------------------
-
-
-class _Sink:
-    """What the receiver needs of a subscriber: stats and _receive."""
-
-    def __init__(self) -> None:
-        self.bodies: list[bytes] = []
-        self.stats = type("Stats", (), {"last_error": ""})()
-
-    def _receive(self, body: bytes) -> None:
-        self.bodies.append(body)
 
 
 @FUZZ
@@ -373,9 +362,10 @@ def test_reassembly_from_a_reused_buffer_gives_what_it_gives_from_bytes(bodies: 
 
 def test_the_udpros_receiver_reads_a_burst_in_bounded_batches_and_rebuilds_every_message() -> None:
     async def run() -> None:
-        sink = _Sink()
-        rx = await _UdpReceiver.open(sink, "127.0.0.1")  # type: ignore[arg-type]
-        rx._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)  # room for the whole burst
+        bodies_got: list[bytes] = []
+        errors: list[str] = []
+        rx = await UdpReceiver.open(bodies_got.append, errors.append, "127.0.0.1")
+        rx.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)  # room for the whole burst
         rx.reassembler = udpros.Reassembler(3)
         # distinct bytes everywhere, so that a piece overwritten in the buffer shows; every tenth: 3 datagrams
         bodies = [bytes((i + k) % 251 for k in range(50 if i % 10 else 1000)) for i in range(80)]
@@ -385,11 +375,11 @@ def test_the_udpros_receiver_reads_a_burst_in_bounded_batches_and_rebuilds_every
             for d in datagrams:
                 tx.sendto(d, ("127.0.0.1", rx.port))
         time.sleep(0.05)  # the event loop is held: the burst waits in the socket
-        rx._on_readable()  # one wake-up reads at most the cap
+        rx.on_readable()  # one wake-up reads at most the cap
         complete = udpros.Reassembler(3)
-        assert len(sink.bodies) == sum(complete.feed(d) is not None for d in datagrams[:MAX_READS_PER_WAKEUP])
-        await until(lambda: len(sink.bodies) == len(bodies), 5.0, "every message")
-        assert sink.bodies == bodies and rx.reassembler.bad == rx.reassembler.dropped == 0
+        assert len(bodies_got) == sum(complete.feed(d) is not None for d in datagrams[:MAX_READS_PER_WAKEUP])
+        await until(lambda: len(bodies_got) == len(bodies), 5.0, "every message")
+        assert bodies_got == bodies and rx.reassembler.bad == rx.reassembler.dropped == 0 and errors == []
         rx.close()
 
     asyncio.run(run())
@@ -397,8 +387,8 @@ def test_the_udpros_receiver_reads_a_burst_in_bounded_batches_and_rebuilds_every
 
 def test_closing_the_udpros_receiver_unregisters_and_frees_its_port() -> None:
     async def run() -> None:
-        rx = await _UdpReceiver.open(_Sink(), "127.0.0.1")  # type: ignore[arg-type]
-        fd = rx._sock.fileno()
+        rx = await UdpReceiver.open(lambda body: None, lambda text: None, "127.0.0.1")
+        fd = rx.sock.fileno()
         rx.close()
         rx.close()
         assert rx.closed and not asyncio.get_running_loop().remove_reader(fd)
@@ -426,7 +416,7 @@ def test_udpros_subscription_advertises_its_host_and_port_and_binds_the_bind_hos
             async with RosNode("/sub", master.uri, advertise_host="localhost", bind_host="127.0.0.1") as other:
                 sub = await other.subscriber("/js", JointState, lambda m, t: got.append(m.header.seq), prefer_udp=True)
                 await until(lambda: sub.stats.transport == "UDPROS" and pub.subscriber_count == 1)
-                host, port = pub._udp[0].addr
+                host, port = pub.udp_links[0].addr
                 assert host == "localhost"
                 with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken, pytest.raises(OSError):
                     taken.bind(("127.0.0.1", port))  # the subscriber's socket holds it
@@ -463,7 +453,7 @@ def _handshake(port: int, topic: str, rcvbuf: int | None = None) -> tuple[socket
 def _small_send_buffer(pub) -> None:
     """Loopback TCP grows a send buffer to megabytes: pin the publisher's link to a few kB, so that
     what the kernel holds is less than the backlog and the publisher's own buffering is what is tested."""
-    for link in pub._tcp:
+    for link in pub.tcp_links:
         link.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
 
 
@@ -572,7 +562,7 @@ def test_a_subscriber_that_stops_reading_loses_whole_messages_counted_and_never_
                 th = _publish_thread(pub, texts, errors)
                 await asyncio.to_thread(th.join, 30)
                 assert not th.is_alive() and errors == [] and time.monotonic() - t0 < 10.0
-                link = pub._tcp[0]
+                link = pub.tcp_links[0]
                 assert pub.dropped == link.dropped > 0
                 assert len(link.pending) <= MAX_BACKLOG_BYTES + 4 + len(texts[0]) + 4
                 got = _texts(await asyncio.to_thread(_read_frames, s, reader, n - pub.dropped, 20.0))
@@ -667,7 +657,7 @@ def test_sawyer_commands_from_threads_and_the_loop_reach_the_robot_in_sequence()
                 await until(lambda: stats.received == 1200, 10.0, "every command")
                 assert link.commands_sent == 1200 and link.commands_unsent == 0
                 assert (stats.gaps, stats.duplicates, stats.out_of_order, stats.bad_frames) == (0, 0, 0, 0)
-                reader = link.joint_sub._decode.__self__  # the layout reader of the joint-state stream
+                reader = link.joint_sub.joint_state_layout  # the layout reader of the joint-state stream
                 assert isinstance(reader, JointStateLayout) and reader.full_reads == 1 and reader.fast_reads > 0
 
     asyncio.run(run())

@@ -204,7 +204,7 @@ def test_truncated_frames_and_bad_udpros_datagrams_are_counted() -> None:
                 sub = await other.subscriber("/js", JointState, lambda m, t: None, prefer_udp=True)
                 await pub.wait_for_subscriber(3.0)
                 await until(lambda: sub.stats.transport == "UDPROS")
-                link = pub._udp[0]
+                link = pub.udp_links[0]
                 for bad in (b"\x01", udpros.split_message(b"\x01\x02", link.connection_id, 9)[0]):
                     node.endpoint.send_udp([bad], link.addr)
                 pub.publish(JointState(name=["a"], position=[1.0]))

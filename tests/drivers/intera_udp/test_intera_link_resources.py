@@ -81,7 +81,7 @@ def test_a_udpros_subscriber_that_advertises_a_name_is_looked_up_once_and_sent_t
                 sub = await other.subscriber("/js", JointState, lambda m, t: got.append(m.header.seq), prefer_udp=True)
                 await until(lambda: sub.stats.transport == "UDPROS" and pub.subscriber_count == 1)
                 assert len(lookups) == 1 and pub.udp_lookups == 1  # when requestTopic was answered
-                link = pub._udp[0]
+                link = pub.udp_links[0]
                 assert link.addr[0] == NAME and ipaddress.ip_address(link.target[0]).is_loopback
                 for seq in range(1, 201):
                     pub.publish(JointState(Header(seq), ["a"], [0.0]))
@@ -94,7 +94,23 @@ def test_a_udpros_subscriber_that_advertises_a_name_is_looked_up_once_and_sent_t
     asyncio.run(run())
 
 
-def test_a_failed_udpros_send_has_the_name_looked_up_again_once_and_the_link_recovers(lookups) -> None:
+def test_a_failed_udpros_send_has_the_name_looked_up_again_once_and_the_link_recovers(monkeypatch) -> None:
+    lookups: list[str] = []
+    real = socket.getaddrinfo
+
+    def stale_first(host, port, *args, **kwargs):
+        """A stale first answer: the name used to point elsewhere. The node's socket is bound to
+        loopback, so a send there fails at once (EINVAL) and nothing leaves the host."""
+        if host != NAME:
+            return real(host, port, *args, **kwargs)
+        lookups.append(host)
+        answer = real(host, port, *args, **kwargs)
+        if len(lookups) == 1:
+            answer = [(*info[:4], ("10.255.255.1", info[4][1])) for info in answer]
+        return answer
+
+    monkeypatch.setattr(socket, "getaddrinfo", stale_first)
+
     async def run() -> None:
         async with EmulatedRosMaster(port=0) as master, RosNode("/pub", master.uri) as node:
             pub = await node.publisher("/js", JointState)
@@ -102,12 +118,9 @@ def test_a_failed_udpros_send_has_the_name_looked_up_again_once_and_the_link_rec
             async with RosNode("/sub", master.uri, advertise_host=NAME, bind_host="127.0.0.1") as other:
                 sub = await other.subscriber("/js", JointState, lambda m, t: got.append(m.header.seq), prefer_udp=True)
                 await until(lambda: sub.stats.transport == "UDPROS" and pub.subscriber_count == 1)
-                link = pub._udp[0]
-                good = link.target
-                # A stale answer: the name used to point elsewhere. The node's socket is bound to
-                # loopback, so a send there fails at once (EINVAL) and nothing leaves the host.
-                with pub._lock:
-                    link.target = ("10.255.255.1", good[1])
+                link = pub.udp_links[0]
+                assert link.target[0] == "10.255.255.1"  # what the stale answer said
+                good = real(NAME, link.addr[1], socket.AF_INET, socket.SOCK_DGRAM)[0][4]
                 seq = 0
                 while not got and seq < 1000:
                     seq += 1
@@ -129,7 +142,7 @@ def test_a_udpros_host_the_nodes_socket_cannot_reach_is_refused_and_the_subscrib
             async with RosNode("/sub", master.uri, advertise_host="::1", bind_host="127.0.0.1") as other:
                 sub = await other.subscriber("/js", JointState, lambda m, t: got.append(m.header.seq), prefer_udp=True)
                 await until(lambda: sub.stats.transport == "TCPROS" and pub.subscriber_count == 1)
-                assert pub.refused == 1 and pub._udp == []
+                assert pub.refused == 1 and pub.udp_links == ()
                 await until(lambda: (pub.publish(JointState(Header(1), ["a"], [0.0])), got)[1], 5, "a message over TCPROS")
 
     asyncio.run(run())
@@ -214,7 +227,7 @@ def test_the_nodes_udp_socket_only_sends_has_no_reader_and_closes_with_the_node(
         async with EmulatedRosMaster(port=0) as master:
             node = RosNode("/pub", master.uri)
             await node.start()
-            sock = node.endpoint._udp_sock
+            sock = node.endpoint.udp_socket
             assert sock is not None and not hasattr(node, "_udp")
             assert not asyncio.get_running_loop().remove_reader(sock.fileno()), "something reads the node's UDP socket"
             assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) <= 8192  # the kernel's minimum, doubled

@@ -469,7 +469,7 @@ def test_slave_api_calls_with_wrong_argument_types_are_answered_as_errors() -> N
             # a string where the list of URIs belongs once became one link attempt per character
             code, status, _ = await call(node.uri, "publisherUpdate", "/m", "/x", "http://a:1/")
             assert code == -1 and "list of publisher URIs" in status and sub.connected_publishers() == []
-            assert not sub._tasks
+            assert sub.followed_publishers == []
             code, _, _ = await call(node.uri, "requestTopic", "/m", "/x", "TCPROS")
             assert code == -1
             code, _, _ = await call(node.uri, "requestTopic", "/m", 5, [["TCPROS"]])
