@@ -37,6 +37,14 @@ from drivers.intera_udp.xmlrpc_http import XmlRpcServer
 log = logging.getLogger(__name__)
 
 
+async def read_connection_header(reader: asyncio.StreamReader) -> dict[str, str]:
+    """A TCPROS subscriber's connection header from ``reader``: its length is checked against
+    :data:`~drivers.intera_udp.tcpros.MAX_HEADER_BYTES` before its bytes are read, and nothing after
+    the header is read. Raises RosDecodeError (too long, malformed) or asyncio.IncompleteReadError."""
+    n = header_length(await reader.readexactly(4), MAX_HEADER_BYTES)
+    return decode_header_fields(await reader.readexactly(n))
+
+
 @dataclass(frozen=True)
 class ServerLimits:
     """What a peer may cost this node's two servers, the slave API (XML-RPC) and TCPROS accept.
@@ -243,7 +251,7 @@ class RosNode:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         deadline_s = self.limits.tcpros_handshake_timeout_s
         try:
-            header = await asyncio.wait_for(self._read_connection_header(reader), deadline_s)
+            header = await asyncio.wait_for(read_connection_header(reader), deadline_s)
             topic = header.get("topic", "")
             pub = self.publishers.get(topic)
             if pub is None:
@@ -264,13 +272,6 @@ class RosNode:
         finally:
             self._tcp_open.discard(writer)
             writer.close()
-
-    @staticmethod
-    async def _read_connection_header(reader: asyncio.StreamReader) -> dict[str, str]:
-        """A subscriber's connection header; the length is checked before its bytes are read, and
-        nothing after the header is read."""
-        n = header_length(await reader.readexactly(4), MAX_HEADER_BYTES)
-        return decode_header_fields(await reader.readexactly(n))
 
     # --- slave API ------------------------------------------------------------------------------
 

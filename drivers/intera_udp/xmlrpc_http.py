@@ -243,7 +243,7 @@ class XmlRpcServer:
                 continue
             head, body = request
             deadline = None
-            response = (await self._dispatch(body)).encode("utf-8", "replace")
+            response = (await self.dispatch(body)).encode("utf-8", "replace")
             writer.write(
                 b"HTTP/1.1 200 OK\r\nContent-Type: text/xml\r\n"
                 + f"Content-Length: {len(response)}\r\n".encode()
@@ -267,8 +267,10 @@ class XmlRpcServer:
 
     # --- XML-RPC ------------------------------------------------------------------------------------
 
-    async def _dispatch(self, body: bytes) -> str:
-        """The XML-RPC answer (a result or a fault) to one request body."""
+    async def dispatch(self, body: bytes) -> str:
+        """The XML-RPC answer (a result or a fault) to one request body, as the server answers it over
+        HTTP: a bad body, an unknown method, bad arguments and a failing handler are faults, counted in
+        ``bad_requests`` and ``handler_errors``, never raised."""
         try:
             method, params = decode_xmlrpc_request(body)
         except RosDecodeError as exc:

@@ -35,7 +35,7 @@ from drivers.intera_udp.http_request import (
     parse_request_head,
 )
 from drivers.intera_udp.master import MasterClient, MasterError
-from drivers.intera_udp.node import RosNode
+from drivers.intera_udp.node import RosNode, read_connection_header
 from drivers.intera_udp.publisher import Publisher
 from drivers.intera_udp.ros1_msgs import Float64
 from drivers.intera_udp.subscriber import Subscriber
@@ -431,7 +431,7 @@ def answer_slave_api(body: bytes) -> None:
     fault, or a [code, message, value] triple) and no handler may have failed."""
     async def run() -> None:
         node, _ = slave_api_node()
-        answer = await node.xmlrpc._dispatch(body)
+        answer = await node.xmlrpc.dispatch(body)
         try:
             (reply,) = decode_xmlrpc_response(answer.encode("utf-8"))
         except xmlrpc.client.Fault:
@@ -594,7 +594,7 @@ def test_tcpros_accept_reads_a_header_or_refuses_it_with_a_package_error(data: b
             reader.feed_data(piece)
         reader.feed_eof()
         try:
-            fields = await RosNode._read_connection_header(reader)
+            fields = await read_connection_header(reader)
         except (RosDecodeError, asyncio.IncompleteReadError):
             return
         (n,) = struct.unpack_from("<I", data)
