@@ -54,13 +54,13 @@ from contract.realtime import enter_realtime
 from contract.stop_codes import StopCode
 from contract.robot import ARM_JOINTS
 from contract.stops import ResetReply, StopLatch
-from contract.zenoh_io import CDR, JSON, Keys, open_session
+from contract.zenoh_io import CDR, JSON, Keys, cuff_payload, open_session
 from controller.robot_model import SawyerModel
 from controller.safety import CommandClamp, ToolJacobian
 from drivers.ati_netft.calibration import Calibration, resolve_calibration
 from drivers.ati_netft.client import NetFTClient, ReceiveSettings, Sample, StreamSettings
 from drivers.intera_udp.errors import InteraError
-from drivers.intera_udp.sawyer import ArmState, SawyerLink
+from drivers.intera_udp.sawyer import ArmState, CuffState, SawyerLink
 
 log = logging.getLogger(__name__)
 
@@ -139,11 +139,14 @@ class Outputs:
     """``…/ft/status``: the sensor's counters (JSON, 10 Hz)."""
     health: _Publisher
     """``…/bridge/health``: :meth:`BridgeDaemon.health` (JSON, 10 Hz)."""
+    cuff: _Publisher | None = None
+    """``…/robot/cuff``: the cuff's signals (JSON, each state the robot sends: 5 Hz and on a change),
+    with their arrival as the attachment; declared when the site asks for the cuff (``robot.cuff``)."""
 
     @classmethod
-    def declare(cls, session: zenoh.Session, keys: Keys) -> Outputs:
+    def declare(cls, session: zenoh.Session, keys: Keys, cuff: bool = False) -> Outputs:
         """Declare them on ``session``: the wrench and the joint states express, the wrench dropped
-        rather than queued under congestion."""
+        rather than queued under congestion; the cuff's only if ``cuff``."""
         return cls(
             wrench=session.declare_publisher(keys.wrench, encoding=CDR.with_schema(WrenchStamped.TYPE),
                                              congestion_control=zenoh.CongestionControl.DROP, express=True),
@@ -152,6 +155,7 @@ class Outputs:
             robot_state=session.declare_publisher(keys.robot_state, encoding=JSON),
             ft_status=session.declare_publisher(keys.ft_status, encoding=JSON),
             health=session.declare_publisher(keys.health, encoding=JSON),
+            cuff=session.declare_publisher(keys.robot_cuff, encoding=JSON) if cuff else None,
         )
 
 
@@ -256,6 +260,12 @@ class BridgeDaemon:
         msg = WrenchStamped(Stamp.from_ns(time.time_ns()), self.cfg.sensor.frame_id, mean[:3], mean[3:])
         self.out.wrench.put(msg.encode(), attachment=origin_attachment(t_ns))
         self.wrench_put_hist.add_ns(time.monotonic_ns() - t_ns)
+
+    def on_cuff(self, cuff: CuffState) -> None:
+        """A cuff state from the robot: put its signals on ``…/robot/cuff`` (:func:`cuff_payload`)."""
+        out = self.out
+        if out is not None and out.cuff is not None:
+            out.cuff.put(cuff_payload(cuff.signals), attachment=origin_attachment(cuff.t_ns))
 
     def on_arm(self, arm: ArmState) -> None:
         """Each joint state: the wrench first (``sensor.with_joint_states``), then the state, so that a
@@ -476,14 +486,15 @@ class BridgeDaemon:
         loop = asyncio.get_running_loop()
         session = await asyncio.to_thread(open_session, cfg.zenoh)
         try:
-            self.out = Outputs.declare(session, self.keys)
+            self.out = Outputs.declare(session, self.keys, cuff=cfg.robot.cuff)
             ft = await self._sensor()
             # Declared before the wrench flows: a controller asks for a bias as soon as its inputs are fresh.
             bias_q = session.declare_queryable(self.keys.ft_bias, lambda q: loop.call_soon_threadsafe(self._bias, ft, q))
             reset_q = session.declare_queryable(self.keys.bridge_reset,
                                                 lambda q: loop.call_soon_threadsafe(self._on_reset_query, q))
             link = SawyerLink(cfg.robot.master_uri, cfg.robot.advertise_host, prefer_udp=cfg.robot.prefer_udp,
-                              on_arm=self.on_arm, bind_host=cfg.robot.bind_host or None)
+                              on_arm=self.on_arm, bind_host=cfg.robot.bind_host or None, cuff=cfg.robot.cuff,
+                              on_cuff=self.on_cuff)
             if cfg.gc_freeze:  # before the inputs flow: a full collection first would stall them (≈ 0.3 s)
                 gc.freeze()
             await ft.start()

@@ -103,6 +103,12 @@ class RobotConfig:
     controller a wake-up per state and shortens nothing but the watchdog's view of the arm."""
     enable_on_start: bool = True
     """Enable the arm when the daemon starts (resetting a software stop first)."""
+    cuff: bool = False
+    """Subscribe the wrist cuff's state (``/io/robot/cuff/state``) and put its signals on
+    ``…/robot/cuff``, for a controller profile that names one as the operator's hand-on signal
+    (``operator.hand_on_signal``). On a real Sawyer a squeeze of the cuff also starts Intera's own
+    hand guiding (zero-G) unless the SDK's ``suppress_cuff_interaction`` is published; this link does
+    not publish it."""
 
     @property
     def listen_host(self) -> str:

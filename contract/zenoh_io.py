@@ -75,6 +75,23 @@ def session_config(cfg: ZenohConfig) -> zenoh.Config:
     return c
 
 
+def cuff_payload(signals: dict[str, bool | None]) -> str:
+    """``…/robot/cuff``'s payload: JSON ``{"device": "robot/cuff", "signals": {name: true | false | null}}``,
+    each of the cuff's signals pressed (true), not (false) or not reported (null)."""
+    return json.dumps({"device": "robot/cuff", "signals": {k: (None if v is None else bool(v)) for k, v in signals.items()}})
+
+
+def cuff_signal_of(payload: bytes | str, name: str) -> bool | None:
+    """The signal ``name`` from a ``…/robot/cuff`` payload: True, False, or None when it is not
+    there, not reported, or the payload is not the cuff's JSON."""
+    try:
+        doc = json.loads(payload)
+        value = doc["signals"][name]
+    except (ValueError, KeyError, TypeError):
+        return None
+    return value if isinstance(value, bool) else None
+
+
 class Keys:
     """The key space under ``cotrans/<robot>`` (``docs/architecture.md`` lists what each key carries)."""
 
@@ -86,6 +103,7 @@ class Keys:
         self.ft_bias = f"{p}/ft/bias"
         self.joint_states = f"{p}/robot/joint_states"
         self.robot_state = f"{p}/robot/state"
+        self.robot_cuff = f"{p}/robot/cuff"
         self.cmd = f"{p}/cmd/joint_velocity"
         self.controller_status = f"{p}/controller/status"
         self.health = f"{p}/bridge/health"

@@ -357,8 +357,9 @@ class OperatorConfig:
     (``…/robot/cuff``); a tick without a fresh one counts as "off". Empty = not used (the paper's
     controller, and a cell without a cuff): the push is followed whenever it passes F_l,0."""
     signal_timeout_s: float = 0.5
-    """A cuff state older than this (s) counts as "hand off" (the robot publishes the cuff's state
-    when it changes, and the bridge re-puts the last one at ``robot.cuff_repeat_hz``)."""
+    """A cuff state older than this (s) is none: "hand off" for the push, and no licence for a
+    re-bias (the robot publishes the cuff's state at 5 Hz and on a change; the bridge forwards each
+    on ``…/robot/cuff`` when the site's ``robot.cuff`` is on)."""
 
     def validate(self) -> None:
         if self.hand_on_signal and self.hand_on_signal not in HAND_ON_SIGNALS:

@@ -19,6 +19,7 @@ import numpy as np
 from contract.cdr import JointStateReader, WrenchReader
 from contract.latency import LatencyHistogram, origin_ns
 from contract.robot import ARM_JOINTS
+from contract.zenoh_io import cuff_signal_of
 from controller.core import TickInputs
 
 
@@ -92,6 +93,30 @@ class LatestPayload:
         """(the newest payload or None, its arrival in monotonic ns)."""
         with self.lock:
             return self.payload, self.t_ns
+
+
+class HandOnSignal:
+    """The operator's hand-on signal (``operator.hand_on_signal``) from ``…/robot/cuff``, written
+    from Zenoh's thread: the named signal of the newest payload and its arrival."""
+
+    def __init__(self, name: str, timeout_s: float) -> None:
+        self.name = name
+        self.timeout_ns = int(timeout_s * 1e9)
+        self._latest: tuple[bool | None, int] = (None, 0)  # (value, arrival ns): one store, read whole
+
+    def on_sample(self, sample: Any) -> None:
+        """The Zenoh callback: keep the signal's value (None if the payload lacks it) and its arrival."""
+        self.put(bytes(sample.payload.to_bytes()), time.monotonic_ns())
+
+    def put(self, payload: bytes, t_ns: int) -> None:
+        """Keep the signal of ``payload`` (``…/robot/cuff``'s JSON), arrived at ``t_ns`` (monotonic ns)."""
+        self._latest = (cuff_signal_of(payload, self.name), t_ns)
+
+    def value(self, now_ns: int) -> bool | None:
+        """The signal at ``now_ns`` (monotonic ns): True or False, or None when none has come within
+        the timeout (the core takes that as "off" for the push, and as no licence for a re-bias)."""
+        value, t_ns = self._latest
+        return value if t_ns and now_ns - t_ns <= self.timeout_ns else None
 
 
 class InputCache:

@@ -53,7 +53,7 @@ from controller.config import ControllerConfig, load_config
 from controller.core import CooperativeController, Phase, TickInputs
 from controller.counters import ActivityCounts, TickTimings
 from controller.errors import ControllerError
-from controller.inputs import InputCache, LatestPayload
+from controller.inputs import HandOnSignal, InputCache, LatestPayload
 from controller.schedule import SampleSchedule, TimerSchedule, schedule_for
 
 log = logging.getLogger(__name__)
@@ -243,6 +243,9 @@ class ControllerLoop:
         self.keys = Keys(cfg.robot_name)
         self.inputs = InputCache()
         """The inputs' decode, once per payload; its ``bad`` is the status's ``bad_inputs``."""
+        op = self.core.config.operator
+        self.hand_on = HandOnSignal(op.hand_on_signal, op.signal_timeout_s) if op.hand_on_signal else None
+        """The operator's hand-on signal from ``…/robot/cuff``, when the profile names one."""
         self.counts = ActivityCounts()
         """Ticks, and ticks with each level and guard constraint in force (the status, the demo's fractions)."""
         self.timings = TickTimings()
@@ -296,6 +299,8 @@ class ControllerLoop:
             session.declare_subscriber(keys.joint_states, joints.on_sample),
             session.declare_subscriber(keys.wrench, wrench.on_sample),
         ]
+        if self.hand_on is not None:
+            subs.append(session.declare_subscriber(keys.robot_cuff, self.hand_on.on_sample))
         cmd_pub = session.declare_publisher(keys.cmd, encoding=CDR.with_schema(JointStateCdr.TYPE), express=True)
         status_pub = session.declare_publisher(keys.controller_status, encoding=JSON)
         reset_q = session.declare_queryable(keys.controller_reset, self._on_reset_query)
@@ -406,6 +411,8 @@ class ControllerLoop:
         if inputs is None:
             timings.count_lateness(lateness)
             return
+        if self.hand_on is not None:
+            inputs.hand_on = self.hand_on.value(now)
         biased_at = self._biased_at  # written by Zenoh's thread, only read here
         if biased_at is not self._bias_told:
             self.core.sensor_biased(biased_at)

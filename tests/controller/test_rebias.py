@@ -195,3 +195,14 @@ def test_with_the_hand_on_signal_off_a_force_over_the_limit_still_stops() -> Non
     ctrl = _controller(**{"operator.hand_on_signal": "right_cuff"})
     runs = _run(ctrl, [np.array([60.0, 0.0, 0.0, 0.0, 0.0, 0.0])] * 5, hand_on=False)
     assert runs[-1][1].stop is not None and runs[-1][1].stop.code == "force_limit"
+
+
+def test_the_hand_on_reader_takes_a_payload_that_is_not_the_cuff_s_as_no_signal() -> None:
+    from controller.inputs import HandOnSignal
+
+    reader = HandOnSignal("right_cuff", 0.5)
+    reader.put(b'{"device": "robot/cuff", "signals": {"right_cuff": true}}', 1_000)
+    assert reader.value(2_000) is True
+    for bad in (b"not json", b'{"signals": {"right_cuff": 1}}', b'{"signals": {}}', b"[]"):
+        reader.put(bad, 3_000)
+        assert reader.value(4_000) is None
