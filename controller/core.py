@@ -376,7 +376,7 @@ class CooperativeController:
         code = self._call(self._state, self._work, self._status, q, dq, wrench, joint_age_s, wrench_age_s, sample_ns,
                           difference)
         if code != records.NO_STOP:
-            self.stop_reason = self._describe(code, wrench, joint_age_s, wrench_age_s)
+            self.stop_reason = self.describe_stop(code, wrench, joint_age_s, wrench_age_s)
         status = _RecordStatus(
             self._status_bytes.copy(), self._meta, self._in_force.tolist(), _PHASES[int(self._state[0]["phase"])],
             float(self._tool_speed[0]), self.stop_reason, self.stop_count, (time.perf_counter_ns() - t0) * 1e-3,
@@ -436,9 +436,11 @@ class CooperativeController:
             velocity_estimate(self._model, self._state, self._work, q, dq, sample_ns, True, False)
         return self._work[0]["v_est"].copy()
 
-    def _describe(self, code: int, wrench: np.ndarray, joint_age_s: float, wrench_age_s: float) -> StopReason:
+    def describe_stop(self, code: int, wrench: np.ndarray, joint_age_s: float, wrench_age_s: float) -> StopReason:
         """The stop the law latched with ``code``, in words: its registry entry's word and controller
-        detail (:class:`contract.stop_codes.StopCode`), from :meth:`_stop_facts`.
+        detail (:class:`contract.stop_codes.StopCode`), from :meth:`_stop_facts`, with the tick's
+        operator wrench (N, N·m) and its inputs' ages (s). :meth:`tick` words its own latch with it
+        (:attr:`stop_reason`); a recorded code (a replay, a status log) is worded the same way.
 
         Raises:
             StopCodeError: the registry has no such code, or its detail needs a fact this face does

@@ -186,6 +186,11 @@ class StatusPublisher:
             self._pending = (doc, jitter_us, hists)
             self._cv.notify()
 
+    @property
+    def publishing_thread_alive(self) -> bool:
+        """Whether the thread that puts the statuses runs (never with ``inline``; not after :meth:`close`)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def close(self) -> None:
         """Put what is pending, then end the thread."""
         if self._thread is None:

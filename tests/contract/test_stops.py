@@ -72,9 +72,9 @@ def test_the_law_latches_the_registry_s_numbers_and_its_face_describes_each_of_t
     assert records.NO_STOP == NO_STOP
     for code in latched_by("controller"):
         assert getattr(records, code.name) == int(code)
-        reason = ctl._describe(int(code), np.array([30.0, 40.0, 0.0, 0.0, 0.0, 0.0]), 0.25, 0.3)
+        reason = ctl.describe_stop(int(code), np.array([30.0, 40.0, 0.0, 0.0, 0.0, 0.0]), 0.25, 0.3)
         assert reason.code == code.word and reason.detail and "{" not in reason.detail
-    reason = ctl._describe(int(StopCode.FORCE_LIMIT), np.array([30.0, 40.0, 0.0, 0.0, 0.0, 0.0]), 0.0, 0.0)
+    reason = ctl.describe_stop(int(StopCode.FORCE_LIMIT), np.array([30.0, 40.0, 0.0, 0.0, 0.0, 0.0]), 0.0, 0.0)
     assert reason.detail == "|F| = 50.0 N exceeds 40.0 N"
 
 
@@ -98,7 +98,7 @@ def test_an_unknown_stop_code_or_word_is_refused_with_what_to_do() -> None:
     with pytest.raises(StopCodeError, match="needs force_n, force_limit_n"):
         StopCode.FORCE_LIMIT.detail("bridge", {})
     with pytest.raises(StopCodeError):
-        CooperativeController()._describe(max(StopCode) + 1, np.zeros(6), 0.0, 0.0)
+        CooperativeController().describe_stop(max(StopCode) + 1, np.zeros(6), 0.0, 0.0)
 
 
 def test_the_controller_refuses_a_reset_into_inputs_that_would_stop_it_again() -> None:

@@ -36,6 +36,9 @@ from contract.errors import ConfigError
 from contract.robot import NEUTRAL_POSE
 from controller.config import load_config
 from controller.core import CooperativeController, Phase, TickInputs, TickStatus
+from controller.law.model import new_state, new_work, reset_state
+from controller.law.records import STATUS, new_record
+from controller.law.tick import tick as law_tick
 from tests.support.oracle.numpy_controller import NumpyController
 from sim_backend.experiments.lockstep import run_lockstep
 from sim_backend.world.kinematic import KinematicPlant
@@ -388,18 +391,24 @@ def test_a_start_outside_the_bounds_with_pre_positioning_disabled_stops_with_the
 
 
 def test_every_phase_s_command_comes_from_the_law_s_data() -> None:
-    """The command a tick returns is the law's output in its work record, whatever the phase."""
+    """The command a tick returns is the law's output in its work record, whatever the phase: the
+    face's command equals that of the compiled tick run on records of its own beside it, whose
+    output a marker shows written anew every tick."""
     tilted = np.array(NEUTRAL_POSE)
     tilted[5] += math.radians(10.0)  # outside the bounds: pre-positioning first
     ctl = CooperativeController()
+    state, work, status = new_state(ctl.law), new_work(), new_record(STATUS)
+    reset_state(ctl.law, state, work)  # as the face's reset() leaves its own
     plant = KinematicPlant(q=tilted, bandwidth_hz=30.0)
     seen = set()
     for k in range(400):
-        ctl._work["out"][0] = 123.0  # a marker every tick overwrites
+        work["out"][0] = 123.0  # a marker every tick overwrites
         now = k * 20_000_000
         stale = 300_000_000 if k == 350 else 0
-        out, st = ctl.tick(TickInputs(plant.q.copy(), plant.dq.copy(), np.zeros(6), now, now - stale, now))
-        assert not np.any(out == 123.0) and np.array_equal(out, ctl._work["out"][0])
+        q, dq = plant.q.copy(), plant.dq.copy()
+        out, st = ctl.tick(TickInputs(q, dq, np.zeros(6), now, now - stale, now))
+        law_tick(ctl.law.record, state, work, status, q, dq, np.zeros(6), stale * 1e-9, 0.0, now, True)
+        assert not np.any(work["out"][0] == 123.0) and np.array_equal(out, work["out"][0])
         seen.add(st.phase)
         plant.step(out, ctl.ts)
     assert seen == {Phase.PREPOSITIONING, Phase.ENGAGED, Phase.STOPPED}

@@ -17,6 +17,7 @@ import pytest
 from controller.config import load_config
 from controller.core import CooperativeController, Phase, TickInputs
 from controller.law.estimation import velocity_estimate
+from controller.law.model import new_state, new_work, reset_state
 from sim_backend.world.kinematic import KinematicPlant
 
 TS = 0.02
@@ -114,20 +115,22 @@ def test_a_constant_yaw_torque_keeps_roll_and_pitch_within_bound_and_band(yaw_ru
 
 
 def test_the_levels_see_the_last_command_plus_the_low_passed_deviation_of_the_measured_velocity() -> None:
-    ctl = CooperativeController(load_config(overrides={"velocity_filter_hz": 5.0}))
+    law = CooperativeController(load_config(overrides={"velocity_filter_hz": 5.0})).law  # the profile's law model
+    state, work = new_state(law), new_work()
+    reset_state(law, state, work)  # as the face's reset() leaves its records
     alpha = 1.0 - math.exp(-2.0 * math.pi * 5.0 * TS)
     sent = np.linspace(-0.1, 0.1, 7)
-    ctl._state["dq_cmd"][0] = sent  # as if this had been the last command
+    state["dq_cmd"][0] = sent  # as if this had been the last command
 
     def filtered(dq: np.ndarray) -> np.ndarray:
-        velocity_estimate(ctl._model, ctl._state, ctl._work, np.zeros(7), dq, 0, False, True)  # step 0, filter only
-        return ctl._work["v_est"][0].copy()
+        velocity_estimate(law.record, state, work, np.zeros(7), dq, 0, False, True)  # step 0, filter only
+        return work["v_est"][0].copy()
 
     first = filtered(sent + 0.01)
     np.testing.assert_allclose(first, sent + 0.01, atol=1e-15)  # the first reading is taken as it is
     second = filtered(sent + 0.03)
     np.testing.assert_allclose(second, sent + 0.01 + alpha * 0.02, atol=1e-15)
     assert np.isnan(filtered(np.full(7, np.nan))).all()
-    np.testing.assert_allclose(ctl._state["deviation"][0], 0.01 + alpha * 0.02, atol=1e-15)  # NaN left out of it
-    ctl.reset()
-    assert not ctl._state["has_deviation"][0]
+    np.testing.assert_allclose(state["deviation"][0], 0.01 + alpha * 0.02, atol=1e-15)  # NaN left out of it
+    reset_state(law, state, work)  # what the face's reset() does
+    assert not state["has_deviation"][0]

@@ -193,7 +193,7 @@ def test_the_status_thread_puts_the_newest_status_with_its_histograms_and_ends_o
     status.submit({"phase": "engaged", "loop": {"ticks": 7}}, [1.0, 2.0, 300.0], {"lateness_hist": h})
     assert done.wait(5.0)
     status.close()
-    assert not status._thread.is_alive()
+    assert not status.publishing_thread_alive
     doc = put[-1]
     assert doc["loop"]["ticks"] == 7 and doc["loop"]["lateness_hist"]["counts"] == {"42": 1}
     assert doc["loop"]["jitter_p99_us"] == pytest.approx(np.percentile([1.0, 2.0, 300.0], 99))
