@@ -33,11 +33,15 @@ def cli_process(*args: str, drain: bool = False) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-m", "cotrans.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     if drain:
-        _drain(proc)
+        drain_output(proc)
     return proc
 
 
-def _drain(proc: subprocess.Popen) -> None:
+def drain_output(proc: subprocess.Popen) -> None:
+    """Read ``proc``'s text output on a thread as it comes, into ``proc.output_lines`` (a list of lines,
+    ``proc.output_event`` set at each new one), so that a long run never blocks on a full pipe and
+    :func:`stop_process` returns it all the same; for a process started another way than
+    :func:`cli_process` (its own environment, another namespace)."""
     proc.output_lines = []
     proc.output_event = threading.Event()  # set at every new line
 

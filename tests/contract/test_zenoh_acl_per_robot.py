@@ -36,7 +36,7 @@ from contract.zenoh_acl import (DEFAULT_ROBOTS, READERS, ROLES, client_config, c
                                 password_placeholder, router_config)
 from contract.zenoh_io import Keys, ZenohConfig, open_session
 from cotrans.cli import main
-from sim_backend.experiments.launch import _drain, free_port, stop_process
+from sim_backend.experiments.launch import drain_output, free_port, stop_process
 from tests.support.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
@@ -134,7 +134,7 @@ def two_robot_router(tmp_path):
            "RUST_LOG": "error,zenoh::net::routing::interceptor::access_control=trace"}
     proc = subprocess.Popen([sys.executable, "-m", "cotrans.cli", "router", "--config", str(config)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    _drain(proc)
+    drain_output(proc)
     try:
         wait_for(lambda: any("listening" in x for x in proc.output_lines), 30, "the generated router to start")
         yield proc, port

@@ -12,7 +12,7 @@ import subprocess
 import sys
 from dataclasses import dataclass, field
 
-from sim_backend.experiments.launch import _drain, stop_process
+from sim_backend.experiments.launch import drain_output, stop_process
 
 
 def _ip(*args: str) -> None:
@@ -74,7 +74,7 @@ class Network:
         proc = subprocess.Popen(["ip", "netns", "exec", self.ns(name), sys.executable, "-m", "cotrans.cli", *args],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        _drain(proc)
+        drain_output(proc)
         self.procs.append(proc)
         return proc
 
