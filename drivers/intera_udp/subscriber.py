@@ -14,6 +14,14 @@ measured for the Net F/T client, :mod:`drivers.ati_netft.client`). The subscribe
 non-blocking socket on ``loop.add_reader`` and reads each readiness into one preallocated buffer
 until the socket is empty (at most :data:`MAX_READS_PER_WAKEUP`). JointState subscriptions read
 their steady stream with :class:`~drivers.intera_udp.ros1_msgs.JointStateLayout`.
+
+That loop (:meth:`UdpReceiver.on_readable`) is not the Net F/T's
+(:meth:`drivers.ati_netft.receive.DatagramReader.read_until_empty`), though both read until the socket
+would block: the sensor's reads blocking sockets too (a receive thread, where a timeout means empty),
+takes the kernel's receive stamps through ``recvmsg_into``, ends on a stop flag set from another
+thread, and unpacks its one record size in place; this one reads a non-blocking socket on the event
+loop only and ends when a message's consumer closed the socket. What they share is the three lines
+of ``recv_into`` until ``BlockingIOError``; a helper over both would take each difference as a parameter.
 """
 
 from __future__ import annotations
