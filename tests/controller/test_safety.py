@@ -188,7 +188,7 @@ def test_a_step_that_changes_the_tool_speed_by_round_off_passes_the_speed_ball_w
     a = [0.13257964863613814, 0.13943616755677565, 0.10469297933871174]  # √(a·a)² < a·a by one ulp
     cap = math.sqrt(sum(x * x for x in a))
     step = [x * 1e-16 for x in a]  # m/s: along a, so a·δ > 0
-    assert SafetyLayer._ball_scale(a, step, cap) == 1.0
+    assert SafetyLayer.ball_scale(a, step, cap) == 1.0
     J = np.hstack((np.eye(3), np.zeros((3, 4))))
     prev = np.concatenate((a, np.zeros(4)))
     d = np.concatenate((np.asarray(step) / TS, np.zeros(4)))

@@ -222,7 +222,7 @@ def test_an_active_guard_row_is_met_exactly_before_the_transport_rows_get_what_i
                       np.zeros(7), cfg.ts_s)
     rows = [level.rows(ctx) for level in ctl.levels]
     assert rows[0][0].shape[0] >= 1 and rows[1][0].shape[0] >= 1  # guard and level 1 both have rows
-    qdd = ctl.solver.solve(rows, ctl._tolerances).qdd
+    qdd = ctl.solver.solve(rows, ctl.tolerances).qdd
     A, b = rows[0]
     assert np.allclose(A @ qdd, b, atol=1e-9)  # the guard's equality holds whatever the levels below want
 

@@ -147,7 +147,8 @@ class NumpyController:
         # The guard and level 1 lead the stack; the safety layer never trades them for speed.
         self._protected = sum(1 for lv in self._levels if lv.name in ("guard", "level1"))
         free = {"level2": self.config.level2.min_free_fraction, "speed": self.config.level3.min_free_fraction}
-        self._tolerances = [free.get(lv.name) for lv in self._levels]
+        self.tolerances = [free.get(lv.name) for lv in self._levels]
+        """Per level, the stack's relative truncation tolerance (its ``min_free_fraction``; None: the solver's own)."""
         self.predictive_levels = [
             (i, lv) for i, lv in enumerate(self._levels) if isinstance(lv, OneSideLevel) and lv.predictive
         ]
@@ -358,8 +359,8 @@ class NumpyController:
         velocity limit had frozen both while the load tilted away). Returns the solution with the
         push, the blocks and their sum (rad/s²)."""
         p = self._protected
-        solution = self.solver.solve(rows, self._tolerances)
-        tols = self._tolerances
+        solution = self.solver.solve(rows, self.tolerances)
+        tols = self.tolerances
         without = self.solver.solve([*rows[:p], rows[p + 1]], [*tols[:p], tols[p + 1]])
         c = solution.contributions
         high = sum(c[:p]) if p else np.zeros(self.n)

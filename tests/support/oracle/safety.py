@@ -342,7 +342,7 @@ class SafetyLayer:
                 a = self._velocity(rows, prev, ts, x)
                 dv = [ts * sum(r[i] * delta[i] for i in range(n)) for r in rows]
                 share = 1.0 - self.config.reserve_fraction
-                s = min(s, self._ball_scale(a, dv, max(share * cap, math.sqrt(sum(c * c for c in a)))))
+                s = min(s, self.ball_scale(a, dv, max(share * cap, math.sqrt(sum(c * c for c in a)))))
             if s > 0.0:
                 x = [x[i] + s * delta[i] for i in range(n)]
         v = self._velocity(rows, prev, ts, x)
@@ -450,7 +450,7 @@ class SafetyLayer:
                 continue
             a = tool_velocity(x)
             dv = [ts * sum(r[i] * delta[i] for i in range(n)) for r in rows]
-            s = min(s, self._ball_scale(a, dv, cap))
+            s = min(s, self.ball_scale(a, dv, cap))
             if s > 0.0:
                 x = [x[i] + s * delta[i] for i in range(n)]
         return dq_prev + ts * np.array(x)
@@ -504,7 +504,7 @@ class SafetyLayer:
         return dq_prev * (1.0 - s)
 
     @staticmethod
-    def _ball_scale(a: list[float], d: list[float], cap: float) -> float:
+    def ball_scale(a: list[float], d: list[float], cap: float) -> float:
         """Largest s in [0, 1] with |a + s·d| ≤ cap, for |a| ≤ cap; a d under BARRIER_SLACK (m/s, round-off
         on a null-space motion) passes whole."""
         dd = sum(x * x for x in d)
