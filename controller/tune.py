@@ -30,8 +30,20 @@ NOISE_MARGIN = 10.0
 """F_l,0 and F_γ,0 are at least this many times the noise floor of |F| and of T_z (step 6)."""
 DRIFT_HORIZON_S = 60.0
 """…plus the drift over this long (s): a minute between biases."""
-BAND_FRACTION = 0.1
-"""Step 7 / eq. (20): level 1's chattering band Tₛ·u₁⁺·W₁ stays within this share of its bound."""
+BAND_FRACTION = 0.25
+"""Step 7 / eq. (20): level 1's chattering band Tₛ·u₁⁺·W₁ stays within this share of its bound. Below
+it u₁⁺ keeps the acceleration u₁⁺/K₁ that met the bound (11) at the base Tₛ: what the hand does to the
+tool's tilt does not slow down with a slower robot. At a tenth (the first rule) a 15 Hz servo's
+Tₛ = 40 ms cut u₁⁺ from 0.1 to 0.044 and experiment 1's roll reached 1.20° against 1.10°."""
+
+
+DECIDED_FIELDS: frozenset[str] = frozenset({
+    "ts_s", "wrench_filter_hz", "velocity_filter_hz", "level1.k", "level1.u_plus", "level2.k", "level2.u_plus",
+    "guard.k", "guard.u_plus", "level3.k_v", "level3.centring_gain", "level3.u_plus", "level4.k_p", "level4.k_v",
+    "level2.f_l0_n", "level2.f_gamma0_nm", "tool.load_mass_kg", "tool.load_com_m"})
+"""The profile fields (dotted) :func:`tune` may set. A task run on a tuned profile (a scenario's
+``[controller]`` table) keeps its own settings of the others: the constrained axes, their references
+and bounds, what the hand guides."""
 
 
 class TuneError(ValueError):

@@ -155,6 +155,8 @@ def _demo_flags(p: argparse.ArgumentParser) -> None:
                    help="headless: controller in-process on a simulated clock, no sockets (fast)")
     _input_timeout_flag(p, "; a cell uses 0.1")
     p.add_argument("--plant", default="realistic", help=PLANT_HELP)
+    p.add_argument("--profile", help="run the scenario's task on this controller profile (e.g. cotrans tune's); "
+                                     "default: the paper's with the scenario's overrides")
 
 
 def _faults_flags(p: argparse.ArgumentParser) -> None:

@@ -258,7 +258,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 2
     opts = DemoOptions(scenario=args.scenario, faults=args.faults or "", out=Path(args.out),
                        json_path=Path(args.json) if args.json else None, lockstep=args.lockstep,
-                       input_timeout_s=args.input_timeout, plant=args.plant)
+                       input_timeout_s=args.input_timeout, plant=args.plant,
+                       profile=Path(args.profile) if args.profile else None)
     try:
         run_demo(opts)
     except DemoError as exc:
@@ -536,6 +537,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def cmd_identify(args: argparse.Namespace) -> int:
     """Measure the cell through the bridge: the velocity loop, the sensor, the tool's load (bridge/identify)."""
+    from bridge.identify.estimators import EstimationError
     from bridge.identify.procedure import STEPS, CellStopped, IdentifyOptions, run_identify
     from bridge.identify.report import document, dumps, profile_fragment
     from bridge.identify.zenoh_cell import ZenohCell
@@ -567,7 +569,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         with cell:
             cell.wait_ready()
             results = run_identify(cell, opts, only, confirm, lambda line: print(line, flush=True))
-    except CellStopped as exc:
+    except (CellStopped, EstimationError) as exc:
         print(f"cotrans identify: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -165,9 +165,13 @@ def measure_bandwidth(cell: Cell, o: IdentifyOptions, joint: int,
 
 
 def aggregate_bandwidth(fits: Sequence[est.LoopFit]) -> float:
-    """The robot controller's bandwidth f_RC (Hz) from its joints': the median, so that at least half
-    the joints follow up to it (a joint above the sweep counts at the sweep's top)."""
-    return float(np.median([f.bandwidth_hz for f in fits]))
+    """The robot controller's bandwidth f_RC (Hz) from its joints': their upper quartile (a joint above
+    the sweep counts at the sweep's top). The paper's f_RC is the bandwidth the manufacturer designed
+    the controller for; a joint's own loop measures below it where its friction lowers the gain of the
+    sweep's small motion or its spring and rotor add a lag (the wrist's most), and the median of seven
+    joints is pulled down by those: on the emulator's 15 Hz servo the joints measured 5–29 Hz, their
+    median 11 Hz, the upper quartile 14 Hz."""
+    return float(np.percentile([f.bandwidth_hz for f in fits], 75))
 
 
 def sensor_plan(o: IdentifyOptions) -> str:
@@ -267,17 +271,26 @@ def run_identify(cell: Cell, o: IdentifyOptions, only: Sequence[str] = STEPS,
         raise ValueError(f"unknown step {unknown[0]!r}: choose from {', '.join(STEPS)}")
     out: dict = {}
     if "bandwidth" in only and confirm(bandwidth_plan(o)):
-        fits, joints = [], {}
+        fits, joints, unfit = [], {}, {}
         for j in o.joints:
-            fit, raw = measure_bandwidth(cell, o, j, progress)
+            try:
+                fit, raw = measure_bandwidth(cell, o, j, progress)
+            except est.EstimationError as exc:  # e.g. a joint held by its static friction at the sweep's small motion
+                unfit[ARM_JOINTS[j]] = str(exc)
+                progress(f"{ARM_JOINTS[j]}: not measured ({exc})")
+                continue
             fits.append(fit)
             joints[ARM_JOINTS[j]] = {**asdict(fit), **raw}
             progress(f"{ARM_JOINTS[j]}: {'≥ ' if fit.above_sweep else ''}{fit.bandwidth_hz:.1f} Hz "
                      f"± {fit.bandwidth_sd_hz:.1f}, delay {1e3 * fit.delay_s:.1f} ms")
-        out["velocity_loop"] = {"f_rc_hz": aggregate_bandwidth(fits), "joints": joints,
+        if 2 * len(fits) < len(o.joints):
+            raise est.EstimationError(
+                f"only {len(fits)} of {len(o.joints)} joints followed the sweep ({'; '.join(unfit.values())}): is "
+                "the robot enabled and the command reaching it? A joint its friction holds can be left out with --joints")
+        out["velocity_loop"] = {"f_rc_hz": aggregate_bandwidth(fits), "joints": joints, "not_measured": unfit,
                                 "method": "velocity sine sweep per joint through the bridge; gain of the reported "
-                                          "velocity over the command, -3 dB by log interpolation; f_rc = median "
-                                          "over the joints"}
+                                          "velocity over the command, -3 dB by log interpolation; f_rc = the upper "
+                                          "quartile over the joints that followed (not_measured: the others, and why)"}
     if "sensor" in only and confirm(sensor_plan(o)):
         progress(f"recording the still wrench for {o.noise_s:g} s")
         out["sensor"] = {**asdict(measure_sensor(cell, o)),

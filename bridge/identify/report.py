@@ -49,6 +49,8 @@ def profile_fragment(doc: dict) -> str:
             bound = "≥ " if j["above_sweep"] else ""
             lines.append(f"#   {name}: {bound}{j['bandwidth_hz']:.1f} ± {j['bandwidth_sd_hz']:.1f} Hz, "
                          f"delay {1e3 * j['delay_s']:.1f} ms, peak gain {j['peak_gain']:.2f}")
+        for name, why in loop.get("not_measured", {}).items():
+            lines.append(f"#   {name}: not measured, {why}")
     sensor = doc.get("sensor")
     if sensor:
         lines.append(f"# Sensor, still for {sensor['duration_s']:.0f} s ({sensor['samples']} wrenches): noise (sd) "

@@ -67,17 +67,34 @@ class DemoOptions:
     """The <robot> of the key space."""
     input_timeout_s: float = INPUT_TIMEOUT_S
     """Stale-input timeout of controller and bridge (s); see :data:`INPUT_TIMEOUT_S`."""
+    profile: Path | None = None
+    """A controller profile to run the scenario's task on (``cotrans tune``'s); None: the paper's with
+    the scenario's overrides (:func:`scenario_config`)."""
     stream: TextIO = field(default_factory=lambda: sys.stdout)
     """Where progress and results go."""
 
 
 def scenario_config(scenario: Scenario, input_timeout_s: float | None = None,
-                    world: WorldConfig | None = None) -> ControllerConfig:
+                    world: WorldConfig | None = None, profile: Path | None = None) -> ControllerConfig:
     """The paper's profile with the scenario's overrides (and the demo's input timeout, if given).
 
     The tool load is what the emulated sensor carries in ``world`` (default: the realistic plant's
     tool) with the scenario's payload, as a cell's operator would enter it, unless the scenario's
-    overrides set ``tool.*`` themselves."""
+    overrides set ``tool.*`` themselves.
+
+    With ``profile`` (a profile TOML, e.g. what ``cotrans tune`` wrote) that profile is the base and
+    the scenario keeps only its task (:data:`controller.tune.DECIDED_FIELDS` aside: the axes, their
+    references and bounds, what the hand guides); the tool load is the profile's."""
+    if profile is not None:
+        from controller.tune import DECIDED_FIELDS
+
+        task = {k: v for k, v in scenario.controller.items() if k not in DECIDED_FIELDS}
+        if input_timeout_s is not None:
+            task["safety.joint_state_timeout_s"] = task["safety.wrench_timeout_s"] = input_timeout_s
+        try:
+            return load_config(profile, task)
+        except (ConfigError, OSError) as exc:
+            raise DemoError(f"profile {profile} with scenario {scenario.name}'s task: {exc}") from None
     overrides = dict(scenario.controller)
     if not any(name.startswith("tool.") for name in overrides):
         from sim_backend.world.physics import world_config_for
@@ -98,12 +115,12 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         scenario = load_scenario(opts.scenario)
     except ScenarioError as exc:
         raise DemoError(str(exc)) from None
-    config = scenario_config(scenario, None if opts.lockstep else opts.input_timeout_s)
+    config = scenario_config(scenario, None if opts.lockstep else opts.input_timeout_s, profile=opts.profile)
     out = opts.out
     out.mkdir(parents=True, exist_ok=True)
     profile_path = out / "profile.toml"
-    profile_path.write_text(f"# controller profile of the {scenario.name} demo (paper §8.2 + scenario overrides)\n"
-                            + profile_as_toml(config))
+    origin = f"{opts.profile} + the scenario's task" if opts.profile else "paper §8.2 + scenario overrides"
+    profile_path.write_text(f"# controller profile of the {scenario.name} demo ({origin})\n" + profile_as_toml(config))
     say = opts.stream
     paths: list[Path] = []
     if opts.lockstep:

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from controller.config import PROFILES_DIR, load_config
-from controller.tune import Figures, TuneError, tune, tune_from_file
+from controller.tune import BAND_FRACTION, Figures, TuneError, tune, tune_from_file
 
 QUIET = Figures(28.0, (0.009, 0.009, 0.018), (0.0005, 0.0005, 0.0005), 0.3, 0.02, 0.25, (0.024, 0.0, 0.042))
 
@@ -35,8 +35,11 @@ def test_the_control_period_puts_the_sliding_mode_frequency_below_the_robots_ban
     # the kinematic poles scale with Tₛ: 1/K1·Tₛ and K3,v·Tₛ as in the paper's §8.2
     assert cfg.level1.k[0] / cfg.ts_s == pytest.approx(0.05 / 0.02)
     assert cfg.level3.k_v == pytest.approx(1.0 / (2.0 * cfg.ts_s) / 5.0, rel=1e-3)
-    # eq. (20): level 1's chattering band stays within a tenth of its 1° bound
-    assert cfg.ts_s * cfg.level1.u_plus <= 0.1 * math.radians(1.0)
+    # eq. (20): level 1's chattering band stays within its share of the 1° bound, and below it u1+/K1,
+    # the acceleration that met the bound (11) at the cell profile's Tₛ, is kept
+    assert cfg.ts_s * cfg.level1.u_plus <= BAND_FRACTION * math.radians(1.0)
+    capped = BAND_FRACTION * math.radians(1.0) / cfg.ts_s
+    assert cfg.level1.u_plus == pytest.approx(min(cfg.level1.k[0] * 0.05 / 0.05, capped), rel=1e-4)
 
 
 def test_the_force_thresholds_rise_above_a_noisy_sensor() -> None:
