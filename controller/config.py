@@ -330,8 +330,21 @@ class PrepositionConfig:
     """Engage once every constrained error is below this fraction of its bound, and slow."""
     timeout_s: float = 30.0
     """Protective stop when the move has not finished within this time (s)."""
+    integral_gain: float = 0.0
+    """K_i (1/s²): adds K_i·∫e_rpy dt to the move's RPY rates, so that a joint velocity loop that
+    does not give what it is told (a velocity bias, a stiction band) cannot hold the tool short of
+    its goal, which the proportional law alone does by rate / ``gain``. Integrates only while the
+    proportional rate is below ``max_rate_deg_s`` (not while the move is far off) and the tool
+    turns toward its goal at less than half of it (the move stalls), and saturates at
+    ``integral_max_deg_s``. Not in the paper: 0 is its proportional move; K_i =
+    ``gain``²/4 places the error's two poles together."""
+    integral_max_deg_s: float = 5.0
+    """Cap on the integral's part of each RPY rate (deg/s): the largest velocity-loop error the move
+    makes up for, and so the most it can overshoot by when the loop is well."""
 
     def validate(self) -> None:
+        _non_negative("integral_gain", self.integral_gain)
+        _positive("integral_max_deg_s", self.integral_max_deg_s)
         _positive("gain", self.gain)
         _positive("max_rate_deg_s", self.max_rate_deg_s)
         _positive("max_accel_deg_s2", self.max_accel_deg_s2)

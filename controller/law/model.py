@@ -240,6 +240,7 @@ def _pack_preposition(rec: np.void, config: ControllerConfig) -> None:
     rec["pp_step_max"] = math.radians(pc.max_accel_deg_s2) * config.ts_s
     rec["pp_done_fraction"], rec["pp_timeout"] = pc.done_fraction, pc.timeout_s
     rec["pp_home_gain"] = HOME_GAIN
+    rec["pp_integral_gain"], rec["pp_integral_max"] = pc.integral_gain, math.radians(pc.integral_max_deg_s)
 
 
 def new_state(law: LawModel) -> np.ndarray:

@@ -5,10 +5,15 @@ its level-1 gains would be far too aggressive. This move turns the tool toward t
 references with a rate- and acceleration-limited proportional law on the wrapped RPY errors, holds
 the tool's position where the move began, and steers the redundancy toward the home posture q₀:
 
-    ṗ_d = [k_p·(p_start − p);  clip(k·e_rpy, ±ω_max) rate-limited by ±a_max·Tₛ]
+    ṗ_d = [k_p·(p_start − p);  clip(k·e_rpy, ±ω_max) rate-limited by ±a_max·Tₛ  +  clip(K_i·∫e_rpy, ±ω_i)]
     q̇ = J⁺·ṗ_d + N_J·k_home·(q₀ − q)
 
-(the stack's solver, here on two velocity-level tasks). Axes that level 1 leaves free keep the
+(the stack's solver, here on two velocity-level tasks). The integral (K_i = 0 in the paper's
+profile) makes up for a velocity loop that does not give what it is told, a bias or a stiction
+band, which the proportional law alone leaves at rate / k short of the goal. It integrates
+only near the goal (k·|e| under ω_max) and only while the tool turns toward it at less than half
+of k·|e| (measured, ``work.p_dot``): where the loop gives what it is told the move is the
+proportional one. Axes that level 1 leaves free keep the
 angle they had when the move began. The move is done when every constrained error is under
 ``done_fraction`` of its bound and the RPY rates are slow.
 """
@@ -37,6 +42,7 @@ def begin(model, state, work):
         state.pp_start[i] = work.position[i]
         state.pp_target[i] = model.pp_ref[i] if model.pp_axis[i] else work.rpy[i]
         state.pp_rate[i] = 0.0
+        state.pp_integral[i] = 0.0
     state.pp_elapsed = 0.0
 
 
@@ -45,10 +51,16 @@ def step(model, state, work, q):
     """This tick's joint velocity of the move (rad/s) into ``work.v7``, from the kinematics at q."""
     state.pp_elapsed += model.ts
     for i in range(3):
-        wish = min(max(model.pp_gain * wrap(state.pp_target[i] - work.rpy[i]), -model.pp_rate_max), model.pp_rate_max)
+        e = wrap(state.pp_target[i] - work.rpy[i])
+        wish = min(max(model.pp_gain * e, -model.pp_rate_max), model.pp_rate_max)
         state.pp_rate[i] += min(max(wish - state.pp_rate[i], -model.pp_step_max), model.pp_step_max)
+        sg = 1.0 if e >= 0.0 else -1.0
+        stalled = sg * work.p_dot[3 + i] < 0.5 * model.pp_gain * abs(e)  # toward the goal at under half of k·|e|
+        if model.pp_integral_gain > 0.0 and abs(model.pp_gain * e) < model.pp_rate_max and stalled:
+            s = state.pp_integral[i] + model.pp_integral_gain * e * model.ts
+            state.pp_integral[i] = min(max(s, -model.pp_integral_max), model.pp_integral_max)
         work.p_dot_d[i] = model.pp_position_gain * (state.pp_start[i] - work.position[i])
-        work.p_dot_d[3 + i] = state.pp_rate[i]
+        work.p_dot_d[3 + i] = state.pp_rate[i] + state.pp_integral[i]
     N, v = work.N, work.qdd
     for i in range(NQ):
         v[i] = 0.0

@@ -104,10 +104,12 @@ MODEL = np.dtype([
     # violation watches (guard and level 1)
     ("watch", "u1", (_S,)), ("allowance", "f8", (_S, MAX_ROWS)), ("hold_s", "f8"),
     # pre-positioning (§3.4): per axis whether level 1 constrains it, its reference and bound;
-    # gains, rate and acceleration limits, the done test, the timeout, the pull toward q0
+    # gains, rate and acceleration limits, the done test, the timeout, the pull toward q0, the
+    # integral's gain (1/s², 0 = none) and cap (rad/s)
     ("pp_enabled", "u1"), ("pp_axis", "u1", (3,)), ("pp_ref", "f8", (3,)), ("pp_dev", "f8", (3,)),
     ("pp_gain", "f8"), ("pp_position_gain", "f8"), ("pp_rate_max", "f8"), ("pp_step_max", "f8"),
     ("pp_done_fraction", "f8"), ("pp_timeout", "f8"), ("pp_home_gain", "f8"),
+    ("pp_integral_gain", "f8"), ("pp_integral_max", "f8"),
 ])
 """The law's constants (one record). Flag arrays are u1: Numba takes no bool sub-arrays."""
 
@@ -126,8 +128,10 @@ STATE = np.dtype([
     # step 0: the last differenced sample (q, its velocity, its stamp), the filter's deviation
     ("last_q", "f8", (NQ,)), ("last_v", "f8", (NQ,)), ("last_ns", "i8"), ("has_last", "u1"),
     ("deviation", "f8", (NQ,)), ("has_deviation", "u1"),
-    # the pre-positioning move: where it holds the tool (m), its RPY target, its RPY rate, its time
+    # the pre-positioning move: where it holds the tool (m), its RPY target, its RPY rate, its time,
+    # the integral's part of its RPY rate (rad/s)
     ("pp_start", "f8", (3,)), ("pp_target", "f8", (3,)), ("pp_rate", "f8", (3,)), ("pp_elapsed", "f8"),
+    ("pp_integral", "f8", (3,)),
     # the eigenvectors the reach row's and the speed level's eigen-decompositions start from
     ("W_reach", "f8", (6, 6)), ("W_speed", "f8", (6, 6)), ("warm", "u1", (2,)),
 ])

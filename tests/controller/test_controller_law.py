@@ -188,7 +188,9 @@ def test_random_pushes_into_the_workspace_edges_agree_with_the_oracle_at_every_t
 
 @pytest.mark.slow  # a recorded lockstep run replayed through the law and the oracle
 def test_three_constrained_axes_after_pre_positioning_agree_with_the_oracle() -> None:
-    settings, inputs = recorded("experiment2")
+    # the paper's proportional move: the scenario's integral is not in the oracle, and its closed-loop
+    # tests are tests/controller/test_prepositioning_through_velocity_loop_errors.py
+    settings, inputs = recorded("experiment2", (("preposition.integral_gain", 0.0),))
     law = CooperativeController(load_config(None, settings))
     phases = [law.tick(x)[1].phase for x in inputs[:400]]
     assert Phase.PREPOSITIONING in phases and Phase.ENGAGED in phases  # the move, and the hand-over
