@@ -153,7 +153,7 @@ class FullStack:
         self.procs["daemon"] = cli_process("daemon", *set_args({
             "robot_name": o.robot, "sensor.host": "127.0.0.1", "sensor.rdt_port": cell.rdt_port,
             "sensor.http_port": cell.http_port, "robot.master_uri": cell.master_uri,
-            "robot.advertise_host": "127.0.0.1", **zenoh_sets,
+            "robot.advertise_host": "127.0.0.1", "robot.cuff": "true", **zenoh_sets,  # the emulated cell has a cuff
             "watchdog.wrench_timeout_s": o.input_timeout_s, "watchdog.joint_state_timeout_s": o.input_timeout_s,
             **({"rt_priority": rt["daemon"]} if rt else {}),
         }), drain=True)
