@@ -44,6 +44,7 @@ import numpy as np
 
 from sim_backend.experiments.results import STILL_SPEED_MPS, RunFacts, put_between_markers, summarize
 from sim_backend.experiments.ride import WHIRL_SHARE_LIMIT
+from sim_backend.experiments.robustness_map import heat_map
 from sim_backend.world.scenario import Scenario, ScenarioError, load_scenario, scaled
 from sim_backend.world.truth import TraceSample
 
@@ -115,6 +116,10 @@ class Cell:
     """WorldConfig.seed."""
     unavailable: str = ""
     """Why the cell cannot run (a field the plant does not have yet); empty when it can."""
+    tuned: bool = False
+    """The plant differs from the default one (its servo, sensor, payload or joints): the cell runs with the
+    profile ``cotrans identify`` and ``cotrans tune`` make on it (:mod:`sim_backend.experiments.tuned_cell`),
+    as that robot's user would, and once with the default profile, whose verdict the table shows beside."""
 
     @property
     def name(self) -> str:
@@ -140,19 +145,22 @@ def _rows() -> list[tuple[str, list[tuple[str, dict[str, Any]]], tuple[str, ...]
                            for x in (0.005, 0.02)], SCENARIOS),
         ("stiction", [(f"{x * 1e3:g} mrad/s", {"world": {"velocity_loop.stiction_rad_s": x}})
                       for x in (0.005, 0.02)], SCENARIOS),
-        ("servo bandwidth", [(f"{x:g} Hz", {"world": {"velocity_loop.bandwidth_hz": x}}) for x in (15.0, 8.0)],
+        ("servo bandwidth", [(f"{x:g} Hz", {"world": {"velocity_loop.bandwidth_hz": x}, "tuned": True})
+                             for x in (15.0, 8.0)],
          SCENARIOS),
         ("command delay", [(f"{x * 1e3:g} ms", {"world": {"velocity_loop.command_delay_s": x}}) for x in (0.01, 0.02, 0.04)],
          SCENARIOS),
-        ("joint stiffness", [(f"× {x:g}", {"world": {"elasticity.stiffness_nm_rad": Scale(x)}}) for x in (0.5, 0.25)],
+        ("joint stiffness", [(f"× {x:g}", {"world": {"elasticity.stiffness_nm_rad": Scale(x)}, "tuned": True})
+                             for x in (0.5, 0.25)],
          SCENARIOS),
         ("gravity-model error", [(f"{x:+.0%}", {"world": {"gravity_model.mass_error": x}}) for x in (-0.10, 0.10)],
          SCENARIOS),
         ("F/T drift", [(f"× {x:g}", {"world": {"sensor.force_drift_n_10min": Scale(x),
-                                                "sensor.torque_drift_nm_10min": Scale(x)}}) for x in (10.0, 30.0)],
+                                                "sensor.torque_drift_nm_10min": Scale(x)}, "tuned": True})
+                       for x in (10.0, 30.0)],
          SCENARIOS),
-        ("F/T noise", [(f"× {x:g}", {"world": {"sensor.force_noise_n": Scale(x), "sensor.torque_noise_nm": Scale(x)}})
-                       for x in (4.0, 10.0)], SCENARIOS),
+        ("F/T noise", [(f"× {x:g}", {"world": {"sensor.force_noise_n": Scale(x), "sensor.torque_noise_nm": Scale(x)},
+                                     "tuned": True}) for x in (4.0, 10.0)], SCENARIOS),
         ("tremor", [(f"{x:g} N", {"world": {"operator.tremor_force_n": x}}) for x in (0.1, 0.3)], SCENARIOS),
         ("reaction delay", [("voluntary 250 ms", {"world": {"operator.voluntary_delay_s": 0.25}}),
                             ("reflexes 30 + 100 ms", {"world": {"operator.short_latency_s": 0.03,
@@ -164,7 +172,8 @@ def _rows() -> list[tuple[str, list[tuple[str, dict[str, Any]]], tuple[str, ...]
                                                   "operator.damping_n_s_m": 0.05 * k}, "stress": True})
                         for k in (1000.0, 2000.0)], SCENARIOS),
         ("chasing hand", [("200 ms, gain 1", {"world": profile_overrides("chasing"), "stress": True})], SCENARIOS),
-        ("payload", [(f"{x:g} kg", {"payload": True, "world": {"tool.payload_mass_kg": x}}) for x in (0.3, 0.6)],
+        ("payload", [(f"{x:g} kg", {"payload": True, "world": {"tool.payload_mass_kg": x}, "tuned": True})
+                     for x in (0.3, 0.6)],
          SCENARIOS),
         ("hand speed", [(f"{x:g} m/s", {"speed_by_scenario": top(x)}) for x in (0.05, 0.2, 0.3)], SCENARIOS),
         ("constant yaw torque", [(f"{0.4 * x:g} N·m", {"wrench": x}) for x in (0.75, 1.0, 1.5)], ("yaw_torque",)),
@@ -309,6 +318,10 @@ class CellResult:
     sim_s: float = 0.0
     wall_s: float = 0.0
     error: str = ""
+    default: "CellResult | None" = None
+    """A tuned cell's run with the default profile (None for the others: they ran with it)."""
+    tuned: dict[str, Any] = field(default_factory=dict)
+    """A tuned cell's identified figures and tuned choices (:meth:`TunedProfile.summary`)."""
 
     @property
     def travel_per_10s_m(self) -> float | None:
@@ -415,6 +428,11 @@ class CellResult:
             "carries_glass": self.carries_glass,
             "severity": None if math.isnan(self.severity) else round(self.severity, 3),
             "sim_s": round(self.sim_s, 2), "wall_s": round(self.wall_s, 1), "error": self.error or None,
+            "profile": "tuned" if c.tuned else "default", "tuned": self.tuned or None,
+            "default_profile": None if self.default is None else {
+                k: v for k, v in self.default.row().items()
+                if k in ("pass", "failures", "max_dev_deg", "limit_deg", "rest_s", "travel_per_10s_mm", "safety_stops",
+                         "error")},
         }
 
 
@@ -449,10 +467,18 @@ def run_cell(cell: Cell) -> CellResult:
     if cell.unavailable:
         return result
     t0 = time.monotonic()
+    if cell.tuned:
+        result.default = run_cell(replace(cell, tuned=False))
     try:
         world = world_for(cell)
         scenario = scenario_for(cell)
-        config = scenario_config(scenario, world=world)
+        if cell.tuned:
+            from sim_backend.experiments.tuned_cell import tuned_scenario_config
+
+            config, profile = tuned_scenario_config(scenario, world)
+            result.tuned = profile.summary()
+        else:
+            config = scenario_config(scenario, world=world)
         result.carries_glass = scenario.payload and plate_level(config)
         limit = scenario.scripted_duration() + SETTLE_ALLOWANCE_S + AFTER_S
         run = run_lockstep(scenario, config, world, max_s=limit, after_done_s=AFTER_S)
@@ -498,18 +524,22 @@ def run_matrix(cells: list[Cell], out: Path, stream: TextIO = sys.stdout, worker
     rows = [results[c].row() for c in cells]
     ran = [r for r in rows if r["available"] and not r["stress"]]
     stress = [r for r in rows if r["available"] and r["stress"]]
+    default_pass = lambda r: bool((r["default_profile"] or r)["pass"])  # noqa: E731
     doc = {"plant": cells[0].plant if cells else DEFAULT_PLANT,
            "criteria": {"rest_within_s": REST_WITHIN_S, "still_speed_mps": STILL_SPEED_MPS,
                         "travel_limit_m_per_10s": TRAVEL_LIMIT_M, "coast_s": COAST_S, "after_s": AFTER_S,
                         "spill_margin_min": 0.0, "whirl_share_max": WHIRL_SHARE_LIMIT},
            "cells": rows, "passed": sum(bool(r["pass"]) for r in ran), "total": len(ran),
+           "tuned_cells": sum(r["profile"] == "tuned" for r in ran),
+           "default_passed": sum(default_pass(r) for r in ran), "default_stress_passed": sum(map(default_pass, stress)),
            "stress_passed": sum(bool(r["pass"]) for r in stress), "stress_total": len(stress),
            "unavailable": len(rows) - len(ran), "wall_s": round(time.monotonic() - t0, 1)}
     (out / "robustness.json").write_text(json.dumps(doc, indent=2) + "\n")
     (out / "robustness.md").write_text(markdown(doc))
     heat_map(doc, out / "robustness.png")
-    print(f"{doc['passed']}/{doc['total']} cells passed, {doc['stress_passed']}/{doc['stress_total']} stress cells "
-          f"({doc['unavailable']} unavailable) in {doc['wall_s']:.0f} s; "
+    print(f"{doc['passed']}/{doc['total']} cells passed ({doc['default_passed']} with the default profile in every "
+          f"cell), {doc['stress_passed']}/{doc['stress_total']} stress cells ({doc['unavailable']} unavailable) in "
+          f"{doc['wall_s']:.0f} s; "
           f"wrote {out / 'robustness.md'}, {out / 'robustness.json'} and {out / 'robustness.png'}",
           file=stream, flush=True)
     return doc
@@ -557,18 +587,25 @@ def markdown(doc: dict[str, Any]) -> str:
              f"{c['rest_within_s']:g} s of release; under {c['travel_limit_m_per_10s'] * 1e3:g} mm of travel per 10 s "
              f"with no hand on the tool; no stop unless the cell is meant to stop; the shot glass does not spill "
              f"(margin ≥ 0); whirl share ≤ {c.get('whirl_share_max', WHIRL_SHARE_LIMIT):g}. Ride: acceleration RMS / p99 "
-             f"(m/s²), height oscillation (mm), whirl share, spill margin, while a hand holds the handle.",
+             f"(m/s²), height oscillation (mm), whirl share, spill margin, while a hand holds the handle. "
+             f"The {doc.get('tuned_cells', 0)} cells marked *tuned* run on a plant unlike the default one, with the "
+             f"profile cotrans identify and cotrans tune make on it; the last column is the default profile's verdict "
+             f"there ({doc.get('default_passed', doc['passed'])}/{doc['total']} cells pass with the default profile "
+             f"everywhere).",
              "",
              "| disturbance | level | scenario | pass | max dev / (bound + band) (°) | L1 / L2 active | rest after release "
-             "| travel, no hand (mm/10 s) | stops | ride |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| travel, no hand (mm/10 s) | stops | ride | default profile |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in doc["cells"]:
         head = f"| {r['disturbance']}{' (stress)' if r.get('stress') else ''} | {r['level'] or '—'} | {r['scenario']} |"
+        default = r.get("default_profile")
+        beside = "(this run)" if default is None else "yes" if default["pass"] else \
+            f"**NO** ({', '.join(default['failures'])})"
         if not r["available"]:
-            lines.append(f"{head} n/a | {r['unavailable']} | | | | | |")
+            lines.append(f"{head} n/a | {r['unavailable']} | | | | | | |")
             continue
         if r["error"]:
-            lines.append(f"{head} **NO** | error: {r['error'][:200]} | | | | | |")
+            lines.append(f"{head} **NO** | error: {r['error'][:200]} | | | | | | {beside} |")
             continue
         dev = "<br>".join(f"{'**' if v > r['limit_deg'][k] else ''}{k} {v:.2f} / {r['limit_deg'][k]:.3f}"
                           f"{'**' if v > r['limit_deg'][k] else ''}" for k, v in r["max_dev_deg"].items())
@@ -579,7 +616,8 @@ def markdown(doc: dict[str, Any]) -> str:
         travel = "—" if tr is None else f"{'**' if tr >= c['travel_limit_m_per_10s'] * 1e3 else ''}{tr:.1f}" \
                                          f"{'**' if tr >= c['travel_limit_m_per_10s'] * 1e3 else ''}"
         stops = ", ".join(r["safety_stops"]) or "—"
-        verdict = "yes" if r["pass"] else f"**NO** ({', '.join(r['failures'])})"
+        verdict = ("yes" if r["pass"] else f"**NO** ({', '.join(r['failures'])})") + \
+            (" *tuned*" if r.get("profile") == "tuned" else "")
         ride = r.get("ride") or {}
         share = ride.get("whirl_share")
         whirl = "—" if share is None else (f"**{share:.2f}**" if share > WHIRL_SHARE_LIMIT else f"{share:.2f}")
@@ -588,7 +626,7 @@ def markdown(doc: dict[str, Any]) -> str:
             + (f"{'**' if ride['spill_margin'] < 0 else ''}{ride['spill_margin']:+.2f}{'**' if ride['spill_margin'] < 0 else ''}"
                if r.get("carries_glass", True) else f"({ride['spill_margin']:+.2f}, no glass)"))
         lines.append(f"{head} {verdict} | {dev} | {100 * r['level1_active_frac']:.0f} % / "
-                     f"{100 * r['level2_active_frac']:.0f} % | {rest} | {travel} | {stops} | {ride_cell} |")
+                     f"{100 * r['level2_active_frac']:.0f} % | {rest} | {travel} | {stops} | {ride_cell} | {beside} |")
     return "\n".join(lines) + "\n"
 
 
@@ -598,54 +636,6 @@ BEGIN, END = "<!-- robustness-matrix:begin -->", "<!-- robustness-matrix:end -->
 def update_document(path: Path, doc: dict[str, Any]) -> None:
     """Put the report table between the robustness-matrix markers of ``path`` (appended if it has none)."""
     put_between_markers(path, BEGIN, END, "`cotrans robustness`", doc["wall_s"], markdown(doc))
-
-
-def heat_map(doc: dict[str, Any], path: Path) -> None:
-    """The cells as a heat map: a row per disturbance level, a column per scenario, coloured by the worst
-    criterion as a fraction of its limit (green ≤ 1 passes, red fails), each cell marked with what failed."""
-    from bridge.figure_file import save_figure  # first: it picks matplotlib's Agg backend
-
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm
-
-    rows: list[tuple[str, str]] = []
-    columns = list(SCENARIOS) + ["own scenario"]
-    grid: dict[tuple[tuple[str, str], str], dict[str, Any]] = {}
-    for r in doc["cells"]:
-        key = (r["disturbance"], r["level"])
-        if key not in rows:
-            rows.append(key)
-        grid[key, r["scenario"] if r["scenario"] in SCENARIOS else "own scenario"] = r
-    values = np.full((len(rows), len(columns)), np.nan)
-    for (key, col), r in grid.items():
-        if r["severity"] is not None:
-            values[rows.index(key), columns.index(col)] = min(r["severity"], 3.0)
-    cmap = LinearSegmentedColormap.from_list("pass-fail", ["#1a9850", "#d9ef8b", "#fee08b", "#d73027", "#67001f"]).with_extremes(
-        bad="#d9d9d9")
-    fig, ax = plt.subplots(figsize=(9.5, 0.36 * len(rows) + 1.6))
-    image = ax.imshow(np.ma.masked_invalid(values), cmap=cmap, norm=TwoSlopeNorm(vcenter=1.0, vmin=0.0, vmax=3.0),
-                      aspect="auto")
-    short = {"angles": "A", "rest": "R", "travel": "T", "stop": "S", "no stop": "S", "error": "E", "spill": "G",
-             "whirl": "W"}
-    for (key, col), r in grid.items():
-        i, j = rows.index(key), columns.index(col)
-        if not r["available"]:
-            text = "n/a"
-        elif r["error"]:
-            text = "error"
-        else:
-            mark = "ok" if r["pass"] else "".join(short[f] for f in r["failures"])
-            worst = "—" if r["severity"] is None else f"{r['severity']:.2f}"  # no figure: e.g. a run that never engaged
-            text = f"{worst} {mark}" + (f"\n{r['scenario']}" if col == "own scenario" else "")
-        dark = r["severity"] is not None and r["severity"] > 2.0
-        ax.text(j, i, text, ha="center", va="center", fontsize=6.5, color="white" if dark else "black")
-    ax.set_xticks(range(len(columns)), columns)
-    ax.set_yticks(range(len(rows)), [f"{d} {lv}".strip() for d, lv in rows], fontsize=7)
-    ax.xaxis.tick_top()
-    ax.set_title(f"robustness on the {doc['plant']} plant: {doc['passed']}/{doc['total']} pass — worst criterion / "
-                 f"its limit (A angles, R rest, T travel, S stop, G glass spills, W whirl)", fontsize=8, pad=24)
-    fig.colorbar(image, ax=ax, shrink=0.6, label="worst criterion / limit (≤ 1 passes)")
-    save_figure(fig, path, None, dpi=130)
 
 
 def select_cells(quick: bool, only: str | None, plant: str = DEFAULT_PLANT) -> list[Cell]:
