@@ -16,7 +16,8 @@ world runs in real time; ``real_time_factor`` says whether it keeps up. On Zenoh
 * ``cotrans/<robot>/emulator/faults`` (queryable): an empty query returns the faults and their counters;
   a payload is a fault spec to apply (``rdt.loss=0.1``), ``reset`` for perfect links, or
   ``kill <endpoint>`` to take one endpoint down for good (``netft``, ``robot`` — the Intera node; the
-  joint controller then holds the arm — or ``master``);
+  joint controller then holds the arm — or ``master``), or ``cuff on``, ``cuff off`` to hold the wrist
+  cuff's squeeze whatever the hand does, ``cuff follow`` to let it follow the hand's grasp again;
 * liveliness ``cotrans/<robot>/alive/emulator``.
 """
 
@@ -347,6 +348,7 @@ class Emulator:
     def report(self) -> dict[str, Any]:
         """Faults, their counters, and what the endpoints counted."""
         doc = self.faults.report()
+        doc["cuff_hold"] = {True: "on", False: "off", None: "follow"}[self.sawyer.cuff_hold]
         sub = self.sawyer.command_sub.stats
         doc["endpoints"] = {
             "robot": {"commands_received": self.sawyer.commands_received, "commands_ignored": self.sawyer.commands_ignored,
@@ -405,6 +407,12 @@ class Emulator:
             return False, {"error": "the emulator is still starting; ask again in a moment"}
         if payload == "reset":
             self.faults.reset()
+        elif payload.startswith("cuff"):
+            how = payload[4:].strip()
+            holds = {"on": True, "off": False, "follow": None}
+            if how not in holds:
+                return False, {"error": f"cuff what? {how!r} is not one of on, off, follow", **self.report()}
+            self.sawyer.cuff_hold = holds[how]
         elif payload.startswith("kill"):
             name = payload[4:].strip()
             if name not in ENDPOINTS:

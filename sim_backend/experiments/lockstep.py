@@ -106,7 +106,8 @@ def run_lockstep(scenario: Scenario, config: ControllerConfig, world: WorldConfi
                          counts=LevelCounts(counts.ticks, counts.level1, counts.level2), safety_stops=stops,
                          missed_ticks=0,
                          loop={"tick_median_us": float(np.median(c)), "tick_p99_us": float(np.percentile(c, 99))},
-                         guard_active_s=counts.guard_active_s(config.ts_s), max_command_ratio=max_ratio)
+                         guard_active_s=counts.guard_active_s(config.ts_s), max_command_ratio=max_ratio,
+                         rebias=ctrl.rebias.as_dict() if ctrl.rebias.enabled else None)
         return LockstepResult(trace, facts, w.time_s, wall, runner.settle_timeouts)
     finally:
         w.close()

@@ -56,6 +56,9 @@ class RunFacts:
     """Guard constraint → how long it was active (s), over the whole run."""
     max_command_ratio: float | None = None
     """Largest |q̇_c| over the joint velocity limit the safety layer allows (≤ 1 means within), if known."""
+    rebias: dict[str, Any] | None = None
+    """The controller's re-bias at the end (``rebias`` of its status: enabled, count, offset in N and
+    N·m, why the last window was refused), where the run knows it and the profile re-biases."""
 
 
 def wrap_deg(x: float | np.ndarray) -> float | np.ndarray:
@@ -109,6 +112,7 @@ def summarize(trace: list[TraceSample], facts: RunFacts) -> dict[str, Any]:
         "duration_s": float(t[-1] - t[0]),
         "guard_active_s": dict(facts.guard_active_s),
         "max_command_ratio": facts.max_command_ratio,
+        **({"rebias": dict(facts.rebias)} if facts.rebias is not None else {}),
         "loop": dict(facts.loop),
         "ride": ride(trace).as_dict(),
     }
@@ -143,6 +147,11 @@ def format_results(summary: dict[str, Any], scenario: str) -> str:
                  or "never", "— (not in the paper)"))
     if summary.get("max_command_ratio") is not None:
         rows.append(("max |q̇c| / limit", f"{summary['max_command_ratio']:.2f}", "—"))
+    rebias = summary.get("rebias")
+    if rebias:
+        off = rebias["offset"]
+        rows.append(("sensor re-biased between grasps", f"{rebias['count']} times, offset at the end "
+                     f"{sum(x * x for x in off[:3]) ** 0.5:.2f} N", "— (not in the paper)"))
     rows.append(("missed ticks", str(summary["missed_ticks"]), "—"))
     rows += ride_rows(summary.get("ride"))
     delay = summary.get("loop_delay_ms")
