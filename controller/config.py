@@ -402,7 +402,8 @@ class RebiasConfig:
     noise_nm: tuple[float, float, float] = (0.00075, 0.00075, 0.00075)
     """… per torque axis (N·m)."""
     spread_factor: float = 2.0
-    """Steady: each axis's standard deviation over the window at most this many times its noise. A
+    """Without a hand-on signal saying off (which makes the test moot), steady: each axis's standard
+    deviation over the window at most this many times its noise. A
     hand at rest on the handle trembles at ≈ 0.03 N RMS per axis, more as it pushes (reference §4),
     above twice the Gamma's 0.0125 N."""
     max_step_n: float = 0.5

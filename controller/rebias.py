@@ -27,8 +27,10 @@ Why a light, steady grasp at rest is not taken for bias (without a hand-on signa
 * a force that creeps up while the tool rests would be taken step by step; ``max_offset_n`` caps the
   sum, and past it the tracker says so (``refused``) and stops re-biasing until the box is biased again.
 
-With a hand-on signal (the cuff, like an enabling device) only test 3's first half applies: the
-signal says no hand is there, so the offset may go wherever the steady mean is.
+With a hand-on signal (the cuff, like an enabling device) saying "off" through the window, tests 1
+and 3's first half are all: the signal says no hand is there, so the offset may go wherever the
+window's mean is, however far, and a drift that walks within the window (the × 30 cells' 9 N per
+10 min walks 0.37 N per axis in a second) is taken as it stands rather than refused as unsteady.
 
 Units: N, N·m, rad/s, s; the tool frame, as the wrench.
 """
@@ -100,7 +102,7 @@ class BiasTracker:
         """Take the full window's mean as the offset if the tests of the module's docstring pass."""
         c = self.config
         spread = self._window.std(axis=0)
-        if np.any(spread > self._limit):
+        if not signal_says_off and np.any(spread > self._limit):
             worst = int(np.argmax(spread / self._limit))
             self.refused = (f"not steady: axis {'xyz'[worst % 3]} {'force' if worst < 3 else 'torque'} spread "
                             f"{spread[worst]:.3g} > {self._limit[worst]:.3g}")

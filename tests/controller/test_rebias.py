@@ -106,6 +106,17 @@ def test_with_the_hand_on_signal_off_a_drift_past_a_step_is_taken() -> None:
     assert tr.count >= 1 and np.allclose(tr.offset, drift, atol=0.02)
 
 
+def test_with_the_hand_on_signal_off_a_drift_that_walks_within_the_window_is_taken() -> None:
+    rng = np.random.default_rng(10)
+    walking, plain = _tracker(), _tracker()
+    for k in range(100):  # 0.2 N/s: far from steady against 0.0125 N of noise
+        drift = np.array([1.0 + 0.004 * k, 0.0, 0.0, 0.0, 0.0, 0.0])
+        walking.operator_wrench(drift + NOISE * rng.standard_normal(6), REST, False)
+        plain.operator_wrench(drift + NOISE * rng.standard_normal(6), REST, None)
+    assert walking.count >= 1 and abs(walking.offset[0] - 1.3) < 0.1
+    assert plain.count == 0 and plain.refused.startswith("not steady")  # without the signal: refused
+
+
 def test_with_the_hand_on_signal_on_nothing_is_taken() -> None:
     rng = np.random.default_rng(8)
     tr = _tracker()
