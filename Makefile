@@ -18,15 +18,20 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -qq -e '.[test]'
 	touch $(STAMP)
 
+# Two workers (pytest-xdist): the tests that run the cell as processes in real time go to one of them,
+# one after another (tests/conftest.py), the rest to either. `make test WORKERS=0` runs everything in this process.
+WORKERS ?= 2
+PYTEST := $(BIN)/python -m pytest -q -n $(WORKERS) --dist loadgroup
+
 test: install
-	$(BIN)/python -m pytest -q --durations=20
+	$(PYTEST) --durations=20
 
 # The part that needs nothing beyond the checkout and runs in about two minutes on two cores: every
-# unit-level test; no full stack as processes, no ROS 1, no network namespaces, no whole scenario run
-# or replay through the oracle (the markers are in pyproject.toml).
-FAST := not stack and not ros and not netns and not slow
+# unit-level test; no part of the cell as processes or in real time, no ROS 1, no network namespaces,
+# no whole scenario run, replay through the oracle or fuzzing (the markers are in pyproject.toml).
+FAST := not stack and not ros and not netns and not cell and not slow
 test-fast: install
-	$(BIN)/python -m pytest -q --durations=10 -m "$(FAST)"
+	$(PYTEST) --durations=10 -m "$(FAST)"
 
 # The main job: the paper's experiment 1 on the full stack (emulator, bridge, controller as processes).
 demo: install

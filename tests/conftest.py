@@ -30,16 +30,53 @@ import pytest
 from hypothesis import settings
 
 
-@pytest.fixture(scope="session")
-def compiled_law() -> None:
-    """Compile (or load from the cache) the control law once, before the tests: the controller's
-    tick and the bridge's command clamp."""
+def compile_law() -> None:
+    """Compile (or load from the cache) the control law: the controller's tick and the bridge's
+    command clamp."""
     from controller.core import CooperativeController
     from controller.safety import CommandClamp
 
     ctl = CooperativeController()
     m = ctl.model
     CommandClamp(ctl.config.safety, m.velocity_limit, m.acceleration_limit, m.lower, m.upper, ctl.ts)
+
+
+@pytest.fixture(scope="session")
+def compiled_law() -> None:
+    """The law compiled once, before the first test of a file that asks for it."""
+    compile_law()
+
+
+# --- two workers (pytest-xdist), as `make test` and `make test-fast` run the suite ------------------
+
+#: Tests that run the cell in real time as processes go to one worker, one after another (the
+#: ``xdist_group`` of ``--dist loadgroup``); the other worker takes everything else meanwhile. Two of
+#: them side by side would be six real-time processes on two cores, and the full stack's acceptance
+#: measures timing.
+ONE_AT_A_TIME = ("stack", "ros", "netns")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under ``-n``, compile the law here, before the workers start: two workers compiling it at once
+    on a fresh clone would each pay the 20 CPU-seconds and write Numba's cache side by side."""
+    if getattr(config, "workerinput", None) is None and config.getoption("numprocesses", None):
+        compile_law()
+
+
+#: The fixtures that start part of the emulated cell, as processes (the emulator, a router) or in this
+#: process (the bridge daemon on the emulated devices: ``compiled_law``'s files). A test that asks for
+#: one is marked ``cell`` here, so ``make test-fast`` leaves it out.
+CELL_FIXTURES = frozenset({"compiled_law", "emulator", "cell", "emulated_cell", "emulator_process",
+                           "emulator_without_web_page", "emulator_master", "joint_states_only_master",
+                           "two_robot_router", "secure_port", "cell_keys"})
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if CELL_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.cell)
+        if any(item.get_closest_marker(name) for name in ONE_AT_A_TIME):
+            item.add_marker(pytest.mark.xdist_group("real-time"))
 
 
 settings.register_profile("ci", max_examples=300, deadline=None)

@@ -1,5 +1,5 @@
 """cotrans identify against the emulator, whose true figures are known: the estimators and the steps in
-lockstep on the world (fast), and once end to end (emulator + bridge + Zenoh + identify as processes)."""
+lockstep on the world, and once end to end (emulator + bridge + Zenoh + identify as processes)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,8 @@ from controller.config import PROFILES_DIR, load_config
 from controller.robot_model import build_model
 from sim_backend.experiments.identify_cell import WorldCell
 from sim_backend.world.physics import SawyerWorld, load_plant
+
+pytestmark = pytest.mark.slow  # identify's steps on PyBullet: seconds each, tens in all
 
 MODEL = build_model(load_config(PROFILES_DIR / "cell.toml"))
 

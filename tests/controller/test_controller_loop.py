@@ -57,14 +57,17 @@ def test_on_the_timer_ticks_keep_their_grid_and_the_warm_up_runs_within_warm_s_b
     primed: list[int] = []
     schedule = TimerSchedule(period_ns, spin_ns, warm_ns, primed.append)
     stop = threading.Event()
-    deadlines = []
+    deadlines, missed = [], []
     for _ in range(20):
         start = schedule.wait(stop)
         assert start is not None and schedule.lateness_ns >= 0
         deadlines.append(start - schedule.lateness_ns)
+        missed.append(schedule.missed)
     steps = [(d - deadlines[0]) // period_ns for d in deadlines]
     assert all((d - deadlines[0]) % period_ns == 0 for d in deadlines)  # a late tick never shifts the grid
-    assert steps[-1] == 19 + schedule.missed  # a period lost to a late wake-up is counted, not ticked
+    # A tick a whole period late counts the periods it lost, and the next tick comes after them: each
+    # tick's step is its index plus what the ticks before it skipped.
+    assert all(steps[i] == i + missed[i - 1] for i in range(1, 20))
     assert primed and all(any(spin_ns < d - p <= warm_ns for d in deadlines) for p in primed)
     stop.set()
     assert schedule.wait(stop) is None

@@ -26,8 +26,8 @@ from controller.robot_model import SawyerModel
 from tests.support.scenario_runs import play, within_bounds
 
 MODEL = SawyerModel()
-PHYSICS = ["kinematic", pytest.param("pybullet", marks=pytest.mark.slow)]
-"""Each scenario on the kinematic world, and on PyBullet among the slow tests."""
+PHYSICS = [pytest.param("kinematic", marks=pytest.mark.slow), pytest.param("pybullet", marks=pytest.mark.slow)]
+"""Each scenario on the kinematic world and on PyBullet: whole scenario runs, among the slow tests."""
 
 
 def context(q: np.ndarray, dq: np.ndarray | None = None) -> TickContext:
@@ -148,6 +148,7 @@ def test_pulling_to_the_edge_stops_the_tool_at_the_guard_and_the_orientation_hol
     assert s["safety_stops"] == [] and s["stop_time_s"] is not None and s["stop_time_s"] < 1.0
 
 
+@pytest.mark.slow  # two runs of pull_to_edge
 def test_a_push_the_barrier_held_back_comes_back_over_push_return_s_so_the_wall_does_not_throw_the_tool() -> None:
     """With the cell's u2+ = 0.03, the radius row coming into force at the wall let the push's part along
     the wall pass whole: 0.21 m/s within two ticks, 6.5 s into the pull. With the scenario's

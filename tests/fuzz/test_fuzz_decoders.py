@@ -52,6 +52,9 @@ from sim_backend.devices.faults import FIELDS, LINKS, FaultSpecError, LinkFaults
 from sim_backend.world.scenario import (ACTIONS, SCENARIO_DIR, Scenario, ScenarioError, Step, load_scenario,
                                         parse_scenario)
 
+# A few hundred examples per target: most of a minute on two cores, so not in `make test-fast`.
+pytestmark = pytest.mark.slow
+
 FUZZ = settings.get_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 """The profile every test here runs under (registered in tests/conftest.py)."""
 

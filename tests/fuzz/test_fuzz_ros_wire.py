@@ -20,6 +20,7 @@ from contextlib import contextmanager
 from typing import Any, Iterator
 from unittest import mock
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis.errors import InvalidArgument
 from hypothesis import strategies as st
@@ -48,6 +49,9 @@ from drivers.intera_udp.tcpros import (
     frame,
     header_length,
 )
+
+# A few hundred examples per target: most of a minute on two cores, so not in `make test-fast`.
+pytestmark = pytest.mark.slow
 
 try:
     PROFILE = settings.get_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
