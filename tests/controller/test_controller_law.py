@@ -46,6 +46,10 @@ from sim_backend.world.scenario import load_scenario
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 COMMAND_TOL = 1e-9  # rad/s: round-off through the solver, far below any limit's scale
+NOT_IN_THE_ORACLE = {"rebias.enabled": False, "operator.hand_on_signal": ""}
+"""The face's options the oracle does not mirror, at their paper values (off) in the recorded runs: the
+re-bias and the hand-on signal (issue 25 §3) act on the wrench before the law, and
+tests/controller/test_rebias.py and test_hand_on_loop.py check them by their properties."""
 
 
 @lru_cache(maxsize=None)
@@ -54,7 +58,7 @@ def recorded(name: str, overrides: tuple = (), physics: str = "kinematic",
     """(the scenario's controller overrides plus ``overrides``, every tick's inputs) of a lockstep run
     (to its end, or ``max_s`` simulated seconds)."""
     sc = load_scenario(name)
-    settings = {**sc.controller, **dict(overrides)}
+    settings = {**sc.controller, **NOT_IN_THE_ORACLE, **dict(overrides)}
     inputs: list[TickInputs] = []
     run_lockstep(sc, load_config(None, settings), max_s=max_s or sc.scripted_duration() + 10, physics=physics,
                  record_inputs=inputs)
