@@ -255,6 +255,15 @@ class Level4Config:
     """Position gain K₄,ₚ (1/s²); the paper's pseudo-code line 16 misprints it as K₄,ᵥ."""
     q0_deg: tuple[float, ...] = (0.17, -67.15, -0.12, 124.73, 0.12, 32.32, 190.22)
     """Home configuration q₀ (deg), right_j0 … right_j6."""
+    pull_with_push: bool = False
+    """Scale the pull home by the operator's push: by min(1, max(‖F_lin‖/F_l,0, |T_z|/F_γ,0)) of
+    the wrench level 2 sees, so that it pulls in full while a hand guides the tool and not at all
+    while nobody holds it; the damping, −K₄,ᵥ·q̇, stays whole. With the arm left far from q₀ (a
+    fast twist turns right_j6 to its guard margin), the paper's pull went on moving the joints at
+    0.05–0.1 rad/s for seconds after the release, in what level 3 leaves: the yaw direction it
+    drops while the guard holds j6, and its null space, which the elastic, lagging arm does not
+    keep exactly. The resting tool crept at 5–15 mm/s (docs/robustness.md). Not in the paper:
+    False is its level 4."""
 
     def validate(self) -> None:
         _non_negative("k_v", self.k_v)

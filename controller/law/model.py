@@ -126,6 +126,7 @@ def build_law_model(config: ControllerConfig, model: SawyerModel) -> LawModel:
     add(SPEED, "speed", config.level3.min_free_fraction)
     rec["q0"] = np.radians(np.asarray(config.level4.q0_deg, dtype=float))
     rec["k4_v"], rec["k4_p"] = config.level4.k_v, config.level4.k_p
+    rec["k4_gate"] = config.level4.pull_with_push
     add(HOME, "home", None)
     rec["n_levels"] = len(levels)
     assert len(levels) <= MAX_LEVELS

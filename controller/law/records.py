@@ -95,8 +95,9 @@ MODEL = np.dtype([
     # level 1 (axes, references, bounds) and level 2 (thresholds)
     ("l1_axes", "i8", (3,)), ("l1_ref", "f8", (3,)), ("l1_dev", "f8", (3,)),
     ("f_threshold", "f8"), ("t_threshold", "f8"), ("guide_yaw", "b1"),
-    # levels 3 and 4
+    # levels 3 and 4 (k4_gate: the pull home scaled by the push, level4.pull_with_push)
     ("k3_v", "f8"), ("u3_plus", "f8"), ("k3_c", "f8"), ("q0", "f8", (NQ,)), ("k4_v", "f8"), ("k4_p", "f8"),
+    ("k4_gate", "u1"),
     # safety layer and the input checks
     ("limits", "f8", (6, NQ)), ("tool_speed_max", "f8"),  # rows: controller.law.limits.V_MAX …
     ("approach_time", "f8"), ("reserve", "f8"), ("push_return_step", "f8"),

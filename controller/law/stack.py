@@ -123,8 +123,9 @@ def solve_stack(model, state, work, dq, q, with_push):
         elif not with_push:
             continue
         else:  # HOME: A = I, so (I·N)⁺ = N and nothing is left after it
+            pull = push_share(model, work) * model.k4_p if model.k4_gate else model.k4_p
             for i in range(NQ):
-                work.b4[i] = -model.k4_v * dq[i] + model.k4_p * (model.q0[i] - q[i])
+                work.b4[i] = -model.k4_v * dq[i] + pull * (model.q0[i] - q[i])
             for i in range(NQ):
                 acc = 0.0
                 for j in range(NQ):
@@ -139,6 +140,17 @@ def solve_stack(model, state, work, dq, q, with_push):
         fresh = False
         if lv == model.protected - 1:
             work.keep[:, :] = N
+
+
+@jit
+def push_share(model, work):
+    """How much of the pull home a hand's push asks for (``level4.pull_with_push``): the filtered
+    wrench against level 2's thresholds, min(1, max(‖F_lin‖/F_l,0, |T_z|/F_γ,0))."""
+    w = work.wrench_f
+    share = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) / model.f_threshold
+    if model.guide_yaw:
+        share = max(share, abs(w[5]) / model.t_threshold)
+    return min(share, 1.0)
 
 
 @jit

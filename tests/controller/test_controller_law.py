@@ -46,10 +46,14 @@ from sim_backend.world.scenario import load_scenario
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 COMMAND_TOL = 1e-9  # rad/s: round-off through the solver, far below any limit's scale
-NOT_IN_THE_ORACLE = {"rebias.enabled": False, "operator.hand_on_signal": ""}
+NOT_IN_THE_ORACLE = {"rebias.enabled": False, "operator.hand_on_signal": "", "preposition.integral_gain": 0.0,
+                     "level4.pull_with_push": False}
 """The face's options the oracle does not mirror, at their paper values (off) in the recorded runs: the
 re-bias and the hand-on signal (issue 25 §3) act on the wrench before the law, and
-tests/controller/test_rebias.py and test_hand_on_loop.py check them by their properties."""
+tests/controller/test_rebias.py and test_hand_on_loop.py check them by their properties; the
+pre-positioning's integral and the pull home scaled by the push (issue 25 §4) are the law's, checked in
+closed loop by test_prepositioning_through_velocity_loop_errors.py and
+test_home_pull_leaves_a_resting_tool_alone.py."""
 
 
 @lru_cache(maxsize=None)
@@ -192,9 +196,7 @@ def test_random_pushes_into_the_workspace_edges_agree_with_the_oracle_at_every_t
 
 @pytest.mark.slow  # a recorded lockstep run replayed through the law and the oracle
 def test_three_constrained_axes_after_pre_positioning_agree_with_the_oracle() -> None:
-    # the paper's proportional move: the scenario's integral is not in the oracle, and its closed-loop
-    # tests are tests/controller/test_prepositioning_through_velocity_loop_errors.py
-    settings, inputs = recorded("experiment2", (("preposition.integral_gain", 0.0),))
+    settings, inputs = recorded("experiment2")
     law = CooperativeController(load_config(None, settings))
     phases = [law.tick(x)[1].phase for x in inputs[:400]]
     assert Phase.PREPOSITIONING in phases and Phase.ENGAGED in phases  # the move, and the hand-over
