@@ -150,7 +150,7 @@ def format_results(summary: dict[str, Any], scenario: str) -> str:
     rebias = summary.get("rebias")
     if rebias:
         off = rebias["offset"]
-        rows.append(("sensor re-biased between grasps", f"{rebias['count']} times, offset at the end "
+        rows.append(("sensor re-biased between grasps", f"{rebias['count']} time{'' if rebias['count'] == 1 else 's'}, offset at the end "
                      f"{sum(x * x for x in off[:3]) ** 0.5:.2f} N", "— (not in the paper)"))
     rows.append(("missed ticks", str(summary["missed_ticks"]), "—"))
     rows += ride_rows(summary.get("ride"))
