@@ -24,7 +24,8 @@ What it does about the ways RDT goes wrong:
 * No record for ``stale_timeout_s``: the link is stale; with ``auto_restart`` START is sent again.
   If the box answers at once, it was alive and streaming to someone else — RDT serves one client and
   the newest START wins — so the client says so (``takeovers``, a warning) and takes the stream back.
-* STOP is sent on :meth:`stop`, also when the task running the client is cancelled.
+* STOP is sent on :meth:`stop`, also when the task running the client is cancelled, and when
+  :meth:`start` is cancelled or gives up after its START went out.
 
 Receiving is :mod:`.receive`'s: the client hands its socket to a receiver, which reads it on a
 thread of the client's own (``reception.receive_thread``, the default, :mod:`.receive_thread`: the event
@@ -282,7 +283,8 @@ class NetFTClient:
         receiver.start()
         try:
             await self._start_stream()
-        except BaseException:
+        except BaseException:  # cancelled or refused while waiting for the first record
+            self._send_stop()  # a START may have reached the box, which would stream on to nobody
             self._close_socket()
             raise
         self._watchdog = asyncio.create_task(self._watch(), name=f"netft-watchdog-{self.host}")
@@ -310,10 +312,7 @@ class NetFTClient:
                 except asyncio.CancelledError:
                     pass
                 self._watchdog = None
-            if self._sock is not None:
-                stop = rdt.encode_request(rdt.Command.STOP)
-                self._sendto(stop)
-                self._sendto(stop)
+            self._send_stop()
             receiver = self._receiver
             if receiver is not None and not await receiver.stop(JOIN_TIMEOUT_S):
                 log.warning("Net F/T %s: the receive thread did not end in %.1f s (a blocking on_sample?)",
@@ -349,6 +348,13 @@ class NetFTClient:
             raise NetFTError("the client is not started (or already stopped)")
         self._sendto(rdt.encode_request(command, count))
 
+    def _send_stop(self) -> None:
+        """STOP, twice (UDP may lose one), while the socket is open."""
+        if self._sock is not None:
+            stop = rdt.encode_request(rdt.Command.STOP)
+            self._sendto(stop)
+            self._sendto(stop)
+
     def _sendto(self, data: bytes) -> None:
         try:
             self._sock.send(data)  # 8 bytes on a UDP socket: it never blocks
@@ -371,9 +377,12 @@ class NetFTClient:
             self._send(command)
             self.stats.starts += 1
             try:
-                await asyncio.wait_for(self._first.wait(), settings.start_timeout_s)
+                # Not wait_for: on Python 3.11 it returns instead of raising when the first record comes
+                # in the same turn as a cancellation, and the cancelled task would stream on.
+                async with asyncio.timeout(settings.start_timeout_s):
+                    await self._first.wait()
                 return attempt
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 continue
         raise NetFTTimeout(
             f"no RDT data from {self.host}:{self.port} after {settings.start_retries} START requests "

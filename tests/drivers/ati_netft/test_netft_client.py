@@ -272,6 +272,23 @@ def test_latched_monitor_condition_is_counted_and_cleared_on_request() -> None:
     asyncio.run(run())
 
 
+def test_a_start_cancelled_before_the_first_record_still_stops_the_box() -> None:
+    """START has reached the box, its first record is a second away (1 Hz), and the task starting the
+    client is cancelled: the box is told to stop, not left streaming to a closed socket."""
+    async def run() -> None:
+        async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None, rate_hz=1)) as box:
+            ft = NetFTClient("127.0.0.1", box.port, calibration=CAL)
+            starting = asyncio.create_task(ft.start())
+            await until(lambda: box.streaming, 2.0)
+            starting.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await starting
+            await until(lambda: not box.streaming, 0.5)  # before the first record could have come
+            assert box.records_sent == 0
+
+    asyncio.run(run())
+
+
 def test_stop_is_sent_on_shutdown_and_on_cancellation() -> None:
     async def run() -> None:
         async with EmulatedNetFT(NetFTEmulatorConfig(port=0, http_port=None)) as box:
