@@ -161,3 +161,22 @@ def test_a_bad_emulator_setting_stops_start_up_naming_it(args: list[str], words:
                           "--http-port", "0", *args], capture_output=True, text=True, timeout=60)
     assert out.returncode != 0
     assert words in out.stderr
+
+
+def test_the_cuff_s_squeeze_is_held_and_let_go_through_the_faults_query(cell) -> None:
+    proc, addr, session = cell()
+    assert query_faults(session)["cuff_hold"] == "follow"
+    bad = query_faults(session, "cuff sideways")
+    assert bad["ok"] is False and "on, off, follow" in bad["error"]
+
+    async def read(hold: str) -> bool | None:
+        assert query_faults(session, f"cuff {hold}")["cuff_hold"] == hold
+        async with SawyerLink(addr.master_uri, "127.0.0.1", cuff=True) as robot:
+            deadline = time.monotonic() + 5.0
+            while robot.cuff is None and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
+            return None if robot.cuff is None else robot.cuff.signals["right_cuff"]
+
+    assert asyncio.run(read("on")) is True  # no scenario: no hand, yet the fault holds the squeeze on
+    assert asyncio.run(read("off")) is False
+    assert asyncio.run(read("follow")) is False  # no hand on the handle
