@@ -183,7 +183,12 @@ def test_when_the_orientation_stays_lost_the_safety_layer_stops_instead_of_carry
     lenient = {"safety.level1_excess_deg": 0.5, "safety.violation_time_s": 0.1}
     s, _ = play("pull_to_edge", "pybullet", **NO_WORKSPACE_GUARD, **lenient)
     assert s["safety_stops"] == ["orientation_lost"]
-    s, _ = play("pull_to_edge", "pybullet", **NO_WORKSPACE_GUARD, **{**lenient, "safety.violation_time_s": 100.0})
+    # Carrying on past the edge is the paper's pull: with the scenario's cuff signal or level 4's pull
+    # scaled by the push (issue 25), the unguarded straight arm ends this pull in a force_limit stop
+    # instead (roll up to 52°), which is not the watch's doing; this half runs with both off.
+    paper_pull = {"operator.hand_on_signal": "", "level4.pull_with_push": False}
+    s, _ = play("pull_to_edge", "pybullet", **NO_WORKSPACE_GUARD, **{**lenient, "safety.violation_time_s": 100.0},
+                **paper_pull)
     assert s["safety_stops"] == [] and max(s["max_dev_deg"].values()) > 1.5
 
 
