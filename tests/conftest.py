@@ -71,6 +71,21 @@ CELL_FIXTURES = frozenset({"compiled_law", "emulator", "cell", "emulated_cell", 
                            "two_robot_router", "secure_port", "cell_keys"})
 
 
+@pytest.fixture(autouse=True)
+def real_time_first(request: pytest.FixtureRequest) -> None:
+    """Under ``-n``, a test of the real-time group runs at the normal priority and any other at nice
+    10, with what it starts, so that the worker beside a full stack does not starve its emulator
+    (a 107 ms gap in the wrench, past the bridge's 100 ms watchdog, stopped identify's end-to-end
+    run beside a compiling test). A process may raise its nice value but only root may lower it:
+    elsewhere a worker stays at 10 once it has been there, as its neighbour does."""
+    if getattr(request.config, "workerinput", None) is not None:
+        niceness = 0 if request.node.get_closest_marker("xdist_group") else 10
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, niceness)
+        except PermissionError:
+            pass
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         if CELL_FIXTURES.intersection(getattr(item, "fixturenames", ())):

@@ -50,6 +50,7 @@ def site(advertise: str = CELL_R) -> list[str]:
         "robot.master_uri": f"http://{ROBOT}:11311", "robot.advertise_host": advertise,
         "zenoh.mode": '"client"', "zenoh.listen": "[]", "zenoh.connect": f'["tcp/127.0.0.1:{ZENOH}"]',
         "watchdog.wrench_timeout_s": "0.2", "watchdog.joint_state_timeout_s": "0.2",
+        "robot.cuff": "true",  # the emulated robot has its cuff, which the scenarios' profiles name as the hand-on signal
     }
     return [x for k, v in sets.items() for x in ("--set", f"{k}={v}")]
 
