@@ -74,6 +74,7 @@ def test_the_sensors_noise_floor_is_measured_within_twenty_percent() -> None:
 @pytest.mark.stack
 @pytest.mark.slow
 def test_identify_and_tune_run_end_to_end_on_the_emulated_cell(tmp_path: Path) -> None:
+    from sim_backend.experiments.demo import INPUT_TIMEOUT_S
     from sim_backend.experiments.launch import cli_process, free_port, start_emulator, stop_process
     from sim_backend.experiments.stack import set_args
 
@@ -82,7 +83,10 @@ def test_identify_and_tune_run_end_to_end_on_the_emulated_cell(tmp_path: Path) -
     daemon = cli_process("daemon", *set_args({
         "sensor.host": "127.0.0.1", "sensor.rdt_port": cell.rdt_port, "sensor.http_port": cell.http_port,
         "robot.master_uri": cell.master_uri, "robot.advertise_host": "127.0.0.1",
-        "zenoh.listen": f'["{hub}"]', "zenoh.connect": "[]"}), drain=True)
+        "zenoh.listen": f'["{hub}"]', "zenoh.connect": "[]",
+        # the emulated stack's input timeouts, as every full-stack run here has them (demo.INPUT_TIMEOUT_S:
+        # this 2-core machine pauses all its processes at once for up to 130 ms now and then)
+        "watchdog.wrench_timeout_s": INPUT_TIMEOUT_S, "watchdog.joint_state_timeout_s": INPUT_TIMEOUT_S}), drain=True)
     out = tmp_path / "identified.json"
     try:
         run = subprocess.run([sys.executable, "-m", "cotrans.cli", "identify", "--yes", "--joints", "1",
