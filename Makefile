@@ -18,13 +18,18 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -qq -e '.[test]'
 	touch $(STAMP)
 
-# Two workers (pytest-xdist): the tests that run the cell as processes in real time go to one of them,
-# one after another (tests/conftest.py), the rest to either. `make test WORKERS=0` runs everything in this process.
+# Two workers (pytest-xdist) for everything but the tests that run the cell as processes in real time
+# (REAL_TIME); those run after, one after another with nothing beside them: beside another test on two
+# cores a full stack's emulator fell behind (a wrench rate of 86 Hz for 100, a 117 ms gap past the
+# bridge's watchdog). `make test WORKERS=0` runs the first part in this process too.
 WORKERS ?= 2
 PYTEST := $(BIN)/python -m pytest -q -n $(WORKERS) --dist loadgroup
+REAL_TIME := stack or ros or netns
 
 test: install
-	$(PYTEST) --durations=20
+	$(PYTEST) --durations=20 -m "not ($(REAL_TIME))"; first=$$?; \
+	$(BIN)/python -m pytest -q --durations=20 -m "$(REAL_TIME)"; second=$$?; \
+	test $$first -eq 0 -a $$second -eq 0
 
 # The part that needs nothing beyond the checkout and runs in about two minutes on two cores: every
 # unit-level test; no part of the cell as processes or in real time, no ROS 1, no network namespaces,
