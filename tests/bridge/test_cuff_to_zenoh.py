@@ -55,7 +55,8 @@ def test_the_cuff_s_squeeze_reaches_the_controller_s_reader_over_zenoh() -> None
         subs = [session.declare_subscriber(keys.robot_cuff, reader.on_sample),
                 session.declare_subscriber(keys.robot_cuff, lambda s: payloads.append(json.loads(s.payload.to_string())))]
         try:
-            await until(lambda: reader.value(time.monotonic_ns()) is False, 10, "the cuff's first state")
+            # Zenoh calls the two subscribers one after the other on its own thread: wait for both.
+            await until(lambda: reader.value(time.monotonic_ns()) is False and payloads, 10, "the cuff's first state")
             assert payloads[-1] == {"device": "robot/cuff", "signals": {"right_button_lower": False,
                                                                        "right_button_upper": False,
                                                                        "right_cuff": False}}
