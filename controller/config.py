@@ -231,6 +231,15 @@ class Level3Config:
     K₃,c = K₃,ᵥ²/4 the angle returns critically damped in ≈ 2/K₃,ᵥ s. It acts in the directions the
     levels above leave free, so it never works against the bound or the push. Not in the paper:
     0 keeps its law (42) exactly."""
+    angle_damping: float = 0.0
+    """K₃,ω (1/s): adds −K₃,ω·ω to level 3's rows of level 1's constrained angles (ω: the tool's
+    measured angular velocity about that axis, the base frame's as in ṗ), a damper on those angles on
+    top of K₃ᵥ, which damps every direction of ṗ alike. While level 2 accelerates the tool, the
+    joints' servos lag it each by its own amount, and the tool turns about level 1's axes although
+    the commanded motion does not; K₃ᵥ = 5 s⁻¹ lets such a turn run 0.6 s (roll 0.8° at experiment
+    1's corners), and a stiffer K₃ᵥ brakes the push too. With K₃,c: the angle returns as a spring
+    K₃,c under the damper K₃ᵥ + K₃,ω. It acts in the directions the levels above leave free, as the
+    centring term does. Not in the paper: 0 keeps its law (42) exactly."""
     min_free_fraction: float = 0.03
     """Level 3 gets only the directions the levels above leave at least this free (a singular value
     of its projected rows over the norm of its own rows). Not in the paper, whose behaviour is the
@@ -241,6 +250,7 @@ class Level3Config:
         _positive("k_v", self.k_v)
         _non_negative("u_plus", self.u_plus)
         _non_negative("centring_gain", self.centring_gain)
+        _non_negative("angle_damping", self.angle_damping)
         if not 0.0 < self.min_free_fraction < 1.0:
             raise ConfigError("min_free_fraction", f"must be in (0, 1), got {self.min_free_fraction}")
 

@@ -123,6 +123,7 @@ def build_law_model(config: ControllerConfig, model: SawyerModel) -> LawModel:
                                  l2.u_plus))
     add(ONE_SIDE, "level2", l2.min_free_fraction, LEVEL2)
     rec["k3_v"], rec["u3_plus"], rec["k3_c"] = config.level3.k_v, config.level3.u_plus, config.level3.centring_gain
+    rec["k3_w"] = config.level3.angle_damping
     add(SPEED, "speed", config.level3.min_free_fraction)
     rec["q0"] = np.radians(np.asarray(config.level4.q0_deg, dtype=float))
     rec["k4_v"], rec["k4_p"] = config.level4.k_v, config.level4.k_p

@@ -96,7 +96,7 @@ MODEL = np.dtype([
     ("l1_axes", "i8", (3,)), ("l1_ref", "f8", (3,)), ("l1_dev", "f8", (3,)),
     ("f_threshold", "f8"), ("t_threshold", "f8"), ("guide_yaw", "b1"),
     # levels 3 and 4 (k4_gate: the pull home scaled by the push, level4.pull_with_push)
-    ("k3_v", "f8"), ("u3_plus", "f8"), ("k3_c", "f8"), ("q0", "f8", (NQ,)), ("k4_v", "f8"), ("k4_p", "f8"),
+    ("k3_v", "f8"), ("u3_plus", "f8"), ("k3_c", "f8"), ("k3_w", "f8"), ("q0", "f8", (NQ,)), ("k4_v", "f8"), ("k4_p", "f8"),
     ("k4_gate", "u1"),
     # safety layer and the input checks
     ("limits", "f8", (6, NQ)), ("tool_speed_max", "f8"),  # rows: controller.law.limits.V_MAX …

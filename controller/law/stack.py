@@ -116,9 +116,9 @@ def solve_stack(model, state, work, dq, q, with_push):
         elif kind == SPEED:
             for i in range(6):
                 work.b3[i] = -model.k3_v * work.p_dot[i] - model.u3_plus * np.sign(work.p_dot[i])
-            for i in range(model.m[LEVEL1]):  # the centring term (0 in the paper's law): level 1's angles pulled to their reference
+            for i in range(model.m[LEVEL1]):  # centring and angle damping (0 in the paper's law): level 1's angles pulled to their reference
                 a = model.l1_axes[i]
-                work.b3[3 + a] -= model.k3_c * wrap(work.rpy[a] - model.l1_ref[i])
+                work.b3[3 + a] -= model.k3_c * wrap(work.rpy[a] - model.l1_ref[i]) + model.k3_w * work.p_dot[3 + a]
             solve_rows(state, work, work.J, work.b3, 6, model.tol[lv], fresh, True)
         elif not with_push:
             continue

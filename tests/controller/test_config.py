@@ -60,7 +60,7 @@ def test_profile_file_overrides_only_what_it_names() -> None:
     c = load_config(PROFILES_DIR / "cell.toml")
     assert c.level3.u_plus == 0.01
     assert c.level1.u_plus == 0.05
-    assert c.level2.k == (0.15, 0.15) and c.level2.u_plus == 0.03 and c.level3.centring_gain == 6.25
+    assert c.level2.k == (0.15, 0.15) and c.level2.u_plus == 0.03 and c.level3.centring_gain == 100.0 and c.level3.angle_damping == 30.0
     paper = ControllerConfig()
     assert replace(c.level2, k=paper.level2.k, u_plus=paper.level2.u_plus) == paper.level2 and c.level1.k == paper.level1.k
 
@@ -75,6 +75,8 @@ def test_profile_file_overrides_only_what_it_names() -> None:
         ({"safety.speed_ratio": 1.5}, "safety.speed_ratio"),
         ({"safety.push_return_s": -0.1}, "safety.push_return_s"),
         ({"safety.push_return_s": float("nan")}, "safety.push_return_s"),
+        ({"level3.angle_damping": -1.0}, "level3.angle_damping"),
+        ({"level3.angle_damping": float("nan")}, "level3.angle_damping"),
         ({"ts_s": 0.0}, "ts_s"),
         ({"level1.asg_window": 0}, "level1.asg_window"),
         ({"level4.q0_deg": [0.0] * 6}, "level4.q0_deg"),

@@ -251,6 +251,40 @@ def _rolled(ctl: CooperativeController, q0: np.ndarray, roll_offset_rad: float) 
     return q
 
 
+def _peak_under_a_turn(angle_damping: float, rate_rad_s: float = 0.02) -> tuple[float, float]:
+    """The roll's largest and last distance from its reference (rad) over 3 s in which the plant turns
+    the tool about roll at ``rate_rad_s`` on top of what it is told (a servo that lags its neighbours),
+    the angle starting at its reference, inside level 1's bound, with no hand on the tool."""
+    from controller.orientation import rpy_from_matrix
+
+    overrides = {"level1.axes": ["roll", "pitch"], "level3.centring_gain": 100.0, "level3.u_plus": 0.01,
+                 "level3.angle_damping": angle_damping}
+    ctl = CooperativeController(load_config(None, overrides))
+    turn = (_rolled(ctl, Q0, 1e-4) - Q0) / 1e-4  # joint rates per rad/s of roll
+    ref = rpy_from_matrix(ctl.model.kinematics(Q0).rotation)[0]
+    plant = KinematicPlant(Q0.copy(), bandwidth_hz=math.inf)
+    t_ns, offs = 0, []
+    for _ in range(150):
+        t_ns += int(ctl.ts * 1e9)
+        dq, status = ctl.tick(TickInputs(plant.q.copy(), plant.dq.copy(), np.zeros(6), t_ns, t_ns, t_ns, t_ns))
+        assert status.stop is None and not status.active_in("level1")
+        plant.step(dq + rate_rad_s * turn, ctl.ts)
+        roll = rpy_from_matrix(ctl.model.kinematics(plant.q).rotation)[0]
+        offs.append(abs((roll - ref + math.pi) % (2 * math.pi) - math.pi))
+    return max(offs), offs[-1]
+
+
+def test_the_angle_damping_cuts_the_overshoot_of_a_turn_the_plant_adds_about_a_constrained_axis() -> None:
+    # Under a steady turn the roll settles where level 3's spring and the turn balance (0.8-0.9 mrad
+    # here, whatever the damper); on its way there it overshoots by 1.2 mrad with K3,v = 5 alone
+    # (ζ = 0.25 with K3,c = 100) and by 0.1 mrad with K3,ω = 30 on top (ζ = 1.75).
+    undamped_peak, undamped_end = _peak_under_a_turn(0.0)
+    damped_peak, damped_end = _peak_under_a_turn(30.0)
+    assert damped_peak - damped_end < (undamped_peak - undamped_end) / 4, (damped_peak, damped_end, undamped_peak,
+                                                                          undamped_end)
+    assert damped_peak < undamped_peak / 2
+
+
 @pytest.mark.parametrize("gain", [0.0, 6.25])
 def test_the_centring_term_brings_an_angle_back_inside_its_bound_and_without_it_the_paper_law_leaves_it(gain) -> None:
     overrides = {"level1.axes": ["roll", "pitch"], "level3.centring_gain": gain, "level3.u_plus": 0.01}

@@ -404,21 +404,22 @@ class OneSideLevel(Level):
 class SpeedReductionLevel(Level):
     """Level 3, eq. (42): J·q̈ = −K₃ᵥ·ṗ − sign(ṗ)·u₃⁺, with ṗ = J·q̇ from the measured q̇; with a
     centring gain K₃,c (not in the paper) the angle rows of ``centred`` (axis index → reference, rad)
-    also get −K₃,c·wrap(θ − θ_ref)."""
+    also get −K₃,c·wrap(θ − θ_ref), and with an angle damping K₃,ω (not in the paper) −K₃,ω·ω."""
 
     name = "speed"
 
     def __init__(self, k_v: float, u_plus: float, centring_gain: float = 0.0,
-                 centred: dict[int, float] | None = None) -> None:
+                 centred: dict[int, float] | None = None, angle_damping: float = 0.0) -> None:
         self.k_v = k_v
         self.u_plus = u_plus
         self.centring_gain = centring_gain
+        self.angle_damping = angle_damping
         self.centred = dict(centred or {})
 
     def rows(self, ctx: TickContext) -> tuple[np.ndarray, np.ndarray]:
         b = -self.k_v * ctx.p_dot - self.u_plus * np.sign(ctx.p_dot)
         for axis, ref in self.centred.items():
-            b[3 + axis] -= self.centring_gain * wrap_angle(float(ctx.kin.rpy[axis]) - ref)
+            b[3 + axis] -= self.centring_gain * wrap_angle(float(ctx.kin.rpy[axis]) - ref) + self.angle_damping * ctx.p_dot[3 + axis]
         return ctx.kin.J, b
 
 

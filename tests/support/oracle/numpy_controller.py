@@ -119,7 +119,8 @@ def build_levels(config: ControllerConfig, model: SawyerModel) -> list[Level]:
         )
     )
     centred = {AXES.index(a): math.radians(l1.ref_deg[AXES.index(a)]) for a in l1.axes}
-    levels.append(SpeedReductionLevel(config.level3.k_v, config.level3.u_plus, config.level3.centring_gain, centred))
+    levels.append(SpeedReductionLevel(config.level3.k_v, config.level3.u_plus, config.level3.centring_gain, centred,
+                                      config.level3.angle_damping))
     levels.append(HomePostureLevel(_deg(config.level4.q0_deg), config.level4.k_v, config.level4.k_p))
     return levels
 
