@@ -103,6 +103,8 @@ class HandOnSignal:
         self.name = name
         self.timeout_ns = int(timeout_s * 1e9)
         self._latest: tuple[bool | None, int] = (None, 0)  # (value, arrival ns): one store, read whole
+        self.count = 0
+        """Cuff states received (the status's ``cuff.states``; none at all means the bridge forwards none)."""
 
     def on_sample(self, sample: Any) -> None:
         """The Zenoh callback: keep the signal's value (None if the payload lacks it) and its arrival."""
@@ -111,6 +113,7 @@ class HandOnSignal:
     def put(self, payload: bytes, t_ns: int) -> None:
         """Keep the signal of ``payload`` (``…/robot/cuff``'s JSON), arrived at ``t_ns`` (monotonic ns)."""
         self._latest = (cuff_signal_of(payload, self.name), t_ns)
+        self.count += 1
 
     def value(self, now_ns: int) -> bool | None:
         """The signal at ``now_ns`` (monotonic ns): True or False, or None when none has come within

@@ -58,6 +58,10 @@ from controller.schedule import SampleSchedule, TimerSchedule, schedule_for
 
 log = logging.getLogger(__name__)
 
+CUFF_SILENCE_S = 2.0
+"""With a hand-on signal named, this long (s) of fresh wrenches and joint states and not one cuff state
+makes the loop warn once (:attr:`ControllerLoop.cuff_warning`): no push is followed without it."""
+
 
 @dataclass(frozen=True)
 class LoopConfig:
@@ -251,6 +255,10 @@ class ControllerLoop:
         op = self.core.config.operator
         self.hand_on = HandOnSignal(op.hand_on_signal, op.signal_timeout_s) if op.hand_on_signal else None
         """The operator's hand-on signal from ``…/robot/cuff``, when the profile names one."""
+        self.cuff_warning: str | None = None
+        """Set (and logged once) when the profile names a hand-on signal and no cuff state has come in
+        :data:`CUFF_SILENCE_S` of fresh inputs; the status's ``cuff.warning`` until one comes."""
+        self._inputs_fresh_since_ns = 0
         self.counts = ActivityCounts()
         """Ticks, and ticks with each level and guard constraint in force (the status, the demo's fractions)."""
         self.timings = TickTimings()
@@ -405,6 +413,22 @@ class ControllerLoop:
                 break
             self._tick(joints, wrench, cmd_pub, status, now, schedule.lateness_ns, ts)
 
+    def _watch_cuff(self, inputs: TickInputs, now: int) -> None:
+        """Warn once when the wrench and joint states keep coming (each within the last 0.5 s) for
+        :data:`CUFF_SILENCE_S` and no cuff state ever has: the profile's hand-on signal then holds every push."""
+        fresh = all(0 < t and now - t < 500_000_000 for t in (inputs.joint_stamp_ns, inputs.wrench_stamp_ns))
+        if not fresh:
+            self._inputs_fresh_since_ns = 0
+        elif not self._inputs_fresh_since_ns:
+            self._inputs_fresh_since_ns = now
+        elif now - self._inputs_fresh_since_ns >= CUFF_SILENCE_S * 1e9:
+            self.cuff_warning = (
+                f"the profile names operator.hand_on_signal = {self.hand_on.name!r}, but no cuff state has come on "
+                f"{self.keys.robot_cuff} in {CUFF_SILENCE_S:g} s of wrenches and joint states: no push is followed. "
+                "Set robot.cuff = true in the site's site.toml (the bridge then forwards the cuff), or leave "
+                "operator.hand_on_signal empty in the profile to follow the push without a cuff")
+            log.warning("controller: %s", self.cuff_warning)
+
     def _tick(self, joints: LatestPayload, wrench: LatestPayload, cmd_pub: CommandSink, status_pub: StatusPublisher,
               now: int, lateness: int, ts: float) -> None:
         """One tick at ``now`` (monotonic ns), ``lateness`` ns behind when it was due: the law, the
@@ -418,6 +442,8 @@ class ControllerLoop:
             return
         if self.hand_on is not None:
             inputs.hand_on = self.hand_on.value(now)
+            if self.hand_on.count == 0 and self.cuff_warning is None:
+                self._watch_cuff(inputs, now)
         biased_at = self._biased_at  # written by Zenoh's thread, only read here
         if biased_at is not self._bias_told:
             self.core.sensor_biased(biased_at)
@@ -451,5 +477,8 @@ class ControllerLoop:
                            "active_ticks": counts.active_ticks(), "guard_active_s": counts.guard_active_s(ts),
                            "bad_inputs": self.inputs.bad, "scheduling": self.scheduling}
             doc["latch"] = self.latch.as_dict()
+            if self.hand_on is not None:
+                doc["cuff"] = {"signal": self.hand_on.name, "states": self.hand_on.count,
+                               "warning": self.cuff_warning if self.hand_on.count == 0 else None}
             doc["wall"] = time.time()
             status_pub.submit(doc, timings.jitter_us, timings.histograms)

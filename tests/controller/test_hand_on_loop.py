@@ -1,9 +1,11 @@
 """The controller process with a hand-on signal named (issue 25 §3), in process and without Zenoh:
-the cuff's payload reaches each tick, and the push is followed only while it says on."""
+the cuff's payload reaches each tick, and the push is followed only while it says on; with no cuff state
+at all the loop warns, once, naming the signal and the fix."""
 
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
 
@@ -14,7 +16,7 @@ from contract.robot import ARM_JOINTS
 from contract.zenoh_io import cuff_payload
 from controller.config import load_config
 from controller.inputs import LatestPayload
-from controller.loop import ControllerLoop, LoopConfig, StatusPublisher
+from controller.loop import CUFF_SILENCE_S, ControllerLoop, LoopConfig, StatusPublisher
 
 HOME = [float(x) for x in np.radians(load_config().level4.q0_deg)]  # level 4's home: no pre-positioning
 
@@ -27,9 +29,9 @@ class _Sink:
         self.puts.append(payload)
 
 
-def _run(loop: ControllerLoop, seconds: float, squeeze: bool | None) -> list[np.ndarray]:
+def _run(loop: ControllerLoop, seconds: float, squeeze: bool | None, status: _Sink | None = None) -> list[np.ndarray]:
     """Tick ``loop`` on a 100 Hz joint-state stream at rest with a 6 N push, the cuff's state put every
-    0.2 s (none if ``squeeze`` is None); the commands it put (rad/s)."""
+    0.2 s (none if ``squeeze`` is None); the commands it put (rad/s). The status documents go to ``status``."""
     joints, wrench, cmd = LatestPayload(), LatestPayload(), _Sink()
     stop = threading.Event()
 
@@ -47,7 +49,7 @@ def _run(loop: ControllerLoop, seconds: float, squeeze: bool | None) -> list[np.
     feeder = threading.Thread(target=feed)
     feeder.start()
     runner = threading.Thread(target=loop.run_ticks,
-                              args=(joints, wrench, cmd, StatusPublisher(_Sink(), inline=True), stop))
+                              args=(joints, wrench, cmd, StatusPublisher(status or _Sink(), inline=True), stop))
     runner.start()
     feeder.join(timeout=seconds + 10)
     stop.set()
@@ -76,3 +78,27 @@ def test_with_the_cuff_squeezed_the_push_is_followed_and_released_it_is_not() ->
 def test_without_a_signal_named_the_loop_reads_no_cuff() -> None:
     assert ControllerLoop(LoopConfig(ts_s=0.02), load_config()).hand_on is None
     assert json.loads(cuff_payload({"right_cuff": None}))["signals"]["right_cuff"] is None
+
+
+def test_no_cuff_state_at_all_is_warned_of_once_naming_the_signal_and_the_fix(caplog) -> None:
+    caplog.set_level(logging.WARNING, logger="controller.loop")
+    loop, status = _loop(), _Sink()
+    _run(loop, CUFF_SILENCE_S + 0.8, None, status)
+    warned = [r.getMessage() for r in caplog.records if "hand_on_signal" in r.getMessage()]
+    assert len(warned) == 1, warned
+    for words in ("'right_cuff'", "robot/cuff", "robot.cuff = true", "site.toml", "operator.hand_on_signal empty"):
+        assert words in warned[0]
+    last = json.loads(status.puts[-1])
+    assert last["cuff"]["signal"] == "right_cuff" and last["cuff"]["states"] == 0
+    assert last["cuff"]["warning"] == loop.cuff_warning and "robot.cuff = true" in last["cuff"]["warning"]
+    first = json.loads(status.puts[0])
+    assert first["cuff"]["warning"] is None  # not before CUFF_SILENCE_S of inputs
+
+
+def test_a_cuff_that_reports_released_is_not_warned_of(caplog) -> None:
+    caplog.set_level(logging.WARNING, logger="controller.loop")
+    loop, status = _loop(), _Sink()
+    _run(loop, CUFF_SILENCE_S + 0.8, False, status)
+    assert not [r for r in caplog.records if "hand_on_signal" in r.getMessage()]
+    last = json.loads(status.puts[-1])
+    assert loop.cuff_warning is None and last["cuff"]["states"] > 5 and last["cuff"]["warning"] is None
