@@ -57,12 +57,20 @@ class Figures:
     f_rc_hz: float
     """The robot controller's bandwidth (Hz)."""
     force_noise_n: tuple[float, float, float]
+    """The sensor's noise per force axis (N): identify's white part (:attr:`noise_source`)."""
     torque_noise_nm: tuple[float, float, float]
     force_drift_n_10min: float = 0.0
     torque_drift_nm_10min: float = 0.0
     load_mass_kg: float | None = None
     load_com_m: tuple[float, float, float] | None = None
     f_fc_hz: float = SENSOR_CUTOFF_HZ
+    noise_source: str = "given"
+    """Which of identify's figures the noise is: ``white_noise`` (the flat part of the still record's
+    spectrum), ``noise`` (its sd about a line: an identify file from before ``white_noise``), or
+    ``given`` (set by hand)."""
+    force_record_sd_n: tuple[float, float, float] | None = None
+    """The still record's sd about a line per force axis (N), quoted beside the white part in step 6."""
+    torque_record_sd_nm: tuple[float, float, float] | None = None
 
     @classmethod
     def from_identified(cls, doc: dict) -> "Figures":
@@ -72,12 +80,18 @@ class Figures:
         except KeyError as exc:
             raise TuneError(f"the identified figures have no {exc.args[0]!r}: run `cotrans identify --only "
                             f"{'bandwidth' if exc.args[0] == 'velocity_loop' else 'sensor'}` first") from None
-        noise, drift = sensor["noise"], sensor["drift_per_10min"]
+        # The noise term of step 6 is the white part: the sd about a line over the still record also holds
+        # the drift's random walk, which step 6 adds on its own (the drift over DRIFT_HORIZON_S). A file
+        # written before identify reported the white part has only the sd, used then (and said so).
+        sd, drift = [float(x) for x in sensor["noise"]], sensor["drift_per_10min"]
+        white = sensor.get("white_noise")
+        noise, source = (sd, "noise") if white is None else ([float(x) for x in white], "white_noise")
         load = doc.get("load")
         return cls(float(loop["f_rc_hz"]), tuple(noise[:3]), tuple(noise[3:]),
                    float(max(abs(x) for x in drift[:3])), float(max(abs(x) for x in drift[3:])),
                    None if load is None else float(load["mass_kg"]),
-                   None if load is None else tuple(float(x) for x in load["com_m"]))
+                   None if load is None else tuple(float(x) for x in load["com_m"]),
+                   noise_source=source, force_record_sd_n=tuple(sd[:3]), torque_record_sd_nm=tuple(sd[3:]))
 
 
 def _steps(fig: Figures, base: ControllerConfig) -> tuple[dict[str, object], list[str]]:
@@ -124,10 +138,14 @@ def _steps(fig: Figures, base: ControllerConfig) -> tuple[dict[str, object], lis
                f"u+ = {v['guard.u_plus']} by the same rule.")
     k3 = round(f_sm / 5.0, 4)
     v["level3.k_v"] = k3
-    v["level3.centring_gain"] = round(k3 * k3 / 4.0, 4)
+    # The centring spring keeps the base's ratio to K3,v² (K3,v²/4, critically damped, in a base that has
+    # it; the cell profile's K3,c = 100 works with its angle damping K3,ω, which tune leaves as it is).
+    share = base.level3.centring_gain / (base.level3.k_v * base.level3.k_v)
+    v["level3.centring_gain"] = round(share * k3 * k3, 4)
     v["level3.u_plus"] = round(base.level3.u_plus / r, 6)
-    why.append(f"Step 4: K3,v = f_KC,3 ≈ f_SM/5 = {k3}; the centring gain K3,v²/4 = {v['level3.centring_gain']} "
-               f"(critically damped); u3+ keeps the resting chatter Ts·u3+ of the base profile: {v['level3.u_plus']}.")
+    why.append(f"Step 4: K3,v = f_KC,3 ≈ f_SM/5 = {k3}; the centring gain keeps the base profile's share of K3,v² "
+               f"({share:.4g}; 1/4 is critically damped): {v['level3.centring_gain']}; u3+ keeps the resting chatter "
+               f"Ts·u3+ of the base profile: {v['level3.u_plus']}.")
     k4p = round(base.level4.k_p / (r * r), 6)
     v["level4.k_p"] = k4p
     v["level4.k_v"] = round(3.0 * math.sqrt(k4p), 6)
@@ -140,8 +158,9 @@ def _steps(fig: Figures, base: ControllerConfig) -> tuple[dict[str, object], lis
     v["level2.f_l0_n"], v["level2.f_gamma0_nm"] = round(f_l0, 4), round(t_l0, 4)
     why.append(f"Step 6: F_l,0 ≥ {NOISE_MARGIN:g} × the noise of |F| ({f_sd:.4f} N) + the drift over "
                f"{DRIFT_HORIZON_S:.0f} s ({fig.force_drift_n_10min * DRIFT_HORIZON_S / 600:.4f} N), and not below the base "
-               f"{base.level2.f_l0_n:g} N: {f_l0:.3g} N. F_γ,0 likewise from T_z ({fig.torque_noise_nm[2]:.5f} N·m): "
-               f"{t_l0:.3g} N·m.")
+               f"{base.level2.f_l0_n:g} N: {f_l0:.3g} N. F_γ,0 likewise from T_z ({fig.torque_noise_nm[2]:.5f} N·m) + "
+               f"its drift ({fig.torque_drift_nm_10min * DRIFT_HORIZON_S / 600:.5f} N·m): {t_l0:.3g} N·m.")
+    why.append(_noise_source(fig))
     if fig.load_mass_kg is not None and fig.load_com_m is not None:
         v["tool.load_mass_kg"] = round(fig.load_mass_kg, 4)
         v["tool.load_com_m"] = tuple(round(c, 4) for c in fig.load_com_m)
@@ -149,6 +168,24 @@ def _steps(fig: Figures, base: ControllerConfig) -> tuple[dict[str, object], lis
     else:
         why.append("Tool load: not measured; the base profile's is kept.")
     return v, why
+
+
+def _noise_source(fig: Figures) -> str:
+    """Step 6's word on which noise figure it took, with both figures where identify gave both."""
+    if fig.noise_source == "given":
+        return "Step 6's noise figures were given, not read from an identify file."
+    f_sd = math.sqrt(sum(x * x for x in fig.force_record_sd_n or (0.0,)))
+    t_sd = (fig.torque_record_sd_nm or (0.0, 0.0, 0.0))[2]
+    if fig.noise_source == "noise":
+        return ("Step 6's noise is the still record's sd about a fitted line: this identify file has no white_noise "
+                "(written before identify reported it). On a drifting sensor that sd takes in the drift's random walk "
+                "over the record, which the drift term counts already, and F_l,0 comes out too high: run "
+                "`cotrans identify --only sensor` again.")
+    return (f"Step 6's noise is identify's white_noise, the flat part of the still record's spectrum: the sensor's own "
+            f"noise, what the controller sees tick to tick. The record's sd about a fitted line (|F| {f_sd:.4f} N, "
+            f"T_z {t_sd:.5f} N·m) is not used: it also holds the drift's random walk over the record and the arm's "
+            f"slow sway, and the drift is the term added above; {NOISE_MARGIN:g} × that sd would have put F_l,0 at "
+            f"{NOISE_MARGIN * f_sd:.3g} N before the drift.")
 
 
 def _apply(base: ControllerConfig, values: dict[str, object]) -> ControllerConfig:

@@ -44,6 +44,8 @@ class TunedProfile:
         c = self.config
         return {"f_rc_hz": round(float(loop["f_rc_hz"]), 2) if loop else None,
                 "noise": [round(float(x), 5) for x in sensor.get("noise", [])],
+                "white_noise": [round(float(x), 5) for x in sensor.get("white_noise", [])],
+                "drift_per_10min": [round(float(x), 4) for x in sensor.get("drift_per_10min", [])],
                 "mass_kg": round(float(load["mass_kg"]), 4) if load else None,
                 "com_m": [round(float(x), 4) for x in load["com_m"]] if load else None,
                 "ts_s": c.ts_s, "level1_k_s": c.level1.k[0], "level1_u_plus": c.level1.u_plus,

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from bridge.identify.estimators import fit_noise
+
 from controller.config import PROFILES_DIR, load_config
-from controller.tune import BAND_FRACTION, Figures, TuneError, tune, tune_from_file
+from controller.tune import BAND_FRACTION, DRIFT_HORIZON_S, NOISE_MARGIN, Figures, TuneError, tune, tune_from_file
 
 QUIET = Figures(28.0, (0.009, 0.009, 0.018), (0.0005, 0.0005, 0.0005), 0.3, 0.02, 0.25, (0.024, 0.0, 0.042))
 
@@ -35,6 +39,8 @@ def test_the_control_period_puts_the_sliding_mode_frequency_below_the_robots_ban
     # the kinematic poles scale with Tₛ: 1/K1·Tₛ and K3,v·Tₛ as in the paper's §8.2
     assert cfg.level1.k[0] / cfg.ts_s == pytest.approx(0.05 / 0.02)
     assert cfg.level3.k_v == pytest.approx(1.0 / (2.0 * cfg.ts_s) / 5.0, rel=1e-3)
+    cell = load_config(PROFILES_DIR / "cell.toml").level3  # the centring spring keeps its share of K3,v²
+    assert cfg.level3.centring_gain / cfg.level3.k_v ** 2 == pytest.approx(cell.centring_gain / cell.k_v ** 2, rel=1e-3)
     # eq. (20): level 1's chattering band stays within its share of the 1° bound, and below it u1+/K1,
     # the acceleration that met the bound (11) at the cell profile's Tₛ, is kept
     assert cfg.ts_s * cfg.level1.u_plus <= BAND_FRACTION * math.radians(1.0)
@@ -47,6 +53,51 @@ def test_the_force_thresholds_rise_above_a_noisy_sensor() -> None:
     assert cfg.level2.f_l0_n == pytest.approx(10 * (0.2**2 + 0.2**2 + 0.3**2) ** 0.5 + 0.3, rel=1e-3)
     assert cfg.level2.f_gamma0_nm == pytest.approx(10 * 0.03 + 0.02, rel=1e-3)
     assert "Step 6" in text
+
+
+WHITE = np.array([0.15, 0.15, 0.25, 0.01, 0.01, 0.03])
+"""The synthetic sensor's white noise per axis (N, N·m): |F| 0.33 N, so 10 × it (3.3 N) is above the base's 2 N."""
+WALK = np.array([0.3, 0.3, 0.3, 0.02, 0.02, 0.02])
+"""Its bias's random walk (N/√s, N·m/√s): 0.3 N/√s is 7.3 N per 10 min, the F/T drift × 30 cell's order."""
+
+
+def _still_record_with_a_walking_bias(seed: int = 0) -> dict:
+    """identify's sensor step on a still record as identify takes it (100 Hz, 20 s): white noise + a random walk."""
+    rng = np.random.default_rng(seed)
+    dt = 0.01
+    t = np.arange(0.0, 20.0, dt)
+    walk = np.cumsum(rng.normal(0.0, 1.0, (t.size, 6)) * WALK * math.sqrt(dt), axis=0)
+    w = 5.0 + rng.normal(0.0, 1.0, (t.size, 6)) * WHITE + walk
+    return {"velocity_loop": {"f_rc_hz": 28.0}, "sensor": asdict(fit_noise(t, w))}
+
+
+def test_the_force_thresholds_come_from_the_white_noise_not_from_the_drifts_random_walk() -> None:
+    doc = _still_record_with_a_walking_bias()
+    sensor = doc["sensor"]
+    # the record's sd about a line takes in the walk: twice the white noise and more on |F|
+    assert np.linalg.norm(sensor["noise"][:3]) > 2.0 * np.linalg.norm(WHITE[:3])
+    cfg, text = tune(Figures.from_identified(doc))
+    drift_f = max(abs(x) for x in sensor["drift_per_10min"][:3]) * DRIFT_HORIZON_S / 600.0
+    drift_t = max(abs(x) for x in sensor["drift_per_10min"][3:]) * DRIFT_HORIZON_S / 600.0
+    # the noise term is 10 × the white |F| (T_z), within what fit_noise recovers of it; the drift term stays
+    assert cfg.level2.f_l0_n - drift_f == pytest.approx(NOISE_MARGIN * np.linalg.norm(WHITE[:3]), rel=0.1)
+    assert cfg.level2.f_gamma0_nm - drift_t == pytest.approx(NOISE_MARGIN * WHITE[5], rel=0.1)
+    assert "white_noise" in text and "random walk" in text
+
+
+def test_an_identify_file_without_the_white_noise_still_tunes_from_its_sd_and_says_so(tmp_path: Path) -> None:
+    doc = _still_record_with_a_walking_bias()
+    sensor = doc["sensor"]
+    del sensor["white_noise"]
+    path = tmp_path / "identified.json"
+    path.write_text(json.dumps(doc))
+    text = tune_from_file(path)
+    assert "has no white_noise" in text
+    drift_f = max(abs(x) for x in sensor["drift_per_10min"][:3]) * DRIFT_HORIZON_S / 600.0
+    out = tmp_path / "tuned.toml"
+    out.write_text(text)
+    assert load_config(out).level2.f_l0_n == pytest.approx(
+        NOISE_MARGIN * np.linalg.norm(sensor["noise"][:3]) + drift_f, rel=1e-3)
 
 
 def test_the_tuned_profile_loads_with_load_config_and_explains_each_step(tmp_path: Path) -> None:
