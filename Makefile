@@ -12,10 +12,12 @@ install: $(STAMP)
 # Re-run pip only when the project's metadata changed; the editable install tracks the sources.
 # -qq: errors only. A machine whose pip config lists index folders without some packages makes pip
 # warn "Location … is ignored" once per package (a page on a fresh install); errors still show.
+# --no-compile: Python compiles a module's bytecode when it is first imported, so only what runs is
+# compiled (pip compiling every installed module took half of the install's CPU on a fresh machine).
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -qq --upgrade pip
-	$(BIN)/python -m pip install -qq -e '.[test]'
+	$(BIN)/python -m pip install -qq --no-compile -e '.[test]'
 	touch $(STAMP)
 
 # Two workers (pytest-xdist) for everything but the tests that run the cell as processes in real time
