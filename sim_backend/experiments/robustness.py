@@ -533,7 +533,7 @@ def run_matrix(cells: list[Cell], out: Path, stream: TextIO = sys.stdout, worker
            "tuned_cells": sum(r["profile"] == "tuned" for r in ran),
            "default_passed": sum(default_pass(r) for r in ran), "default_stress_passed": sum(map(default_pass, stress)),
            "stress_passed": sum(bool(r["pass"]) for r in stress), "stress_total": len(stress),
-           "unavailable": len(rows) - len(ran), "wall_s": round(time.monotonic() - t0, 1)}
+           "unavailable": sum(not r["available"] for r in rows), "wall_s": round(time.monotonic() - t0, 1)}
     (out / "robustness.json").write_text(json.dumps(doc, indent=2) + "\n")
     (out / "robustness.md").write_text(markdown(doc))
     heat_map(doc, out / "robustness.png")

@@ -161,6 +161,19 @@ def test_the_heat_map_is_written_for_every_kind_of_cell(tmp_path) -> None:
     assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_the_report_counts_stress_cells_apart_and_only_cells_that_could_not_run_as_unavailable(tmp_path) -> None:
+    cells = [Cell("none", "", "push_release"), Cell("tremor", "1 N", "experiment1"),
+             Cell("stiff grip", "1500 N/m", "push_release", stress=True),
+             Cell("joint stiffness", "× 0.5", "experiment2", unavailable="no field")]
+
+    def runner(cell: Cell) -> CellResult:  # each cell measured on a synthetic trace: the first passes, the rest fail
+        return measure(CellResult(cell), synthetic_trace(0.0 if cell.name == cells[0].name else 0.003), facts())
+
+    doc = run_matrix(cells, tmp_path, stream=io.StringIO(), workers=1, runner=runner)
+    assert (doc["passed"], doc["total"], doc["stress_passed"], doc["stress_total"], doc["unavailable"]) == (1, 2, 0, 1, 1)
+    assert "(1 unavailable)" in (tmp_path / "robustness.md").read_text()
+
+
 @pytest.mark.slow  # two lockstep runs on PyBullet, in worker processes
 @pytest.mark.usefixtures("compiled_law")
 def test_two_real_cells_run_in_two_workers_and_the_ideal_one_passes(tmp_path) -> None:
