@@ -491,6 +491,5 @@ def random_pushes(seed: int = 0, sigma_n: float = 6.0, period_s: float = 2.0, du
                      f"{period_s:g} s each, from {start_sigma_rad:g} rad (σ) from home, then a release."),
         steps=tuple(steps), payload=False, start_q=tuple(float(q) for q in start),
         controller={"level1.u_plus": 0.05, "level3.u_plus": 0.01, "level2.k": [0.15, 0.15], "level2.u_plus": 0.03,
-                    "level3.centring_gain": 50.0, "level3.angle_damping": 15.0,
-                    "safety.push_return_s": 0.3},
+                    "level3.centring_gain": 6.25, "safety.push_return_s": 0.3},
     )

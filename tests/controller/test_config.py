@@ -60,7 +60,7 @@ def test_profile_file_overrides_only_what_it_names() -> None:
     c = load_config(PROFILES_DIR / "cell.toml")
     assert c.level3.u_plus == 0.01
     assert c.level1.u_plus == 0.05
-    assert c.level2.k == (0.15, 0.15) and c.level2.u_plus == 0.03 and c.level3.centring_gain == 50.0 and c.level3.angle_damping == 15.0
+    assert c.level2.k == (0.15, 0.15) and c.level2.u_plus == 0.03 and c.level3.centring_gain == 6.25 and c.level3.angle_damping == 0.0
     paper = ControllerConfig()
     assert replace(c.level2, k=paper.level2.k, u_plus=paper.level2.u_plus) == paper.level2 and c.level1.k == paper.level1.k
 
