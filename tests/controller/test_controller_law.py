@@ -119,6 +119,16 @@ def test_a_push_and_release_on_the_physics_gives_the_oracle_s_commands_at_every_
     assert seen.get("level2.force", 0) > 10
 
 
+def test_level_3s_angle_damping_on_the_physics_gives_the_oracle_s_commands_at_every_tick() -> None:
+    # Off in every shipped file (docs/ride.md), so no other replay runs it: on here, at the values
+    # the ride's measurements used, the law and the oracle must agree tick by tick.
+    overrides = (("level3.angle_damping", 15.0), ("level3.centring_gain", 50.0))
+    settings, inputs = recorded("push_release", overrides, physics="pybullet")
+    assert settings["level3.angle_damping"] == 15.0
+    seen = replay(settings, inputs)
+    assert seen.get("level2.force", 0) > 10
+
+
 # With predictive activation the guard's barrier slows the push before the wall, so its rows
 # hardly switch on; these tests switch it off for the guard to drive its rows into force.
 NO_GUARD_BARRIER = (("guard.predictive", False),)
