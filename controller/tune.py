@@ -138,8 +138,8 @@ def _steps(fig: Figures, base: ControllerConfig) -> tuple[dict[str, object], lis
                f"u+ = {v['guard.u_plus']} by the same rule.")
     k3 = round(f_sm / 5.0, 4)
     v["level3.k_v"] = k3
-    # The centring spring keeps the base's ratio to K3,v² (K3,v²/4, critically damped, in a base that has
-    # it; the cell profile's K3,c = 100 works with its angle damping K3,ω, which tune leaves as it is).
+    # The centring spring keeps the base's ratio to K3,v² (K3,v²/4, critically damped, in the cell profile;
+    # a base with level 3's angle damping on sets it higher, and tune leaves K3,ω as the base has it).
     share = base.level3.centring_gain / (base.level3.k_v * base.level3.k_v)
     v["level3.centring_gain"] = round(share * k3 * k3, 4)
     v["level3.u_plus"] = round(base.level3.u_plus / r, 6)
