@@ -89,6 +89,11 @@ class StackOptions:
 
 
 RT_PRIORITIES = {"controller": 80, "controller_io": 70, "daemon": 60, "router": 55, "emulator": 50}
+
+TRUTH_WAIT_S = 30.0
+"""How long (s) :meth:`FullStack.start` waits for the emulator's first truth before it starts the
+controller. The emulator connects to the hub before the bridge listens there, and Zenoh retries a
+failed connect after 1, 2, 4, 8 s: on a loaded machine the truth once came 7 s late."""
 """SCHED_FIFO priorities of the stack (1–99): the control tick first, then what carries its inputs
 and command, then the emulated robot, whose physics catches up on a late step (it is the heaviest,
 and above the others it would hold back a tick)."""
@@ -169,10 +174,27 @@ class FullStack:
         self._subs = [self.session.declare_subscriber(key, c) for key, c in (
             (k.emulator_truth, self.truth), (k.controller_status, self.status), (k.health, self.health),
             (k.robot_state, self.robot_state), (k.ft_status, self.ft_status))]
+        # The scenario waits for a commanded robot (its first settle), so the controller starts only once
+        # this session hears the emulator: a run whose truth came late recorded no grasp at all.
+        self._wait_for_truth(TRUTH_WAIT_S)
         self.procs["controller"] = cli_process("controller", *set_args({
             "robot_name": o.robot, "profile": f'"{o.profile_path}"', "zenoh.listen": loopback,
             "zenoh.connect": f'["{hub}"]',
             **({"rt_priority": rt["controller"], "io_rt_priority": rt["controller_io"]} if rt else {})}), drain=True)
+
+    def _wait_for_truth(self, within_s: float) -> None:
+        """Return once the emulator's truth has arrived; raise StackError after ``within_s`` s or if a
+        process died meanwhile."""
+        deadline = time.monotonic() + within_s
+        while self.truth.last is None:
+            dead = self.dead()
+            if dead:
+                raise StackError(f"the {dead[0]} exited unasked with code {self.procs[dead[0]].returncode}:\n"
+                                 + self.output(dead[0], 1500))
+            if time.monotonic() > deadline:
+                raise StackError(f"no truth from the emulator on {self.keys.emulator_truth} in {within_s:g} s: "
+                                 f"it did not connect to the hub {self.hub_endpoint}")
+            time.sleep(0.05)
 
     def dead(self, expected: set[str] = frozenset()) -> list[str]:
         """Processes that exited although they were not meant to."""
