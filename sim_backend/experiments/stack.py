@@ -89,14 +89,14 @@ class StackOptions:
 
 
 RT_PRIORITIES = {"controller": 80, "controller_io": 70, "daemon": 60, "router": 55, "emulator": 50}
+"""SCHED_FIFO priorities of the stack (1–99): the control tick first, then what carries its inputs
+and command, then the emulated robot, whose physics catches up on a late step (it is the heaviest,
+and above the others it would hold back a tick)."""
 
 TRUTH_WAIT_S = 30.0
 """How long (s) :meth:`FullStack.start` waits for the emulator's first truth before it starts the
 controller. The emulator connects to the hub before the bridge listens there, and Zenoh retries a
 failed connect after 1, 2, 4, 8 s: on a loaded machine the truth once came 7 s late."""
-"""SCHED_FIFO priorities of the stack (1–99): the control tick first, then what carries its inputs
-and command, then the emulated robot, whose physics catches up on a late step (it is the heaviest,
-and above the others it would hold back a tick)."""
 
 
 @functools.cache
