@@ -187,14 +187,18 @@ class FullStack:
         process died meanwhile."""
         deadline = time.monotonic() + within_s
         while self.truth.last is None:
-            dead = self.dead()
-            if dead:
-                raise StackError(f"the {dead[0]} exited unasked with code {self.procs[dead[0]].returncode}:\n"
-                                 + self.output(dead[0], 1500))
+            self._raise_if_dead()
             if time.monotonic() > deadline:
                 raise StackError(f"no truth from the emulator on {self.keys.emulator_truth} in {within_s:g} s: "
                                  f"it did not connect to the hub {self.hub_endpoint}")
             time.sleep(0.05)
+
+    def _raise_if_dead(self, expected: set[str] = frozenset()) -> None:
+        """Raise StackError with its output's tail if a process exited although it was not meant to."""
+        dead = self.dead(expected)
+        if dead:
+            raise StackError(f"the {dead[0]} exited unasked with code {self.procs[dead[0]].returncode}:\n"
+                             + self.output(dead[0], 1500))
 
     def dead(self, expected: set[str] = frozenset()) -> list[str]:
         """Processes that exited although they were not meant to."""
@@ -203,10 +207,7 @@ class FullStack:
     def check(self, deadline: float, expected_dead: set[str] = frozenset()) -> dict | None:
         """The latest truth; raises StackError if a process died unasked or ``deadline`` (monotonic s)
         passed before the scenario was done."""
-        dead = self.dead(expected_dead)
-        if dead:
-            raise StackError(f"the {dead[0]} exited unasked with code {self.procs[dead[0]].returncode}:\n"
-                             + self.output(dead[0], 1500))
+        self._raise_if_dead(expected_dead)
         doc = self.truth.last
         if time.monotonic() > deadline and not (doc and doc.get("done")):
             raise StackError(f"the scenario did not finish in time (phase {doc.get('phase') if doc else 'unknown'}); "
