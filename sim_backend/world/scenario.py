@@ -4,7 +4,9 @@ A scenario file (``sim_backend/world/scenarios/<name>.toml``) has a few top-leve
 ``[[steps]]``; each step has an ``action``:
 
 * ``settle`` — wait until the robot is commanded and still (the controller has engaged and finished
-  pre-positioning) for ``still_s``; give up after ``seconds`` (counted in ``settle_timeouts``);
+  pre-positioning) for ``still_s``; give up after ``seconds`` (counted in ``settle_timeouts``),
+  counted from the step's start or, before the robot was ever commanded, from its first command: the
+  person waits for the robot to be switched on, however long the cell takes to come up;
 * ``grasp`` — take the handle where it is (the spring starts relaxed);
 * ``move`` — move the hand by ``by_m`` = [dx, dy, dz] (m, base frame) at ``speed_mps`` with
   ``accel_mps2`` ramps, turning the wrist by ``turn_deg`` about the tool z axis meanwhile;
@@ -298,6 +300,8 @@ class ScenarioRunner:
         self.let_go = 0
         """Times the hand let go because the robot stopped under it."""
         self._commanded_once = False
+        self._first_commanded_t: float | None = None
+        """When the robot was first commanded (s), None before."""
         self._uncommanded_since: float | None = None
         self.events: list[tuple[float, str]] = []
         """(time, phase) of each step as it starts, and (time, "done") at the end."""
@@ -346,6 +350,8 @@ class ScenarioRunner:
             self.step_start = t
             self._enter(t, handle)
         if commanded:
+            if not self._commanded_once:
+                self._first_commanded_t = t
             self._commanded_once, self._uncommanded_since = True, None
         elif self._commanded_once and self._uncommanded_since is None:
             self._uncommanded_since = t
@@ -366,6 +372,10 @@ class ScenarioRunner:
                 else:
                     self.still_since = None
                 timeout = step.seconds or 60.0
+                if self._first_commanded_t is None:
+                    elapsed = 0.0  # no give-up before the robot was ever commanded
+                else:
+                    elapsed = t - max(self.step_start, self._first_commanded_t)
                 if (self.still_since is not None and t - self.still_since >= step.still_s) or elapsed >= timeout:
                     if elapsed >= timeout:
                         self.settle_timeouts += 1

@@ -141,6 +141,9 @@ def test_push_and_release_through_a_robot_network_of_three_namespaces(network, t
     snap = snapshot_with(monitor, lambda s: latest(s, "emulator/truth").get("done"), 240,
                          "the scenario to end, seen from the monitor's namespace")
     health, status = latest(snap, "bridge/health"), latest(snap, "controller/status")
+    # The hand waited for the robot to settle under command: the doctor's runs before the daemon took
+    # longer than the scenario's settle (20 s) on a loaded machine, which once let the push play first.
+    assert latest(snap, "emulator/truth")["settle_timeouts"] == 0
     assert health["latch"]["stops"] == 0 and status["latch"]["stops"] == 0 and status["stop"] is None
     assert health["commands"]["forwarded"] > 200 and health["connect_back"] is None
     # The wrench crossed both routers, at the rate it is put: with each joint state (100 Hz, the

@@ -186,6 +186,25 @@ def test_the_runner_waits_for_a_still_commanded_robot_then_grasps_moves_and_rele
     assert [e for _, e in runner.events if e in ("grasp", "release", "done")] == ["grasp", "release", "done"]
 
 
+def test_a_settle_gives_up_its_seconds_after_the_first_command_not_after_the_emulator_started() -> None:
+    """A cell brought up by hand (the emulator first, the daemon and controller half a minute later) must
+    not find the hand already holding on: the give-up clock starts with the first command."""
+    sc = parse_scenario({"steps": [{"action": "settle", "seconds": 2.0}, {"action": "grasp"},
+                                   {"action": "dwell", "seconds": 1.0}]})
+    runner = ScenarioRunner(sc)
+    handle = np.array([0.5, 0.1, 0.2])
+    t, dt = 0.0, 0.01
+    while t < 30.0:  # nobody commands the robot for 30 s: the hand waits, with no give-up counted
+        hand = runner.update(t, handle, moving=False, commanded=False)
+        t += dt
+    assert hand.phase == "settle" and runner.settle_timeouts == 0
+    first = t
+    while not hand.grasped:  # commanded but never still (pre-positioning): given up 2 s after the first command
+        hand = runner.update(t, handle, moving=True, commanded=True)
+        t += dt
+    assert t - first == pytest.approx(2.0, abs=0.02) and runner.settle_timeouts == 1
+
+
 def test_a_scenario_sets_payload_start_posture_and_disturbances_of_the_world() -> None:
     from sim_backend.world.physics import world_config_for
 
