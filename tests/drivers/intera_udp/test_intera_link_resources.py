@@ -21,6 +21,9 @@ import logging
 import os
 import resource
 import socket
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -29,6 +32,9 @@ from drivers.intera_udp.ros1_msgs import Header, JointState, String
 from drivers.intera_udp.tcpros import FrameReader, decode_header_fields, encode_header
 from sim_backend.devices.ros_master import EmulatedRosMaster
 from tests.support.waiting import until
+
+ROOT = Path(__file__).resolve().parents[3]
+"""The checkout, where the case's module is imported from."""
 
 NAME = "localhost"
 """A host name that resolves without the network (/etc/hosts)."""
@@ -183,7 +189,14 @@ async def _raw_subscribe(sock: socket.socket, port: int, topic: str) -> list[byt
     return frames
 
 
-def test_a_subscriber_refused_for_want_of_a_file_descriptor_is_counted_and_the_other_links_go_on(caplog) -> None:
+def refused_for_want_of_a_descriptor() -> None:
+    """The case of the test below, asserted here, in a process of its own: a TCPROS subscriber that
+    arrives when one descriptor is left (the accept takes it, the publisher's ``os.dup`` finds none)."""
+    logged: list[str] = []
+    handler = logging.Handler(logging.ERROR)
+    handler.emit = lambda record: logged.append(record.getMessage())  # type: ignore[method-assign]
+    logging.getLogger("drivers.intera_udp.publisher").addHandler(handler)
+
     async def run() -> None:
         async with EmulatedRosMaster(port=0) as master, RosNode("/pub", master.uri) as node:
             pub = await node.publisher("/chatter", String)
@@ -195,7 +208,6 @@ def test_a_subscriber_refused_for_want_of_a_file_descriptor_is_counted_and_the_o
                 late.setblocking(False)
                 soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
                 try:
-                    # One descriptor left: the accept takes it, and the publisher's os.dup finds none.
                     resource.setrlimit(resource.RLIMIT_NOFILE, (_limit_leaving_one_free(), hard))
                     frames = await _raw_subscribe(late, node.tcp_port, "/chatter")
                 finally:
@@ -204,7 +216,7 @@ def test_a_subscriber_refused_for_want_of_a_file_descriptor_is_counted_and_the_o
                 answer = decode_header_fields(frames[0])
                 assert "out of file descriptors" in answer["error"] and len(frames) == 1
                 assert node.bad_connections == 1 and pub.dup_failures == 1 and pub.subscriber_count == 1
-                assert any("could not be duplicated" in r.message and "ulimit -n" in r.message for r in caplog.records)
+                assert any("could not be duplicated" in m and "ulimit -n" in m for m in logged), logged
                 # The first link was served throughout, and a new one is taken once descriptors are free.
                 pub.publish(String("after"))
                 await until(lambda: "after" in got, 5, "the other link's message")
@@ -215,8 +227,17 @@ def test_a_subscriber_refused_for_want_of_a_file_descriptor_is_counted_and_the_o
                     pub.publish(String("both"))
                     await until(lambda: "both" in more and "both" in got, 5, "both links' messages")
 
-    with caplog.at_level(logging.ERROR, logger="drivers.intera_udp.publisher"):
-        asyncio.run(run())
+    asyncio.run(run())
+
+
+def test_a_subscriber_refused_for_want_of_a_file_descriptor_is_counted_and_the_other_links_go_on() -> None:
+    # The descriptor limit is the whole process's. In a test worker, threads left by earlier tests (a
+    # Zenoh session's runtime, say) can open a descriptor between the count and the accept; the accept
+    # then fails instead of the dup, asyncio pauses the listener, and the subscriber hears nothing (a
+    # CI run saw that). A fresh interpreter has only this test's event loop.
+    code = f"import {__name__} as case; case.refused_for_want_of_a_descriptor()"
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-4000:]
 
 
 # --- the node's own UDP socket ---------------------------------------------------------------------------
