@@ -10,7 +10,10 @@ Two steps, each switched by the profile:
    burst after a stall) keeps the last velocity, and the next difference spans the longer interval.
 2. **Low-passed around the command** (``velocity_filter_hz``, :func:`filtered`): q̇ = the last
    command plus the low-passed deviation of the measured velocity from it, so the command's own
-   steps pass at once and only the plant's deviation is smoothed.
+   steps pass at once and only the plant's deviation is smoothed. A tick without a new sample (one
+   lost or late) keeps the deviation as it was: the old sample against the new command would read
+   the command's own change as the robot lagging it, and the levels would correct a lag that is
+   not there, once more each tick until a sample comes.
 
 Non-finite samples pass unchanged (the input checks stop on them) and enter neither step's memory.
 The estimate goes to ``work.v_est``, its memory is in the state record. Units: rad, rad/s, ns.
@@ -65,12 +68,21 @@ def differenced(state, work, q, dq, sample_ns):
 
 
 @jit
-def filtered(model, state, work):
-    """``work.v_est`` ← the last command plus the low-passed deviation of ``work.v_est`` from it; a
-    non-finite estimate stays as it is, without entering the filter."""
+def filtered(model, state, work, q, sample_ns):
+    """``work.v_est`` ← the last command plus the low-passed deviation of ``work.v_est`` from it, the
+    deviation taken in only from a sample (q, stamped ``sample_ns``) it has not taken in before (the
+    same stamp with the same positions is the same sample); a non-finite estimate stays as it is,
+    without entering the filter."""
     for i in range(NQ):
         if not math.isfinite(work.v_est[i]):
             return
+    seen = state.has_deviation and sample_ns == state.deviation_ns
+    for i in range(NQ):
+        seen = seen and q[i] == state.deviation_q[i]
+    if seen:  # no new sample: the deviation holds
+        for i in range(NQ):
+            work.v_est[i] = state.dq_cmd[i] + state.deviation[i]
+        return
     for i in range(NQ):
         deviation = work.v_est[i] - state.dq_cmd[i]
         if state.has_deviation:  # the first reading is taken as it is
@@ -78,6 +90,9 @@ def filtered(model, state, work):
         state.deviation[i] = deviation
         work.v_est[i] = state.dq_cmd[i] + deviation
     state.has_deviation = True
+    state.deviation_ns = sample_ns
+    for i in range(NQ):
+        state.deviation_q[i] = q[i]
 
 
 @jit
@@ -91,7 +106,7 @@ def estimate(model, state, work, q, dq, sample_ns, difference, filter_):
         for i in range(NQ):
             work.v_est[i] = dq[i]
     if filter_ and model.velocity_alpha != 1.0:
-        filtered(model, state, work)
+        filtered(model, state, work, q, sample_ns)
 
 
 @jit

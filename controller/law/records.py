@@ -126,9 +126,10 @@ STATE = np.dtype([
     ("rate_sent", "f8", (_S, MAX_ROWS)), ("has_sent", "u1", (_S,)),
     # the share of the operator's push the barrier let through last tick (safety.push_return_s)
     ("push_scale", "f8"),
-    # step 0: the last differenced sample (q, its velocity, its stamp), the filter's deviation
+    # step 0: the last differenced sample (q, its velocity, its stamp), the filter's deviation and
+    # the sample it last took in (its stamp and q)
     ("last_q", "f8", (NQ,)), ("last_v", "f8", (NQ,)), ("last_ns", "i8"), ("has_last", "u1"),
-    ("deviation", "f8", (NQ,)), ("has_deviation", "u1"),
+    ("deviation", "f8", (NQ,)), ("has_deviation", "u1"), ("deviation_ns", "i8"), ("deviation_q", "f8", (NQ,)),
     # the pre-positioning move: where it holds the tool (m), its RPY target, its RPY rate, its time,
     # the integral's part of its RPY rate (rad/s)
     ("pp_start", "f8", (3,)), ("pp_target", "f8", (3,)), ("pp_rate", "f8", (3,)), ("pp_elapsed", "f8"),

@@ -122,15 +122,38 @@ def test_the_levels_see_the_last_command_plus_the_low_passed_deviation_of_the_me
     sent = np.linspace(-0.1, 0.1, 7)
     state["dq_cmd"][0] = sent  # as if this had been the last command
 
-    def filtered(dq: np.ndarray) -> np.ndarray:
-        velocity_estimate(law.record, state, work, np.zeros(7), dq, 0, False, True)  # step 0, filter only
+    def filtered(dq: np.ndarray, sample_ns: int) -> np.ndarray:
+        velocity_estimate(law.record, state, work, np.zeros(7), dq, sample_ns, False, True)  # step 0, filter only
         return work["v_est"][0].copy()
 
-    first = filtered(sent + 0.01)
+    first = filtered(sent + 0.01, 10_000_000)
     np.testing.assert_allclose(first, sent + 0.01, atol=1e-15)  # the first reading is taken as it is
-    second = filtered(sent + 0.03)
+    second = filtered(sent + 0.03, 20_000_000)
     np.testing.assert_allclose(second, sent + 0.01 + alpha * 0.02, atol=1e-15)
-    assert np.isnan(filtered(np.full(7, np.nan))).all()
+    assert np.isnan(filtered(np.full(7, np.nan), 30_000_000)).all()
     np.testing.assert_allclose(state["deviation"][0], 0.01 + alpha * 0.02, atol=1e-15)  # NaN left out of it
     reset_state(law, state, work)  # what the face's reset() does
     assert not state["has_deviation"][0]
+
+
+def test_a_tick_without_a_new_joint_sample_keeps_the_deviation_and_follows_the_new_command() -> None:
+    """A joint state lost or late: the old sample against the new command would read the command's
+    own change as the robot lagging it (here 0.05 rad/s on every joint), and the levels would brake a
+    lag that is not there. The deviation holds until a sample it has not seen comes."""
+    law = CooperativeController(load_config(overrides={"velocity_filter_hz": 5.0})).law
+    state, work = new_state(law), new_work()
+    reset_state(law, state, work)
+    alpha = 1.0 - math.exp(-2.0 * math.pi * 5.0 * TS)
+    sent = np.linspace(-0.1, 0.1, 7)
+    state["dq_cmd"][0] = sent
+
+    def filtered(dq: np.ndarray, sample_ns: int) -> np.ndarray:
+        velocity_estimate(law.record, state, work, np.zeros(7), dq, sample_ns, False, True)
+        return work["v_est"][0].copy()
+
+    filtered(sent + 0.01, 10_000_000)
+    state["dq_cmd"][0] = sent + 0.05  # the next command, and no new sample before the next tick
+    np.testing.assert_allclose(filtered(sent + 0.01, 10_000_000), sent + 0.05 + 0.01, atol=1e-15)
+    np.testing.assert_allclose(state["deviation"][0], 0.01, atol=1e-15)
+    # The next sample is taken in against the command then.
+    np.testing.assert_allclose(filtered(sent + 0.07, 20_000_000), sent + 0.05 + 0.01 + alpha * 0.01, atol=1e-15)

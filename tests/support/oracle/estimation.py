@@ -54,6 +54,8 @@ class VelocityEstimate:
         """(q in rad, its stamp in ns, its velocity in rad/s) of the last differenced sample."""
         self.deviation: np.ndarray | None = None
         """The low-passed deviation of the measured velocity from the command (rad/s)."""
+        self.deviation_sample: tuple[int, np.ndarray] | None = None
+        """The sample the deviation last took in: its stamp (ns) and q (rad)."""
 
     def velocity(self, q: np.ndarray, dq: np.ndarray, sample_ns: int, sent: np.ndarray) -> np.ndarray:
         """This tick's q̇ (rad/s) from the sample (q, the reported dq, its stamp) and the last command
@@ -61,7 +63,7 @@ class VelocityEstimate:
         if self.from_positions:
             dq = self.differenced(q, dq, sample_ns)
         if self.alpha != 1.0:
-            dq = self.filtered(dq, sent)
+            dq = self.filtered(dq, sent, q, sample_ns)
         return dq
 
     def differenced(self, q: np.ndarray, dq: np.ndarray, sample_ns: int) -> np.ndarray:
@@ -81,17 +83,17 @@ class VelocityEstimate:
         self.last_sample = (q.copy(), sample_ns, velocity)
         return velocity
 
-    def filtered(self, dq: np.ndarray, sent: np.ndarray) -> np.ndarray:
-        """The last command ``sent`` plus the low-passed deviation of ``dq`` from it (rad/s); a
-        non-finite ``dq`` as it is, without entering the filter."""
+    def filtered(self, dq: np.ndarray, sent: np.ndarray, q: np.ndarray, sample_ns: int) -> np.ndarray:
+        """The last command ``sent`` plus the low-passed deviation of ``dq`` from it (rad/s), taken in
+        only from a sample (q, stamped ``sample_ns``) not taken in before; a non-finite ``dq`` as it
+        is, without entering the filter."""
         if not np.isfinite(dq).all():
             return dq
-        self.deviation = self._deviation(dq, sent)
+        last = self.deviation_sample
+        if self.deviation is not None and last is not None and last[0] == sample_ns and np.array_equal(last[1], q):
+            return sent + self.deviation  # no new sample: the deviation holds
+        self.deviation, self.deviation_sample = self._deviation(dq, sent), (sample_ns, q.copy())
         return sent + self.deviation
-
-    def peek(self, dq: np.ndarray, sent: np.ndarray) -> np.ndarray:
-        """What :meth:`filtered` would return for ``dq`` now (rad/s), changing nothing (for a warm-up)."""
-        return sent + self._deviation(dq, sent)
 
     def _deviation(self, dq: np.ndarray, sent: np.ndarray) -> np.ndarray:
         deviation = dq - sent
@@ -118,5 +120,5 @@ def estimate(inputs, n: int, velocity: VelocityEstimate, tool_load, sent: np.nda
     if tool_load.enabled:  # on the velocity of the samples, before the filter around the command
         wrench = tool_load.operator_wrench(q, dq, wrench, sample_ns)
     if velocity.alpha != 1.0:
-        dq = velocity.filtered(dq, sent)
+        dq = velocity.filtered(dq, sent, q, sample_ns)
     return dq, wrench

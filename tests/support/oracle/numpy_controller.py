@@ -452,3 +452,4 @@ class NumpyController:
         v = self.velocity
         v.last_sample = (d["last_q"].copy(), int(d["last_ns"]), d["last_v"].copy()) if d["has_last"] else None
         v.deviation = d["deviation"].copy() if d["has_deviation"] else None
+        v.deviation_sample = (int(d["deviation_ns"]), d["deviation_q"].copy()) if d["has_deviation"] else None
