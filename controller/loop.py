@@ -7,7 +7,10 @@ puts ``…/cmd/joint_velocity`` (JointState CDR with names and velocity, stamped
 the tick computed on) and ``…/controller/status`` (JSON), and holds the liveliness token
 ``…/alive/controller``. It answers ``…/controller/reset``, an operator's reset of a latched stop
 (:mod:`contract.stops`): the query is queued, and the loop thread takes it at its next tick and
-refuses it while the inputs would stop the robot again.
+refuses it while the inputs would stop the robot again. While a stop is latched, the loop puts the
+core's ramp down to zero and then no command until the reset: the robot's own command timeout holds
+the arm in position mode, as after the bridge's stop (the bridge latches the silence as
+``stale_command``, and the reset clears both).
 
 The loop's other jobs are modules of their own: when a tick starts (``trigger``, the warm-up) is
 :mod:`controller.schedule`; the inputs' decode, once per payload, :class:`controller.inputs.InputCache`;
@@ -272,6 +275,9 @@ class ControllerLoop:
         self._biased_at: np.ndarray | None = None  # where the last bias after pre-positioning was taken
         self._bias_told: np.ndarray | None = None  # the one the core was last told of
         self._command = JointVelocityEncoder(ARM_JOINTS)
+        self.withheld = 0
+        """Ticks that put no command: stopped, with the ramp's zero put already (see :meth:`_tick`)."""
+        self._last_put_zero = False
         self.latch = StopLatch("controller")
         """The stop model shared with the bridge, kept in step with the core's latched stop."""
         self._reset_lock = threading.Lock()
@@ -450,11 +456,21 @@ class ControllerLoop:
             self._bias_told = biased_at
         before = self.core.phase
         dq, status = self.core.tick(inputs)
-        # The command first: what follows is bookkeeping, and wake → put is the tick's latency. Its
-        # stamp is the joint state's it was computed from, so the robot can tell the loop's delay.
-        payload = self._command.encode(inputs.joint_sample_ns or time.time_ns(), dq.tolist())
-        put_ns = time.monotonic_ns()
-        cmd_pub.put(payload, attachment=origin_attachment(put_ns))
+        zero = not dq.any()
+        if status.phase is Phase.STOPPED and zero and self._last_put_zero:
+            # Stopped, and the ramp has put its zero: nothing more, as the bridge does after its own
+            # stop. The robot's command timeout then holds the arm in position mode; a zero velocity
+            # command would hold it only through the velocity loop's integral, which a hand that
+            # still pulls bends (14° of roll after a joint-state blackout the controller stopped on).
+            self.withheld += 1
+            put_ns = time.monotonic_ns()
+        else:
+            # The command first: what follows is bookkeeping, and wake → put is the tick's latency.
+            # Its stamp is the joint state's it was computed from, so the robot can tell the loop's delay.
+            payload = self._command.encode(inputs.joint_sample_ns or time.time_ns(), dq.tolist())
+            put_ns = time.monotonic_ns()
+            cmd_pub.put(payload, attachment=origin_attachment(put_ns))
+        self._last_put_zero = zero
         timings.busy_hist.add_ns(put_ns - now)
         timings.count_lateness(lateness)
         stamp = inputs.joint_sample_ns
@@ -475,6 +491,7 @@ class ControllerLoop:
             doc["loop"] = {"ticks": counts.ticks, "late": schedule.late, "missed": schedule.missed,
                            "trigger": self.cfg.trigger, "sample_timeouts": schedule.sample_timeouts,
                            "active_ticks": counts.active_ticks(), "guard_active_s": counts.guard_active_s(ts),
+                           "withheld": self.withheld,
                            "bad_inputs": self.inputs.bad, "scheduling": self.scheduling}
             doc["latch"] = self.latch.as_dict()
             if self.hand_on is not None:

@@ -26,6 +26,7 @@ from contract.realtime import enter_realtime, leave_realtime
 from contract.robot import ARM_JOINTS
 from contract.settings import load_toml
 from controller.inputs import InputCache, LatestPayload
+from controller.core import Phase
 from controller.loop import ControllerLoop, LoopConfig, StatusPublisher
 from controller.schedule import TimerSchedule, wait_until
 
@@ -319,4 +320,23 @@ def test_on_joint_states_the_loop_still_ticks_at_its_period_when_they_stop_comin
     stop.set()
     runner.join(timeout=10)
     assert loop.schedule.sample_timeouts >= 20  # ≈ 50 in 1 s, fewer on a loaded machine
-    assert len(cmd.puts) >= loop.schedule.sample_timeouts  # each timed-out tick still ran (the law sees stale inputs)
+    assert loop.counts.ticks >= loop.schedule.sample_timeouts  # each timed-out tick still ran (the law sees stale inputs)
+
+
+def test_once_stopped_the_loop_puts_the_ramp_s_zero_and_then_no_command_so_the_robot_s_timeout_holds_the_arm() -> None:
+    loop = ControllerLoop(LoopConfig(ts_s=0.02))
+    joints, wrench, cmd = LatestPayload(), LatestPayload(), _Recorder()
+    stop = threading.Event()
+    _feed(joints, wrench, 100.0, 0.3, [], stop)  # a few, then silence: a stale_joint_state stop after 0.2 s
+    status = StatusPublisher(_Recorder(), inline=True)
+    runner = threading.Thread(target=loop.run_ticks, args=(joints, wrench, cmd, status, stop))
+    runner.start()
+    time.sleep(1.5)
+    stop.set()
+    runner.join(timeout=10)
+    assert loop.core.phase is Phase.STOPPED and loop.core.stop_reason.code == "stale_joint_state"
+    reader = JointStateReader(ARM_JOINTS, with_position=False)
+    velocities = [reader.read_stamped(p)[2] for _, p in cmd.puts]
+    assert velocities and not any(velocities[-1])  # the last command put is a zero
+    assert loop.withheld >= 20  # ≈ 1.3 s of ticks after the stop, fewer on a loaded machine
+    assert len(cmd.puts) + loop.withheld == loop.counts.ticks  # every other tick put its command
