@@ -311,6 +311,7 @@ def test_after_a_ramp_step_a_new_samples_stamp_goes_out_as_it_is() -> None:
     ramp_step(d, link)  # a ramp step of the bridge's own: the stamp advanced by 20 ms
     assert link.stamps[-1] > 1_765_000_000.015
     d.seen.force_n = 0.0  # the force has gone: the operator's reset clears the stop
+    inputs_fresh(d)  # and the wrench still comes (a loaded machine took 154 ms since the last one)
     assert asyncio.run(d.reset()).ok
     forward(d, link, 0.0, 1_765_000_000.015)  # a newer sample, but older than the ramp's stamp
     assert link.stamps[-1] == pytest.approx(1_765_000_000.015)  # the sample's own: the robot's loop delay
