@@ -114,11 +114,13 @@ def test_a_constant_yaw_torque_keeps_roll_and_pitch_within_bound_and_band(yaw_ru
     assert yaw_run["worst_deg"] <= 1.0 + yaw_run["band_deg"]
 
 
-def test_the_levels_see_the_last_command_plus_the_low_passed_deviation_of_the_measured_velocity() -> None:
+def _filter_at_5_hz():
+    """Step 0's filter alone, on fresh records of a profile with the 5 Hz velocity filter, the last
+    command ``sent`` in them: (law, state, work, filtered, alpha, sent), where ``filtered(dq,
+    sample_ns)`` gives the estimate for a sample of reported velocity dq (rad/s) stamped sample_ns."""
     law = CooperativeController(load_config(overrides={"velocity_filter_hz": 5.0})).law  # the profile's law model
     state, work = new_state(law), new_work()
     reset_state(law, state, work)  # as the face's reset() leaves its records
-    alpha = 1.0 - math.exp(-2.0 * math.pi * 5.0 * TS)
     sent = np.linspace(-0.1, 0.1, 7)
     state["dq_cmd"][0] = sent  # as if this had been the last command
 
@@ -126,6 +128,11 @@ def test_the_levels_see_the_last_command_plus_the_low_passed_deviation_of_the_me
         velocity_estimate(law.record, state, work, np.zeros(7), dq, sample_ns, False, True)  # step 0, filter only
         return work["v_est"][0].copy()
 
+    return law, state, work, filtered, 1.0 - math.exp(-2.0 * math.pi * 5.0 * TS), sent
+
+
+def test_the_levels_see_the_last_command_plus_the_low_passed_deviation_of_the_measured_velocity() -> None:
+    law, state, work, filtered, alpha, sent = _filter_at_5_hz()
     first = filtered(sent + 0.01, 10_000_000)
     np.testing.assert_allclose(first, sent + 0.01, atol=1e-15)  # the first reading is taken as it is
     second = filtered(sent + 0.03, 20_000_000)
@@ -140,17 +147,7 @@ def test_a_tick_without_a_new_joint_sample_keeps_the_deviation_and_follows_the_n
     """A joint state lost or late: the old sample against the new command would read the command's
     own change as the robot lagging it (here 0.05 rad/s on every joint), and the levels would brake a
     lag that is not there. The deviation holds until a sample it has not seen comes."""
-    law = CooperativeController(load_config(overrides={"velocity_filter_hz": 5.0})).law
-    state, work = new_state(law), new_work()
-    reset_state(law, state, work)
-    alpha = 1.0 - math.exp(-2.0 * math.pi * 5.0 * TS)
-    sent = np.linspace(-0.1, 0.1, 7)
-    state["dq_cmd"][0] = sent
-
-    def filtered(dq: np.ndarray, sample_ns: int) -> np.ndarray:
-        velocity_estimate(law.record, state, work, np.zeros(7), dq, sample_ns, False, True)
-        return work["v_est"][0].copy()
-
+    _, state, _, filtered, alpha, sent = _filter_at_5_hz()
     filtered(sent + 0.01, 10_000_000)
     state["dq_cmd"][0] = sent + 0.05  # the next command, and no new sample before the next tick
     np.testing.assert_allclose(filtered(sent + 0.01, 10_000_000), sent + 0.05 + 0.01, atol=1e-15)

@@ -308,32 +308,30 @@ def test_on_joint_states_each_tick_computes_on_the_sample_one_period_after_the_l
     assert loop.schedule.sample_timeouts <= 3
 
 
-def test_on_joint_states_the_loop_still_ticks_at_its_period_when_they_stop_coming() -> None:
+def _run_into_silence(feed_s: float, run_s: float) -> tuple[ControllerLoop, _Recorder]:
+    """A loop ticking on joint states for ``run_s`` s, of which only the first ``feed_s`` s came (then
+    silence); the loop, and the commands it put."""
     loop = ControllerLoop(LoopConfig(ts_s=0.02))
     joints, wrench, cmd = LatestPayload(), LatestPayload(), _Recorder()
     stop = threading.Event()
-    _feed(joints, wrench, 100.0, 0.1, [], stop)  # a few, then silence
+    _feed(joints, wrench, 100.0, feed_s, [], stop)
     status = StatusPublisher(_Recorder(), inline=True)
     runner = threading.Thread(target=loop.run_ticks, args=(joints, wrench, cmd, status, stop))
     runner.start()
-    time.sleep(1.0)
+    time.sleep(run_s)
     stop.set()
     runner.join(timeout=10)
+    return loop, cmd
+
+
+def test_on_joint_states_the_loop_still_ticks_at_its_period_when_they_stop_coming() -> None:
+    loop, _ = _run_into_silence(0.1, 1.0)  # a few, then silence
     assert loop.schedule.sample_timeouts >= 20  # ≈ 50 in 1 s, fewer on a loaded machine
     assert loop.counts.ticks >= loop.schedule.sample_timeouts  # each timed-out tick still ran (the law sees stale inputs)
 
 
 def test_once_stopped_the_loop_puts_the_ramp_s_zero_and_then_no_command_so_the_robot_s_timeout_holds_the_arm() -> None:
-    loop = ControllerLoop(LoopConfig(ts_s=0.02))
-    joints, wrench, cmd = LatestPayload(), LatestPayload(), _Recorder()
-    stop = threading.Event()
-    _feed(joints, wrench, 100.0, 0.3, [], stop)  # a few, then silence: a stale_joint_state stop after 0.2 s
-    status = StatusPublisher(_Recorder(), inline=True)
-    runner = threading.Thread(target=loop.run_ticks, args=(joints, wrench, cmd, status, stop))
-    runner.start()
-    time.sleep(1.5)
-    stop.set()
-    runner.join(timeout=10)
+    loop, cmd = _run_into_silence(0.3, 1.5)  # a stale_joint_state stop 0.2 s after the last sample
     assert loop.core.phase is Phase.STOPPED and loop.core.stop_reason.code == "stale_joint_state"
     reader = JointStateReader(ARM_JOINTS, with_position=False)
     velocities = [reader.read_stamped(p)[2] for _, p in cmd.puts]
