@@ -299,7 +299,6 @@ class ScenarioRunner:
         self.settle_timeouts = 0
         self.let_go = 0
         """Times the hand let go because the robot stopped under it."""
-        self._commanded_once = False
         self._first_commanded_t: float | None = None
         """When the robot was first commanded (s), None before."""
         self._uncommanded_since: float | None = None
@@ -350,10 +349,10 @@ class ScenarioRunner:
             self.step_start = t
             self._enter(t, handle)
         if commanded:
-            if not self._commanded_once:
+            if self._first_commanded_t is None:
                 self._first_commanded_t = t
-            self._commanded_once, self._uncommanded_since = True, None
-        elif self._commanded_once and self._uncommanded_since is None:
+            self._uncommanded_since = None
+        elif self._first_commanded_t is not None and self._uncommanded_since is None:
             self._uncommanded_since = t
         if self.grasped and self._uncommanded_since is not None and t - self._uncommanded_since >= LET_GO_AFTER_S:
             self.grasped = False  # the robot stopped under the hand: the person lets go
